@@ -1,0 +1,1 @@
+"""Component processes: vision, controllers, recorder, replay."""

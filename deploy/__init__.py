@@ -1,0 +1,1 @@
+"""Deployment: the zenoh router, the process supervisor, deployment files and the CLI."""

@@ -1,0 +1,45 @@
+"""``aicub``: one command line for every component and tool.
+
+Each subcommand lives in its own module with a ``main(argv) -> int``; they are imported only
+when run, so that ``aicub echo`` does not pay for MuJoCo.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+#: subcommand → (module with ``main(argv)``, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "router": ("deploy.router", "run the zenoh router"),
+    "sim": ("robot_sim.server", "run the MuJoCo robot server"),
+    "topics": ("deploy.tools", "list live keys with their rates"),
+    "echo": ("deploy.tools", "print decoded messages on a key (like yarp read)"),
+    "snapshot": ("deploy.tools", "save both eyes' current images as PNG"),
+}
+
+
+def usage() -> str:
+    width = max(len(name) for name in COMMANDS)
+    lines = ["usage: aicub COMMAND [ARGS...]", "", "commands:"]
+    lines += [f"  {name:<{width}}  {text}" for name, (_, text) in COMMANDS.items()]
+    lines += ["", "Run 'aicub COMMAND --help' for a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if not args or args[0] in ("-h", "--help"):
+        print(usage())
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in COMMANDS:
+        print(f"aicub: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    entry = getattr(module, f"main_{name}", None) or module.main
+    return int(entry(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

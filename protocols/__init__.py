@@ -1,0 +1,30 @@
+"""The wire contract: key expressions, message types with strict validation, rpc, the bus."""
+
+from protocols.codec import Message, ProtocolError
+from protocols.messages import (
+    MESSAGE_TYPES,
+    Belief,
+    EyeDetection,
+    Image,
+    JointCommand,
+    JointState,
+    Observation,
+    Target,
+    Touch,
+    WorldTruth,
+)
+
+__all__ = [
+    "MESSAGE_TYPES",
+    "Belief",
+    "EyeDetection",
+    "Image",
+    "JointCommand",
+    "JointState",
+    "Message",
+    "Observation",
+    "ProtocolError",
+    "Target",
+    "Touch",
+    "WorldTruth",
+]

@@ -1,0 +1,281 @@
+"""The bus: a zenoh session with typed publish/subscribe/rpc and counted bad input.
+
+Every component is a zenoh *client* of one router (``aicub router``), multicast scouting off,
+explicit endpoints. Quality of service per key kind: commands travel at real-time priority
+and are never dropped; states and observations are interactive; images are bulk data that may
+be dropped under congestion so that nothing waits behind them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import zenoh
+
+from protocols import keys
+from protocols.codec import Message, ProtocolError
+from protocols.rpc import Request, RpcError, decode_reply, decode_request, encode_reply
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+log = logging.getLogger("aicub.bus")
+M = TypeVar("M", bound=Message)
+
+
+@dataclass
+class BusOptions:
+    """How a component reaches the bus (from the CLI or a deployment file)."""
+
+    connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    robot: str = keys.DEFAULT_ROBOT
+    user: str | None = None
+    password: str | None = None
+    tls_root_ca: str | None = None
+    #: Extra zenoh config entries, path → JSON value (e.g. ``{"transport/link/tx/lease": 1000}``).
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @staticmethod
+    def add_arguments(parser: argparse.ArgumentParser) -> None:
+        parser.add_argument(
+            "--connect",
+            action="append",
+            metavar="ENDPOINT",
+            help=f"zenoh router endpoint (repeatable; default {DEFAULT_ENDPOINT})",
+        )
+        parser.add_argument("--robot", default=keys.DEFAULT_ROBOT, help="robot key prefix")
+        parser.add_argument("--user", help="zenoh user name (usrpwd authentication)")
+        parser.add_argument("--password", help="zenoh password (usrpwd authentication)")
+        parser.add_argument("--tls-root-ca", help="root CA certificate for tls/ endpoints")
+        parser.add_argument(
+            "--zenoh-config",
+            action="append",
+            default=[],
+            metavar="PATH=JSON",
+            help="extra zenoh config entry, e.g. transport/link/tx/lease=1000",
+        )
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> BusOptions:
+        extra: dict[str, Any] = {}
+        for item in args.zenoh_config:
+            path, sep, value = item.partition("=")
+            if not sep:
+                raise SystemExit(f"--zenoh-config {item!r}: expected PATH=JSON")
+            try:
+                extra[path] = json.loads(value)
+            except json.JSONDecodeError as exc:
+                raise SystemExit(f"--zenoh-config {item!r}: value is not JSON ({exc})") from None
+        return cls(
+            connect=args.connect or [DEFAULT_ENDPOINT],
+            robot=args.robot,
+            user=args.user,
+            password=args.password,
+            tls_root_ca=args.tls_root_ca,
+            extra=extra,
+        )
+
+    def zenoh_config(self, mode: str = "client", listen: list[str] | None = None) -> zenoh.Config:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("scouting/gossip/enabled", "false" if mode == "client" else "true")
+        if listen is not None:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+        if mode == "client":
+            # Keep retrying the router forever: a component outlives a router restart.
+            conf.insert_json5("connect/timeout_ms", "-1")
+            conf.insert_json5("connect/exit_on_failure", "false")
+        if self.user is not None:
+            conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
+            conf.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password or ""))
+        if self.tls_root_ca is not None:
+            conf.insert_json5(
+                "transport/link/tls/root_ca_certificate", json.dumps(self.tls_root_ca)
+            )
+        for path, value in self.extra.items():
+            conf.insert_json5(path, json.dumps(value))
+        return conf
+
+
+class Rejections:
+    """Counts bad input per key and logs it at most once per ``interval`` seconds per key."""
+
+    def __init__(self, interval: float = 1.0) -> None:
+        self.interval = interval
+        self.counts: dict[str, int] = {}
+        self._last_log: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def reject(self, key: str, reason: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            self.counts[key] = self.counts.get(key, 0) + 1
+            if now - self._last_log.get(key, -1e9) < self.interval:
+                self._suppressed[key] = self._suppressed.get(key, 0) + 1
+                return
+            suppressed = self._suppressed.pop(key, 0)
+            self._last_log[key] = now
+        more = f" (+{suppressed} more since last report)" if suppressed else ""
+        log.error("rejected message on %s: %s%s", key, reason, more)
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.counts.values())
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.counts)
+
+
+def qos_for(key: str) -> dict[str, Any]:
+    """Publisher QoS by key kind (see the module docstring)."""
+    if key.endswith("/command"):
+        return {
+            "priority": zenoh.Priority.REAL_TIME,
+            "congestion_control": zenoh.CongestionControl.BLOCK,
+            "express": True,
+        }
+    if "/cam/" in key:
+        return {"priority": zenoh.Priority.DATA, "congestion_control": zenoh.CongestionControl.DROP}
+    return {
+        "priority": zenoh.Priority.INTERACTIVE_HIGH,
+        "congestion_control": zenoh.CongestionControl.DROP,
+        "express": True,
+    }
+
+
+class Bus:
+    """A component's zenoh session with typed helpers. Close it (or use ``with``)."""
+
+    def __init__(self, options: BusOptions, session: zenoh.Session | None = None) -> None:
+        self.options = options
+        self.robot = options.robot
+        self.session = session or zenoh.open(options.zenoh_config())
+        self.rejections = Rejections()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._declared: list[Any] = []
+        self._lock = threading.Lock()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for entity in reversed(self._declared):
+            with contextlib.suppress(Exception):  # already gone with the session
+                entity.undeclare()
+        self._declared.clear()
+        self._publishers.clear()
+        self.session.close()
+
+    # --- publish / subscribe ---------------------------------------------------------------
+
+    def publisher(self, key: str) -> zenoh.Publisher:
+        with self._lock:
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self.session.declare_publisher(key, **qos_for(key))
+                self._publishers[key] = pub
+                self._declared.append(pub)
+            return pub
+
+    def publish(self, key: str, message: Message | bytes) -> None:
+        payload = message if isinstance(message, bytes) else message.encode()
+        self.publisher(key).put(payload)
+
+    def subscribe(
+        self,
+        key: str,
+        message_type: type[M],
+        callback: Callable[[str, M], None],
+        validate: Callable[[str, M], None] | None = None,
+    ) -> zenoh.Subscriber:
+        """Decode every sample on ``key`` as ``message_type`` and pass good ones to ``callback``.
+
+        A sample that fails to decode, or that ``validate`` rejects with ProtocolError, is
+        counted and logged (rate-limited) and never reaches the callback.
+        """
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            k = str(sample.key_expr)
+            try:
+                msg = message_type.decode(sample.payload.to_bytes())
+                if validate is not None:
+                    validate(k, msg)
+            except ProtocolError as exc:
+                self.rejections.reject(k, str(exc))
+                return
+            try:
+                callback(k, msg)
+            except Exception:
+                log.exception("handler for %s failed", k)
+
+        sub = self.session.declare_subscriber(key, on_sample)
+        self._declared.append(sub)
+        return sub
+
+    def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> zenoh.Subscriber:
+        sub = self.session.declare_subscriber(key, callback)
+        self._declared.append(sub)
+        return sub
+
+    # --- rpc -------------------------------------------------------------------------------
+
+    def serve(self, key: str, handler: Callable[[Request], dict[str, Any]]) -> zenoh.Queryable:
+        """Answer requests on ``key``: the handler's dict becomes an ``ok`` reply; a
+        ProtocolError or RpcError it raises becomes ``ok: false`` with the message."""
+
+        def on_query(query: zenoh.Query) -> None:
+            k = str(query.key_expr)
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                request = decode_request(payload)
+                reply = encode_reply(True, **handler(request))
+            except (ProtocolError, RpcError) as exc:
+                self.rejections.reject(k, str(exc))
+                reply = encode_reply(False, error=str(exc))
+            except Exception as exc:
+                log.exception("rpc handler for %s failed", k)
+                reply = encode_reply(False, error=f"internal error: {exc}")
+            query.reply(query.key_expr, reply)
+
+        queryable = self.session.declare_queryable(key, on_query)
+        self._declared.append(queryable)
+        return queryable
+
+    def call(self, key: str, payload: bytes, timeout: float = 2.0) -> dict[str, Any]:
+        """Send a request and return the first reply's map; raises RpcError."""
+        for reply in self.session.get(key, payload=payload, timeout=timeout):
+            if reply.ok is not None:
+                return decode_reply(reply.ok.payload.to_bytes())
+            raise RpcError(f"{key}: {reply.err.payload.to_bytes()!r}")
+        raise RpcError(f"{key}: no reply within {timeout} s (is the component running?)")
+
+    # --- liveliness ------------------------------------------------------------------------
+
+    def announce(self, component: str) -> zenoh.LivelinessToken:
+        token = self.session.liveliness().declare_token(keys.alive(component))
+        self._declared.append(token)
+        return token
+
+    def alive_components(self, timeout: float = 1.0) -> list[str]:
+        prefix = keys.alive("")
+        names = []
+        for reply in self.session.liveliness().get(keys.ALIVE_ALL, timeout=timeout):
+            if reply.ok is not None:
+                names.append(str(reply.ok.key_expr).removeprefix(prefix))
+        return sorted(names)

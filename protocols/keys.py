@@ -1,0 +1,63 @@
+"""Zenoh key expressions, mirroring the iCub's YARP port layout.
+
+| YARP port                       | key                          |
+|---------------------------------|------------------------------|
+| /icubSim/<part>/state:o         | <robot>/<part>/state         |
+| /icubSim/<part>/command:i       | <robot>/<part>/command       |
+| /icubSim/<part>/rpc:i           | <robot>/<part>/rpc           |
+| /icubSim/cam/left, …/right      | <robot>/cam/left, …/right    |
+| /icubSim/world                  | <robot>/world/rpc, …/truth   |
+| /icubSim/skin/right_hand_comp   | <robot>/skin/right_hand      |
+"""
+
+from __future__ import annotations
+
+DEFAULT_ROBOT = "icubSim"
+
+VISION_HAND = "vision/hand"
+VISION_OBJECT = "vision/object"
+
+
+def state(robot: str, part: str) -> str:
+    return f"{robot}/{part}/state"
+
+
+def command(robot: str, part: str) -> str:
+    return f"{robot}/{part}/command"
+
+
+def part_rpc(robot: str, part: str) -> str:
+    return f"{robot}/{part}/rpc"
+
+
+def camera(robot: str, eye: str) -> str:
+    return f"{robot}/cam/{eye}"
+
+
+def world_truth(robot: str) -> str:
+    return f"{robot}/world/truth"
+
+
+def world_rpc(robot: str) -> str:
+    return f"{robot}/world/rpc"
+
+
+def skin(robot: str, hand: str) -> str:
+    """Palm contact of ``hand`` ∈ {right_hand, left_hand}."""
+    return f"{robot}/skin/{hand}"
+
+
+def belief(controller: str) -> str:
+    return f"controllers/{controller}/belief"
+
+
+def target(controller: str) -> str:
+    return f"controllers/{controller}/target"
+
+
+def alive(component: str) -> str:
+    """Liveliness token of a running component."""
+    return f"aicub/alive/{component}"
+
+
+ALIVE_ALL = "aicub/alive/**"

@@ -1,0 +1,202 @@
+"""The message types on the bus. SI units on the wire: rad, rad/s, m, s, N."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from protocols.codec import Message, ProtocolError, Record
+from protocols.joints import PARTS
+
+
+def _unit(unit: str, length: int | None = None) -> dict:
+    return {"unit": unit, "length": length}
+
+
+def _same_length(record: Record, *names: str) -> None:
+    lengths = {n: len(getattr(record, n)) for n in names if getattr(record, n) is not None}
+    if len(set(lengths.values())) > 1:
+        detail = ", ".join(f"{n}={k}" for n, k in lengths.items())
+        raise ProtocolError(f"lengths differ: {detail}")
+
+
+def _no_repeats(names: list[str], where: str) -> None:
+    if len(set(names)) != len(names):
+        raise ProtocolError(f"{where}: repeated joint names")
+
+
+@dataclass(frozen=True)
+class JointState(Message):
+    """Encoder readings of one part, motor-board order."""
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    names: list[str]
+    position: list[float] = field(metadata={"unit": "rad"})
+    velocity: list[float] = field(metadata={"unit": "rad/s"})
+    effort: list[float] | None = field(default=None, metadata={"unit": "N·m"})
+
+    def _check(self) -> None:
+        _same_length(self, "names", "position", "velocity", "effort")
+        _no_repeats(self.names, "names")
+
+    def as_dict(self) -> dict[str, float]:
+        """Joint name → position (rad)."""
+        return dict(zip(self.names, self.position, strict=True))
+
+
+@dataclass(frozen=True)
+class JointCommand(Message):
+    """A velocity or position command to some joints of one part, from a named source."""
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    source: str
+    mode: Literal["velocity", "position"]
+    names: list[str]
+    values: list[float] = field(metadata={"unit": "rad/s (velocity) or rad (position)"})
+    ref_speed: list[float] | None = field(default=None, metadata={"unit": "rad/s"})
+
+    def _check(self) -> None:
+        _same_length(self, "names", "values", "ref_speed")
+        _no_repeats(self.names, "names")
+        if not self.names:
+            raise ProtocolError("names: empty command")
+        if self.ref_speed is not None and any(s <= 0 for s in self.ref_speed):
+            raise ProtocolError("ref_speed: must be positive")
+
+    def check_part(self, part: str) -> None:
+        """Raise ProtocolError unless every name is a joint of ``part``."""
+        unknown = [n for n in self.names if n not in PARTS[part]]
+        if unknown:
+            raise ProtocolError(f"names: unknown joints of {part}: {unknown}")
+
+
+@dataclass(frozen=True)
+class Image(Message):
+    """One camera frame, row-major rgb8, with the intrinsics it was rendered with."""
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    frame_id: str
+    width: int
+    height: int
+    encoding: Literal["rgb8"]
+    data: bytes
+    K: list[float] = field(metadata=_unit("px", 9))
+    D: list[float] | None = None
+
+    def _check(self) -> None:
+        if not (0 < self.width <= 8192 and 0 < self.height <= 8192):
+            raise ProtocolError(f"width/height: bad size {self.width}×{self.height}")
+        expected = self.width * self.height * 3
+        if len(self.data) != expected:
+            raise ProtocolError(
+                f"data: {len(self.data)} bytes, expected {expected} for "
+                f"{self.width}×{self.height} rgb8"
+            )
+
+    def array(self):
+        """The pixels as a read-only (height, width, 3) uint8 numpy array (no copy)."""
+        import numpy as np
+
+        return np.frombuffer(self.data, dtype=np.uint8).reshape(self.height, self.width, 3)
+
+
+@dataclass(frozen=True)
+class WorldTruth(Message):
+    """Ground truth from the simulator: centres of the hand markers and the object, root frame."""
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    hand_right: list[float] = field(metadata=_unit("m", 3))
+    hand_left: list[float] = field(metadata=_unit("m", 3))
+    object: list[float] = field(metadata=_unit("m", 3))
+
+
+@dataclass(frozen=True)
+class Touch(Message):
+    """Contact on one palm (the iCub's compensated skin, summed): total normal force."""
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    force: float = field(metadata={"unit": "N"})
+    contact: bool
+
+
+@dataclass(frozen=True)
+class EyeDetection(Record):
+    """A target in one eye's image: centroid and radius in pixels, or not visible."""
+
+    visible: bool
+    u: float | None = field(default=None, metadata={"unit": "px"})
+    v: float | None = field(default=None, metadata={"unit": "px"})
+    radius: float | None = field(default=None, metadata={"unit": "px"})
+
+    def _check(self) -> None:
+        if self.visible and (self.u is None or self.v is None or self.radius is None):
+            raise ProtocolError("visible detection needs u, v and radius")
+
+
+@dataclass(frozen=True)
+class Observation(Message):
+    """A target seen by the eyes at the images' sim time; ``xyz`` when both eyes see it."""
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    left: EyeDetection
+    right: EyeDetection
+    xyz: list[float] | None = field(default=None, metadata=_unit("m", 3))
+
+
+@dataclass(frozen=True)
+class Target(Message):
+    """A reaching target for a controller: a root-frame point (m) or a left-eye pixel (px)."""
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    space: Literal["3d", "2d"]
+    position: list[float] = field(metadata={"unit": "m (3d) or px (2d)"})
+
+    def _check(self) -> None:
+        want = 3 if self.space == "3d" else 2
+        if len(self.position) != want:
+            raise ProtocolError(f"position: {self.space} target needs {want} values")
+
+
+@dataclass(frozen=True)
+class Belief(Message):
+    """A controller's internal state after one update (units follow ``joints`` and ``space``).
+
+    ``mu``, ``mu_dot``, ``action``, ``encoders``: rad, rad/s, rad/s, rad per joint.
+    ``error_*`` are the prediction errors: proprioceptive s_p − μ (rad), visual s_v − g_v(μ)
+    (m or px), dynamics μ′ − f (rad/s). ``hand_predicted`` is g_v(μ), ``hand_seen`` s_v,
+    ``attractor`` ρ₁… (m or px), all in ``space``.
+    """
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    controller: str
+    space: Literal["3d", "2d", "joint"]
+    joints: list[str]
+    mu: list[float]
+    mu_dot: list[float]
+    action: list[float]
+    encoders: list[float]
+    free_energy: float
+    error_proprio: list[float]
+    error_dynamics: list[float]
+    error_visual: list[float] | None = None
+    hand_predicted: list[float] | None = None
+    hand_seen: list[float] | None = None
+    attractor: list[float] | None = None
+
+    def _check(self) -> None:
+        _same_length(self, "joints", "mu", "mu_dot", "action", "encoders", "error_proprio")
+
+
+#: Every message type, by name (the recorder's schema names).
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.__name__: cls
+    for cls in (JointState, JointCommand, Image, WorldTruth, Touch, Observation, Target, Belief)
+}

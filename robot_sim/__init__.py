@@ -1,0 +1,1 @@
+"""The MuJoCo robot server: an iCub upper body built from the kinematic tables."""
