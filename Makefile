@@ -1,0 +1,24 @@
+# make demo: the full multi-process reaching demo (records an MCAP file, prints its result)
+# make test: the whole test suite, slow multi-process tests included
+VENV ?= .venv
+export MUJOCO_GL ?= egl
+
+.PHONY: demo test test-fast bench lint setup
+
+setup:
+	@VENV=$(VENV) bash deploy/scripts/bootstrap.sh
+
+demo: setup
+	$(VENV)/bin/aicub demo
+
+test: setup
+	$(VENV)/bin/python -m pytest -q
+
+test-fast: setup
+	$(VENV)/bin/python -m pytest -q -m "not slow"
+
+bench: setup
+	@for b in benchmarks/*.py; do echo "== $$b"; $(VENV)/bin/python $$b || exit 1; done
+
+lint: setup
+	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
