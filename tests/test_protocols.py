@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import jsonschema
@@ -157,7 +158,7 @@ def test_rpc_round_trip():
     req = decode_request(encode_request("set_object", position=[0.1, 0.2, 0.3]))
     assert req.op == "set_object"
     assert req.vector("position", 3) == [0.1, 0.2, 0.3]
-    with pytest.raises(ProtocolError, match="set_object.position"):
+    with pytest.raises(ProtocolError, match=r"set_object\.position"):
         req.vector("position", 2)
     with pytest.raises(ProtocolError, match="op"):
         decode_request(msgpack.packb({"x": 1}))
@@ -170,10 +171,8 @@ def test_rpc_round_trip():
 @given(st.binary(max_size=256))
 def test_random_bytes_never_crash_a_decoder(payload):
     for cls in MESSAGE_TYPES.values():
-        try:
+        with contextlib.suppress(ProtocolError):
             cls.decode(payload)
-        except ProtocolError:
-            pass
 
 
 json_values = st.recursive(
@@ -219,7 +218,5 @@ json_values = st.recursive(
     ),
 )
 def test_random_maps_raise_only_protocol_errors(type_name, fields):
-    try:
+    with contextlib.suppress(ProtocolError):
         MESSAGE_TYPES[type_name].decode(msgpack.packb(fields, use_bin_type=True))
-    except ProtocolError:
-        pass
