@@ -16,6 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "topics": ("deploy.tools", "list live keys with their rates"),
     "echo": ("deploy.tools", "print decoded messages on a key (like yarp read)"),
     "snapshot": ("deploy.tools", "save both eyes' current images as PNG"),
+    "vision": ("components.vision.service", "run the stereo vision service"),
 }
 
 

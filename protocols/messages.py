@@ -132,6 +132,8 @@ class EyeDetection(Record):
     u: float | None = field(default=None, metadata={"unit": "px"})
     v: float | None = field(default=None, metadata={"unit": "px"})
     radius: float | None = field(default=None, metadata={"unit": "px"})
+    #: the blob touches the image border: partly outside the image, its centroid biased
+    clipped: bool | None = None
 
     def _check(self) -> None:
         if self.visible and (self.u is None or self.v is None or self.radius is None):

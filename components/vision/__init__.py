@@ -1,0 +1,1 @@
+"""The stereo vision service: colour-blob detection, stereo triangulation, image/state sync."""

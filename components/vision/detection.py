@@ -1,0 +1,135 @@
+"""Colour-blob detection of one target in one eye's image (pure OpenCV, no I/O).
+
+Pipeline per target: RGB → HSV (OpenCV scale: H 0–179, S and V 0–255), ``inRange`` for each
+of the target's ranges (a union, so that a red target can wrap the hue circle), a morphological
+opening (removes specks) and closing (fills the specular highlight), the external contours,
+the LARGEST one above ``min_area`` (the authors' code kept the last contour found, which is an
+arbitrary blob when there are several: a bug not reproduced here), then the centroid from the
+image moments of the filled contour and the radius of the disc of equal area.
+
+Pixel convention: continuous coordinates with the image's top-left corner at (0, 0), so the
+centre of pixel (row i, column j) is at (u, v) = (j + ½, i + ½). That is the convention in
+which a MuJoCo camera (and the ideal pinhole ``u = fx·X/Z + cx`` with cx = width/2) puts its
+principal point at the image centre; OpenCV's moments count pixel centres at integers, hence
+the ½ added below.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+HsvTriple = tuple[int, int, int]
+
+
+@dataclass(frozen=True)
+class HsvRange:
+    """An inclusive box in OpenCV's HSV space (H 0–179, S 0–255, V 0–255)."""
+
+    lower: HsvTriple
+    upper: HsvTriple
+
+    def __post_init__(self) -> None:
+        for name, triple in (("lower", self.lower), ("upper", self.upper)):
+            if len(triple) != 3:
+                raise ValueError(f"HSV {name}: expected 3 values, got {len(triple)}")
+            h, s, v = triple
+            if not (0 <= h <= 179 and 0 <= s <= 255 and 0 <= v <= 255):
+                raise ValueError(f"HSV {name} {triple}: H must be 0–179, S and V 0–255")
+        if any(lo > hi for lo, hi in zip(self.lower, self.upper, strict=True)):
+            raise ValueError(f"HSV range: lower {self.lower} exceeds upper {self.upper}")
+
+    @classmethod
+    def parse(cls, text: str) -> HsvRange:
+        """From ``"H,S,V:H,S,V"`` (lower:upper), the form used on the command line."""
+        try:
+            lower, upper = (
+                tuple(int(x) for x in part.split(",")) for part in text.split(":", maxsplit=1)
+            )
+        except ValueError:
+            raise ValueError(f"HSV range {text!r}: expected 'H,S,V:H,S,V' with integers") from None
+        return cls(lower, upper)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class TargetColour:
+    """How one target looks: its HSV ranges (united) and the smallest blob that counts (px²)."""
+
+    name: str
+    ranges: tuple[HsvRange, ...]
+    min_area: float = 12.0
+
+
+#: The authors' thresholds on the real iCub's 320×240 images (their yellow marker, blue ball).
+AUTHORS_HAND = TargetColour("hand", (HsvRange((15, 101, 144), (34, 231, 255)),))
+AUTHORS_OBJECT = TargetColour("object", (HsvRange((90, 75, 0), (105, 255, 255)),))
+
+#: Defaults for this project's simulator: the yellow hand marker (rgb ≈ (1, 0.9, 0), hue ≈ 27)
+#: and the blue ball (rgb ≈ (0.1, 0.3, 1), hue ≈ 112), shaded by its lights. S and V floors are
+#: low enough to keep the shaded side of a sphere (a lost dark crescent shifts the centroid).
+SIM_HAND = TargetColour("hand", (HsvRange((20, 120, 60), (35, 255, 255)),))
+SIM_OBJECT = TargetColour("object", (HsvRange((100, 120, 40), (125, 255, 255)),))
+
+
+@dataclass(frozen=True)
+class Blob:
+    """The chosen blob: centroid (px, convention above), radius (px), area (px²), and whether
+    it touches the image border (then it is partly outside the image and its centroid biased)."""
+
+    u: float
+    v: float
+    radius: float
+    area: float
+    clipped: bool
+
+
+_KERNEL = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+
+
+def to_hsv(rgb: np.ndarray) -> np.ndarray:
+    """An (H, W, 3) uint8 RGB image in OpenCV's HSV (done once per image for all targets)."""
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+
+
+def colour_mask(hsv: np.ndarray, ranges: Sequence[HsvRange]) -> np.ndarray:
+    """The cleaned binary mask (uint8, 0/255) of pixels inside any of ``ranges``."""
+    mask = cv2.inRange(hsv, ranges[0].lower, ranges[0].upper)
+    for r in ranges[1:]:
+        mask |= cv2.inRange(hsv, r.lower, r.upper)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _KERNEL)
+    return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _KERNEL)
+
+
+def largest_blob(mask: np.ndarray, min_area: float) -> Blob | None:
+    """The largest external contour of ``mask`` whose filled area is ≥ ``min_area`` px², or None.
+
+    The centroid (m10/m00, m01/m00) is taken over the pixels of the filled contour, so holes
+    (highlights, a thin occluder crossing the blob) do not pull it.
+    """
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return None
+    best = max(contours, key=cv2.contourArea)
+    x, y, w, h = cv2.boundingRect(best)
+    filled = np.zeros((h, w), np.uint8)
+    cv2.drawContours(filled, [best], -1, 255, thickness=cv2.FILLED, offset=(-x, -y))
+    m = cv2.moments(filled, binaryImage=True)
+    area = m["m00"]
+    if area < min_area:
+        return None
+    height, width = mask.shape
+    return Blob(
+        u=x + m["m10"] / area + 0.5,
+        v=y + m["m01"] / area + 0.5,
+        radius=float(np.sqrt(area / np.pi)),
+        area=float(area),
+        clipped=x == 0 or y == 0 or x + w == width or y + h == height,
+    )
+
+
+def detect(hsv: np.ndarray, target: TargetColour) -> Blob | None:
+    """The target's blob in an HSV image (see :func:`to_hsv`), or None when it is not seen."""
+    return largest_blob(colour_mask(hsv, target.ranges), target.min_area)

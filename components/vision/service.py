@@ -1,0 +1,300 @@
+"""``aicub vision``: the stereo vision service (the seed model's s_v and ρ sensor).
+
+Subscribes to ``<robot>/cam/left``, ``<robot>/cam/right``, ``<robot>/head/state`` and
+``<robot>/torso/state``; publishes one Observation per image pair on ``vision/hand`` and
+``vision/object`` (``t`` = the images' sim time). ``--monocular`` uses the left eye alone
+(pixels only, for the 2-D experiments). ``--debug-images`` also publishes each eye's image
+with the detections drawn on ``vision/debug/left|right``. ``vision/rpc`` answers ``info``
+with counters and latency figures.
+
+Threads: zenoh callbacks only decode, validate and pair; a worker thread processes the newest
+complete pair. A pair that completes while the worker is busy replaces the waiting one (the
+older one is dropped and counted), so the output never lags behind a queue.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+import numpy as np
+
+from components.vision.detection import SIM_HAND, SIM_OBJECT, Blob, HsvRange, TargetColour
+from components.vision.observe import Observer, camera_of
+from components.vision.sync import EyeName, ImagePair, JointHistory, StereoPairer
+from kinematics import nominal_model
+from protocols import keys
+from protocols.bus import Bus, BusOptions
+from protocols.codec import ProtocolError
+from protocols.component import run_component
+from protocols.joints import PARTS
+from protocols.messages import Image, JointState
+from protocols.rpc import Request, RpcError
+
+OBSERVATION_KEYS = {"hand": keys.VISION_HAND, "object": keys.VISION_OBJECT}
+VISION_RPC = "vision/rpc"
+#: parts whose encoders place the eyes
+EYE_PARTS = ("torso", "head")
+
+log = logging.getLogger("aicub.vision")
+
+
+def debug_key(eye: str) -> str:
+    return f"vision/debug/{eye}"
+
+
+def annotate(image: Image, blobs: dict[str, Blob | None], seq: int) -> Image:
+    """A copy of ``image`` with each blob's circle and centroid drawn (hand red, object green)."""
+    colours = {"hand": (255, 0, 0), "object": (0, 255, 0)}
+    rgb = image.array().copy()
+    for name, blob in blobs.items():
+        if blob is None:
+            continue
+        centre = (round(blob.u - 0.5), round(blob.v - 0.5))
+        colour = colours.get(name, (255, 255, 255))
+        cv2.circle(rgb, centre, max(1, round(blob.radius)), colour, 1)
+        cv2.drawMarker(rgb, centre, colour, cv2.MARKER_CROSS, 6, 1)
+    return Image(
+        t=image.t,
+        seq=seq,
+        frame_id=image.frame_id,
+        width=image.width,
+        height=image.height,
+        encoding="rgb8",
+        data=rgb.tobytes(),
+        K=image.K,
+        D=image.D,
+    )
+
+
+class Throttle:
+    """True at most once per ``interval`` seconds (for warnings that could repeat per frame)."""
+
+    def __init__(self, interval: float) -> None:
+        self.interval = interval
+        self._last = -np.inf
+
+    def __call__(self) -> bool:
+        now = time.monotonic()
+        if now - self._last < self.interval:
+            return False
+        self._last = now
+        return True
+
+
+class VisionService:
+    """The service around one bus: subscriptions, the worker, publication and statistics."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        observer: Observer,
+        pairer: StereoPairer,
+        history: JointHistory,
+        debug_images: bool = False,
+        stats_interval: float = 10.0,
+    ) -> None:
+        self.bus = bus
+        self.observer = observer
+        self.pairer = pairer
+        self.history = history
+        self.debug_images = debug_images
+        self.stats_interval = stats_interval
+        self._lock = threading.Lock()
+        self._ready = threading.Condition(self._lock)
+        self._waiting: tuple[ImagePair, float] | None = None
+        self._latencies: deque[float] = deque(maxlen=1000)
+        self._warn_no_state = Throttle(5.0)
+        self.pairs = 0
+        self.dropped = 0
+        self.without_state = 0
+
+    # --- input (zenoh callback threads) --------------------------------------------------
+
+    def subscribe(self) -> None:
+        robot = self.bus.robot
+        eyes: tuple[EyeName, ...] = ("left",) if self.pairer.monocular else ("left", "right")
+        for eye in eyes:
+            self.bus.subscribe(
+                keys.camera(robot, eye),
+                Image,
+                self._image_handler(eye),
+                validate=lambda _key, image: camera_of(image),
+            )
+        for part in EYE_PARTS:
+            self.bus.subscribe(
+                keys.state(robot, part),
+                JointState,
+                self._state_handler(part),
+                validate=self._state_validator(part),
+            )
+        self.bus.serve(VISION_RPC, self._rpc)
+
+    def _image_handler(self, eye: EyeName) -> Callable[[str, Image], None]:
+        def on_image(_key: str, image: Image) -> None:
+            arrival = time.perf_counter()
+            with self._lock:
+                pair = self.pairer.add(eye, image)
+                if pair is None:
+                    return
+                if self._waiting is not None:
+                    self.dropped += 1
+                self._waiting = (pair, arrival)
+                self._ready.notify()
+
+        return on_image
+
+    def _state_handler(self, part: str) -> Callable[[str, JointState], None]:
+        def on_state(_key: str, state: JointState) -> None:
+            with self._lock:
+                self.history.add(part, state)
+
+        return on_state
+
+    @staticmethod
+    def _state_validator(part: str) -> Callable[[str, JointState], None]:
+        def validate(_key: str, state: JointState) -> None:
+            unknown = [n for n in state.names if n not in PARTS[part]]
+            if unknown:
+                raise ProtocolError(f"names: unknown joints of {part}: {unknown}")
+
+        return validate
+
+    def _rpc(self, request: Request) -> dict[str, Any]:
+        if request.op != "info":
+            raise RpcError(f"unknown op {request.op!r} (vision/rpc knows: info)")
+        return self.stats()
+
+    # --- the worker ----------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        """Process pairs until ``stop`` is set."""
+        next_stats = time.monotonic() + self.stats_interval
+        while not stop.is_set():
+            with self._lock:
+                if self._waiting is None:
+                    self._ready.wait(timeout=0.1)
+                taken, self._waiting = self._waiting, None
+                q = None if taken is None else self.history.at(taken[0].t)
+            if taken is not None:
+                self._process(*taken, q)
+            if time.monotonic() >= next_stats:
+                next_stats += self.stats_interval
+                log.info("%s", self.stats())
+
+    def _process(self, pair: ImagePair, arrival: float, q: dict[str, float] | None) -> None:
+        if q is None:
+            self.without_state += 1
+            if self._warn_no_state():
+                log.warning(
+                    "no head/torso state near image time t=%.3f: publishing pixels without xyz "
+                    "(%d pairs so far)",
+                    pair.t,
+                    self.without_state,
+                )
+        try:
+            seen = self.observer.observe(pair, q)
+        except ProtocolError as exc:
+            self.bus.rejections.reject(keys.camera(self.bus.robot, "left"), str(exc))
+            return
+        for name, s in seen.items():
+            self.bus.publish(OBSERVATION_KEYS[name], s.observation)
+        self._latencies.append(time.perf_counter() - arrival)
+        self.pairs += 1
+        if self.debug_images:
+            for eye, image in (("left", pair.left), ("right", pair.right)):
+                if image is not None:
+                    blobs = {name: s.blobs.get(eye) for name, s in seen.items()}
+                    self.bus.publish(debug_key(eye), annotate(image, blobs, self.pairs))
+
+    def stats(self) -> dict[str, Any]:
+        """Counters and the arrival → publication latency (ms) over the last 1000 pairs."""
+        with self._lock:
+            latencies = np.array(self._latencies) * 1e3
+            out: dict[str, Any] = {
+                "pairs": self.pairs,
+                "dropped_busy": self.dropped,
+                "stale_images": self.pairer.stale,
+                "unmatched_images": self.pairer.unmatched,
+                "without_state": self.without_state,
+                "rays_missed": self.observer.rays_missed,
+                "rejected": self.bus.rejections.snapshot(),
+            }
+        if latencies.size:
+            out["latency_ms"] = {
+                "median": float(np.median(latencies)),
+                "p95": float(np.percentile(latencies, 95)),
+                "max": float(latencies.max()),
+                "n": int(latencies.size),
+            }
+        return out
+
+
+def _target(name: str, ranges: list[str] | None, default: TargetColour, min_area: float):
+    if not ranges:
+        return TargetColour(name, default.ranges, min_area)
+    try:
+        return TargetColour(name, tuple(HsvRange.parse(r) for r in ranges), min_area)
+    except ValueError as exc:
+        raise SystemExit(f"--{name}-hsv: {exc}") from None
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="aicub vision", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    BusOptions.add_arguments(parser)
+    parser.add_argument(
+        "--monocular", action="store_true", help="left eye only, pixels only (2-D experiments)"
+    )
+    for name, default in (("hand", SIM_HAND), ("object", SIM_OBJECT)):
+        shown = " ".join(f"{r.lower}:{r.upper}" for r in default.ranges)
+        parser.add_argument(
+            f"--{name}-hsv",
+            action="append",
+            metavar="H,S,V:H,S,V",
+            help=f"{name} HSV range, OpenCV scale, repeatable (united); default {shown}",
+        )
+    parser.add_argument("--min-area", type=float, default=12.0, help="smallest blob, px²")
+    parser.add_argument(
+        "--max-reprojection-px",
+        type=float,
+        default=2.0,
+        help="no xyz when the triangulated point reprojects farther than this from a centroid",
+    )
+    parser.add_argument(
+        "--pair-tolerance", type=float, default=1e-4, help="max Δt of a left/right pair, s"
+    )
+    parser.add_argument(
+        "--debug-images", action="store_true", help="publish annotated images on vision/debug/*"
+    )
+    parser.add_argument("--stats-interval", type=float, default=10.0, help="log stats every s")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    targets = [
+        _target("hand", args.hand_hsv, SIM_HAND, args.min_area),
+        _target("object", args.object_hsv, SIM_OBJECT, args.min_area),
+    ]
+
+    def serve(bus: Bus, stop: threading.Event) -> None:
+        service = VisionService(
+            bus,
+            Observer(nominal_model(), targets, args.max_reprojection_px),
+            StereoPairer(monocular=args.monocular, tolerance=args.pair_tolerance),
+            JointHistory(EYE_PARTS),
+            debug_images=args.debug_images,
+            stats_interval=args.stats_interval,
+        )
+        service.subscribe()
+        service.run(stop)
+
+    return run_component("vision", BusOptions.from_args(args), serve)
