@@ -1,0 +1,169 @@
+"""``aicub record``: record everything on the bus (or the given keys) into an MCAP file.
+
+Subscribes to ``**`` (or ``--keys``) and to liveliness changes, hands every sample to the
+:class:`~components.recorder.recorder.Recorder`, and answers ``recorder/<name>/status`` with
+its counters (declared after the subscriptions: a reply means the recorder is listening).
+SIGINT/SIGTERM finish the file with its summary and index; SIGKILL loses at most about
+``--flush-interval`` seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import platform
+import shlex
+import socket
+import sys
+import threading
+import time
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import zenoh
+
+from components.recorder.recorder import Recorder
+from components.recorder.writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE, RotatingWriter, Rotation
+from components.records.layout import META_DEPLOYMENT, META_RUN, META_VERSIONS
+from protocols import keys
+from protocols.bus import Bus, BusOptions
+from protocols.component import run_component
+from protocols.rpc import Request
+
+MIB = 1024 * 1024
+
+
+def status_key(name: str) -> str:
+    return f"recorder/{name}/status"
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="aicub record", description=__doc__)
+    parser.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        help="MCAP file to write (default runs/record-<date>-<time>.mcap)",
+    )
+    parser.add_argument(
+        "--keys",
+        nargs="+",
+        action="extend",
+        metavar="EXPR",
+        help="key expressions to record (default **)",
+    )
+    parser.add_argument("--name", default="recorder", help="component name (default recorder)")
+    parser.add_argument(
+        "--meta", action="append", default=[], metavar="KEY=VALUE", help="run metadata"
+    )
+    parser.add_argument("--deployment", type=Path, help="deployment file to store in the record")
+    parser.add_argument("--compression", choices=sorted(COMPRESSIONS), default="zstd")
+    parser.add_argument(
+        "--flush-interval",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="close the open chunk and flush the file this often (bounds kill -9 loss)",
+    )
+    parser.add_argument(
+        "--chunk-mb", type=float, default=DEFAULT_CHUNK_SIZE / MIB, help="largest chunk, MiB"
+    )
+    parser.add_argument("--queue-mb", type=float, default=256, help="receive queue bound, MiB")
+    parser.add_argument("--split-size", type=float, metavar="MB", help="rotate at this size")
+    parser.add_argument("--split-duration", type=float, metavar="S", help="rotate after S s")
+    BusOptions.add_arguments(parser)
+    args = parser.parse_args(argv)
+    for name in ("flush_interval", "chunk_mb", "queue_mb", "split_size", "split_duration"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            parser.error(f"--{name.replace('_', '-')} must be positive, got {value}")
+    if args.deployment is not None and not args.deployment.is_file():
+        parser.error(f"--deployment {args.deployment}: no such file")
+    for item in args.meta:
+        if "=" not in item or not item.partition("=")[0]:
+            parser.error(f"--meta {item!r}: expected KEY=VALUE")
+    return args
+
+
+def _version(package: str) -> str:
+    try:
+        return version(package)
+    except PackageNotFoundError:
+        return "not installed"
+
+
+def run_metadata(
+    args: argparse.Namespace, options: BusOptions, argv: list[str]
+) -> dict[str, dict[str, str]]:
+    """The metadata records every file of the run starts with."""
+    versions = {
+        "aicub": _version("aicub"),
+        "zenoh": _version("eclipse-zenoh"),
+        "mujoco": _version("mujoco"),
+        "mcap": _version("mcap"),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "host": socket.gethostname(),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "robot": options.robot,
+        "keys": " ".join(args.keys or ["**"]),
+        "command": shlex.join(["aicub", "record", *argv]),
+    }
+    metadata = {META_VERSIONS: versions}
+    if args.meta:
+        metadata[META_RUN] = dict(item.split("=", 1) for item in args.meta)
+    if args.deployment is not None:
+        metadata[META_DEPLOYMENT] = {
+            "path": str(args.deployment.resolve()),
+            "content": args.deployment.read_text(),
+        }
+    return metadata
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args = parse_args(argv)
+    options = BusOptions.from_args(args)
+    output = args.output or Path("runs") / time.strftime("record-%Y%m%d-%H%M%S.mcap")
+    files = RotatingWriter(
+        output,
+        run_metadata(args, options, argv),
+        Rotation(
+            max_bytes=None if args.split_size is None else int(args.split_size * 1e6),
+            max_seconds=args.split_duration,
+        ),
+        compression=args.compression,
+        chunk_size=int(args.chunk_mb * MIB),
+    )
+    recorder = Recorder(files, int(args.queue_mb * MIB), args.flush_interval).start()
+
+    def serve(bus: Bus, stop: threading.Event) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                recorder.submit(str(sample.key_expr), sample.payload.to_bytes())
+
+        def on_token(sample: zenoh.Sample) -> None:
+            component = str(sample.key_expr).removeprefix(keys.alive(""))
+            recorder.liveliness(component, sample.kind == zenoh.SampleKind.PUT)
+
+        def on_status(_request: Request) -> dict:
+            return dict(recorder.status())
+
+        subscribers = [bus.subscribe_raw(expr, on_sample) for expr in args.keys or ["**"]]
+        subscribers.append(
+            bus.session.liveliness().declare_subscriber(keys.ALIVE_ALL, on_token, history=True)
+        )
+        bus.serve(status_key(args.name), on_status)
+        logging.getLogger("aicub.recorder").info(
+            "recording %s to %s", " ".join(args.keys or ["**"]), files.current.path
+        )
+        # A failed writer ends the run instead of silently recording nothing.
+        threading.Thread(target=lambda: recorder.failed.wait() and stop.set(), daemon=True).start()
+        stop.wait()
+        for subscriber in subscribers:
+            with contextlib.suppress(Exception):
+                subscriber.undeclare()
+        recorder.close()
+
+    return run_component(args.name, options, serve)
