@@ -17,6 +17,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "echo": ("deploy.tools", "print decoded messages on a key (like yarp read)"),
     "snapshot": ("deploy.tools", "save both eyes' current images as PNG"),
     "vision": ("components.vision.service", "run the stereo vision service"),
+    "record": ("components.recorder.process", "record the bus into an MCAP file"),
+    "info": ("components.records.info", "describe a record: channels, counts, rates, closed?"),
+    "repair": ("components.records.repair", "rewrite a truncated record into an indexed one"),
+    "replay": ("components.replay.process", "publish a record with its recorded timing"),
 }
 
 

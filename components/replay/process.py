@@ -1,0 +1,146 @@
+"""``aicub replay FILE``: publish a record's messages on the bus with their recorded timing.
+
+Payloads go out exactly as recorded, on their recorded keys (or remapped with ``--remap
+OLD=NEW``, so that a replay can run beside a live robot). Control through the queryable
+``replay/<name>/control`` — requests ``{"op": ...}``: ``pause``, ``resume``, ``toggle``,
+``step`` (``count``), ``seek`` (``offset`` s from the file's first message), ``rate``
+(``value``), ``status``; every reply carries the status — and with the space bar when run in
+a terminal. Exits when the range has been played (never with ``--loop``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import threading
+from pathlib import Path
+from typing import Any
+
+from components.records.reader import Recording
+from components.replay.keyboard import watch_keys
+from components.replay.player import Player, Remap
+from protocols.bus import Bus, BusOptions
+from protocols.codec import ProtocolError
+from protocols.component import run_component
+from protocols.rpc import Request
+
+#: Time given to zenoh to send the last messages before the session closes.
+LINGER = 0.3
+
+
+def control_key(name: str) -> str:
+    return f"replay/{name}/control"
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="aicub replay", description=__doc__)
+    parser.add_argument("file", type=Path, help="MCAP record (a truncated one plays too)")
+    parser.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    parser.add_argument("--loop", action="store_true", help="start over at the end")
+    parser.add_argument(
+        "--keys", nargs="+", action="extend", metavar="EXPR", help="only these key expressions"
+    )
+    parser.add_argument("--start", type=float, default=0.0, metavar="S", help="skip S seconds")
+    parser.add_argument("--duration", type=float, metavar="S", help="play only S seconds")
+    parser.add_argument(
+        "--remap", action="append", default=[], metavar="OLD=NEW", help="key prefix substitution"
+    )
+    parser.add_argument("--paused", action="store_true", help="start paused (resume via control)")
+    parser.add_argument(
+        "--delay", type=float, default=0.0, metavar="S", help="wait S seconds before playing"
+    )
+    parser.add_argument("--name", default="replay", help="component name (default replay)")
+    BusOptions.add_arguments(parser)
+    args = parser.parse_args(argv)
+    if not args.file.is_file():
+        parser.error(f"{args.file}: no such file")
+    if not (args.rate > 0 and math.isfinite(args.rate)):
+        parser.error(f"--rate {args.rate}: must be a positive number")
+    for name in ("start", "delay"):
+        if not getattr(args, name) >= 0:
+            parser.error(f"--{name} {getattr(args, name)}: must be >= 0")
+    if args.duration is not None and not args.duration > 0:
+        parser.error(f"--duration {args.duration}: must be > 0")
+    return args
+
+
+def handle(player: Player, request: Request) -> dict[str, Any]:
+    """One control request; raises ProtocolError on a bad one."""
+    try:
+        if request.op == "pause":
+            player.pause()
+        elif request.op == "resume":
+            player.resume()
+        elif request.op == "toggle":
+            player.toggle()
+        elif request.op == "step":
+            count = request.optional("count")
+            player.step(1 if count is None else _integer(count, "step.count"))
+        elif request.op == "seek":
+            player.seek(_number(request.optional("offset"), "seek.offset"))
+        elif request.op == "rate":
+            player.set_rate(_number(request.optional("value"), "rate.value"))
+        elif request.op != "status":
+            raise ProtocolError(
+                f"unknown op {request.op!r} (pause, resume, toggle, step, seek, rate, status)"
+            )
+    except ValueError as exc:  # the player's own range checks
+        raise ProtocolError(str(exc)) from None
+    return player.status()
+
+
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ProtocolError(f"{where}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _integer(value: Any, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ProtocolError(f"{where}: expected an integer, got {value!r}")
+    return value
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    options = BusOptions.from_args(args)
+    try:
+        recording = Recording(args.file)
+        remap = Remap.parse(args.remap)
+    except ValueError as exc:
+        raise SystemExit(f"aicub replay: {exc}") from None
+
+    def serve(bus: Bus, stop: threading.Event) -> None:
+        log = logging.getLogger("aicub.replay")
+        player = Player(
+            recording,
+            bus.publish,
+            rate=args.rate,
+            keys=args.keys,
+            start=args.start,
+            duration=args.duration,
+            loop=args.loop,
+            remap=remap,
+            paused=args.paused,
+        )
+        bus.serve(control_key(args.name), lambda request: handle(player, request))
+        keys_thread = watch_keys(player, stop)
+        state = "cleanly closed" if recording.closed_cleanly else "NOT closed (reading linearly)"
+        log.info("replaying %s (%s) at rate %g", args.file, state, args.rate)
+        try:
+            if not stop.wait(args.delay):
+                count = player.run(stop)
+                log.info(
+                    "published %d messages (%d failed, %d loops)",
+                    count,
+                    player.errors,
+                    player.loops,
+                )
+                stop.wait(LINGER)
+        finally:
+            stop.set()
+            if keys_thread is not None:
+                keys_thread.join()  # restores the terminal
+
+    return run_component(args.name, options, serve)
