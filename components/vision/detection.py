@@ -67,11 +67,13 @@ class TargetColour:
 AUTHORS_HAND = TargetColour("hand", (HsvRange((15, 101, 144), (34, 231, 255)),))
 AUTHORS_OBJECT = TargetColour("object", (HsvRange((90, 75, 0), (105, 255, 255)),))
 
-#: Defaults for this project's simulator: the yellow hand marker (rgb ≈ (1, 0.9, 0), hue ≈ 27)
-#: and the blue ball (rgb ≈ (0.1, 0.3, 1), hue ≈ 112), shaded by its lights. S and V floors are
-#: low enough to keep the shaded side of a sphere (a lost dark crescent shifts the centroid).
-SIM_HAND = TargetColour("hand", (HsvRange((20, 120, 60), (35, 255, 255)),))
-SIM_OBJECT = TargetColour("object", (HsvRange((100, 120, 40), (125, 255, 255)),))
+#: Defaults for this project's simulator (``robot_sim.mjcf``): the yellow hand marker
+#: (rgb (0.95, 0.80, 0.18): H ≈ 24, S ≈ 207) and the blue ball (rgb (0.10, 0.60, 0.90): H ≈ 101,
+#: S ≈ 227), shaded by its lights. The hues are the authors' windows, widened a little; the
+#: S and V floors are low enough to keep the shaded side of a sphere (the authors' V ≥ 144
+#: drops the marker's dark crescent and shifts its centroid by about a pixel).
+SIM_HAND = TargetColour("hand", (HsvRange((15, 100, 50), (35, 255, 255)),))
+SIM_OBJECT = TargetColour("object", (HsvRange((90, 100, 40), (110, 255, 255)),))
 
 
 @dataclass(frozen=True)

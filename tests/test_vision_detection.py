@@ -1,0 +1,142 @@
+"""Blob detection: synthetic images for the selection rules, OpenCV for the distortion step."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from components.vision.detection import (
+    AUTHORS_HAND,
+    SIM_HAND,
+    SIM_OBJECT,
+    HsvRange,
+    detect,
+    largest_blob,
+    to_hsv,
+)
+from components.vision.observe import camera_of, ideal_pixel
+from kinematics.camera import ICUB_SIM_CAMERA
+from protocols.codec import ProtocolError
+from protocols.messages import Image
+from robot_sim import mjcf
+
+GREY = (140, 140, 140)
+YELLOW = tuple(round(255 * c) for c in mjcf.MARKER_RGBA[:3])
+BLUE = tuple(round(255 * c) for c in mjcf.OBJECT_RGBA[:3])
+
+
+def canvas(width: int = 320, height: int = 240) -> np.ndarray:
+    return np.full((height, width, 3), GREY, np.uint8)
+
+
+def disc(rgb: np.ndarray, centre: tuple[float, float], radius: float, colour) -> None:
+    """An anti-aliased disc centred at (u, v) in the detector's pixel convention."""
+    shift = 4  # sub-pixel: coordinates in 1/16 px
+    at = tuple(round((c - 0.5) * 2**shift) for c in centre)
+    cv2.circle(rgb, at, round(radius * 2**shift), colour, -1, cv2.LINE_AA, shift)
+
+
+def test_centroid_is_sub_pixel_in_the_pinhole_convention():
+    for centre in ((100.25, 80.75), (200.5, 150.1), (33.9, 200.4)):
+        rgb = canvas()
+        disc(rgb, centre, 9.0, YELLOW)
+        blob = detect(to_hsv(rgb), SIM_HAND)
+        assert blob is not None and not blob.clipped
+        assert np.hypot(blob.u - centre[0], blob.v - centre[1]) < 0.05
+        assert blob.radius == pytest.approx(9.0, abs=0.75)  # AA edge pixels count
+
+
+def test_the_largest_blob_wins_whatever_the_contour_order():
+    for big, small in (((80.0, 60.0), (240.0, 180.0)), ((240.0, 180.0), (80.0, 60.0))):
+        rgb = canvas()
+        disc(rgb, big, 10.0, YELLOW)
+        disc(rgb, small, 6.0, YELLOW)
+        blob = detect(to_hsv(rgb), SIM_HAND)
+        assert (blob.u, blob.v) == pytest.approx(big, abs=0.05)
+
+
+def test_blobs_below_the_minimum_area_and_other_colours_are_not_seen():
+    rgb = canvas()
+    rgb[100:102, 100:103] = YELLOW  # a speck, under 12 px²
+    disc(rgb, (200.0, 100.0), 10.0, BLUE)
+    hsv = to_hsv(rgb)
+    assert detect(hsv, SIM_HAND) is None
+    blob = detect(hsv, SIM_OBJECT)
+    assert (blob.u, blob.v) == pytest.approx((200.0, 100.0), abs=0.05)
+
+
+def test_a_highlight_or_thin_occluder_inside_the_blob_does_not_pull_the_centroid():
+    rgb = canvas()
+    disc(rgb, (150.0, 120.0), 12.0, BLUE)
+    disc(rgb, (146.0, 116.0), 3.0, (255, 255, 255))  # specular highlight
+    blob = detect(to_hsv(rgb), SIM_OBJECT)
+    assert (blob.u, blob.v) == pytest.approx((150.0, 120.0), abs=0.05)
+
+
+def test_a_blob_on_the_border_is_clipped():
+    rgb = canvas()
+    disc(rgb, (5.0, 120.0), 10.0, YELLOW)
+    blob = detect(to_hsv(rgb), SIM_HAND)
+    assert blob is not None and blob.clipped
+    assert largest_blob(np.zeros((240, 320), np.uint8), 12.0) is None
+
+
+def test_the_authors_thresholds_lose_the_shaded_side():
+    """A marker lit from above, its lower half darker (V ≈ 110): the authors' V ≥ 144 keeps the
+    upper half only; the simulator defaults keep the whole disc."""
+    rgb = canvas()
+    disc(rgb, (160.0, 120.0), 10.0, YELLOW)
+    lower = np.zeros(rgb.shape[:2], bool)
+    lower[120:, :] = True
+    shaded = lower & np.all(rgb == YELLOW, axis=2)
+    rgb[shaded] = (rgb[shaded] * 0.45).astype(np.uint8)
+    hsv = to_hsv(rgb)
+    assert detect(hsv, SIM_HAND).v == pytest.approx(120.0, abs=0.3)
+    assert detect(hsv, AUTHORS_HAND).v < 117.0
+
+
+def test_hsv_ranges_parse_and_reject_nonsense():
+    assert HsvRange.parse("15,101,144:34,231,255") == HsvRange((15, 101, 144), (34, 231, 255))
+    for text in ("15,101:34,231,255", "a,b,c:1,2,3", "200,0,0:210,255,255", "30,0,0:20,255,255"):
+        with pytest.raises(ValueError, match="HSV"):
+            HsvRange.parse(text)
+
+
+def _image(K: list[float], D: list[float] | None = None) -> Image:
+    return Image(
+        t=0.0,
+        seq=0,
+        frame_id="left",
+        width=320,
+        height=240,
+        encoding="rgb8",
+        data=bytes(320 * 240 * 3),
+        K=K,
+        D=D,
+    )
+
+
+def test_distorted_centroids_are_moved_to_the_ideal_pinhole_pixel():
+    """Distort known ideal pixels with OpenCV's own model; ideal_pixel must undo it."""
+    K = [219.057, 0.0, 174.742, 0.0, 219.028, 102.874, 0.0, 0.0, 1.0]  # the real left eye
+    D = [-0.374173, 0.205428, 0.0, 0.0]
+    image = _image(K, D)
+    camera = camera_of(image)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        ray = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.3, 0.3), 1.0])
+        ideal = camera.matrix @ ray
+        seen, _ = cv2.projectPoints(ray[None], np.zeros(3), np.zeros(3), camera.matrix, np.array(D))
+        u, v = ideal_pixel(image, camera, *seen[0, 0])
+        assert np.hypot(u - ideal[0], v - ideal[1]) < 1e-3
+    undistorted = _image(K)
+    assert ideal_pixel(undistorted, camera, 10.0, 20.0) == (10.0, 20.0)
+
+
+def test_intrinsics_that_are_not_a_pinhole_are_refused():
+    good = ICUB_SIM_CAMERA.matrix.flatten().tolist()
+    assert camera_of(_image(good)).fx == pytest.approx(257.34, abs=0.01)
+    for bad in ([0.0, *good[1:]], [*good[:6], 0.0, 1.0, 1.0], [*good[:8], 2.0]):
+        with pytest.raises(ProtocolError, match="K"):
+            camera_of(_image(bad))

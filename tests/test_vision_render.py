@@ -1,0 +1,132 @@
+"""The vision pipeline on images MuJoCo renders of the simulator's robot (no bus).
+
+Truth is MuJoCo's own: the marker geom's and the object's world positions (the root frame),
+and for pixels the projection of those through the nominal cameras (zero discrepancy).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from components.vision.detection import SIM_HAND, SIM_OBJECT
+from components.vision.evaluation import Scene, TruthRenderer, sample_scene
+from components.vision.observe import Observer
+from components.vision.sync import ImagePair, JointHistory
+from kinematics import nominal_model
+from protocols.joints import PARTS
+from protocols.messages import JointState
+
+MODEL = nominal_model()
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    r = TruthRenderer(MODEL)
+    yield r
+    r.close()
+
+
+def observe(renderer: TruthRenderer, scene: Scene, q_vision=None):
+    renderer.pose(scene)
+    images = renderer.images()
+    observer = Observer(MODEL, [SIM_HAND, SIM_OBJECT])
+    seen = observer.observe(ImagePair(0.0, images["left"], images["right"]), q_vision or scene.q)
+    return {name: s.observation for name, s in seen.items()}, renderer.truth()
+
+
+def test_sweep_of_poses_meets_the_accuracy_figures(renderer):
+    rng = np.random.default_rng(11)
+    camera = renderer.spec.pinhole
+    errors_3d: dict[str, list[float]] = {"hand": [], "object": []}
+    errors_px: dict[str, list[float]] = {"hand": [], "object": []}
+    while len(errors_3d["hand"]) < 30:
+        scene = sample_scene(rng, MODEL, camera)
+        renderer.pose(scene)
+        visible = renderer.visible_fraction(camera, scene.q, MODEL)
+        if min(min(eyes.values()) for eyes in visible.values()) < 0.95:
+            continue  # the arm hides the object: not a pose with the targets in view
+        observations, truth = observe(renderer, scene)
+        for name, obs in observations.items():
+            assert obs.xyz is not None, f"{name}: no 3-D point"
+            errors_3d[name].append(float(np.linalg.norm(np.array(obs.xyz) - truth[name])))
+            for eye, det in (("left", obs.left), ("right", obs.right)):
+                expected = MODEL.pixel(eye, camera, scene.q, truth[name])
+                errors_px[name].append(float(np.hypot(det.u - expected[0], det.v - expected[1])))
+    for name in ("hand", "object"):
+        e3, px = np.array(errors_3d[name]), np.array(errors_px[name])
+        assert np.median(e3) <= 3e-3 and np.percentile(e3, 95) <= 6e-3, (name, e3)
+        assert np.median(px) <= 1.0, (name, px)
+
+
+def u_extent(camera, centre: np.ndarray, radius: float) -> tuple[float, float]:
+    """The image columns between which a ball (camera frame, m) appears: its tangent planes
+    through the camera's y axis, at azimuths φ ± asin(R / √(X² + Z²))."""
+    x, _, z = centre
+    azimuth, half = np.arctan2(x, z), np.arcsin(radius / np.hypot(x, z))
+    return tuple(camera.cx + camera.fx * np.tan(azimuth + s * half) for s in (-1.0, 1.0))
+
+
+def test_targets_leaving_an_image_are_not_visible_and_have_no_xyz(renderer):
+    """Slide the object to the robot's left, 0.25 m ahead of the left eye: it leaves the right
+    image first (that eye looks from 68 mm further right, parallel: no vergence), then the left
+    one."""
+    rng = np.random.default_rng(5)
+    camera = renderer.spec.pinhole
+    q = sample_scene(rng, MODEL, camera).q | {"head/eyes_vergence": 0.0}
+    scene = Scene(q, np.zeros(3))
+    pose = MODEL.camera_pose("left", scene.q)
+    seen_cases = set()
+    for x in np.arange(-0.03, -0.25, -0.004):
+        obj = pose[:3, :3] @ np.array([x, 0.0, 0.25]) + pose[:3, 3]
+        observations, _ = observe(renderer, Scene(scene.q, obj))
+        obs = observations["object"]
+        for eye, det in (("left", obs.left), ("right", obs.right)):
+            lo, hi = u_extent(camera, MODEL.to_camera(eye, scene.q, obj), 0.025)
+            if lo > 2.0:
+                case = "inside"
+                assert det.visible and not det.clipped
+            elif hi < -1.0:
+                case = "gone"
+                assert not det.visible and det.u is None
+            elif lo < -1.0 and hi > 4.0:
+                case = "partly"
+                assert not det.visible or det.clipped
+            else:
+                continue  # within a pixel of the border: either answer is right
+            seen_cases.add(case)
+            if case != "inside":
+                assert obs.xyz is None
+        if obs.left.visible and not obs.left.clipped and not obs.right.visible:
+            seen_cases.add("left eye only")
+    assert seen_cases == {"inside", "partly", "gone", "left eye only"}
+
+
+def test_head_moving_at_10_deg_per_s_uses_the_encoders_at_image_time(renderer):
+    """An image taken at t = 1/30 s while the neck yaws at 10 deg/s, processed when states
+    up to t = 0.1 s have arrived (every 10 ms, none at t): the history gives the pose at t;
+    the latest state would put the target 0.67° off."""
+    rng = np.random.default_rng(8)
+    scene = sample_scene(rng, MODEL, renderer.spec.pinhole, margin=40.0)
+    speed = np.radians(10.0)
+    t_image = 1.0 / 30.0
+
+    def q_at(t: float) -> dict[str, float]:
+        return scene.q | {"head/neck_yaw": scene.q["head/neck_yaw"] + speed * (t - t_image)}
+
+    history = JointHistory(["torso", "head"])
+    for t in np.arange(0.0, 0.105, 0.01):
+        q = q_at(t)
+        for part in ("torso", "head"):
+            names = list(PARTS[part])
+            position = [q.get(f"{part}/{n}", 0.0) for n in names]
+            velocity = [speed if f"{part}/{n}" == "head/neck_yaw" else 0.0 for n in names]
+            history.add(part, JointState(t, 0, names, position, velocity))
+    now = Scene(q_at(t_image), scene.object_position)
+    at_image_time, truth = observe(renderer, now, history.at(t_image))
+    with_latest, _ = observe(renderer, now, q_at(0.1))
+    for name in ("hand", "object"):
+        good = np.linalg.norm(np.array(at_image_time[name].xyz) - truth[name])
+        late = np.linalg.norm(np.array(with_latest[name].xyz) - truth[name])
+        assert good <= 1.5e-3, name
+        assert late > 2e-3, name
