@@ -40,6 +40,8 @@ CAMERAS = {"left": "left_eye_camera", "right": "right_eye_camera"}
 MARKERS = {"right": "right_marker", "left": "left_marker"}
 HANDS = {"right": "right_hand", "left": "left_hand"}
 PALMS = {"right": "right_palm", "left": "left_palm"}
+#: The geoms of each hand whose contacts with the object count as palm touch.
+TOUCH_GEOMS = {arm: (HANDS[arm], MARKERS[arm]) for arm in ("right", "left")}
 OBJECT_BODY = "object"
 OBJECT_GEOM = "object"
 EYE_PANS = {"left": "head/left_eye_pan", "right": "head/right_eye_pan"}
@@ -111,6 +113,7 @@ def build_spec(model: ICubModel, camera: CameraSpec) -> mujoco.MjSpec:
     spec.visual.global_.offwidth = max(640, camera.width)
     spec.visual.global_.offheight = max(480, camera.height)
     spec.visual.quality.shadowsize = 0
+    spec.visual.quality.offsamples = 0  # no multisampling: 2.6 instead of 8 ms per image
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
     spec.visual.headlight.specular = [0.0, 0.0, 0.0]
@@ -228,7 +231,6 @@ def _add_arm(torso_yaw: mujoco.MjsBody, arm: str, chain: Chain, marker: Sequence
         else:  # the hand: the wrist_yaw body reaches to the palm origin
             _capsule(body, end, HAND_RADIUS, name=HANDS[arm], contype=_HAND_BIT)
     palm = _body(body, PALMS[arm], _placement(chain.links[-1]) @ chain.end)
-    palm.add_site(name=PALMS[arm], size=[0.004, 0.0, 0.0], rgba=[0.2, 0.2, 0.2, 0.0])
     palm.add_geom(
         name=MARKERS[arm],
         type=mujoco.mjtGeom.mjGEOM_SPHERE,
@@ -396,6 +398,7 @@ __all__ = [
     "OBJECT_GEOM",
     "OBJECT_RADIUS",
     "PALMS",
+    "TOUCH_GEOMS",
     "CameraSpec",
     "build_model",
     "build_spec",

@@ -1,0 +1,166 @@
+"""One part's motor board, as the iCub's: a position reference that the joint servos track.
+
+Per joint, in sim time t (s) with control step dt (s), the reference r moves at a rate ṙ:
+
+- **velocity mode**: ṙ = clip(v_cmd, ±v_max), the commanded velocity clamped to the velocity
+  limit; a **watchdog** sets v_cmd = 0 when a joint has had no velocity command for
+  ``watchdog`` seconds (100 ms, as the iCub boards), so a dead controller stops the arm;
+- **position mode**: ṙ = clip((r_target − r)/dt, ±s), moving to the target at the reference
+  speed s (clamped to ``ref_speed_limit``) and landing on it exactly;
+- then r ← clip(r + ṙ·dt, lower, upper) (joint limits) and the servo feed-forward velocity is
+  the rate actually taken, (r_new − r_old)/dt.
+
+**Active source**: with none set, every command is obeyed; once set (part rpc), only commands
+whose ``source`` equals it are. Obeyed and ignored commands are counted per source, and a
+bounded log keeps (sim t, source) of the obeyed ones so that a test can tell, cycle by cycle,
+whom the robot obeyed.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from protocols.messages import JointCommand
+
+WATCHDOG_S = 0.1
+OBEYED_LOG_SIZE = 2000
+
+
+@dataclass(frozen=True)
+class PartLimits:
+    """Joint and speed limits of one part (rad, rad/s)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity: float  # |velocity command| limit
+    ref_speed: float  # position-mode reference speed limit
+    default_ref_speed: float  # position-mode speed when a command gives none
+
+
+class PartController:
+    """The motor board of one part (joints in board order)."""
+
+    def __init__(
+        self,
+        part: str,
+        names: Sequence[str],
+        limits: PartLimits,
+        positions: np.ndarray,
+        watchdog: float = WATCHDOG_S,
+    ) -> None:
+        self.part = part
+        self.names = tuple(names)
+        self.index = {n: i for i, n in enumerate(self.names)}
+        self.limits = limits
+        self.watchdog = watchdog
+        n = len(self.names)
+        self.reference = np.zeros(n)
+        self.rate = np.zeros(n)
+        self.velocity_mode = np.zeros(n, dtype=bool)
+        self.velocity_command = np.zeros(n)
+        self.last_velocity_t = np.full(n, -np.inf)
+        self.target = np.zeros(n)
+        self.speed = np.full(n, limits.default_ref_speed)
+        self.active_source: str | None = None
+        self.obeyed: Counter[str] = Counter()
+        self.ignored: Counter[str] = Counter()
+        self.obeyed_log: deque[tuple[float, str]] = deque(maxlen=OBEYED_LOG_SIZE)
+        self.clamped = 0
+        self.watchdog_stops = 0
+        self.hold(positions)
+
+    # --- commands --------------------------------------------------------------------------
+
+    def hold(self, positions: np.ndarray) -> None:
+        """Stop and hold ``positions`` (clamped to the limits) in position mode."""
+        self.reference = np.clip(
+            np.asarray(positions, dtype=float), self.limits.lower, self.limits.upper
+        )
+        self.move_to(self.reference, self.limits.default_ref_speed)
+
+    def move_to(self, positions: np.ndarray, speed: float) -> None:
+        """Move every joint to ``positions`` at ``speed`` (position mode, source-independent)."""
+        self.velocity_mode[:] = False
+        self.velocity_command[:] = 0.0
+        self.target = np.clip(
+            np.asarray(positions, dtype=float), self.limits.lower, self.limits.upper
+        )
+        self.speed[:] = min(speed, self.limits.ref_speed)
+
+    def set_active_source(self, source: str | None) -> None:
+        self.active_source = source or None
+
+    def command(self, t: float, cmd: JointCommand) -> bool:
+        """Apply a command received at sim time ``t``; returns whether it was obeyed.
+
+        The command must already be valid for this part (``JointCommand.check_part``).
+        """
+        if self.active_source is not None and cmd.source != self.active_source:
+            self.ignored[cmd.source] += 1
+            return False
+        self.obeyed[cmd.source] += 1
+        self.obeyed_log.append((t, cmd.source))
+        idx = np.array([self.index[n] for n in cmd.names])
+        values = np.asarray(cmd.values, dtype=float)
+        if cmd.mode == "velocity":
+            limit = self.limits.velocity
+            clamped = np.clip(values, -limit, limit)
+            self.velocity_mode[idx] = True
+            self.velocity_command[idx] = clamped
+            self.last_velocity_t[idx] = t
+        else:
+            lower, upper = self.limits.lower[idx], self.limits.upper[idx]
+            clamped = np.clip(values, lower, upper)
+            speeds = self.limits.default_ref_speed if cmd.ref_speed is None else cmd.ref_speed
+            speeds = np.minimum(np.asarray(speeds, dtype=float), self.limits.ref_speed)
+            self.velocity_mode[idx] = False
+            self.velocity_command[idx] = 0.0
+            self.target[idx] = clamped
+            self.speed[idx] = speeds
+        if np.any(clamped != values):
+            self.clamped += 1
+        return True
+
+    # --- control step ----------------------------------------------------------------------
+
+    def step(self, t: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the reference to sim time ``t`` by ``dt``; returns (r, ṙ) in rad, rad/s."""
+        expired = self.velocity_mode & (t - self.last_velocity_t > self.watchdog)
+        moving = expired & (self.velocity_command != 0.0)
+        if np.any(moving):
+            self.watchdog_stops += 1
+        self.velocity_command[expired] = 0.0
+        to_target = np.clip((self.target - self.reference) / dt, -self.speed, self.speed)
+        rate = np.where(self.velocity_mode, self.velocity_command, to_target)
+        new = np.clip(self.reference + rate * dt, self.limits.lower, self.limits.upper)
+        self.rate = (new - self.reference) / dt
+        self.reference = new
+        return self.reference, self.rate
+
+    # --- introspection ---------------------------------------------------------------------
+
+    def info(self, log_entries: int = OBEYED_LOG_SIZE) -> dict[str, Any]:
+        """The board's configuration and counters (msgpack-ready; SI units)."""
+        log = list(self.obeyed_log)[-log_entries:] if log_entries > 0 else []
+        return {
+            "part": self.part,
+            "names": list(self.names),
+            "lower": self.limits.lower.tolist(),
+            "upper": self.limits.upper.tolist(),
+            "velocity_limit": [self.limits.velocity] * len(self.names),
+            "ref_speed_limit": [self.limits.ref_speed] * len(self.names),
+            "modes": ["velocity" if v else "position" for v in self.velocity_mode],
+            "reference": self.reference.tolist(),
+            "active_source": self.active_source,
+            "watchdog": self.watchdog,
+            "watchdog_stops": self.watchdog_stops,
+            "clamped": self.clamped,
+            "obeyed": dict(self.obeyed),
+            "ignored": dict(self.ignored),
+            "obeyed_log": [[t, s] for t, s in log],
+        }

@@ -1,0 +1,234 @@
+"""The simulated robot without the bus: MuJoCo physics, the motor boards, the world, sensors.
+
+One :class:`Simulation` owns an MjModel, its MjData and the eye renderer; call it from one
+thread only. Each :meth:`step` advances 1 ms: every part's board moves its reference
+(:mod:`robot_sim.joint_control`), the hinge servos get ctrl = h_ref + (kv/kp)·ḣ_ref with
+h = A·m (:mod:`robot_sim.layout`), the object follows its path (:mod:`robot_sim.world`), and
+MuJoCo integrates. Sensors read MuJoCo: encoders are qpos (+ Gaussian noise σ if set), world
+truth is the marker geoms' and the object's simulated positions, touch is the summed normal
+contact force between a hand's geoms and the object.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from kinematics import ICubModel, nominal_model
+from protocols.joints import PARTS
+from protocols.messages import Image, JointCommand, JointState, Touch, WorldTruth
+from robot_sim import mjcf
+from robot_sim.discrepancy import Discrepancy
+from robot_sim.joint_control import PartController, PartLimits
+from robot_sim.layout import JointLayout
+from robot_sim.poses import SEED_START_POSE_DEG, radians
+from robot_sim.world import World
+
+#: Where the object starts: in both eyes' view at the seed's start pose, left of the hand.
+DEFAULT_OBJECT_POSITION = (-0.30, 0.02, 0.10)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that makes one simulated robot (SI units)."""
+
+    camera: mjcf.CameraSpec = field(default_factory=mjcf.CameraSpec)
+    discrepancy: Discrepancy = field(default_factory=Discrepancy)
+    encoder_noise: float = 0.0  # rad, σ of the Gaussian noise on published positions
+    noise_seed: int = 0
+    velocity_limit: float = math.radians(10.0)  # rad/s, velocity-mode clamp
+    ref_speed_limit: float = math.radians(100.0)  # rad/s, position-mode speed clamp
+    default_ref_speed: float = math.radians(10.0)  # rad/s, position mode without ref_speed
+    start_pose: Mapping[str, float] = field(default_factory=lambda: radians(SEED_START_POSE_DEG))
+    object_position: tuple[float, float, float] = DEFAULT_OBJECT_POSITION
+
+
+class Simulation:
+    """The robot and its world, stepped at the model's 1 ms time step."""
+
+    def __init__(self, config: SimConfig | None = None) -> None:
+        self.config = config or SimConfig()
+        self.body: ICubModel = self.config.discrepancy.apply(nominal_model())
+        self.model = mjcf.build_model(self.body, self.config.camera)
+        self.data = mujoco.MjData(self.model)
+        self.layout = JointLayout(self.model, self.body)
+        self.dt = float(self.model.opt.timestep)
+        self.camera = self.config.camera.pinhole
+        self._lead = mjcf.servo_lead(self.model)[self.layout.actuator_of_hinge]
+        self._noise = np.random.default_rng(self.config.noise_seed)
+        self._renderer: mujoco.Renderer | None = None
+        self._ids = _ElementIds(self.model)
+        self.world = World(np.array(self.config.object_position), self.body.marker_offset)
+        start = self.layout.motor_vector(self.config.start_pose)
+        self.start_positions = start
+        self.controllers = {
+            part: PartController(
+                part,
+                names,
+                PartLimits(
+                    lower=self.layout.motor_lower[s],
+                    upper=self.layout.motor_upper[s],
+                    velocity=self.config.velocity_limit,
+                    ref_speed=self.config.ref_speed_limit,
+                    default_ref_speed=self.config.default_ref_speed,
+                ),
+                start[s],
+            )
+            for part, names in PARTS.items()
+            for s in (self.layout.part_slices[part],)
+        }
+        self.reset()
+
+    @property
+    def t(self) -> float:
+        """Sim time (s)."""
+        return float(self.data.time)
+
+    # --- control ---------------------------------------------------------------------------
+
+    def reset(self, pose: Mapping[str, float] | None = None) -> None:
+        """Put the robot at rest at ``pose`` (joint id → rad; default the start pose; joints
+        not named keep the start pose), the object and markers back to their initial
+        state. Sim time keeps running, so every message's ``t`` stays monotonic."""
+        motor = self.layout.motor_vector(pose or {}, default=self.start_positions)
+        self.world.reset()
+        for arm, offset in self.world.markers.items():
+            self._apply_marker(arm, offset)
+        self.layout.set_positions(self.data, motor)
+        self.data.mocap_pos[self._ids.object_mocap] = self.world.path.position(self.t)
+        for part, board in self.controllers.items():
+            board.hold(motor[self.layout.part_slices[part]])
+        self._apply_references()
+        mujoco.mj_forward(self.model, self.data)
+
+    def command(self, part: str, cmd: JointCommand) -> bool:
+        """Give a part's board a (validated) command now; returns whether it was obeyed."""
+        return self.controllers[part].command(self.t, cmd)
+
+    def home(self, part: str) -> None:
+        """Move a part to the start pose at the default reference speed."""
+        s = self.layout.part_slices[part]
+        self.controllers[part].move_to(self.start_positions[s], self.config.default_ref_speed)
+
+    def set_object(self, position: list[float]) -> None:
+        self.world.set_object(position)
+
+    def set_object_path(self, waypoints: list[list[float]], times: list[float]) -> None:
+        self.world.set_object_path(waypoints, times, self.t)
+
+    def set_marker_offset(self, arm: str, offset: list[float]) -> None:
+        self.world.set_marker_offset(arm, offset)
+        self._apply_marker(arm, self.world.markers[arm])
+        mujoco.mj_kinematics(self.model, self.data)
+
+    def step(self) -> None:
+        """Advance one physics step (dt = 1 ms)."""
+        self._apply_references()
+        self.data.mocap_pos[self._ids.object_mocap] = self.world.path.position(self.t + self.dt)
+        mujoco.mj_step(self.model, self.data)
+
+    def _apply_references(self) -> None:
+        motor_ref = np.empty(len(self.layout.motor_ids))
+        motor_rate = np.empty_like(motor_ref)
+        for part, board in self.controllers.items():
+            s = self.layout.part_slices[part]
+            motor_ref[s], motor_rate[s] = board.step(self.t, self.dt)
+        hinge_ref = np.clip(
+            self.layout.hinges(motor_ref), self.layout.hinge_lower, self.layout.hinge_upper
+        )
+        hinge_rate = self.layout.hinges(motor_rate)
+        self.data.ctrl[self.layout.actuator_of_hinge] = hinge_ref + self._lead * hinge_rate
+
+    def _apply_marker(self, arm: str, offset: tuple[float, float, float]) -> None:
+        self.model.geom_pos[self._ids.markers[arm]] = offset
+
+    # --- sensors ---------------------------------------------------------------------------
+
+    def joint_states(self, seq: int) -> dict[str, JointState]:
+        """Every part's encoders now (with encoder noise if configured)."""
+        position = self.layout.positions(self.data)
+        velocity = self.layout.velocities(self.data)
+        if self.config.encoder_noise > 0.0:
+            position = position + self._noise.normal(0.0, self.config.encoder_noise, len(position))
+        t = self.t
+        out = {}
+        for part, names in PARTS.items():
+            s = self.layout.part_slices[part]
+            out[part] = JointState(
+                t=t,
+                seq=seq,
+                names=list(names),
+                position=position[s].tolist(),
+                velocity=velocity[s].tolist(),
+            )
+        return out
+
+    def truth(self, seq: int) -> WorldTruth:
+        """Ground truth from MuJoCo: marker centres and the object centre (root frame, m)."""
+        xpos = self.data.geom_xpos
+        return WorldTruth(
+            t=self.t,
+            seq=seq,
+            hand_right=xpos[self._ids.markers["right"]].tolist(),
+            hand_left=xpos[self._ids.markers["left"]].tolist(),
+            object=self.data.xpos[self._ids.object_body].tolist(),
+        )
+
+    def touch(self, arm: str, seq: int) -> Touch:
+        """Total normal force (N) of the contacts between ``arm``'s hand and the object."""
+        force = 0.0
+        wrench = np.zeros(6)
+        hand = self._ids.touch[arm]
+        for i in range(self.data.ncon):
+            contact = self.data.contact[i]
+            if {contact.geom1, contact.geom2} & hand and self._ids.object_geom in (
+                contact.geom1,
+                contact.geom2,
+            ):
+                mujoco.mj_contactForce(self.model, self.data, i, wrench)
+                force += abs(wrench[0])
+        return Touch(t=self.t, seq=seq, force=force, contact=force > 0.0)
+
+    def render(self, eye: str) -> np.ndarray:
+        """The eye's image now: (height, width, 3) uint8 RGB. The renderer is created on the
+        first call, so call this from the thread that steps the simulation."""
+        if self._renderer is None:
+            cam = self.config.camera
+            self._renderer = mujoco.Renderer(self.model, cam.height, cam.width)
+        self._renderer.update_scene(self.data, camera=mjcf.CAMERAS[eye])
+        return self._renderer.render()
+
+    def image(self, eye: str, seq: int) -> Image:
+        pixels = self.render(eye)
+        return Image(
+            t=self.t,
+            seq=seq,
+            frame_id=f"{eye}_eye",
+            width=self.camera.width,
+            height=self.camera.height,
+            encoding="rgb8",
+            data=pixels.tobytes(),
+            K=self.camera.matrix.ravel().tolist(),
+        )
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class _ElementIds:
+    """MuJoCo ids of the elements the simulation reads and writes."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.markers = {arm: model.geom(name).id for arm, name in mjcf.MARKERS.items()}
+        self.touch = {
+            arm: {model.geom(g).id for g in names} for arm, names in mjcf.TOUCH_GEOMS.items()
+        }
+        self.object_body = model.body(mjcf.OBJECT_BODY).id
+        self.object_geom = model.geom(mjcf.OBJECT_GEOM).id
+        self.object_mocap = int(model.body_mocapid[self.object_body])
