@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from components.vision.detection import SIM_HAND, SIM_OBJECT
-from components.vision.evaluation import Scene, TruthRenderer, sample_scene
+from components.vision.evaluation import Scene, TruthRenderer, sample_clear_scene, sample_scene
 from components.vision.observe import Observer
 from components.vision.sync import ImagePair, JointHistory
 from kinematics import nominal_model
@@ -40,12 +40,8 @@ def test_sweep_of_poses_meets_the_accuracy_figures(renderer):
     camera = renderer.spec.pinhole
     errors_3d: dict[str, list[float]] = {"hand": [], "object": []}
     errors_px: dict[str, list[float]] = {"hand": [], "object": []}
-    while len(errors_3d["hand"]) < 30:
-        scene = sample_scene(rng, MODEL, camera)
-        renderer.pose(scene)
-        visible = renderer.visible_fraction(camera, scene.q, MODEL)
-        if min(min(eyes.values()) for eyes in visible.values()) < 0.95:
-            continue  # the arm hides the object: not a pose with the targets in view
+    for _ in range(30):
+        scene, _ = sample_clear_scene(rng, renderer, MODEL)
         observations, truth = observe(renderer, scene)
         for name, obs in observations.items():
             assert obs.xyz is not None, f"{name}: no 3-D point"

@@ -188,3 +188,24 @@ class TruthRenderer:
         finally:
             self.renderer.disable_segmentation_rendering()
         return out
+
+
+def sample_clear_scene(
+    rng: np.random.Generator,
+    renderer: TruthRenderer,
+    model: ICubModel,
+    min_fraction: float = 0.95,
+    **constraints,
+) -> tuple[Scene, int]:
+    """A scene whose targets no link hides (segmentation), posed in ``renderer``, and how many
+    sampled scenes were rejected for a hidden target on the way (``constraints`` go to
+    :func:`sample_scene`)."""
+    camera = renderer.spec.pinhole
+    rejected = 0
+    while True:
+        scene = sample_scene(rng, model, camera, **constraints)
+        renderer.pose(scene)
+        fractions = renderer.visible_fraction(camera, scene.q, model)
+        if min(min(eyes.values()) for eyes in fractions.values()) >= min_fraction:
+            return scene, rejected
+        rejected += 1
