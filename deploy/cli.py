@@ -21,6 +21,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("components.records.info", "describe a record: channels, counts, rates, closed?"),
     "repair": ("components.records.repair", "rewrite a truncated record into an indexed one"),
     "replay": ("components.replay.process", "publish a record with its recorded timing"),
+    "up": ("deploy.supervisor", "start a deployment file's processes and supervise them"),
+    "ps": ("deploy.control", "show the processes of the running deployment"),
+    "start": ("deploy.control", "start a component of the running deployment"),
+    "stop": ("deploy.control", "stop a component of the running deployment"),
+    "restart": ("deploy.control", "restart a component of the running deployment"),
+    "swap": ("deploy.control", "hand a part to another controller while the robot runs"),
+    "down": ("deploy.control", "stop the running deployment"),
 }
 
 

@@ -1,0 +1,204 @@
+"""``aicub ps|start|stop|restart|swap|down``: steer a running supervisor from another terminal.
+
+Each command sends one request to ``supervisor/<deployment>/rpc`` (every running supervisor
+on the bus unless ``--deployment`` names one) and prints the answer. Bus options as for any
+component (``--connect``, ``--user``, ``--password``, ``--tls-root-ca``), or ``-f FILE`` to
+take the router endpoint, TLS files and (with ``--user``) the password from a deployment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Any
+
+import zenoh
+
+from deploy import security
+from deploy.deployment import DeploymentError, load, resolve
+from deploy.supervisor import RPC_ALL, rpc_key
+from protocols.bus import Bus, BusOptions
+from protocols.rpc import RpcError, decode_reply, encode_request
+
+
+def _parser(prog: str, description: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=f"aicub {prog}", description=description)
+    BusOptions.add_arguments(parser)
+    parser.add_argument("-f", "--file", help="take the bus settings from this deployment file")
+    parser.add_argument("--deployment", help="the supervisor of this deployment (default: all)")
+    parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for answers")
+    return parser
+
+
+def _options(args: argparse.Namespace) -> BusOptions:
+    if not args.file:
+        return BusOptions.from_args(args)
+    try:
+        d = load(resolve(args.file))
+    except DeploymentError as exc:
+        raise SystemExit(f"aicub: {exc}") from None
+    options = security.client_options(d, args.user, args.connect or d.router.client_endpoints())
+    if args.password is not None:
+        options.password = args.password
+    if args.user and options.password is None:
+        raise SystemExit(f"aicub: no password for user {args.user!r} (give --password)")
+    return options
+
+
+def connect(options: BusOptions, timeout_s: float = 5.0) -> Bus:
+    """A session to the router, or SystemExit saying that it cannot be reached."""
+    options.extra |= {"connect/timeout_ms": int(1000 * timeout_s), "connect/exit_on_failure": True}
+    try:
+        return Bus(options)
+    except zenoh.ZError as exc:
+        where = ", ".join(options.connect)
+        raise SystemExit(f"aicub: cannot reach the router at {where} ({exc})") from None
+
+
+def request(
+    bus: Bus, op: str, deployment: str | None, timeout: float, **fields: Any
+) -> list[dict[str, Any]]:
+    """Send ``op`` to the supervisor(s); every answer as a map (``ok`` false: ``error``)."""
+    key = rpc_key(deployment) if deployment else RPC_ALL
+    answers = []
+    for reply in bus.session.get(key, payload=encode_request(op, **fields), timeout=timeout):
+        if reply.ok is None:
+            answers.append({"ok": False, "error": reply.err.payload.to_bytes().decode()})
+            continue
+        try:
+            answers.append(decode_reply(reply.ok.payload.to_bytes()))
+        except RpcError as exc:
+            answers.append({"ok": False, "error": str(exc)})
+    return answers
+
+
+def _run(prog: str, description: str, op: str, argv: list[str] | None, **extra: Any) -> int:
+    parser = _parser(prog, description)
+    for name, help_text in extra.items():
+        parser.add_argument(name, help=help_text)
+    args = parser.parse_args(argv)
+    fields = {name: getattr(args, name) for name in extra}
+    with connect(_options(args)) as bus:
+        answers = request(bus, op, args.deployment, args.timeout, **fields)
+    if not answers:
+        print(f"aicub {prog}: no supervisor answered (is `aicub up` running?)", file=sys.stderr)
+        return 1
+    ok = [a for a in answers if a["ok"]]
+    for answer in ok or answers:
+        _print(op, answer)
+    return 0 if ok else 1
+
+
+def _print(op: str, answer: dict[str, Any]) -> None:
+    if not answer["ok"]:
+        print(f"error: {answer['error']}", file=sys.stderr)
+        return
+    if op == "status":
+        print(format_status(answer))
+    elif op == "swap":
+        print(
+            f"{answer['deployment']}: {', '.join(answer['parts'])}: {answer['from']} → "
+            f"{answer['to']} (new controller live after {answer['start_s']:.2f} s, state "
+            f"estimate after {answer['estimate_s']:.2f} s more, handover "
+            f"{1000 * answer['handover_s']:.0f} ms)"
+        )
+    elif op == "down":
+        print(f"{answer['deployment']}: stopping (pids {answer['pids']})")
+    else:
+        c = answer["component"]
+        print(
+            f"{answer['deployment']}: {c['name']} {c['state']}"
+            + (f" (pid {c['pid']})" if c["pid"] else "")
+        )
+        if answer.get("parts_without_controller"):
+            print(f"  no controller now for: {', '.join(answer['parts_without_controller'])}")
+
+
+def format_status(status: dict[str, Any]) -> str:
+    lines = [
+        f"deployment {status['deployment']}  run {status['run_dir']}  supervisor pid "
+        f"{status['pid']}" + (f"  ({status['busy']})" if status["busy"] else "")
+    ]
+    rows = [("NAME", "STATE", "PID", "ALIVE", "RESTARTS", "UPTIME", "PARTS", "LAST EXIT")]
+    for u in status["units"]:
+        alive = "-" if u["alive"] is None else ("yes" if u["alive"] else "no")
+        uptime = f"{u['uptime_s']:.1f}s" if u["uptime_s"] is not None else "-"
+        parts = [
+            p + ("*" if status["in_charge"].get(p) == u["name"] else "") for p in u["controls"]
+        ]
+        rows.append(
+            (
+                u["name"],
+                u["state"],
+                str(u["pid"] or "-"),
+                alive,
+                str(u["restarts"]),
+                uptime,
+                ",".join(parts) or "-",
+                u["failure"] or u["last_exit"] or "",
+            )
+        )
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]) - 1)]
+    for r in rows:
+        lines.append("  ".join(f"{x:<{w}}" for x, w in zip(r, widths, strict=False)) + "  " + r[-1])
+    lines.append("(* = active source of that part)")
+    return "\n".join(lines)
+
+
+def main_ps(argv: list[str] | None = None) -> int:
+    return _run("ps", "show the processes of the running deployment(s)", "status", argv)
+
+
+def main_start(argv: list[str] | None = None) -> int:
+    return _run(
+        "start",
+        "start a stopped component and wait until it is live",
+        "start",
+        argv,
+        name="component name",
+    )
+
+
+def main_stop(argv: list[str] | None = None) -> int:
+    return _run(
+        "stop", "stop a component (SIGINT → SIGTERM → SIGKILL)", "stop", argv, name="component name"
+    )
+
+
+def main_restart(argv: list[str] | None = None) -> int:
+    return _run(
+        "restart", "stop a component and start it again", "restart", argv, name="component name"
+    )
+
+
+def main_swap(argv: list[str] | None = None) -> int:
+    return _run(
+        "swap",
+        "hand a part to another controller while the robot runs",
+        "swap",
+        argv,
+        part="the part, e.g. right_arm",
+        controller="controller kind or component name",
+    )
+
+
+def main_down(argv: list[str] | None = None) -> int:
+    """Stop the deployment and wait until its supervisor is gone."""
+    parser = _parser("down", "stop every process of the running deployment(s)")
+    args = parser.parse_args(argv)
+    with connect(_options(args)) as bus:
+        answers = request(bus, "down", args.deployment, args.timeout)
+        if not answers:
+            print("aicub down: no supervisor answered (is `aicub up` running?)", file=sys.stderr)
+            return 1
+        for answer in answers:
+            _print("down", answer)
+        # The supervisor stops its router last: no answer (or no router) means it is done.
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            if not request(bus, "status", args.deployment, timeout=1.0):
+                return 0
+            time.sleep(0.2)
+    print("aicub down: a supervisor is still answering after 60 s", file=sys.stderr)
+    return 1

@@ -1,0 +1,613 @@
+"""Deployment files: which processes make up a run, how they reach the bus, how they restart.
+
+A deployment is a TOML file (``deploy/reach.toml`` is the reference)::
+
+    name = "reach"                 # the supervisor answers on supervisor/<name>/rpc
+    robot = "icubSim"              # robot key prefix, passed to every component
+
+    [router]                       # the zenoh router, started first as its own process
+    listen = ["tcp/127.0.0.1:7447"]
+    connect = []                   # other routers to link with (a deployment across machines)
+    start = true                   # false: the router runs elsewhere, at `listen`
+    lease_ms = 1000                # liveliness lease of every component (zenoh transport lease)
+
+    [supervisor]
+    stop_timeout_s = 5             # SIGINT → wait → SIGTERM
+    kill_timeout_s = 3             # SIGTERM → wait → SIGKILL
+    user = "supervisor"            # its zenoh user when [security] users_file is set
+
+    [security]                     # optional; see deploy/security.py
+    users_file = "users.txt"       # zenoh usrpwd dictionary, ``user:password`` lines
+    tls = { certificate = "...", private_key = "...", root_ca = "...", mtls = false }
+    access_control = { command_publishers = ["arm"], operators = ["operator"] }
+
+    [defaults]                     # any component field below, for every component
+    restart = "on-failure"
+
+    [[component]]                  # started in list order, each waited for before the next
+    name = "sim"                   # = its liveliness token aicub/alive/<name>
+    command = "sim"                # an aicub subcommand
+    args = ["--rtf", "1.0"]        # placeholders: {name} {run_dir} {deployment_dir}
+    restart = "on-failure"         # always | on-failure | never
+    backoff_s = 0.5                # first restart delay, doubled per restart in the window
+    backoff_max_s = 8.0
+    max_restarts = 5               # restarts allowed per window before the component fails
+    restart_window_s = 60.0
+    start_timeout_s = 60.0         # from process start to liveliness token
+    required = true                # at start-up: fail the whole deployment if it cannot come up
+    autostart = true               # false: a standby, started by `aicub start` or `aicub swap`
+    depends_on = []                # components that must be running before this one starts
+    connect = []                   # its own router endpoint(s) instead of the deployment's
+    env = { MUJOCO_GL = "egl" }
+    controls = ["torso", "right_arm"]   # parts it commands: it becomes their active source
+    controller = "active-inference"     # its kind, for `aicub swap right_arm active-inference`
+    user = "arm"                   # zenoh user (default: the component name)
+
+Relative paths are relative to the deployment file. Every error names the file, the table and
+the field. Times are in seconds (``_s``) or milliseconds (``_ms``).
+"""
+
+from __future__ import annotations
+
+import re
+import string
+import sys
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal, NoReturn
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+from protocols import keys
+from protocols.joints import PARTS
+
+RestartMode = Literal["always", "on-failure", "never"]
+RESTART_MODES: tuple[str, ...] = ("always", "on-failure", "never")
+#: Placeholders allowed in component args.
+PLACEHOLDERS = ("name", "run_dir", "deployment_dir")
+#: Names a component may not take: the supervisor's own log and status rows.
+RESERVED_NAMES = ("router", "supervisor")
+_NAME = re.compile(r"^[A-Za-z0-9_-]+$")
+#: Subcommands that are the supervisor's own clients, not components.
+NOT_COMPONENTS = ("up", "down", "ps", "start", "stop", "restart", "swap")
+
+
+class DeploymentError(ValueError):
+    """A deployment that cannot be used; the message names the file, the table and the field."""
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    """When and how soon a dead component is started again.
+
+    The k-th restart inside the window (k = 0, 1, …) waits ``min(backoff_max_s,
+    backoff_s · 2^k)``; once ``max_restarts`` restarts fall inside the last ``window_s``
+    seconds the component is marked failed instead.
+    """
+
+    mode: RestartMode = "on-failure"
+    backoff_s: float = 0.5
+    backoff_max_s: float = 8.0
+    max_restarts: int = 5
+    window_s: float = 60.0
+
+    def wants_restart(self, exit_code: int | None) -> bool:
+        """``exit_code`` None: killed by a signal or its liveliness token was lost."""
+        if self.mode == "always":
+            return True
+        return self.mode == "on-failure" and exit_code != 0
+
+    def recent(self, restart_times: Iterable[float], now: float) -> list[float]:
+        """The restart times that still count against the budget at ``now``."""
+        return [t for t in restart_times if now - t < self.window_s]
+
+    def exhausted(self, restart_times: Iterable[float], now: float) -> bool:
+        return len(self.recent(restart_times, now)) >= self.max_restarts
+
+    def delay(self, restart_times: Iterable[float], now: float) -> float:
+        """Seconds to wait before the next restart."""
+        k = len(self.recent(restart_times, now))
+        return min(self.backoff_max_s, self.backoff_s * 2.0**k)
+
+
+@dataclass(frozen=True)
+class Component:
+    """One process of the deployment (an ``aicub`` subcommand)."""
+
+    name: str
+    command: str
+    args: tuple[str, ...] = ()
+    restart: RestartPolicy = RestartPolicy()
+    start_timeout_s: float = 60.0
+    required: bool = True
+    autostart: bool = True
+    depends_on: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    env: Mapping[str, str] = field(default_factory=dict)
+    controls: tuple[str, ...] = ()
+    controller: str | None = None
+    user: str | None = None
+
+    def argv(self, run_dir: Path, deployment_dir: Path) -> list[str]:
+        """The subcommand and its arguments with the placeholders filled in."""
+        values = {"name": self.name, "run_dir": str(run_dir), "deployment_dir": str(deployment_dir)}
+        return [self.command, *(arg.format(**values) for arg in self.args)]
+
+
+@dataclass(frozen=True)
+class Router:
+    """The zenoh router of the deployment."""
+
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    start: bool = True
+    lease_ms: int = 1000
+    restart: RestartPolicy = RestartPolicy(mode="always", max_restarts=10)
+
+    def client_endpoints(self) -> list[str]:
+        """Where a client on this machine reaches the router (wildcard hosts → loopback)."""
+        return [
+            e.replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:") for e in self.listen
+        ]
+
+
+@dataclass(frozen=True)
+class SupervisorSettings:
+    stop_timeout_s: float = 5.0
+    kill_timeout_s: float = 3.0
+    user: str = "supervisor"
+
+
+@dataclass(frozen=True)
+class Tls:
+    """TLS files (PEM). The router presents ``certificate``; clients check it with ``root_ca``.
+    With ``mtls`` the router also checks each client's ``client_certificate``."""
+
+    certificate: Path
+    private_key: Path
+    root_ca: Path
+    mtls: bool = False
+    client_certificate: Path | None = None
+    client_private_key: Path | None = None
+
+
+@dataclass(frozen=True)
+class AccessControl:
+    """Who may do what on the router (see deploy/security.py for the zenoh rules).
+
+    ``command_publishers``: components whose users may put on ``<robot>/*/command``.
+    ``operators``: users who may query the robot's rpc and the supervisor (the supervisor's
+    own user always may). ``open_keys``: where every authenticated user may put and query.
+    """
+
+    command_publishers: tuple[str, ...]
+    operators: tuple[str, ...] = ()
+    open_keys: tuple[str, ...] = ("vision/**", "controllers/**", "replay/**", "recorder/**")
+
+
+@dataclass(frozen=True)
+class Security:
+    users_file: Path | None = None
+    #: user → password, read from ``users_file``.
+    passwords: Mapping[str, str] = field(default_factory=dict, repr=False)
+    tls: Tls | None = None
+    access_control: AccessControl | None = None
+
+
+@dataclass(frozen=True)
+class Deployment:
+    path: Path
+    name: str
+    robot: str
+    router: Router
+    supervisor: SupervisorSettings
+    security: Security
+    components: tuple[Component, ...]
+
+    @property
+    def directory(self) -> Path:
+        return self.path.parent
+
+    def component(self, name: str) -> Component:
+        for c in self.components:
+            if c.name == name:
+                return c
+        known = ", ".join(c.name for c in self.components)
+        raise KeyError(f"no component {name!r} in {self.name} (components: {known})")
+
+    def with_router(self, **changes: Any) -> Deployment:
+        """A copy with some router fields replaced (e.g. ``listen`` by ``aicub up --listen``)."""
+        return replace(self, router=replace(self.router, **changes))
+
+    def user_of(self, component: Component) -> str | None:
+        """The zenoh user a component logs in as (None without authentication)."""
+        if self.security.users_file is None:
+            return None
+        return component.user or component.name
+
+
+# --- loading ---------------------------------------------------------------------------------
+
+
+def shipped(name: str) -> Path:
+    """The path of a deployment file shipped with aicub (``reach`` → deploy/reach.toml)."""
+    filename = name if name.endswith(".toml") else f"{name}.toml"
+    return Path(str(resources.files("deploy").joinpath(filename)))
+
+
+def resolve(spec: str) -> Path:
+    """A deployment given on the command line: a path, or the name of a shipped file."""
+    path = Path(spec)
+    if path.exists():
+        return path
+    candidate = shipped(spec)
+    if candidate.exists():
+        return candidate
+    raise DeploymentError(f"{spec}: no such deployment file (nor a shipped one in deploy/)")
+
+
+def load(path: Path | str, known_commands: Iterable[str] | None = None) -> Deployment:
+    """Read and validate a deployment file; raises DeploymentError.
+
+    ``known_commands``: the aicub subcommands a component may name (default: the CLI's).
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise DeploymentError(f"{path}: cannot read ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise DeploymentError(f"{path}: not valid TOML ({exc})") from None
+    if known_commands is None:
+        from deploy.cli import COMMANDS
+
+        known_commands = COMMANDS
+    return parse(data, path, set(known_commands) - set(NOT_COMPONENTS))
+
+
+def parse(data: Mapping[str, Any], path: Path, known_commands: set[str]) -> Deployment:
+    """Validate the decoded TOML of the deployment file at ``path``."""
+    top = _Table(data, str(path))
+    name = top.name("name", default=path.stem)
+    robot = top.name("robot", default=keys.DEFAULT_ROBOT)
+    router = _router(top.table("router"))
+    supervisor = _supervisor(top.table("supervisor"))
+    defaults = top.table("defaults")
+    component_tables = top.tables("component")
+    security_table = top.table("security")
+    top.finish()
+
+    base = _component_fields(defaults, base=None)
+    defaults.finish()
+    components: list[Component] = []
+    for table in component_tables:
+        component = _component(table, base, known_commands, [c.name for c in components])
+        components.append(component)
+    if not components:
+        raise DeploymentError(f"{path}: no [[component]] tables")
+
+    security = _security(security_table, path.parent)
+    deployment = Deployment(path, name, robot, router, supervisor, security, tuple(components))
+    _check_security(deployment)
+    return deployment
+
+
+def _router(t: _Table) -> Router:
+    listen = t.endpoints("listen", default=list(Router.listen))
+    if not listen:
+        t.fail("listen", "needs at least one endpoint")
+    router = Router(
+        listen=tuple(listen),
+        connect=tuple(t.endpoints("connect", default=[])),
+        start=t.boolean("start", default=True),
+        lease_ms=t.integer("lease_ms", default=Router.lease_ms, minimum=100),
+        restart=_restart_policy(t, Router.restart),
+    )
+    t.finish()
+    return router
+
+
+def _supervisor(t: _Table) -> SupervisorSettings:
+    s = SupervisorSettings(
+        stop_timeout_s=t.number("stop_timeout_s", default=SupervisorSettings.stop_timeout_s),
+        kill_timeout_s=t.number("kill_timeout_s", default=SupervisorSettings.kill_timeout_s),
+        user=t.name("user", default=SupervisorSettings.user),
+    )
+    t.finish()
+    return s
+
+
+def _restart_policy(t: _Table, base: RestartPolicy) -> RestartPolicy:
+    policy = RestartPolicy(
+        mode=t.choice("restart", RESTART_MODES, default=base.mode),  # type: ignore[arg-type]
+        backoff_s=t.number("backoff_s", default=base.backoff_s),
+        backoff_max_s=t.number("backoff_max_s", default=base.backoff_max_s),
+        max_restarts=t.integer("max_restarts", default=base.max_restarts, minimum=0),
+        window_s=t.number("restart_window_s", default=base.window_s),
+    )
+    if policy.backoff_max_s < policy.backoff_s:
+        t.fail("backoff_max_s", f"must be ≥ backoff_s ({policy.backoff_s})")
+    return policy
+
+
+def _component_fields(t: _Table, base: Component | None) -> dict[str, Any]:
+    """The fields a [[component]] and [defaults] share, as Component keyword arguments."""
+    b = base or Component(name="", command="")
+    out: dict[str, Any] = {
+        "restart": _restart_policy(t, b.restart),
+        "start_timeout_s": t.number("start_timeout_s", default=b.start_timeout_s),
+        "required": t.boolean("required", default=b.required),
+        "autostart": t.boolean("autostart", default=b.autostart),
+        "connect": tuple(t.endpoints("connect", default=list(b.connect))),
+        "env": {**b.env, **t.string_map("env")},
+    }
+    return out
+
+
+def _component(
+    t: _Table, defaults: dict[str, Any], known_commands: set[str], earlier: list[str]
+) -> Component:
+    name = t.name("name")
+    t.where = f"{t.where} [component {name!r}]"
+    if name in RESERVED_NAMES:
+        t.fail("name", f"{name!r} is reserved for the supervisor's own processes")
+    if name in earlier:
+        t.fail("name", "another component has this name")
+    command = t.string("command")
+    if command not in known_commands:
+        t.fail(
+            "command",
+            f"{command!r} is not an aicub component command "
+            f"(known: {', '.join(sorted(known_commands))})",
+        )
+    args = t.strings("args", default=[])
+    for i, arg in enumerate(args):
+        _check_placeholders(t, f"args[{i}]", arg)
+    depends_on = t.strings("depends_on", default=[])
+    for dep in depends_on:
+        if dep not in earlier:
+            t.fail("depends_on", f"{dep!r} is not a component listed before this one")
+    controls = t.strings("controls", default=[])
+    for part in controls:
+        if part not in PARTS:
+            t.fail("controls", f"unknown part {part!r} (parts: {', '.join(PARTS)})")
+    controller = t.optional_string("controller")
+    if controller is not None and not controls:
+        t.fail("controller", "a controller kind needs `controls` (the parts it commands)")
+    base = Component(name="", command="", **defaults)
+    fields = _component_fields(t, base)
+    user = t.optional_string("user")
+    t.finish()
+    return Component(
+        name=name,
+        command=command,
+        args=tuple(args),
+        depends_on=tuple(depends_on),
+        controls=tuple(controls),
+        controller=controller,
+        user=user,
+        **fields,
+    )
+
+
+def _check_placeholders(t: _Table, key: str, text: str) -> None:
+    try:
+        names = [f for _, f, _, _ in string.Formatter().parse(text) if f is not None]
+    except ValueError as exc:
+        t.fail(key, f"bad placeholder in {text!r} ({exc}; write {{{{ and }}}} for braces)")
+    for placeholder in names:
+        if placeholder not in PLACEHOLDERS:
+            allowed = ", ".join(f"{{{p}}}" for p in PLACEHOLDERS)
+            t.fail(key, f"unknown placeholder {{{placeholder}}} in {text!r} (allowed: {allowed})")
+
+
+def _security(t: _Table, directory: Path) -> Security:
+    users_file = t.path("users_file", directory)
+    passwords = read_users_file(users_file) if users_file else {}
+    tls_table = t.table("tls")
+    acl_table = t.table("access_control")
+    t.finish()
+    tls = None
+    if tls_table.data:
+        tls = Tls(
+            certificate=tls_table.required_path("certificate", directory),
+            private_key=tls_table.required_path("private_key", directory),
+            root_ca=tls_table.required_path("root_ca", directory),
+            mtls=tls_table.boolean("mtls", default=False),
+            client_certificate=tls_table.path("client_certificate", directory),
+            client_private_key=tls_table.path("client_private_key", directory),
+        )
+        if tls.mtls and (tls.client_certificate is None or tls.client_private_key is None):
+            tls_table.fail("mtls", "needs client_certificate and client_private_key")
+        tls_table.finish()
+    acl = None
+    if acl_table.data:
+        acl = AccessControl(
+            command_publishers=tuple(acl_table.strings("command_publishers")),
+            operators=tuple(acl_table.strings("operators", default=[])),
+            open_keys=tuple(acl_table.strings("open_keys", default=list(AccessControl.open_keys))),
+        )
+        acl_table.finish()
+        if users_file is None:
+            acl_table.fail("", "access control matches zenoh users: it needs users_file")
+    return Security(users_file, passwords, tls, acl)
+
+
+def _check_security(d: Deployment) -> None:
+    """Cross-table rules: every user has a password; ACL names real components."""
+    where = f"{d.path} [security]"
+    if d.security.users_file is not None:
+        users = [("supervisor", d.supervisor.user)]
+        users += [(f"component {c.name!r}", d.user_of(c) or "") for c in d.components]
+        for who, user in users:
+            if user not in d.security.passwords:
+                raise DeploymentError(
+                    f"{where}: users_file {d.security.users_file} has no entry for user "
+                    f"{user!r} ({who})"
+                )
+    acl = d.security.access_control
+    if acl is not None:
+        names = [c.name for c in d.components]
+        for name in acl.command_publishers:
+            if name not in names:
+                raise DeploymentError(
+                    f"{where} [access_control]: command_publishers: {name!r} is not a component"
+                )
+    if d.security.tls is not None:
+        plain = [e for e in d.router.listen if not e.startswith(("tls/", "quic/"))]
+        if plain:
+            raise DeploymentError(
+                f"{d.path} [router]: listen: {plain} is not a tls/ endpoint but [security] tls "
+                "is set (the router would also accept unencrypted links)"
+            )
+
+
+def read_users_file(path: Path) -> dict[str, str]:
+    """A zenoh usrpwd dictionary: one ``user:password`` per line; raises DeploymentError."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise DeploymentError(f"{path}: cannot read users file ({exc.strerror})") from None
+    users: dict[str, str] = {}
+    for number, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        user, sep, password = line.partition(":")
+        if not sep or not user or not password:
+            raise DeploymentError(f"{path}:{number}: expected user:password")
+        if user in users:
+            raise DeploymentError(f"{path}:{number}: user {user!r} listed twice")
+        users[user] = password
+    return users
+
+
+# --- strict table access ---------------------------------------------------------------------
+
+_REQUIRED: Any = object()
+
+
+class _Table:
+    """Typed reads from one TOML table; ``finish`` rejects fields nobody read."""
+
+    def __init__(self, data: Any, where: str) -> None:
+        if not isinstance(data, Mapping):
+            raise DeploymentError(f"{where}: expected a table, got {type(data).__name__}")
+        self.data = dict(data)
+        self.where = where
+        self._read: set[str] = set()
+
+    def fail(self, key: str, problem: str) -> NoReturn:
+        at = f"field {key!r}: " if key else ""
+        raise DeploymentError(f"{self.where}: {at}{problem}")
+
+    def _get(self, key: str, default: Any) -> Any:
+        self._read.add(key)
+        if key in self.data:
+            return self.data[key]
+        if default is _REQUIRED:
+            self.fail(key, "missing")
+        return default
+
+    def _typed(self, key: str, default: Any, kind: type | tuple[type, ...], what: str) -> Any:
+        value = self._get(key, default)
+        if value is default and default is not _REQUIRED:
+            return value
+        if isinstance(value, bool) and kind is not bool:
+            self.fail(key, f"expected {what}, got a boolean")
+        if not isinstance(value, kind):
+            self.fail(key, f"expected {what}, got {type(value).__name__} {value!r}")
+        return value
+
+    def string(self, key: str, default: Any = _REQUIRED) -> str:
+        value = self._typed(key, default, str, "a string")
+        if value is not None and not value:
+            self.fail(key, "must not be empty")
+        return value
+
+    def optional_string(self, key: str) -> str | None:
+        return self.string(key, default=None)
+
+    def name(self, key: str, default: Any = _REQUIRED) -> str:
+        value = self.string(key, default)
+        if not _NAME.match(value):
+            self.fail(key, f"{value!r}: use letters, digits, '_' and '-' only")
+        return value
+
+    def number(self, key: str, default: Any = _REQUIRED) -> float:
+        value = float(self._typed(key, default, (int, float), "a number"))
+        if not value >= 0 or value == float("inf"):
+            self.fail(key, f"expected a finite number ≥ 0, got {value}")
+        return value
+
+    def integer(self, key: str, default: Any = _REQUIRED, minimum: int = 0) -> int:
+        value = self._typed(key, default, int, "an integer")
+        if value < minimum:
+            self.fail(key, f"must be ≥ {minimum}, got {value}")
+        return value
+
+    def boolean(self, key: str, default: Any = _REQUIRED) -> bool:
+        return self._typed(key, default, bool, "true or false")
+
+    def choice(self, key: str, choices: tuple[str, ...], default: Any = _REQUIRED) -> str:
+        value = self.string(key, default)
+        if value not in choices:
+            self.fail(key, f"{value!r} is not one of {', '.join(choices)}")
+        return value
+
+    def strings(self, key: str, default: Any = _REQUIRED) -> list[str]:
+        value = self._typed(key, default, list, "a list of strings")
+        for i, item in enumerate(value):
+            if not isinstance(item, str) or not item:
+                self.fail(key, f"item {i}: expected a non-empty string, got {item!r}")
+        return list(value)
+
+    def endpoints(self, key: str, default: Any = _REQUIRED) -> list[str]:
+        value = self.strings(key, default)
+        for item in value:
+            if not re.match(r"^[a-z0-9]+/.+:\d+$", item):
+                self.fail(key, f"{item!r} is not a zenoh endpoint like tcp/127.0.0.1:7447")
+        return value
+
+    def string_map(self, key: str) -> dict[str, str]:
+        value = self._typed(key, {}, Mapping, "a table of strings")
+        for k, v in value.items():
+            if not isinstance(v, str):
+                self.fail(key, f"{k}: expected a string, got {type(v).__name__} {v!r}")
+        return dict(value)
+
+    def path(self, key: str, directory: Path) -> Path | None:
+        value = self.optional_string(key)
+        if value is None:
+            return None
+        path = (directory / value).resolve()
+        if not path.is_file():
+            self.fail(key, f"{path}: no such file")
+        return path
+
+    def required_path(self, key: str, directory: Path) -> Path:
+        self._get(key, _REQUIRED)
+        path = self.path(key, directory)
+        assert path is not None
+        return path
+
+    def table(self, key: str) -> _Table:
+        return _Table(self._get(key, {}), f"{self.where} [{key}]")
+
+    def tables(self, key: str) -> list[_Table]:
+        value = self._get(key, [])
+        if not isinstance(value, list):
+            self.fail(key, "expected an array of tables ([[" + key + "]])")
+        return [_Table(item, f"{self.where} [[{key}]] #{i + 1}") for i, item in enumerate(value)]
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self._read)
+        if unknown:
+            known = ", ".join(sorted(self._read))
+            raise DeploymentError(
+                f"{self.where}: unknown field(s) {', '.join(map(repr, unknown))} (known: {known})"
+            )

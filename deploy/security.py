@@ -1,0 +1,146 @@
+"""Zenoh settings of a deployment: authentication, TLS and access control, router and clients.
+
+Authentication (zenoh ``transport/auth/usrpwd``): the router reads the deployment's users file
+as its ``dictionary_file``; a client without a listed user and its password is refused when
+the link opens.
+
+TLS (``transport/link/tls``): the router listens on ``tls/`` endpoints with its certificate
+and key; clients check them against ``root_ca`` (and the endpoint's host name or IP against
+the certificate). With ``mtls`` the router checks the clients' certificates too.
+
+Access control (zenoh ``access_control``, enforced by the router on what it receives): the
+default is *deny*, and explicit *allow* rules grant
+
+- to every authenticated user: declaring subscribers, queryables, liveliness tokens and
+  replies anywhere; put, delete and query on the robot's data keys (states, cameras, world
+  truth, skin) and on ``open_keys``;
+- to the command publishers' users: put on ``<robot>/*/command``, and query ``<robot>/**``
+  (the part and world rpc: ``set_active_source``, ``home``, ``reset`` move the robot or
+  choose who moves it);
+- to operators (the supervisor's user included): query ``<robot>/**`` and ``supervisor/**``;
+- everything the router forwards to a client (egress) is allowed: the check is at ingress.
+
+Why deny by default: zenoh applies a rule only to messages whose key is *included* in the
+rule's key expression, so a deny rule on ``icubSim/*/command`` does not stop a put on the
+wildcard key ``icubSim/**``, which still reaches the robot's command subscribers. An allow
+list has no such hole: a wildcard put is included in none of the allowed keys and is dropped.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from deploy.deployment import Deployment
+from protocols.bus import BusOptions
+
+#: Zenoh ACL message kinds.
+DECLARATIONS = [
+    "declare_subscriber",
+    "declare_queryable",
+    "reply",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+]
+ALL_MESSAGES = [*DECLARATIONS, "put", "delete", "query"]
+
+
+def robot_data_keys(robot: str) -> list[str]:
+    """What the robot server publishes: open to read and to publish (e.g. by a replayer)."""
+    return [f"{robot}/*/state", f"{robot}/cam/*", f"{robot}/world/truth", f"{robot}/skin/*"]
+
+
+def access_control(d: Deployment) -> dict[str, Any]:
+    """The router's zenoh ``access_control`` table for a deployment with access control."""
+    acl = d.security.access_control
+    assert acl is not None
+    command_users = sorted({d.user_of(d.component(n)) or n for n in acl.command_publishers})
+    operators = sorted({d.supervisor.user, *acl.operators})
+    rules = [
+        _rule("forward", ALL_MESSAGES, ["**"], "egress"),
+        _rule("declare", DECLARATIONS, ["**"]),
+        _rule("open", ["put", "delete", "query"], [*robot_data_keys(d.robot), *acl.open_keys]),
+        _rule("command", ["put", "delete"], [f"{d.robot}/*/command"]),
+        _rule("robot_rpc", ["query"], [f"{d.robot}/**"]),
+        _rule("supervise", ["query"], ["supervisor/**"]),
+    ]
+    subjects = [
+        {"id": "everyone"},
+        {"id": "command_publishers", "usernames": command_users},
+        {"id": "operators", "usernames": operators},
+    ]
+    policies = [
+        {"id": "everyone", "rules": ["forward", "declare", "open"], "subjects": ["everyone"]},
+        {"id": "commands", "rules": ["command", "robot_rpc"], "subjects": ["command_publishers"]},
+        {"id": "operators", "rules": ["robot_rpc", "supervise"], "subjects": ["operators"]},
+    ]
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def _rule(name: str, messages: list[str], key_exprs: list[str], flow: str = "ingress") -> dict:
+    return {
+        "id": name,
+        "permission": "allow",
+        "flows": [flow],
+        "messages": messages,
+        "key_exprs": key_exprs,
+    }
+
+
+def router_config(d: Deployment) -> dict[str, Any]:
+    """Zenoh config entries (path → JSON value) of the deployment's router."""
+    conf: dict[str, Any] = {}
+    if d.router.connect:
+        conf["connect/endpoints"] = list(d.router.connect)
+    sec = d.security
+    if sec.users_file is not None:
+        conf["transport/auth/usrpwd/dictionary_file"] = str(sec.users_file)
+    if sec.tls is not None:
+        conf["transport/link/tls/listen_certificate"] = str(sec.tls.certificate)
+        conf["transport/link/tls/listen_private_key"] = str(sec.tls.private_key)
+        if sec.tls.mtls:
+            conf["transport/link/tls/root_ca_certificate"] = str(sec.tls.root_ca)
+            conf["transport/link/tls/enable_mtls"] = True
+    if sec.access_control is not None:
+        conf["access_control"] = access_control(d)
+    return conf
+
+
+def client_options(d: Deployment, user: str | None, connect: list[str]) -> BusOptions:
+    """How a client of the deployment (component, supervisor, CLI) reaches the bus."""
+    extra: dict[str, Any] = {"transport/link/tx/lease": d.router.lease_ms}
+    tls = d.security.tls
+    if tls is not None and tls.mtls:
+        extra["transport/link/tls/enable_mtls"] = True
+        extra["transport/link/tls/connect_certificate"] = str(tls.client_certificate)
+        extra["transport/link/tls/connect_private_key"] = str(tls.client_private_key)
+    return BusOptions(
+        connect=connect,
+        robot=d.robot,
+        user=user,
+        password=d.security.passwords.get(user) if user else None,
+        tls_root_ca=str(tls.root_ca) if tls else None,
+        extra=extra,
+    )
+
+
+def command_line(options: BusOptions) -> list[str]:
+    """``options`` as the bus arguments every aicub component accepts (BusOptions)."""
+    args: list[str] = []
+    for endpoint in options.connect:
+        args += ["--connect", endpoint]
+    args += ["--robot", options.robot]
+    if options.user is not None:
+        args += ["--user", options.user, "--password", options.password or ""]
+    if options.tls_root_ca is not None:
+        args += ["--tls-root-ca", options.tls_root_ca]
+    for path, value in options.extra.items():
+        args += ["--zenoh-config", f"{path}={json.dumps(value)}"]
+    return args
