@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 
 from components.vision.detection import SIM_HAND, SIM_OBJECT
-from components.vision.evaluation import Scene, TruthRenderer, sample_clear_scene, sample_scene
+from components.vision.evaluation import (
+    Scene,
+    TruthRenderer,
+    errors,
+    sample_clear_scene,
+    sample_scene,
+)
 from components.vision.observe import Observer
 from components.vision.sync import ImagePair, JointHistory
 from kinematics import nominal_model
@@ -43,12 +49,10 @@ def test_sweep_of_poses_meets_the_accuracy_figures(renderer):
     for _ in range(30):
         scene, _ = sample_clear_scene(rng, renderer, MODEL)
         observations, truth = observe(renderer, scene)
-        for name, obs in observations.items():
-            assert obs.xyz is not None, f"{name}: no 3-D point"
-            errors_3d[name].append(float(np.linalg.norm(np.array(obs.xyz) - truth[name])))
-            for eye, det in (("left", obs.left), ("right", obs.right)):
-                expected = MODEL.pixel(eye, camera, scene.q, truth[name])
-                errors_px[name].append(float(np.hypot(det.u - expected[0], det.v - expected[1])))
+        for name, error in errors(observations, truth, MODEL, camera, scene.q).items():
+            assert error.xyz is not None, f"{name}: no 3-D point"
+            errors_3d[name].append(error.xyz)
+            errors_px[name] += error.pixel.values()
     for name in ("hand", "object"):
         e3, px = np.array(errors_3d[name]), np.array(errors_px[name])
         assert np.median(e3) <= 3e-3 and np.percentile(e3, 95) <= 6e-3, (name, e3)

@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 
 from kinematics import ICubModel, PinholeCamera
-from protocols.messages import Image
+from protocols.messages import Image, Observation
 from robot_sim import mjcf
 from robot_sim.layout import JointLayout
 
@@ -209,3 +209,34 @@ def sample_clear_scene(
         if min(min(eyes.values()) for eyes in fractions.values()) >= min_fraction:
             return scene, rejected
         rejected += 1
+
+
+@dataclass(frozen=True)
+class TargetError:
+    """One target's errors in one scene: 3-D (m; None without xyz) and pixel (px; None when
+    that eye did not see it) against the truth."""
+
+    xyz: float | None
+    pixel: dict[str, float | None]
+
+
+def errors(
+    observations: Mapping[str, Observation],
+    truth: Mapping[str, np.ndarray],
+    model: ICubModel,
+    camera: PinholeCamera,
+    q: Mapping[str, float],
+) -> dict[str, TargetError]:
+    """Per target, the errors of its Observation against the true centre, with ``q`` the
+    true joint angles (the truth's pixel is its projection through the nominal cameras)."""
+    out = {}
+    for name, obs in observations.items():
+        pixel: dict[str, float | None] = {}
+        for eye, det in (("left", obs.left), ("right", obs.right)):
+            expected = model.pixel(eye, camera, q, truth[name])
+            pixel[eye] = (
+                float(np.hypot(det.u - expected[0], det.v - expected[1])) if det.visible else None
+            )
+        xyz = None if obs.xyz is None else float(np.linalg.norm(np.array(obs.xyz) - truth[name]))
+        out[name] = TargetError(xyz, pixel)
+    return out

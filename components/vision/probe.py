@@ -1,0 +1,154 @@
+"""Measuring a running vision service against a running simulator, over the bus.
+
+A :class:`TruthProbe` listens to the simulator's joint states and world truth and to the
+vision observations; each observation is compared with the WorldTruth message nearest to its
+image time (truth comes at 100 Hz, images at 30 Hz: at most 5 ms apart, 10 ms when one truth
+message was dropped). Poses are commanded as any controller would, with JointCommand in
+position mode. Used by the live test and by ``benchmarks/vision_bench.py``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+
+import numpy as np
+
+from kinematics import ICubModel, PinholeCamera
+from protocols import keys
+from protocols.bus import Bus
+from protocols.joints import PARTS
+from protocols.messages import JointCommand, JointState, Observation, WorldTruth
+
+#: The parts a sweep moves, and the truth field of each target.
+MOVED_PARTS = ("torso", "right_arm", "head")
+TRUTH_FIELD = {"hand": "hand_right", "object": "object"}
+OBSERVATION_KEYS = {"hand": keys.VISION_HAND, "object": keys.VISION_OBJECT}
+
+
+class TruthProbe:
+    """The latest states, the recent truths, and every observation of the hand and object."""
+
+    def __init__(self, bus: Bus, robot: str = keys.DEFAULT_ROBOT) -> None:
+        self._lock = threading.Lock()
+        self.states: dict[str, JointState] = {}
+        self.truths: deque[WorldTruth] = deque(maxlen=400)
+        self.observations: dict[str, list[Observation]] = {name: [] for name in TRUTH_FIELD}
+        for part in MOVED_PARTS:
+            bus.subscribe(keys.state(robot, part), JointState, self._on_state(part))
+        bus.subscribe(keys.world_truth(robot), WorldTruth, self._on_truth)
+        for name, key in OBSERVATION_KEYS.items():
+            bus.subscribe(key, Observation, self._on_observation(name))
+
+    def _on_state(self, part: str) -> Callable[[str, JointState], None]:
+        def on(_key: str, state: JointState) -> None:
+            with self._lock:
+                self.states[part] = state
+
+        return on
+
+    def _on_truth(self, _key: str, truth: WorldTruth) -> None:
+        with self._lock:
+            self.truths.append(truth)
+
+    def _on_observation(self, name: str) -> Callable[[str, Observation], None]:
+        def on(_key: str, obs: Observation) -> None:
+            with self._lock:
+                self.observations[name].append(obs)
+
+        return on
+
+    def q(self) -> dict[str, float]:
+        """The latest encoder values of the moved parts (joint id → rad)."""
+        with self._lock:
+            return {
+                f"{part}/{n}": x
+                for part, state in self.states.items()
+                for n, x in zip(state.names, state.position, strict=True)
+            }
+
+    def now(self) -> float:
+        """The latest sim time seen (s)."""
+        with self._lock:
+            return self.truths[-1].t if self.truths else 0.0
+
+    def since(self, name: str, t0: float) -> list[Observation]:
+        """Observations of ``name`` with image time after ``t0``."""
+        with self._lock:
+            return [o for o in self.observations[name] if o.t > t0]
+
+    def truth_of(self, name: str, t: float) -> np.ndarray:
+        """The true centre of ``name`` (m) in the truth message nearest to sim time ``t``."""
+        with self._lock:
+            nearest = min(self.truths, key=lambda tr: abs(tr.t - t))
+        if abs(nearest.t - t) > 0.011:
+            raise LookupError(f"no world truth within 11 ms of t={t:.3f}")
+        return np.array(getattr(nearest, TRUTH_FIELD[name]))
+
+    def xyz_errors(self, name: str, observations: list[Observation]) -> np.ndarray:
+        """3-D errors (m) of observations that have ``xyz``."""
+        return np.array(
+            [
+                np.linalg.norm(np.array(o.xyz) - self.truth_of(name, o.t))
+                for o in observations
+                if o.xyz is not None
+            ]
+        )
+
+    def pixel_errors(
+        self,
+        name: str,
+        observations: list[Observation],
+        model: ICubModel,
+        camera: PinholeCamera,
+        q: Mapping[str, float],
+    ) -> np.ndarray:
+        """Pixel errors (px, both eyes) against the truth projected at joint angles ``q``
+        (a static pose: the latest encoders)."""
+        out = []
+        for obs in observations:
+            truth = self.truth_of(name, obs.t)
+            for eye, det in (("left", obs.left), ("right", obs.right)):
+                if det.visible:
+                    u, v = model.pixel(eye, camera, q, truth)
+                    out.append(float(np.hypot(det.u - u, det.v - v)))
+        return np.array(out)
+
+    def settled(self, q: Mapping[str, float], tolerance: float = np.radians(0.05)) -> bool:
+        """Whether every joint of the moved parts is within ``tolerance`` of ``q``."""
+        now = self.q()
+        joints = [f"{p}/{n}" for p in MOVED_PARTS for n in PARTS[p]]
+        return all(j in now and abs(now[j] - q.get(j, 0.0)) < tolerance for j in joints)
+
+    def wait(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return
+            time.sleep(0.02)
+        raise TimeoutError(f"{what} within {timeout} s")
+
+    def wait_sim_time(self, duration: float) -> None:
+        """Wait until ``duration`` seconds of sim time have passed."""
+        end = self.now() + duration
+        self.wait(lambda: self.now() >= end, 10.0 * duration + 10.0, f"{duration} s of sim time")
+
+
+def command_pose(
+    bus: Bus,
+    q: Mapping[str, float],
+    source: str,
+    seq: int = 0,
+    speed: float = np.radians(60.0),
+    robot: str = keys.DEFAULT_ROBOT,
+) -> None:
+    """Send the moved parts to ``q`` (missing joints 0) in position mode at ``speed`` rad/s."""
+    for part in MOVED_PARTS:
+        names = list(PARTS[part])
+        values = [q.get(f"{part}/{n}", 0.0) for n in names]
+        command = JointCommand(
+            0.0, seq, source, "position", names, values, ref_speed=[speed] * len(names)
+        )
+        bus.publish(keys.command(robot, part), command)
