@@ -353,7 +353,7 @@ def _component(
     t: _Table, defaults: dict[str, Any], known_commands: set[str], earlier: list[str]
 ) -> Component:
     name = t.name("name")
-    t.where = f"{t.where} [component {name!r}]"
+    t.where = f"{t.where.split(' [[')[0]} [component {name!r}]"
     if name in RESERVED_NAMES:
         t.fail("name", f"{name!r} is reserved for the supervisor's own processes")
     if name in earlier:

@@ -1,0 +1,124 @@
+"""``aicub up`` as a real process for tests, with a test-side bus to ask its supervisor."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from deploy import control
+from protocols.bus import Bus, BusOptions
+from tests.processes import ROOT, free_port
+
+
+def running(pid: int) -> bool:
+    """Whether ``pid`` is a live process (a zombie waiting to be reaped counts as gone)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+class Deployed:
+    """Runs ``aicub up FILE --listen <free port>``; ``close`` leaves nothing running."""
+
+    def __init__(self, tmp_path: Path, toml: str, name: str = "test", env: dict | None = None):
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.path = tmp_path / f"{name}.toml"
+        self.path.write_text(toml)
+        self.output = tmp_path / f"{name}.out"
+        self.runs = tmp_path / "runs"
+        self.run_dir = self.runs / name
+        argv = [sys.executable, "-m", "deploy.cli", "up", str(self.path)]
+        argv += ["--listen", self.endpoint, "--runs-dir", str(self.runs), "--run-id", name]
+        self.proc = subprocess.Popen(
+            argv,
+            cwd=ROOT,
+            stdout=self.output.open("wb"),
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env or {})},
+        )
+        self.seen_pids: set[int] = {self.proc.pid}
+        self._bus: Bus | None = None
+
+    def log(self) -> str:
+        return self.output.read_text(errors="replace")
+
+    def bus(self) -> Bus:
+        if self._bus is None:
+            self._bus = control.connect(BusOptions(connect=[self.endpoint]), timeout_s=30.0)
+        return self._bus
+
+    def cli(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+        """Run ``aicub ARGS --connect <router>`` and capture its output."""
+        argv = [sys.executable, "-m", "deploy.cli", *args, "--connect", self.endpoint]
+        return subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+    def status(self) -> dict[str, Any] | None:
+        answers = control.request(self.bus(), "status", None, timeout=2.0)
+        if not answers:
+            return None
+        status = answers[0]
+        self.seen_pids |= {u["pid"] for u in status["units"] if u["pid"]}
+        return status
+
+    def unit(self, name: str) -> dict[str, Any]:
+        status = self.status()
+        assert status is not None, f"supervisor does not answer:\n{self.log()[-3000:]}"
+        return next(u for u in status["units"] if u["name"] == name)
+
+    def wait_for(
+        self, what: str, done: Callable[[dict[str, Any]], bool], timeout: float = 90.0
+    ) -> dict[str, Any]:
+        """Poll the status until ``done(status)``; fails naming ``what`` and the output."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"aicub up exited ({self.proc.returncode}):\n{self.log()}")
+            status = self.status()
+            if status is not None and done(status):
+                return status
+            time.sleep(0.2)
+        raise AssertionError(f"timed out waiting for {what}:\n{self.log()[-6000:]}")
+
+    def wait_up(self, timeout: float = 120.0) -> dict[str, Any]:
+        """Wait until start-up is over (every autostarted component live or failed)."""
+        return self.wait_for("start-up", lambda s: s["busy"] is None, timeout)
+
+    def states(self, status: dict[str, Any]) -> dict[str, str]:
+        return {u["name"]: u["state"] for u in status["units"]}
+
+    def close_bus(self) -> None:
+        if self._bus is not None:
+            self._bus.close()
+            self._bus = None
+
+    def close(self) -> None:
+        self.close_bus()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(60)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        for pid in self.seen_pids:
+            if running(pid):
+                os.kill(pid, signal.SIGKILL)
+
+    def wait_gone(self, pids: set[int], timeout: float = 30.0) -> set[int]:
+        """The pids still running after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        left = {p for p in pids if running(p)}
+        while left and time.monotonic() < deadline:
+            time.sleep(0.1)
+            left = {p for p in left if running(p)}
+        return left

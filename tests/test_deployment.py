@@ -1,0 +1,262 @@
+"""Deployment files: strict parsing, defaults, restart policy, derived zenoh settings."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pytest
+
+from deploy import security
+from deploy.deployment import DeploymentError, RestartPolicy, load, parse, shipped
+from protocols.bus import BusOptions
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+COMMANDS = {"sim", "vision", "arm", "head", "record"}
+
+MINIMAL = """
+[[component]]
+name = "sim"
+command = "sim"
+"""
+
+
+def parsed(text: str, path: Path = Path("/deploy/x.toml")):
+    return parse(tomllib.loads(text), path, COMMANDS)
+
+
+def error_of(text: str, path: Path = Path("/deploy/x.toml")) -> str:
+    with pytest.raises(DeploymentError) as exc:
+        parsed(text, path)
+    return str(exc.value)
+
+
+def test_minimal_file_gets_documented_defaults():
+    d = parsed(MINIMAL)
+    assert d.name == "x"  # the file's stem
+    assert d.robot == "icubSim"
+    assert d.router.listen == ("tcp/127.0.0.1:7447",)
+    assert d.router.start and d.router.lease_ms == 1000
+    (sim,) = d.components
+    assert sim.restart == RestartPolicy("on-failure", 0.5, 8.0, 5, 60.0)
+    assert sim.required and sim.autostart and sim.start_timeout_s == 60.0
+    assert d.user_of(sim) is None  # no authentication
+
+
+def test_defaults_table_applies_to_every_component_and_components_override_it():
+    d = parsed(
+        """
+[defaults]
+restart = "always"
+max_restarts = 2
+env = { A = "1", B = "2" }
+[[component]]
+name = "sim"
+command = "sim"
+[[component]]
+name = "vision"
+command = "vision"
+restart = "never"
+env = { B = "3" }
+"""
+    )
+    sim, vision = d.components
+    assert sim.restart.mode == "always" and sim.restart.max_restarts == 2
+    assert vision.restart.mode == "never" and vision.restart.max_restarts == 2
+    assert sim.env == {"A": "1", "B": "2"}
+    assert vision.env == {"A": "1", "B": "3"}
+
+
+def test_args_placeholders_are_filled_in():
+    d = parsed(
+        """
+[[component]]
+name = "recorder"
+command = "record"
+args = ["-o", "{run_dir}/record.mcap", "--name", "{name}", "--deployment", "{deployment_dir}/x"]
+"""
+    )
+    argv = d.components[0].argv(Path("/runs/1"), d.directory)
+    assert argv == [
+        "record",
+        "-o",
+        "/runs/1/record.mcap",
+        "--name",
+        "recorder",
+        "--deployment",
+        "/deploy/x",
+    ]
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ('name = "a"\nbogus = 1\n' + MINIMAL, "/deploy/x.toml: unknown field(s) 'bogus'"),
+        (MINIMAL + 'restrat = "always"\n', "[component 'sim']: unknown field(s) 'restrat'"),
+        (
+            MINIMAL + 'restart = "sometimes"\n',
+            "[component 'sim']: field 'restart': 'sometimes' is not one of always, on-failure, never",
+        ),
+        (MINIMAL + "max_restarts = -1\n", "[component 'sim']: field 'max_restarts': must be ≥ 0"),
+        (MINIMAL + 'backoff_s = "fast"\n', "field 'backoff_s': expected a number, got str"),
+        (MINIMAL + "backoff_s = 5.0\nbackoff_max_s = 1.0\n", "field 'backoff_max_s': must be ≥"),
+        (MINIMAL + "required = 1\n", "field 'required': expected true or false, got int"),
+        (MINIMAL + 'args = ["--x", 3]\n', "field 'args': item 1: expected a non-empty string"),
+        (MINIMAL + 'args = ["{rundir}/x"]\n', "field 'args[0]': unknown placeholder {rundir}"),
+        (MINIMAL + 'controls = ["tail"]\n', "field 'controls': unknown part 'tail'"),
+        (MINIMAL + 'controller = "ik"\n', "field 'controller': a controller kind needs"),
+        (MINIMAL + 'connect = ["localhost"]\n', "field 'connect': 'localhost' is not a zenoh"),
+        (MINIMAL + "env = { A = 1 }\n", "field 'env': A: expected a string, got int"),
+        (MINIMAL + MINIMAL, "[component 'sim']: field 'name': another component has this name"),
+        ('[[component]]\nname = "sim"\n', "[component 'sim']: field 'command': missing"),
+        (
+            '[[component]]\nname = "s"\ncommand = "fly"\n',
+            "[component 's']: field 'command': 'fly' is not an aicub component command",
+        ),
+        ('[[component]]\nname = "router"\ncommand = "sim"\n', "'router' is reserved"),
+        ('[[component]]\nname = "a/b"\ncommand = "sim"\n', "field 'name': 'a/b': use letters"),
+        (
+            '[[component]]\nname = "v"\ncommand = "vision"\ndepends_on = ["sim"]\n' + MINIMAL,
+            "field 'depends_on': 'sim' is not a component listed before this one",
+        ),
+        ("[router]\nlisten = []\n" + MINIMAL, "[router]: field 'listen': needs at least one"),
+        ("[router]\nlease_ms = 10\n" + MINIMAL, "[router]: field 'lease_ms': must be ≥ 100"),
+        ('name = "x"\n', "no [[component]] tables"),
+        (
+            '[security]\naccess_control = { command_publishers = ["sim"] }\n' + MINIMAL,
+            "access control matches zenoh users: it needs users_file",
+        ),
+        ('[security]\nusers_file = "nope.txt"\n' + MINIMAL, "field 'users_file': "),
+    ],
+)
+def test_errors_name_the_file_the_table_and_the_field(text, expected):
+    message = error_of(text)
+    assert message.startswith("/deploy/x.toml")
+    assert expected in message
+
+
+def test_not_toml_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = \n")
+    with pytest.raises(DeploymentError, match=r"bad.toml: not valid TOML"):
+        load(bad, COMMANDS)
+    with pytest.raises(DeploymentError, match=r"missing.toml: cannot read"):
+        load(tmp_path / "missing.toml", COMMANDS)
+
+
+def test_restart_backoff_doubles_and_the_budget_counts_only_the_window():
+    p = RestartPolicy("on-failure", backoff_s=0.5, backoff_max_s=3.0, max_restarts=3, window_s=10)
+    assert [p.delay([0.0] * k, now=1.0) for k in range(5)] == [0.5, 1.0, 2.0, 3.0, 3.0]
+    assert not p.exhausted([1.0, 2.0], now=3.0)
+    assert p.exhausted([1.0, 2.0, 3.0], now=3.0)
+    assert not p.exhausted([1.0, 2.0, 3.0], now=11.5)  # the first fell out of the window
+    assert p.delay([1.0, 2.0, 3.0], now=11.5) == 2.0  # two restarts left in it
+    assert p.wants_restart(1) and p.wants_restart(None) and not p.wants_restart(0)
+    assert RestartPolicy("always").wants_restart(0)
+    assert not RestartPolicy("never").wants_restart(1)
+
+
+def test_wildcard_listen_is_reached_on_loopback():
+    d = parsed('[router]\nlisten = ["tcp/0.0.0.0:7447", "tcp/[::]:7448"]\n' + MINIMAL)
+    assert d.router.client_endpoints() == ["tcp/127.0.0.1:7447", "tcp/[::1]:7448"]
+
+
+def secured(tmp_path: Path, extra: str = "") -> str:
+    (tmp_path / "users.txt").write_text("supervisor:s\nsim:p1\narm:p2\nop:p3\n")
+    return f"""
+[security]
+users_file = "users.txt"
+access_control = {{ command_publishers = ["arm"], operators = ["op"] }}
+{extra}
+[[component]]
+name = "sim"
+command = "sim"
+[[component]]
+name = "arm"
+command = "arm"
+controls = ["torso", "right_arm"]
+"""
+
+
+def test_security_users_passwords_and_access_control(tmp_path):
+    d = parsed(secured(tmp_path), tmp_path / "s.toml")
+    assert d.security.passwords == {"supervisor": "s", "sim": "p1", "arm": "p2", "op": "p3"}
+    sim, arm = d.components
+    assert d.user_of(sim) == "sim"
+    assert d.user_of(arm) == "arm"
+    router = security.router_config(d)
+    assert router["transport/auth/usrpwd/dictionary_file"] == str(tmp_path / "users.txt")
+    acl = router["access_control"]
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    subjects = {s["id"]: s.get("usernames") for s in acl["subjects"]}
+    assert subjects == {
+        "everyone": None,
+        "command_publishers": ["arm"],
+        "operators": ["op", "supervisor"],
+    }
+    rules = {r["id"]: r for r in acl["rules"]}
+    assert rules["command"]["key_exprs"] == ["icubSim/*/command"]
+    assert rules["command"]["messages"] == ["put", "delete"]
+    policies = {p["id"]: (p["rules"], p["subjects"]) for p in acl["policies"]}
+    assert policies["commands"] == (["command", "robot_rpc"], ["command_publishers"])
+    # Nobody gets put on command keys through the open rules.
+    assert not any(k.endswith("/command") for k in rules["open"]["key_exprs"])
+
+
+def test_users_file_must_list_every_user(tmp_path):
+    text = secured(tmp_path).replace('command = "sim"', 'command = "sim"\nuser = "robot"')
+    message = error_of(text, tmp_path / "s.toml")
+    assert "has no entry for user 'robot' (component 'sim')" in message
+    (tmp_path / "users.txt").write_text("sim\n")
+    assert "users.txt:1: expected user:password" in error_of(text, tmp_path / "s.toml")
+
+
+def test_access_control_names_components(tmp_path):
+    text = secured(tmp_path).replace('command_publishers = ["arm"]', 'command_publishers = ["ik"]')
+    assert "command_publishers: 'ik' is not a component" in error_of(text, tmp_path / "s.toml")
+
+
+def test_tls_needs_tls_endpoints_and_existing_files(tmp_path):
+    for name in ("cert.pem", "key.pem", "ca.pem"):
+        (tmp_path / name).write_text("x")
+    tls = 'tls = { certificate = "cert.pem", private_key = "key.pem", root_ca = "ca.pem" }'
+    text = secured(tmp_path, tls)
+    message = error_of(text, tmp_path / "s.toml")
+    assert "[router]: listen: ['tcp/127.0.0.1:7447'] is not a tls/ endpoint" in message
+    d = parsed('[router]\nlisten = ["tls/127.0.0.1:7447"]\n' + text, tmp_path / "s.toml")
+    assert d.security.tls is not None and d.security.tls.root_ca == tmp_path / "ca.pem"
+    router = security.router_config(d)
+    assert router["transport/link/tls/listen_certificate"] == str(tmp_path / "cert.pem")
+    options = security.client_options(d, "arm", ["tls/127.0.0.1:7447"])
+    assert options.tls_root_ca == str(tmp_path / "ca.pem")
+    missing = text.replace('"ca.pem"', '"none.pem"')
+    assert "field 'root_ca': " in error_of(missing, tmp_path / "s.toml")
+    mtls = text.replace('root_ca = "ca.pem"', 'root_ca = "ca.pem", mtls = true')
+    assert "field 'mtls': needs client_certificate" in error_of(
+        '[router]\nlisten = ["tls/127.0.0.1:7447"]\n' + mtls, tmp_path / "s.toml"
+    )
+
+
+def test_client_command_line_round_trips_through_bus_options(tmp_path):
+    d = parsed(secured(tmp_path), tmp_path / "s.toml")
+    options = security.client_options(d, "arm", ["tcp/127.0.0.1:9000", "tcp/127.0.0.1:9001"])
+    parser = argparse.ArgumentParser()
+    BusOptions.add_arguments(parser)
+    again = BusOptions.from_args(parser.parse_args(security.command_line(options)))
+    assert again == options
+    assert again.password == "p2"
+    assert again.extra == {"transport/link/tx/lease": 1000}
+
+
+def test_shipped_deployments_are_valid():
+    for name in ("reach", "reach-ik"):
+        d = load(shipped(name))
+        assert d.name == name
+        arms = [c for c in d.components if "right_arm" in c.controls]
+        assert {c.controller for c in arms} == {"active-inference", "ik"}
+        assert [c.autostart for c in arms].count(True) == 1
+        assert {c.name for c in d.components} >= {"sim", "vision", "head", "recorder"}

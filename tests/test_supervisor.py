@@ -1,0 +1,230 @@
+"""The supervisor on real processes: ``aicub up`` with a router, the robot server and vision."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+
+from tests.deployed import Deployed, running
+
+pytestmark = pytest.mark.slow
+
+SIM = """
+[[component]]
+name = "sim"
+command = "sim"
+args = ["--rtf", "1.0"]
+"""
+
+VISION = """
+[[component]]
+name = "vision"
+command = "vision"
+"""
+
+FAST_RESTARTS = """
+name = "test"
+[router]
+lease_ms = 1000
+[supervisor]
+stop_timeout_s = 5
+kill_timeout_s = 2
+[defaults]
+backoff_s = 0.2
+backoff_max_s = 1.0
+max_restarts = 3
+restart_window_s = 60
+"""
+
+
+@pytest.fixture
+def deploy(tmp_path):
+    started: list[Deployed] = []
+
+    def start(toml: str, name: str = "test") -> Deployed:
+        d = Deployed(tmp_path, toml, name)
+        started.append(d)
+        return d
+
+    yield start
+    for d in started:
+        d.close()
+
+
+def pids_of(status) -> set[int]:
+    return {u["pid"] for u in status["units"] if u["pid"]}
+
+
+def test_up_ps_down_leaves_no_process(deploy):
+    d = deploy(FAST_RESTARTS + SIM + VISION)
+    status = d.wait_up()
+    assert d.states(status) == {"router": "running", "sim": "running", "vision": "running"}
+    assert all(u["alive"] for u in status["units"] if u["name"] != "router")
+
+    ps = d.cli("ps")
+    assert ps.returncode == 0, ps.stderr
+    rows = {line.split()[0]: line.split() for line in ps.stdout.splitlines()[2:-1]}
+    assert set(rows) == {"router", "sim", "vision"}
+    for u in status["units"]:
+        assert rows[u["name"]][1] == "running"
+        assert rows[u["name"]][2] == str(u["pid"])
+
+    # Each process's output is in its log file, and was shown prefixed on the console.
+    logs = d.run_dir / "logs"
+    assert "aicub.sim" in (logs / "sim.log").read_text()
+    assert "listening on" in (logs / "router.log").read_text()
+    assert "vision | " in d.log()
+    assert (d.run_dir / "deployment.toml").read_text() == d.path.read_text()
+
+    pids = pids_of(status) | {d.proc.pid}
+    down = d.cli("down")
+    assert down.returncode == 0, down.stderr
+    assert d.proc.wait(30) == 0
+    assert d.wait_gone(pids, timeout=5) == set()
+
+
+def test_sigkill_of_a_component_gets_it_restarted(deploy):
+    d = deploy(FAST_RESTARTS + SIM + VISION)
+    d.wait_up()
+    vision = d.unit("vision")
+    os.kill(vision["pid"], signal.SIGKILL)
+    t0 = time.monotonic()
+    status = d.wait_for(
+        "vision to come back",
+        lambda s: any(
+            u["name"] == "vision"
+            and u["state"] == "running"
+            and u["pid"] != vision["pid"]
+            and u["alive"]
+            for u in s["units"]
+        ),
+        timeout=60,
+    )
+    print(f"vision live again {time.monotonic() - t0:.2f} s after SIGKILL")
+    again = next(u for u in status["units"] if u["name"] == "vision")
+    assert again["restarts"] == 1
+    assert "SIGKILL" in again["last_exit"]
+    assert not running(vision["pid"])
+    assert d.states(status)["sim"] == "running"
+
+
+def test_sigstopped_component_is_replaced_after_its_lease(deploy):
+    d = deploy(FAST_RESTARTS + VISION)
+    d.wait_up()
+    vision = d.unit("vision")
+    os.kill(vision["pid"], signal.SIGSTOP)
+    status = d.wait_for(
+        "the stopped vision to be replaced",
+        lambda s: any(
+            u["name"] == "vision" and u["pid"] not in (None, vision["pid"]) and u["alive"]
+            for u in s["units"]
+        ),
+        timeout=60,
+    )
+    again = next(u for u in status["units"] if u["name"] == "vision")
+    assert "liveliness token lost" in again["last_exit"]
+    assert again["restarts"] == 1
+    assert not running(vision["pid"])
+
+
+def test_crash_loop_is_marked_failed_after_its_restart_budget(deploy):
+    crashing = """
+[[component]]
+name = "broken"
+command = "vision"
+args = ["--no-such-option"]
+required = false
+max_restarts = 2
+"""
+    d = deploy(FAST_RESTARTS + VISION + crashing)
+    status = d.wait_up()
+    states = d.states(status)
+    assert states == {"router": "running", "vision": "running", "broken": "failed"}
+    broken = d.unit("broken")
+    assert broken["restarts"] == 2
+    assert broken["pid"] is None
+    assert "unrecognized arguments: --no-such-option" in broken["failure"]
+    assert "gave up after 2 restarts within 60 s" in broken["failure"]
+    # The failed component stays failed; the rest keeps running.
+    time.sleep(2.0)
+    assert d.states(d.status()) == states
+
+
+def test_required_component_that_cannot_start_stops_the_deployment(deploy):
+    crashing = """
+[[component]]
+name = "broken"
+command = "vision"
+args = ["--no-such-option"]
+max_restarts = 1
+"""
+    d = deploy(FAST_RESTARTS + VISION + crashing)
+    assert d.proc.wait(60) == 1
+    out = d.log()
+    assert "deployment test did not start: broken did not come up" in out
+    assert "unrecognized arguments: --no-such-option" in out
+    pids = {int(w) for w in _started_pids(out)}
+    assert pids and d.wait_gone(pids, timeout=5) == set()
+
+
+def _started_pids(out: str) -> list[str]:
+    return [
+        line.rsplit("(pid ", 1)[1].rstrip(")")
+        for line in out.splitlines()
+        if "aicub.supervisor: started " in line
+    ]
+
+
+def test_ctrl_c_stops_everything(deploy):
+    d = deploy(FAST_RESTARTS + SIM + VISION)
+    status = d.wait_up()
+    pids = pids_of(status)
+    d.close_bus()
+    d.proc.send_signal(signal.SIGINT)
+    assert d.proc.wait(30) == 0
+    assert d.wait_gone(pids, timeout=5) == set()
+    assert "SIGINT: stopping everything" in d.log()
+
+
+def test_sigkill_of_the_supervisor_leaves_no_orphan(deploy):
+    d = deploy(FAST_RESTARTS + SIM + VISION)
+    status = d.wait_up()
+    pids = pids_of(status)
+    assert len(pids) == 3
+    d.close_bus()
+    d.proc.kill()
+    d.proc.wait()
+    assert d.wait_gone(pids, timeout=10) == set()
+
+
+def test_stop_start_restart_from_another_terminal(deploy):
+    d = deploy(FAST_RESTARTS + VISION)
+    d.wait_up()
+    first = d.unit("vision")["pid"]
+
+    stop = d.cli("stop", "vision")
+    assert stop.returncode == 0, stop.stderr
+    assert "vision stopped" in stop.stdout
+    assert d.unit("vision")["state"] == "stopped"
+    assert d.wait_gone({first}, timeout=5) == set()
+    time.sleep(1.5)  # a stopped component is not restarted
+    assert d.unit("vision")["state"] == "stopped"
+
+    again = d.cli("stop", "vision")
+    assert again.returncode == 1 and "vision is not running" in again.stderr
+
+    start = d.cli("start", "vision")
+    assert start.returncode == 0, start.stderr
+    second = d.unit("vision")
+    assert second["state"] == "running" and second["alive"] and second["pid"] != first
+
+    restart = d.cli("restart", "vision")
+    assert restart.returncode == 0, restart.stderr
+    third = d.unit("vision")
+    assert third["state"] == "running" and third["pid"] not in (first, second["pid"])
+
+    unknown = d.cli("start", "nobody")
+    assert unknown.returncode == 1 and "no component 'nobody'" in unknown.stderr
