@@ -59,11 +59,18 @@ JOINT_RGBA = (0.45, 0.45, 0.47, 1.0)
 BACKGROUND_RGB = (0.55, 0.55, 0.55)
 FLOOR_RGBA = (0.42, 0.42, 0.42, 1.0)
 
+#: Geom groups: the robot's own body, and what the eyes are meant to find (markers, object).
+BODY_GROUP = 1
+TARGET_GROUP = 0
+
 # Collision bits: hand geoms (contype) meet the object (conaffinity); nothing else collides.
 _HAND_BIT = 2
 
 #: Capsule radius (m) of a link's geometry, by the link's DH index in an arm / eye chain.
-_ARM_RADII = {2: 0.045, 3: 0.022, 4: 0.03, 5: 0.026, 6: 0.024, 7: 0.021, 8: 0.018}
+_ARM_RADII = {2: 0.045, 3: 0.022, 4: 0.03, 5: 0.026, 6: 0.024, 7: 0.021, 8: 0.012}
+#: The forearm (link 7) ends one radius short of the wrist and the wrist is thin: a full cap
+#: there hid part of the marker (7 cm beyond the wrist) when the eyes look along the forearm.
+_FOREARM = 7
 _TORSO_RADII = {0: 0.05, 1: 0.05}
 _NECK_RADII = {2: 0.035, 3: 0.022, 4: 0.022, 5: 0.022}
 _HEAD_RADIUS = 0.055
@@ -226,8 +233,11 @@ def _add_arm(torso_yaw: mujoco.MjsBody, arm: str, chain: Chain, marker: Sequence
         body = _link_body(body, link.name, _placement(chain.links[i - 1]), link)
         end = _placement(link)[:3, 3]
         if i < len(chain.links) - 1:
-            _capsule(body, end, _ARM_RADII[i])
-            _sphere(body, (0.0, 0.0, 0.0), _ARM_RADII[i] * 1.05, JOINT_RGBA)
+            radius = _ARM_RADII[i]
+            if i == _FOREARM:
+                end = end * (1.0 - radius / np.linalg.norm(end))
+            _capsule(body, end, radius)
+            _sphere(body, (0.0, 0.0, 0.0), radius * 1.05, JOINT_RGBA)
         else:  # the hand: the wrist_yaw body reaches to the palm origin
             _capsule(body, end, HAND_RADIUS, name=HANDS[arm], contype=_HAND_BIT)
     palm = _body(body, PALMS[arm], _placement(chain.links[-1]) @ chain.end)
@@ -357,6 +367,7 @@ def _capsule(
         rgba=list(BODY_RGBA),
         contype=contype,
         conaffinity=0,
+        group=BODY_GROUP,
     )
 
 
@@ -376,6 +387,7 @@ def _sphere(
         rgba=list(rgba),
         contype=contype,
         conaffinity=0,
+        group=BODY_GROUP,
     )
 
 
@@ -387,6 +399,7 @@ def _quat(rotation: np.ndarray) -> np.ndarray:
 
 
 __all__ = [
+    "BODY_GROUP",
     "CAMERAS",
     "CAMERA_SIZES",
     "EYE_PANS",
@@ -398,6 +411,7 @@ __all__ = [
     "OBJECT_GEOM",
     "OBJECT_RADIUS",
     "PALMS",
+    "TARGET_GROUP",
     "TOUCH_GEOMS",
     "CameraSpec",
     "build_model",

@@ -29,7 +29,7 @@ from robot_sim.poses import SEED_START_POSE_DEG, radians
 from robot_sim.world import World
 
 #: Where the object starts: in both eyes' view at the seed's start pose, left of the hand.
-DEFAULT_OBJECT_POSITION = (-0.30, 0.02, 0.10)
+DEFAULT_OBJECT_POSITION = (-0.30, 0.04, 0.10)
 
 
 @dataclass(frozen=True)

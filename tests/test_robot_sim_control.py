@@ -1,0 +1,214 @@
+"""Motor boards, the world and the stepped simulation, without the bus."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kinematics import nominal_model
+from protocols.codec import ProtocolError
+from protocols.messages import JointCommand
+from robot_sim.joint_control import PartController, PartLimits
+from robot_sim.simulation import SimConfig, Simulation
+from robot_sim.world import ObjectPath, World
+
+DT = 0.001
+DEG = math.pi / 180.0
+
+
+def board(**kw) -> PartController:
+    limits = PartLimits(
+        lower=np.array([-1.0, -0.5]),
+        upper=np.array([1.0, 0.5]),
+        velocity=10 * DEG,
+        ref_speed=100 * DEG,
+        default_ref_speed=10 * DEG,
+    )
+    return PartController("p", ["a", "b"], limits, np.zeros(2), **kw)
+
+
+def cmd(mode="velocity", names=("a",), values=(0.1,), source="c", ref_speed=None):
+    return JointCommand(
+        t=0.0,
+        seq=0,
+        source=source,
+        mode=mode,
+        names=list(names),
+        values=list(values),
+        ref_speed=None if ref_speed is None else list(ref_speed),
+    )
+
+
+def run(b: PartController, t0: float, seconds: float, every: float | None = None, **kw) -> float:
+    """Step ``b`` for ``seconds`` from ``t0``, re-sending a command every ``every`` s."""
+    t = t0
+    for k in range(round(seconds / DT)):
+        if every is not None and k % round(every / DT) == 0:
+            b.command(t, cmd(**kw))
+        b.step(t, DT)
+        t += DT
+    return t
+
+
+def test_velocity_mode_integrates_and_clamps_the_command():
+    b = board()
+    run(b, 0.0, 1.0, every=0.02, values=(5 * DEG,))
+    assert b.reference[0] == pytest.approx(5 * DEG, rel=1e-9)
+    b2 = board()
+    run(b2, 0.0, 1.0, every=0.02, values=(-50 * DEG,))  # 5× the velocity limit
+    assert b2.reference[0] == pytest.approx(-10 * DEG, rel=1e-9)
+    assert b2.clamped > 0 and b.clamped == 0
+
+
+def test_velocity_mode_stops_at_the_joint_limit():
+    b = board()
+    run(b, 0.0, 4.0, every=0.02, names=("b",), values=(10 * DEG,))
+    assert b.reference[1] == pytest.approx(0.5)
+    assert b.rate[1] == 0.0
+
+
+def test_watchdog_stops_a_joint_100_ms_after_its_last_command():
+    b = board()
+    b.command(0.0, cmd(values=(10 * DEG,)))
+    t = 0.0
+    positions = []
+    while t < 0.3:
+        b.step(t, DT)
+        positions.append((t, b.reference[0]))
+        t += DT
+    moving_until = max(tt for tt, r in positions if r < positions[-1][1])
+    assert moving_until == pytest.approx(0.1, abs=2 * DT)
+    assert positions[-1][1] == pytest.approx(10 * DEG * 0.1, abs=10 * DEG * 2 * DT)
+    assert b.watchdog_stops == 1
+
+
+def test_position_mode_moves_at_the_reference_speed_and_lands_on_the_target():
+    b = board()
+    b.command(0.0, cmd("position", values=(0.3,), ref_speed=(20 * DEG,)))
+    t = run(b, 0.0, 0.5)
+    assert b.reference[0] == pytest.approx(20 * DEG * 0.5)
+    run(b, t, 1.0)
+    assert b.reference[0] == 0.3  # exactly, and it holds there
+    b.command(t, cmd("position", values=(7.0,), ref_speed=(500 * DEG,)))  # beyond limits
+    run(b, t, 2.0)
+    assert b.reference[0] == 1.0
+    assert b.clamped == 1
+
+
+def test_active_source_obeys_only_that_source_and_logs_whom_it_obeyed():
+    b = board()
+    assert b.command(0.0, cmd(source="ik"))  # no active source: anyone
+    b.set_active_source("aic")
+    assert not b.command(0.01, cmd(source="ik"))
+    assert b.command(0.02, cmd(source="aic"))
+    b.set_active_source("")
+    assert b.command(0.03, cmd(source="ik"))
+    info = b.info()
+    assert info["obeyed"] == {"ik": 2, "aic": 1}
+    assert info["ignored"] == {"ik": 1}
+    assert info["obeyed_log"] == [[0.0, "ik"], [0.02, "aic"], [0.03, "ik"]]
+    assert info["active_source"] is None
+    assert b.info(log_entries=1)["obeyed_log"] == [[0.03, "ik"]]
+
+
+def test_object_path_interpolates_in_sim_time():
+    path = ObjectPath.moving([[0, 0, 0], [1, 0, 0], [1, 2, 0]], [0.0, 1.0, 3.0], start=10.0)
+    np.testing.assert_allclose(path.position(9.0), (0, 0, 0))
+    np.testing.assert_allclose(path.position(10.25), (0.25, 0, 0))
+    np.testing.assert_allclose(path.position(12.0), (1, 1, 0))
+    np.testing.assert_allclose(path.position(99.0), (1, 2, 0))
+
+
+@pytest.mark.parametrize(
+    ("waypoints", "times", "message"),
+    [
+        ([[0, 0]], [0.0], "3-vectors"),
+        ([[0, 0, 0], [1, 0, 0]], [0.0], "one per waypoint"),
+        ([[0, 0, 0], [1, 0, 0]], [1.0, 1.0], "increasing"),
+        ([[0, 0, 0]], [-1.0], "non-negative"),
+        ([[0, 0, 300]], [0.0], "farther than"),
+        ([[0, 0, float("nan")]], [0.0], "not finite"),
+    ],
+)
+def test_object_path_rejects_bad_paths(waypoints, times, message):
+    with pytest.raises(ProtocolError, match=message):
+        ObjectPath.moving(waypoints, times, 0.0)
+
+
+def test_world_resets_object_and_markers():
+    world = World(np.array([0.0, 0.0, 0.1]), {"right": (0.0, 0.0, 0.01)})
+    world.set_object([1.0, 1.0, 1.0])
+    world.set_marker_offset("right", [0.0, 0.05, 0.0])
+    with pytest.raises(ProtocolError, match="arm"):
+        world.set_marker_offset("middle", [0.0, 0.0, 0.0])
+    world.reset()
+    np.testing.assert_allclose(world.path.position(5.0), (0.0, 0.0, 0.1))
+    assert world.markers == {"right": (0.0, 0.0, 0.01)}
+
+
+# --- the stepped simulation ------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def sim():
+    s = Simulation(SimConfig())
+    yield s
+    s.close()
+
+
+def elbow(sim: Simulation) -> float:
+    return float(sim.joint_states(0)["right_arm"].position[3])
+
+
+def test_the_servos_hold_the_start_pose(sim):
+    sim.reset()
+    start = sim.layout.positions(sim.data).copy()
+    for _ in range(500):
+        sim.step()
+    assert np.abs(sim.layout.positions(sim.data) - start).max() < 1e-4
+
+
+def test_the_joint_follows_a_velocity_command_at_the_commanded_speed(sim):
+    sim.reset()
+    for _ in range(200):  # let the start settle
+        sim.step()
+    command = cmd(names=("elbow",), values=(8 * DEG,))
+    t0, e0 = sim.t, elbow(sim)
+    for k in range(1000):
+        if k % 20 == 0:
+            sim.command("right_arm", command)
+        sim.step()
+    speed = (elbow(sim) - e0) / (sim.t - t0)
+    assert speed == pytest.approx(8 * DEG, rel=0.01)
+
+
+def test_world_truth_is_mujoco_and_matches_fk_at_zero_discrepancy(sim):
+    sim.reset({"right_arm/elbow": 1.2, "torso/torso_yaw": 0.2})
+    truth = sim.truth(0)
+    state = sim.joint_states(0)
+    q = {f"{p}/{n}": x for p, s in state.items() for n, x in zip(s.names, s.position, strict=True)}
+    model = nominal_model()
+    np.testing.assert_allclose(truth.hand_right, model.marker_position("right", q), atol=1e-9)
+    np.testing.assert_allclose(truth.hand_left, model.marker_position("left", q), atol=1e-9)
+    sim.set_marker_offset("right", [0.0, 0.0, 0.05])
+    moved = model.with_marker_offset("right", [0.0, 0.0, 0.05]).marker_position("right", q)
+    np.testing.assert_allclose(sim.truth(0).hand_right, moved, atol=1e-9)
+    sim.reset()
+    assert sim.world.markers["right"] == model.marker_offset["right"]
+
+
+def test_palm_touch_reports_the_object_pressing_the_hand(sim):
+    sim.reset()
+    sim.set_object([2.0, 0.0, 0.0])
+    for _ in range(20):
+        sim.step()
+    assert not sim.touch("right", 0).contact
+    sim.set_object(sim.truth(0).hand_right)  # the ball swallows the marker: pushes the hand
+    for _ in range(20):
+        sim.step()
+    right, left = sim.touch("right", 0), sim.touch("left", 0)
+    assert right.contact and right.force > 0.1
+    assert not left.contact and left.force == 0.0
+    sim.reset()
