@@ -64,6 +64,7 @@ class RecordWriter:
         self._mcap.start(library=f"aicub-recorder/{version('aicub')}")
         for name, data in (metadata or {}).items():
             self._mcap.add_metadata(name, dict(data))
+        self.flush()  # a file killed from here on is a readable (if empty) record
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.counts: dict[str, int] = {}

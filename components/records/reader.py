@@ -108,6 +108,8 @@ class Recording:
         if not self.path.is_file():
             raise FileNotFoundError(f"{self.path}: no such file")
         self.size = self.path.stat().st_size
+        if self.size == 0:
+            raise ValueError(f"{self.path}: empty file (its writer stopped before writing)")
         with open(self.path, "rb") as f:
             if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                 raise ValueError(f"{self.path}: not an MCAP file (no MCAP magic at its start)")
