@@ -56,11 +56,14 @@ class HsvRange:
 
 @dataclass(frozen=True)
 class TargetColour:
-    """How one target looks: its HSV ranges (united) and the smallest blob that counts (px²)."""
+    """How one target looks: its HSV ranges (united), the smallest blob that counts (px²),
+    and whether it is a ball (then its centre is corrected for perspective, see
+    :mod:`components.vision.sphere`; the simulator's marker and object are balls)."""
 
     name: str
     ranges: tuple[HsvRange, ...]
     min_area: float = 12.0
+    ball: bool = True
 
 
 #: The authors' thresholds on the real iCub's 320×240 images (their yellow marker, blue ball).

@@ -2,8 +2,10 @@
 
 Per eye: detect each target (:mod:`components.vision.detection`); if the image carries lens
 distortion coefficients, move the centroid to where an ideal pinhole would have seen it
-(``cv2.undistortPoints`` with the image's own K as the new camera matrix), so that every
-published pixel obeys u = fx·X/Z + cx. Then, when both eyes see the target whole (not
+(``cv2.undistortPoints`` with the image's own K as the new camera matrix); for a ball, move
+it from the silhouette's centre to the projection of the ball's centre
+(:mod:`components.vision.sphere`), so that every published pixel is the projection
+u = fx·X/Z + cx of the target's centre. Then, when both eyes see the target whole (not
 clipped by an image border) and the head/torso encoders at the image time are known,
 triangulate it into the root frame (:mod:`components.vision.stereo`); ``xyz`` stays None
 otherwise, and also when the two rays do not meet within ``max_reprojection_px``.
@@ -18,6 +20,7 @@ import cv2
 import numpy as np
 
 from components.vision.detection import Blob, TargetColour, detect, to_hsv
+from components.vision.sphere import ball_centre_pixel
 from components.vision.stereo import StereoView, triangulate
 from components.vision.sync import ImagePair
 from kinematics import ICubModel, PinholeCamera
@@ -79,7 +82,7 @@ class Observer:
             cameras[eye] = camera_of(image)
             hsv = to_hsv(image.array())
             detections[eye] = {
-                target.name: self._eye_detection(image, cameras[eye], detect(hsv, target))
+                target.name: self._eye_detection(image, cameras[eye], target, detect(hsv, target))
                 for target in self.targets
             }
         view = None
@@ -100,11 +103,13 @@ class Observer:
 
     @staticmethod
     def _eye_detection(
-        image: Image, camera: PinholeCamera, blob: Blob | None
+        image: Image, camera: PinholeCamera, target: TargetColour, blob: Blob | None
     ) -> tuple[EyeDetection, Blob | None]:
         if blob is None:
             return EyeDetection(visible=False), None
         u, v = ideal_pixel(image, camera, blob.u, blob.v)
+        if target.ball and not blob.clipped:  # a clipped blob's area says nothing of its size
+            u, v = ball_centre_pixel(camera, u, v, blob.area)
         return EyeDetection(visible=True, u=u, v=v, radius=blob.radius, clipped=blob.clipped), blob
 
     def _xyz(

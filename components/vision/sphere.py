@@ -1,0 +1,51 @@
+"""Where a ball's centre projects, from the centroid and area of its image (pure numpy).
+
+A ball seen off the optical axis does not image as a disc centred on the projection of its
+centre: its silhouette is an ellipse stretched away from the principal point, and the
+ellipse's centre lies farther out than the centre's projection. For the object (25 mm) at
+0.3 m, 90 px off-centre, the shift is about 0.75 px, most of the pixel error of a plain
+centroid. In normalised image coordinates (x = (u − cx)/fx, y = (v − cy)/fy), with θ the angle
+between the optical axis and the ray to the centre and α the ball's angular radius
+(sin α = R / distance), the ellipse's centre is at distance
+
+    ρ = sin 2θ / (cos 2α + cos 2θ)
+
+from the principal point, along the direction of the centre's projection at tan θ, and its
+area is
+
+    A = π sin²α cos α / (cos²θ − sin²α)^{3/2}.
+
+Given a measured centroid (ρ and its direction) and area A, this module solves both for θ
+and α by alternating the two closed forms (t = tan θ from ρ given α; sin²α from A given θ),
+which converges in a few rounds because α is small, and returns the pixel at tan θ. No ball
+radius is needed: the apparent size carries it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kinematics import PinholeCamera
+
+
+def ball_centre_pixel(camera: PinholeCamera, u: float, v: float, area_px: float, rounds: int = 4):
+    """The pixel (u, v) of a ball's centre from its silhouette's centroid (u, v) and area
+    (px²), both in the ideal pinhole image of ``camera``."""
+    x = np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy])
+    rho = float(np.hypot(*x))
+    area = area_px / (camera.fx * camera.fy)
+    if rho == 0.0 or area <= 0.0:
+        return u, v
+    t = rho
+    sin2_alpha = area / np.pi  # on the axis: A = π tan²α ≈ π sin²α
+    for _ in range(rounds):
+        # θ from ρ given α: ρ = 2t / (2cos²α − 2sin²α·t²), solved for t without cancellation
+        a, b = 2.0 * (1.0 - sin2_alpha), 2.0 * sin2_alpha
+        t = rho * a / (1.0 + np.sqrt(1.0 + rho * rho * a * b))
+        # α from A given θ: sin²α = (A/π)(cos²θ − sin²α)^{3/2} / cos α, a contraction
+        cos2_theta = 1.0 / (1.0 + t * t)
+        for _ in range(3):
+            gap = max(cos2_theta - sin2_alpha, 1e-12)
+            sin2_alpha = area / np.pi * gap**1.5 / np.sqrt(1.0 - sin2_alpha)
+    centre = x * (t / rho)
+    return float(camera.fx * centre[0] + camera.cx), float(camera.fy * centre[1] + camera.cy)
