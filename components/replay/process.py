@@ -5,7 +5,8 @@ OLD=NEW``, so that a replay can run beside a live robot). Control through the qu
 ``replay/<name>/control`` — requests ``{"op": ...}``: ``pause``, ``resume``, ``toggle``,
 ``step`` (``count``), ``seek`` (``offset`` s from the file's first message), ``rate``
 (``value``), ``status``; every reply carries the status — and with the space bar when run in
-a terminal. Exits when the range has been played (never with ``--loop``).
+a terminal. Exits when the range has been played (never with ``--loop``). ``--reliable``
+makes delivery lossless for re-running a component on a record.
 """
 
 from __future__ import annotations
@@ -17,10 +18,12 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
 from components.records.reader import Recording
 from components.replay.keyboard import watch_keys
 from components.replay.player import Player, Remap
-from protocols.bus import Bus, BusOptions
+from protocols.bus import Bus, BusOptions, qos_for
 from protocols.codec import ProtocolError
 from protocols.component import run_component
 from protocols.rpc import Request
@@ -50,6 +53,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--delay", type=float, default=0.0, metavar="S", help="wait S seconds before playing"
     )
+    parser.add_argument(
+        "--reliable",
+        action="store_true",
+        help="publish with congestion control BLOCK: every message arrives (a slow subscriber "
+        "slows the replay) instead of each key's live QoS, which drops under congestion",
+    )
     parser.add_argument("--name", default="replay", help="component name (default replay)")
     BusOptions.add_arguments(parser)
     args = parser.parse_args(argv)
@@ -63,6 +72,21 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if args.duration is not None and not args.duration > 0:
         parser.error(f"--duration {args.duration}: must be > 0")
     return args
+
+
+class ReliablePublishers:
+    """``publish(key, payload)`` with each key's live priority but congestion control BLOCK."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.bus = bus
+        self._publishers: dict[str, zenoh.Publisher] = {}
+
+    def __call__(self, key: str, payload: bytes) -> None:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            qos = {**qos_for(key), "congestion_control": zenoh.CongestionControl.BLOCK}
+            publisher = self._publishers[key] = self.bus.session.declare_publisher(key, **qos)
+        publisher.put(payload)
 
 
 def handle(player: Player, request: Request) -> dict[str, Any]:
@@ -115,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         log = logging.getLogger("aicub.replay")
         player = Player(
             recording,
-            bus.publish,
+            ReliablePublishers(bus) if args.reliable else bus.publish,
             rate=args.rate,
             keys=args.keys,
             start=args.start,
