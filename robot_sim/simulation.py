@@ -190,7 +190,7 @@ class Simulation:
                 contact.geom2,
             ):
                 mujoco.mj_contactForce(self.model, self.data, i, wrench)
-                force += abs(wrench[0])
+                force += abs(float(wrench[0]))
         return Touch(t=self.t, seq=seq, force=force, contact=force > 0.0)
 
     def render(self, eye: str) -> np.ndarray:

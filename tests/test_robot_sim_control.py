@@ -9,7 +9,7 @@ import pytest
 
 from kinematics import nominal_model
 from protocols.codec import ProtocolError
-from protocols.messages import JointCommand
+from protocols.messages import JointCommand, JointState, Touch, WorldTruth
 from robot_sim.joint_control import PartController, PartLimits
 from robot_sim.simulation import SimConfig, Simulation
 from robot_sim.world import ObjectPath, World
@@ -186,8 +186,8 @@ def test_the_joint_follows_a_velocity_command_at_the_commanded_speed(sim):
 
 def test_world_truth_is_mujoco_and_matches_fk_at_zero_discrepancy(sim):
     sim.reset({"right_arm/elbow": 1.2, "torso/torso_yaw": 0.2})
-    truth = sim.truth(0)
-    state = sim.joint_states(0)
+    truth = WorldTruth.decode(sim.truth(0).encode())
+    state = {p: JointState.decode(s.encode()) for p, s in sim.joint_states(0).items()}
     q = {f"{p}/{n}": x for p, s in state.items() for n, x in zip(s.names, s.position, strict=True)}
     model = nominal_model()
     np.testing.assert_allclose(truth.hand_right, model.marker_position("right", q), atol=1e-9)
@@ -208,7 +208,7 @@ def test_palm_touch_reports_the_object_pressing_the_hand(sim):
     sim.set_object(sim.truth(0).hand_right)  # the ball swallows the marker: pushes the hand
     for _ in range(20):
         sim.step()
-    right, left = sim.touch("right", 0), sim.touch("left", 0)
+    right, left = (Touch.decode(sim.touch(arm, 0).encode()) for arm in ("right", "left"))
     assert right.contact and right.force > 0.1
     assert not left.contact and left.force == 0.0
     sim.reset()

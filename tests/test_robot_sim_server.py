@@ -1,0 +1,435 @@
+"""``aicub sim`` as a real process on a real router, seen from a test client on the bus."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import defaultdict
+from dataclasses import replace
+
+import cv2
+import msgpack
+import numpy as np
+import pytest
+
+from kinematics import PinholeCamera, nominal_model
+from protocols import keys
+from protocols.bus import Bus
+from protocols.codec import Message
+from protocols.messages import Image, JointCommand, JointState, Touch, WorldTruth
+from protocols.rpc import RpcError, encode_request
+from robot_sim.discrepancy import PRESETS
+from robot_sim.poses import SEED_START_POSE_DEG, radians
+from tests.processes import Stack
+
+pytestmark = pytest.mark.slow
+
+ROBOT = keys.DEFAULT_ROBOT
+DEG = math.pi / 180.0
+PARTS = ("torso", "head", "right_arm", "left_arm")
+MARKER_HSV = ((15, 101, 144), (34, 231, 255))
+
+
+class Collector:
+    """Keeps every message received on some keys."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.bus = bus
+        self.messages: dict[str, list[Message]] = defaultdict(list)
+        self._lock = threading.Lock()
+
+    def listen(self, key: str, message_type: type[Message]) -> None:
+        def keep(k: str, msg: Message) -> None:
+            with self._lock:
+                self.messages[k].append(msg)
+
+        self.bus.subscribe(key, message_type, keep)
+
+    def get(self, key: str) -> list:
+        with self._lock:
+            return list(self.messages[key])
+
+    def clear(self) -> None:
+        with self._lock:
+            self.messages.clear()
+
+    def wait(self, key: str, n: int = 1, timeout: float = 20.0, after: float = -1.0) -> list:
+        """The messages on ``key`` with t > ``after``, once there are ``n`` of them."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            found = [m for m in self.get(key) if m.t > after]
+            if len(found) >= n:
+                return found
+            time.sleep(0.02)
+        raise TimeoutError(f"{key}: fewer than {n} messages after t={after} in {timeout} s")
+
+
+def rpc(bus: Bus, key: str, op: str, **args) -> dict:
+    return bus.call(key, encode_request(op, **args), timeout=5.0)
+
+
+def command(
+    source: str,
+    names: list[str],
+    values: list[float],
+    mode: str = "velocity",
+    ref_speed: list[float] | None = None,
+) -> JointCommand:
+    return JointCommand(
+        t=0.0, seq=0, source=source, mode=mode, names=names, values=values, ref_speed=ref_speed
+    )
+
+
+def joint(states: list[JointState], name: str) -> np.ndarray:
+    """(t, position) rows of one joint."""
+    i = states[0].names.index(name)
+    return np.array([(s.t, s.position[i]) for s in states])
+
+
+def pose_of(states_by_part: dict[str, JointState]) -> dict[str, float]:
+    return {
+        f"{part}/{n}": x
+        for part, s in states_by_part.items()
+        for n, x in zip(s.names, s.position, strict=True)
+    }
+
+
+def send_for(bus: Bus, part: str, cmd: JointCommand, seconds: float, period: float = 0.02):
+    key = keys.command(ROBOT, part)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        bus.publish(key, cmd)
+        time.sleep(period)
+
+
+class Robot:
+    """A running router + ``aicub sim`` and a client listening to everything it publishes."""
+
+    def __init__(self, stack: Stack, *args: str) -> None:
+        self.stack = stack
+        stack.start("sim", ["sim", *args])
+        stack.wait_alive("sim")
+        self.bus = stack.bus()
+        self.seen = Collector(self.bus)
+        for part in PARTS:
+            self.seen.listen(keys.state(ROBOT, part), JointState)
+        for eye in ("left", "right"):
+            self.seen.listen(keys.camera(ROBOT, eye), Image)
+        self.seen.listen(keys.world_truth(ROBOT), WorldTruth)
+        for hand in ("right_hand", "left_hand"):
+            self.seen.listen(keys.skin(ROBOT, hand), Touch)
+        self.seen.wait(keys.state(ROBOT, "right_arm"))
+
+    def world(self, op: str, **args) -> dict:
+        return rpc(self.bus, keys.world_rpc(ROBOT), op, **args)
+
+    def part(self, part: str, op: str, **args) -> dict:
+        return rpc(self.bus, keys.part_rpc(ROBOT, part), op, **args)
+
+    def reset(self, pose: dict[str, float] | None = None) -> float:
+        """Reset the world (and forget what was received); returns the sim time of the reset."""
+        t = self.world("reset", **({"pose": pose} if pose else {}))["t"]
+        for part in PARTS:
+            self.part(part, "set_active_source", source=None)
+        self.seen.clear()
+        return t
+
+    def states_at(self, after: float) -> dict[int, dict[str, JointState]]:
+        """Complete sets of part states after sim time ``after``, by seq."""
+        by_seq: dict[int, dict[str, JointState]] = defaultdict(dict)
+        for part in PARTS:
+            for s in self.seen.get(keys.state(ROBOT, part)):
+                if s.t > after:
+                    by_seq[s.seq][part] = s
+        return {seq: parts for seq, parts in by_seq.items() if len(parts) == len(PARTS)}
+
+    def alive(self) -> None:
+        self.stack.check_alive("sim")
+
+
+@pytest.fixture(scope="module")
+def robot(tmp_path_factory):
+    stack = Stack(tmp_path_factory.mktemp("sim"))
+    try:
+        yield Robot(stack)
+    finally:
+        stack.close()
+
+
+def test_rates_are_100_hz_for_states_and_30_hz_for_images_in_sim_time(robot):
+    t0 = robot.reset()
+    robot.seen.wait(keys.camera(ROBOT, "right"), n=60, after=t0)
+    rate_keys = [keys.state(ROBOT, p) for p in PARTS]
+    rate_keys += [keys.world_truth(ROBOT), keys.skin(ROBOT, "right_hand")]
+    for key in rate_keys:
+        ts = np.array([m.t for m in robot.seen.get(key) if m.t > t0])
+        assert len(ts) > 150, key
+        assert (len(ts) - 1) / (ts[-1] - ts[0]) == pytest.approx(100.0, rel=0.15), key
+    for eye in ("left", "right"):
+        images = [m for m in robot.seen.get(keys.camera(ROBOT, eye)) if m.t > t0]
+        ts = np.array([m.t for m in images])
+        assert (len(ts) - 1) / (ts[-1] - ts[0]) == pytest.approx(30.0, rel=0.15), eye
+        for image in images:
+            assert (image.width, image.height, image.encoding) == (320, 240, "rgb8")
+            assert len(image.data) == 320 * 240 * 3
+        np.testing.assert_allclose(
+            images[0].K, [257.34083, 0, 160, 0, 257.34083, 120, 0, 0, 1], atol=1e-4
+        )
+    lefts = {m.seq: m.t for m in robot.seen.get(keys.camera(ROBOT, "left"))}
+    rights = {m.seq: m.t for m in robot.seen.get(keys.camera(ROBOT, "right"))}
+    common = set(lefts) & set(rights)
+    assert len(common) > 30 and all(lefts[s] == rights[s] for s in common)
+
+
+def test_right_marker_is_seen_by_both_eyes_at_the_start_pose(robot):
+    t0 = robot.reset()
+    model = nominal_model()
+    left = robot.seen.wait(keys.camera(ROBOT, "left"), after=t0 + 0.05)[0]
+    right = next(
+        m for m in robot.seen.wait(keys.camera(ROBOT, "right"), after=t0) if m.seq == left.seq
+    )
+    images = {"left": left, "right": right}
+    states = robot.states_at(t0)
+    nearest = min(states.values(), key=lambda parts: abs(parts["head"].t - left.t))
+    q = pose_of(nearest)
+    np.testing.assert_allclose(
+        [q[j] for j in SEED_START_POSE_DEG],
+        list(radians(SEED_START_POSE_DEG).values()),
+        atol=1e-3,
+    )
+    marker = model.marker_position("right", q)
+    for eye, image in images.items():
+        camera = PinholeCamera.from_matrix(image.width, image.height, image.K)
+        u, v = model.pixel(eye, camera, q, marker)
+        assert 0 < u < image.width and 0 < v < image.height
+        hsv = cv2.cvtColor(np.ascontiguousarray(image.array()), cv2.COLOR_RGB2HSV)
+        yellow = cv2.inRange(hsv, np.array(MARKER_HSV[0]), np.array(MARKER_HSV[1])) > 0
+        row, col = math.floor(v), math.floor(u)
+        assert yellow[row - 3 : row + 4, col - 3 : col + 4].all(), eye
+
+
+def test_velocity_command_moves_the_joint_at_the_commanded_speed_then_watchdog_stops(robot):
+    t0 = robot.reset()
+    speed = 6 * DEG
+    send_for(robot.bus, "right_arm", command("test", ["elbow"], [speed]), seconds=1.5)
+    info = robot.part("right_arm", "info")
+    first, last = info["obeyed_log"][0][0], info["obeyed_log"][-1][0]
+    time.sleep(0.6)
+    rows = joint(robot.seen.wait(keys.state(ROBOT, "right_arm"), after=t0), "elbow")
+    # Speed over the commanded stretch (servo start-up left out), by least squares in sim time.
+    during = rows[(rows[:, 0] > first + 0.2) & (rows[:, 0] < last)]
+    assert len(during) > 50
+    slope = np.polyfit(during[:, 0], during[:, 1], 1)[0]
+    assert slope == pytest.approx(speed, rel=0.10)
+    # The watchdog: 100 ms after the last obeyed command the joint has stopped.
+    after = rows[rows[:, 0] > last + 0.2]
+    assert len(after) > 10
+    assert np.ptp(after[:, 1]) < 0.02 * DEG
+    info = robot.part("right_arm", "info")
+    assert info["watchdog_stops"] >= 1
+    assert info["modes"][3] == "velocity"
+
+
+def test_commands_beyond_the_limits_are_clamped(robot):
+    t0 = robot.reset()
+    send_for(robot.bus, "right_arm", command("test", ["shoulder_yaw"], [90 * DEG]), seconds=1.2)
+    info = robot.part("right_arm", "info")
+    first, last = info["obeyed_log"][0][0], info["obeyed_log"][-1][0]
+    robot.seen.wait(keys.state(ROBOT, "right_arm"), after=last)
+    rows = joint(robot.seen.get(keys.state(ROBOT, "right_arm")), "shoulder_yaw")
+    during = rows[(rows[:, 0] > first + 0.2) & (rows[:, 0] < last)]
+    slope = np.polyfit(during[:, 0], during[:, 1], 1)[0]
+    assert slope == pytest.approx(10 * DEG, rel=0.10)  # the velocity limit, not 90 deg/s
+    assert info["clamped"] >= 1
+    # A position beyond the elbow's upper limit (106°) stops at the limit.
+    robot.bus.publish(
+        keys.command(ROBOT, "right_arm"),
+        command("test", ["elbow"], [200 * DEG], mode="position", ref_speed=[60 * DEG]),
+    )
+    time.sleep(1.5)
+    t1 = robot.part("right_arm", "info")["t"]
+    rows = joint(robot.seen.wait(keys.state(ROBOT, "right_arm"), after=t1 - 0.3), "elbow")
+    assert rows[-1, 1] == pytest.approx(106 * DEG, abs=0.1 * DEG)
+    assert np.all(rows[:, 1] <= 106 * DEG + 0.1 * DEG)
+    assert t0 < t1
+
+
+BAD_COMMANDS: list[bytes] = [
+    b"\x00\xffnot msgpack at all",
+    msgpack.packb([1, 2, 3]),
+    msgpack.packb({"v": 1, "t": 0.0, "seq": 0}),  # fields missing
+    *(
+        msgpack.packb({**command("bad", ["elbow"], [0.1]).to_dict(), "v": 1, **change})
+        for change in (
+            {"names": "elbow"},  # not a list
+            {"values": [0.1, 0.2]},  # lengths differ
+            {"names": ["knee"]},  # not a joint of the part
+            {"names": ["neck_pitch"]},  # another part's joint
+            {"values": [float("nan")]},
+            {"values": [float("inf")]},
+            {"values": ["fast"]},
+            {"mode": "torque"},
+            {"names": [], "values": []},
+            {"mode": "position", "ref_speed": [-1.0]},
+            {"v": 7},
+            {"t": "now"},
+        )
+    ),
+]
+
+
+def test_a_burst_of_malformed_commands_leaves_the_server_alive_and_obedient(robot):
+    robot.reset()
+    before = robot.part("right_arm", "info")["rejections"].get(keys.command(ROBOT, "right_arm"), 0)
+    key = keys.command(ROBOT, "right_arm")
+    rounds = 20
+    for _ in range(rounds):
+        for payload in BAD_COMMANDS:
+            robot.bus.publish(key, payload)
+    with pytest.raises(RpcError, match="unknown operation"):
+        robot.part("right_arm", "explode")
+    with pytest.raises(RpcError, match="not msgpack"):
+        robot.bus.call(keys.part_rpc(ROBOT, "right_arm"), b"\x93garbage", timeout=5.0)
+    with pytest.raises(RpcError, match="position"):
+        robot.world("set_object", position=[0.1, float("nan"), 0.0])
+    with pytest.raises(RpcError, match="unknown joint"):
+        robot.world("reset", pose={"right_arm/knee": 0.3})
+    with pytest.raises(RpcError, match="arm"):
+        robot.world("set_marker_offset", arm="tail", offset=[0.0, 0.0, 0.0])
+
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        info = robot.part("right_arm", "info")
+        if info["rejections"].get(key, 0) - before >= rounds * len(BAD_COMMANDS):
+            break
+        time.sleep(0.1)
+    assert info["rejections"][key] - before == rounds * len(BAD_COMMANDS)
+    assert info["rejections"][keys.part_rpc(ROBOT, "right_arm")] >= 2
+    assert "bad" not in info["obeyed"]  # none of them reached the board
+    world = robot.world("info")
+    assert world["rejections"][keys.world_rpc(ROBOT)] >= 3
+    robot.alive()
+    # Still obedient: a good command moves the joint.
+    t0 = robot.part("right_arm", "info")["t"]
+    send_for(robot.bus, "right_arm", command("good", ["elbow"], [10 * DEG]), seconds=0.6)
+    rows = joint(robot.seen.wait(keys.state(ROBOT, "right_arm"), after=t0), "elbow")
+    assert rows[-1, 1] - rows[0, 1] > 3 * DEG
+    assert "rejected message on icubSim/right_arm/command" in robot.stack.log("sim")
+
+
+def test_only_the_active_source_is_obeyed(robot):
+    robot.reset()
+    reply = robot.part("right_arm", "set_active_source", source="aic")
+    assert reply["active_source"] == "aic"
+    t0 = reply["t"]
+    send_for(robot.bus, "right_arm", command("ik", ["elbow"], [10 * DEG]), seconds=0.5)
+    rows = joint(robot.seen.wait(keys.state(ROBOT, "right_arm"), after=t0), "elbow")
+    assert np.ptp(rows[:, 1]) < 0.01 * DEG
+    send_for(robot.bus, "right_arm", command("aic", ["elbow"], [10 * DEG]), seconds=0.5)
+    info = robot.part("right_arm", "info")
+    assert info["ignored"]["ik"] > 10 and "ik" not in info["obeyed"]
+    assert info["obeyed"]["aic"] > 10
+    assert {s for t, s in info["obeyed_log"] if t > t0} == {"aic"}
+    rows = joint(robot.seen.get(keys.state(ROBOT, "right_arm")), "elbow")
+    assert rows[-1, 1] - rows[0, 1] > 2 * DEG
+    with pytest.raises(RpcError, match="source"):
+        robot.part("right_arm", "set_active_source")
+
+
+def test_world_truth_is_the_kinematic_marker_at_the_published_joints(robot):
+    model = nominal_model()
+    t0 = robot.reset({"right_arm/shoulder_roll": 0.5, "head/neck_yaw": -0.3})
+    # While the arm moves at 10 deg/s, truth and states of the same tick agree.
+    send_for(robot.bus, "right_arm", command("test", ["shoulder_pitch", "elbow"], [0.1, 0.1]), 0.8)
+    truths = {m.seq: m for m in robot.seen.wait(keys.world_truth(ROBOT), after=t0)}
+    pairs = [(truths[seq], parts) for seq, parts in robot.states_at(t0).items() if seq in truths]
+    assert len(pairs) > 40
+    worst = 0.0
+    for truth, parts in pairs:
+        q = pose_of(parts)
+        assert truth.t == parts["right_arm"].t
+        for arm, seen in (("right", truth.hand_right), ("left", truth.hand_left)):
+            worst = max(worst, float(np.linalg.norm(seen - model.marker_position(arm, q))))
+    assert worst <= 1e-3
+
+
+def test_world_rpc_moves_the_object_and_the_marker_and_touch_follows(robot):
+    model = nominal_model()
+    robot.reset()
+    t_set = robot.world("set_object", position=[-0.25, 0.05, 0.12])["t"]
+    truth = robot.seen.wait(keys.world_truth(ROBOT), after=t_set)[0]
+    np.testing.assert_allclose(truth.object, [-0.25, 0.05, 0.12], atol=1e-9)
+    # A moving object: linear between waypoints in sim time from the request.
+    waypoints = [[-0.3, 0.0, 0.1], [-0.3, 0.2, 0.1], [-0.2, 0.2, 0.2]]
+    start = robot.world("set_object", waypoints=waypoints, times=[0.0, 0.5, 1.0])["t"]
+    truths = robot.seen.wait(keys.world_truth(ROBOT), n=120, after=start)
+    for truth in truths:
+        s = truth.t - start
+        expected = [np.interp(s, [0.0, 0.5, 1.0], [w[k] for w in waypoints]) for k in range(3)]
+        np.testing.assert_allclose(truth.object, expected, atol=1e-9)
+    # The marker moved in the palm (the adaptation experiment).
+    t_marker = robot.world("set_marker_offset", arm="right", offset=[0.0, -0.03, -0.02])["t"]
+    truth = robot.seen.wait(keys.world_truth(ROBOT), after=t_marker)[0]
+    parts = robot.states_at(t_marker)[truth.seq]
+    moved = model.with_marker_offset("right", [0.0, -0.03, -0.02])
+    np.testing.assert_allclose(
+        truth.hand_right, moved.marker_position("right", pose_of(parts)), atol=1e-6
+    )
+    assert robot.world("info")["marker_offset"]["right"] == [0.0, -0.03, -0.02]
+    # Touch: put the ball on the hand marker.
+    robot.reset()
+    hand = robot.world("get_truth")["hand_right"]
+    t_touch = robot.world("set_object", position=hand)["t"]
+    time.sleep(0.3)
+    touches = robot.seen.wait(keys.skin(ROBOT, "right_hand"), n=10, after=t_touch + 0.05)
+    assert all(m.contact and m.force > 0.0 for m in touches)
+    assert not any(m.contact for m in robot.seen.get(keys.skin(ROBOT, "left_hand")))
+    # Reset puts the pose, the object and the marker back.
+    reply = robot.world("reset", pose={"right_arm/elbow": 1.0})
+    assert reply["pose"]["right_arm/elbow"] == pytest.approx(1.0, abs=1e-6)
+    info = robot.world("info")
+    assert info["marker_offset"]["right"] == list(model.marker_offset["right"])
+    assert info["object"] == pytest.approx([-0.30, 0.04, 0.10])
+
+
+def test_home_moves_a_part_back_to_the_start_pose(robot):
+    robot.reset({"right_arm/elbow": 1.3})
+    robot.part("right_arm", "home")
+    time.sleep(2.0)
+    t = robot.part("right_arm", "info")["t"]
+    rows = joint(robot.seen.wait(keys.state(ROBOT, "right_arm"), after=t - 0.1), "elbow")
+    assert rows[-1, 1] == pytest.approx(55.48 * DEG, abs=0.05 * DEG)
+
+
+def test_discrepancy_moves_the_true_marker_by_the_configured_amount(stack):
+    robot = Robot(stack, "--discrepancy", "real-robot", "--seed", "3")
+    info = robot.world("info")
+    assert info["discrepancy"]["seed"] == 3
+    assert info["discrepancy"]["joint_offset_deg"] == pytest.approx(1.5)
+    nominal = nominal_model()
+    true_body = replace(PRESETS["real-robot"], seed=3).apply(nominal)
+    t0 = robot.reset()
+    truths = {m.seq: m for m in robot.seen.wait(keys.world_truth(ROBOT), n=20, after=t0)}
+    pairs = [(truths[s], p) for s, p in robot.states_at(t0).items() if s in truths]
+    assert len(pairs) > 5
+    for truth, parts in pairs:
+        q = pose_of(parts)
+        expected = true_body.marker_position("right", q)
+        assert np.linalg.norm(truth.hand_right - expected) <= 1e-3
+        configured = expected - nominal.marker_position("right", q)
+        observed = np.asarray(truth.hand_right) - nominal.marker_position("right", q)
+        np.testing.assert_allclose(observed, configured, atol=1e-3)
+        assert np.linalg.norm(configured) > 0.005  # a body error that IK would feel
+
+
+def test_encoder_noise_and_the_large_camera(stack):
+    robot = Robot(stack, "--encoder-noise-deg", "2", "--camera-size", "640x480", "--seed", "1")
+    t0 = robot.reset()
+    image = robot.seen.wait(keys.camera(ROBOT, "left"), after=t0)[0]
+    assert (image.width, image.height, len(image.data)) == (640, 480, 640 * 480 * 3)
+    assert image.K[0] == pytest.approx(514.681, abs=1e-3) and image.K[2] == 320.0
+    states = robot.seen.wait(keys.state(ROBOT, "right_arm"), n=200, after=t0)
+    elbow = joint(states, "elbow")[:, 1]
+    assert np.degrees(np.std(elbow)) == pytest.approx(2.0, rel=0.2)
+    assert np.degrees(np.mean(elbow)) == pytest.approx(55.48, abs=0.5)
