@@ -222,7 +222,9 @@ class Deployment:
 
     def with_router(self, **changes: Any) -> Deployment:
         """A copy with some router fields replaced (e.g. ``listen`` by ``aicub up --listen``)."""
-        return replace(self, router=replace(self.router, **changes))
+        changed = replace(self, router=replace(self.router, **changes))
+        _check_security(changed)
+        return changed
 
     def user_of(self, component: Component) -> str | None:
         """The zenoh user a component logs in as (None without authentication)."""

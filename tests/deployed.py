@@ -28,9 +28,18 @@ def running(pid: int) -> bool:
 class Deployed:
     """Runs ``aicub up FILE --listen <free port>``; ``close`` leaves nothing running."""
 
-    def __init__(self, tmp_path: Path, toml: str, name: str = "test", env: dict | None = None):
+    def __init__(
+        self,
+        tmp_path: Path,
+        toml: str,
+        name: str = "test",
+        env: dict | None = None,
+        scheme: str = "tcp",
+        login: dict | None = None,
+    ):
+        """``login``: BusOptions fields of the test's own session (user, password, TLS CA)."""
         self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.endpoint = f"{scheme}/127.0.0.1:{self.port}"
         self.path = tmp_path / f"{name}.toml"
         self.path.write_text(toml)
         self.output = tmp_path / f"{name}.out"
@@ -47,14 +56,24 @@ class Deployed:
             env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env or {})},
         )
         self.seen_pids: set[int] = {self.proc.pid}
+        self.login = login or {}
         self._bus: Bus | None = None
 
     def log(self) -> str:
         return self.output.read_text(errors="replace")
 
-    def bus(self) -> Bus:
-        if self._bus is None:
-            self._bus = control.connect(BusOptions(connect=[self.endpoint]), timeout_s=30.0)
+    def bus(self, timeout: float = 60.0) -> Bus:
+        """The test's session (opened once the router is up; fails if ``aicub up`` exits)."""
+        deadline = time.monotonic() + timeout
+        while self._bus is None:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"aicub up exited ({self.proc.returncode}):\n{self.log()}")
+            try:
+                options = BusOptions(connect=[self.endpoint], **self.login)
+                self._bus = control.connect(options, timeout_s=2.0)
+            except SystemExit:
+                if time.monotonic() > deadline:
+                    raise
         return self._bus
 
     def cli(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:

@@ -1,0 +1,237 @@
+"""Security on loopback, real processes: a deployment with zenoh user/password authentication,
+access control on the command keys, and TLS. The robot server itself says whom it obeyed."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from deploy import control
+from protocols import keys
+from protocols.bus import Bus, BusOptions
+from protocols.messages import JointCommand, JointState
+from protocols.rpc import RpcError, encode_request
+from tests.deployed import Deployed
+
+pytestmark = pytest.mark.slow
+
+USERS = "supervisor:sup-pw\nsim:sim-pw\narm:arm-pw\nviewer:view-pw\nop:op-pw\n"
+
+SECURED = """
+name = "secure"
+[security]
+users_file = "users.txt"
+access_control = { command_publishers = ["arm"], operators = ["op"] }
+{tls}
+[[component]]
+name = "sim"
+command = "sim"
+[[component]]
+name = "arm"          # a standby: the test logs in with its user to command the robot
+command = "vision"
+autostart = false
+"""
+
+ELBOW = keys.command("icubSim", "right_arm")
+
+
+def client(endpoint: str, user: str | None, password: str | None, **extra) -> Bus:
+    """A session that fails within 3 s if the router refuses it."""
+    options = BusOptions(connect=[endpoint], user=user, password=password)
+    options.extra |= {"connect/timeout_ms": 3000, "connect/exit_on_failure": True, **extra}
+    return Bus(options)
+
+
+def refused(endpoint: str, user: str | None, password: str | None, **extra) -> bool:
+    try:
+        bus = client(endpoint, user, password, **extra)
+    except zenoh.ZError:
+        return True
+    bus.close()
+    return False
+
+
+def elbow_command(source: str, position: float) -> JointCommand:
+    return JointCommand(
+        t=0.0,
+        seq=1,
+        source=source,
+        mode="position",
+        names=["elbow"],
+        values=[position],
+        ref_speed=[1.0],
+    )
+
+
+def elbow_position(bus: Bus, timeout: float = 5.0) -> float:
+    got: list[JointState] = []
+    sub = bus.subscribe(keys.state("icubSim", "right_arm"), JointState, lambda _k, m: got.append(m))
+    deadline = time.monotonic() + timeout
+    while not got and time.monotonic() < deadline:
+        time.sleep(0.02)
+    sub.undeclare()
+    assert got, "no right_arm state"
+    return got[-1].as_dict()["elbow"]
+
+
+def arm_info(operator: Bus) -> dict:
+    return operator.call(keys.part_rpc("icubSim", "right_arm"), encode_request("info"))
+
+
+@pytest.fixture
+def secured(tmp_path):
+    (tmp_path / "users.txt").write_text(USERS)
+    operator = {"user": "op", "password": "op-pw"}
+    d = Deployed(tmp_path, SECURED.replace("{tls}", ""), "secure", login=operator)
+    buses: list[Bus] = []
+    try:
+        d.wait_up(120)
+        yield d, buses
+    finally:
+        for bus in buses:
+            bus.close()
+        d.close()
+
+
+def test_wrong_or_no_credentials_are_refused(secured):
+    d, _ = secured
+    assert refused(d.endpoint, None, None)
+    assert refused(d.endpoint, "viewer", "wrong")
+    assert refused(d.endpoint, "nobody", "view-pw")
+    assert not refused(d.endpoint, "viewer", "view-pw")
+    # The components logged in with their deployment users (the sim is up and serving).
+    assert d.states(d.status()) == {"router": "running", "sim": "running", "arm": "stopped"}
+
+
+def test_a_client_without_permission_cannot_move_the_robot(secured):
+    d, buses = secured
+    operator = d.bus()
+    viewer = client(d.endpoint, "viewer", "view-pw")
+    arm = client(d.endpoint, "arm", "arm-pw")
+    buses += [viewer, arm]
+    before = elbow_position(viewer)  # reading the robot is open to every user
+    target = before + 0.3
+
+    # The viewer's commands never reach the robot: not on the key, not through a wildcard,
+    # not even under the controller's name as source.
+    for _ in range(20):
+        viewer.publish(ELBOW, elbow_command("viewer", target))
+        viewer.publish(ELBOW, elbow_command("arm", target))
+        viewer.session.put("icubSim/**", elbow_command("viewer", target).encode())
+        time.sleep(0.02)
+    time.sleep(1.0)
+    info = arm_info(operator)
+    assert "viewer" not in info["obeyed"] and "viewer" not in info["ignored"]
+    assert "arm" not in info["obeyed"]
+    assert abs(elbow_position(viewer) - before) < 1e-3
+
+    # Nor can it use the robot's rpc (reset moves the robot; set_active_source picks who does).
+    with pytest.raises(RpcError, match="no reply"):
+        viewer.call(keys.world_rpc("icubSim"), encode_request("reset"), timeout=1.0)
+    with pytest.raises(RpcError, match="no reply"):
+        viewer.call(
+            keys.part_rpc("icubSim", "right_arm"),
+            encode_request("set_active_source", source="viewer"),
+            timeout=1.0,
+        )
+    # ... nor steer the supervisor.
+    assert control.request(viewer, "down", None, timeout=1.0) == []
+    assert control.request(viewer, "status", None, timeout=1.0) == []
+
+    # The command publisher's identical command moves it.
+    arm.publish(ELBOW, elbow_command("arm", target))
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and abs(elbow_position(viewer) - target) > 0.01:
+        time.sleep(0.1)
+    assert abs(elbow_position(viewer) - target) < 0.01
+    info = arm_info(operator)
+    assert info["obeyed"].get("arm", 0) >= 1 and "viewer" not in info["obeyed"]
+    assert d.proc.poll() is None
+
+
+def make_certificates(directory: Path) -> dict[str, Path]:
+    """A CA, a router certificate for 127.0.0.1 signed by it, and an unrelated CA."""
+
+    def openssl(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=directory, check=True, capture_output=True)
+
+    for ca in ("ca", "other-ca"):
+        openssl(
+            "req",
+            "-x509",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-days",
+            "2",
+            "-keyout",
+            f"{ca}.key",
+            "-out",
+            f"{ca}.pem",
+            "-subj",
+            f"/CN=aicub test {ca}",
+        )
+    openssl(
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "router.key",
+        "-out",
+        "router.csr",
+        "-subj",
+        "/CN=127.0.0.1",
+    )
+    (directory / "san.ext").write_text("subjectAltName=IP:127.0.0.1\n")
+    openssl(
+        "x509",
+        "-req",
+        "-in",
+        "router.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-out",
+        "router.pem",
+        "-extfile",
+        "san.ext",
+    )
+    return {n: directory / f"{n}.pem" for n in ("ca", "other-ca", "router")}
+
+
+def test_tls_router_is_reached_only_with_its_certificate_authority(tmp_path):
+    certs = make_certificates(tmp_path)
+    (tmp_path / "users.txt").write_text(USERS)
+    tls = 'tls = { certificate = "router.pem", private_key = "router.key", root_ca = "ca.pem" }'
+    toml = SECURED.replace("{tls}", tls) + '[router]\nlisten = ["tls/127.0.0.1:7447"]\n'
+    operator = {"user": "op", "password": "op-pw", "tls_root_ca": str(certs["ca"])}
+    d = Deployed(tmp_path, toml, "tls", scheme="tls", login=operator)
+    try:
+        status = d.wait_up(120)
+        assert d.states(status)["sim"] == "running"  # the sim came up over TLS
+        viewer = client(
+            d.endpoint,
+            "viewer",
+            "view-pw",
+            **{"transport/link/tls/root_ca_certificate": str(certs["ca"])},
+        )
+        try:
+            elbow_position(viewer)  # data flows over the TLS link
+        finally:
+            viewer.close()
+        other = {"transport/link/tls/root_ca_certificate": str(certs["other-ca"])}
+        assert refused(d.endpoint, "viewer", "view-pw", **other)
+        assert refused(d.endpoint, "viewer", "view-pw")  # the system's roots do not know it
+        plain = d.endpoint.replace("tls/", "tcp/")
+        assert refused(plain, "viewer", "view-pw")  # no unencrypted listener
+    finally:
+        d.close()
