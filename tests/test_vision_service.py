@@ -16,7 +16,7 @@ import pytest
 
 from components.vision.evaluation import TruthRenderer, sample_clear_scene
 from components.vision.observe import camera_of
-from components.vision.service import VISION_RPC
+from components.vision.service import VISION_RPC, debug_key
 from kinematics import nominal_model
 from protocols import keys
 from protocols.joints import PARTS
@@ -76,6 +76,7 @@ def publish_states(bus, q: dict[str, float], t: float) -> None:
         position = [q.get(f"{part}/{n}", 0.0) for n in names]
         state = JointState(t=t, seq=0, names=names, position=position, velocity=[0.0] * len(names))
         bus.publish(keys.state(ROBOT, part), state)
+    time.sleep(0.05)  # states and images travel at different priorities: states first
 
 
 def retimed(image: Image, t: float, seq: int) -> Image:
@@ -110,7 +111,14 @@ def start_vision(stack, *args: str):
     stack.wait_alive("vision")
     bus = stack.bus()
     collector = Collector(bus)
-    time.sleep(0.5)  # let the subscriptions reach the router
+    # Declare the publishers now: a fresh publisher can miss its first samples while it
+    # learns which subscribers match.
+    for key in (
+        *(keys.camera(ROBOT, e) for e in ("left", "right")),
+        *(keys.state(ROBOT, p) for p in ("torso", "head")),
+    ):
+        bus.publisher(key)
+    time.sleep(0.5)  # let the declarations reach the router
     return bus, collector
 
 
@@ -204,3 +212,25 @@ def test_monocular_mode_reports_left_pixels_only(stack, rendered):
     assert obs.left.visible and not obs.right.visible and obs.xyz is None
     expected = MODEL.pixel("left", camera_of(images["left"]), scene.q, truth["hand"])
     assert np.hypot(obs.left.u - expected[0], obs.left.v - expected[1]) < 1.0
+
+
+def test_debug_images_show_the_detections(stack, rendered):
+    bus, collector = start_vision(stack, "--debug-images")
+    debug: list[Image] = []
+    bus.subscribe(debug_key("left"), Image, lambda _key, image: debug.append(image))
+    time.sleep(0.3)
+    scene, images, _ = rendered[0]
+    publish_states(bus, scene.q, 5.0)
+    publish_pair(bus, images, 5.0)
+    collector.wait_for(keys.VISION_HAND, 5.0)
+    deadline = time.monotonic() + 5.0
+    while not debug and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert debug and debug[0].t == 5.0
+    annotated = debug[0].array()
+    assert annotated.shape == images["left"].array().shape
+    # the hand's cross is drawn in red on its centroid, the object's in green
+    for name, colour in ((keys.VISION_HAND, [255, 0, 0]), (keys.VISION_OBJECT, [0, 255, 0])):
+        seen = collector.wait_for(name, 5.0).left
+        centre = annotated[round(seen.v - 0.5), round(seen.u - 0.5)]
+        assert centre.tolist() == colour
