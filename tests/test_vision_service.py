@@ -167,18 +167,25 @@ def test_bad_input_is_counted_and_the_service_goes_on(stack, rendered):
         "position": [0.0],
         "velocity": [0.0],
     }
-    for payload in (b"\x00not msgpack", msgpack.packb(short), msgpack.packb(bad_k)):
-        bus.publish(left, payload)
-        time.sleep(0.03)
-    for payload in (nan_state, unknown_joint):
-        bus.publish(keys.state(ROBOT, "head"), msgpack.packb(payload))
+    head = keys.state(ROBOT, "head")
+    bad = [(left, b"\x00not msgpack"), (left, msgpack.packb(short)), (left, msgpack.packb(bad_k))]
+    bad += [(head, msgpack.packb(nan_state)), (head, msgpack.packb(unknown_joint))]
+    for key, payload in bad:
+        # each one is counted (images may be dropped on a loaded machine: send again then)
+        before = info(bus)["rejected"].get(key, 0)
+        for _ in range(5):
+            bus.publish(key, payload)
+            deadline = time.monotonic() + 1.0
+            while info(bus)["rejected"].get(key, 0) == before and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if info(bus)["rejected"].get(key, 0) > before:
+                break
+        assert info(bus)["rejected"].get(key, 0) == before + 1, payload[:20]
     publish_states(bus, scene.q, 2.0)
     publish_pair(bus, images, 2.0)
     obs = collector.wait_for(keys.VISION_OBJECT, 2.0)
     assert np.linalg.norm(np.array(obs.xyz) - truth["object"]) < 3e-3
-    rejected = info(bus)["rejected"]
-    assert rejected[left] == 3
-    assert rejected[keys.state(ROBOT, "head")] == 2
+    assert info(bus)["rejected"] == {left: 3, head: 2}
     log = stack.log("vision")
     # one line per key and second (rate-limited), naming the key and the first reason
     assert f"rejected message on {left}: Image: not msgpack" in log
