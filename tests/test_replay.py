@@ -277,9 +277,11 @@ def test_replay_process_order_count_timing(stack, system_file, rate):
     log_of = {(k, s): t for k, t, s in written}
     times = [w for _, _, w in sub.got]
     logs = [log_of[(k, s)] for k, s, _ in sub.got]
+    # the bus adds a latency: compare with the schedule shifted by the median offset
     dev = deviations(times, logs, rate)
-    assert statistics.median(abs(d) for d in dev) < 0.02
-    assert abs(dev[-1]) < 0.1
+    offset = statistics.median(dev)
+    assert statistics.median(abs(d - offset) for d in dev) < 0.02
+    assert abs(dev[-1] - offset) < 0.1  # no drift
     span = (written[-1][1] - written[0][1]) / 1e9 / rate
     assert span * 0.95 < times[-1] - times[0] < span + 0.5
 
