@@ -161,6 +161,9 @@ class Supervisor:
         try:
             self.busy = "starting up"
             if "router" in self.units:
+                if any(self._router_ports()):
+                    where = ", ".join(self.d.router.listen)
+                    raise StartError(f"router: {where} is already in use (another deployment?)")
                 self._start(self.units["router"])
             self._open_bus()
             for unit in self.units.values():
@@ -318,17 +321,22 @@ class Supervisor:
         )
         return not (with_router and now - self.router_epoch < RECONNECT_GRACE_S)
 
-    def _router_listening(self) -> bool:
+    def _router_ports(self) -> list[bool]:
+        """For each tcp/ or tls/ router endpoint, whether it accepts connections (other
+        transports, e.g. udp or quic, cannot be probed this way and are left out)."""
+        accepting = []
         for endpoint in self.d.router.client_endpoints():
             proto, _, address = endpoint.partition("/")
             host, _, port = address.rpartition(":")
             if proto not in ("tcp", "tls"):
-                return True  # cannot probe (e.g. udp, quic): trust the process
+                continue
             with socket.socket(socket.AF_INET6 if host.startswith("[") else socket.AF_INET) as s:
                 s.settimeout(0.2)
-                if s.connect_ex((host.strip("[]"), int(port))) != 0:
-                    return False
-        return True
+                accepting.append(s.connect_ex((host.strip("[]"), int(port))) == 0)
+        return accepting
+
+    def _router_listening(self) -> bool:
+        return all(self._router_ports())
 
     # --- processes -------------------------------------------------------------------------
 

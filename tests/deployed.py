@@ -36,9 +36,10 @@ class Deployed:
         env: dict | None = None,
         scheme: str = "tcp",
         login: dict | None = None,
+        port: int | None = None,
     ):
         """``login``: BusOptions fields of the test's own session (user, password, TLS CA)."""
-        self.port = free_port()
+        self.port = port or free_port()
         self.endpoint = f"{scheme}/127.0.0.1:{self.port}"
         self.path = tmp_path / f"{name}.toml"
         self.path.write_text(toml)

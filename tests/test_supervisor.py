@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import time
 
 import pytest
@@ -228,3 +229,36 @@ def test_stop_start_restart_from_another_terminal(deploy):
 
     unknown = d.cli("start", "nobody")
     assert unknown.returncode == 1 and "no component 'nobody'" in unknown.stderr
+
+
+def test_a_killed_router_is_restarted_and_the_components_reconnect(deploy):
+    d = deploy(FAST_RESTARTS + SIM + VISION)
+    d.wait_up()
+    router = d.unit("router")
+    os.kill(router["pid"], signal.SIGKILL)
+    d.close_bus()  # the test's session would reconnect too; a fresh one proves the new router
+    status = d.wait_for(
+        "the router to be back with every component live",
+        lambda s: (
+            all(
+                u["state"] == "running" and (u["alive"] or u["name"] == "router")
+                for u in s["units"]
+            )
+            and next(u for u in s["units"] if u["name"] == "router")["pid"] != router["pid"]
+        ),
+        timeout=60,
+    )
+    restarts = {u["name"]: u["restarts"] for u in status["units"]}
+    assert restarts == {"router": 1, "sim": 0, "vision": 0}  # they reconnected, not restarted
+
+
+def test_a_router_endpoint_in_use_is_a_clear_error(tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        d = Deployed(tmp_path, FAST_RESTARTS + VISION, port=s.getsockname()[1])
+        try:
+            assert d.proc.wait(30) == 1
+        finally:
+            d.close()
+    assert f"router: tcp/127.0.0.1:{d.port} is already in use" in d.log()
