@@ -56,6 +56,7 @@ class Reach:
     belief_offset_deg: float = 4.0  # μ − q at t = 0, decaying with a 0.3 s time constant
     images: bool = True
     head: bool = True
+    pixels: bool = False  # also a 2-D (left-image pixel) arm controller, "reach2d"
 
     def q(self, t: float) -> dict[str, float]:
         """Joint id → rad at time ``t``."""
@@ -99,18 +100,24 @@ class Reach:
             out.append((t, keys.belief("reach"), self.arm_belief(t, i)))
             if self.head:
                 out.append((t, keys.belief("gaze"), self.head_belief(t, i)))
+            if self.pixels:
+                out.append((t, keys.belief("reach2d"), self.pixel_belief(t, i)))
         out.append((0.0, keys.target("reach"), Target(0.0, 0, "3d", list(OBJECT))))
         out.sort(key=lambda m: m[0])
         return out
+
+    def hands(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(predicted g_v(μ), seen s_v): the nominal marker at μ and at the encoders (m)."""
+        q = self.q(t)
+        config = dict(q)
+        config.update(zip(ARM_JOINTS, self.mu(t), strict=True))
+        return MODEL.marker_position("right", config), MODEL.marker_position("right", q)
 
     def arm_belief(self, t: float, seq: int) -> Belief:
         q = self.q(t)
         mu = self.mu(t)
         sp = np.array([q[j] for j in ARM_JOINTS])
-        config = dict(q)
-        config.update(zip(ARM_JOINTS, mu, strict=True))
-        predicted = MODEL.marker_position("right", config)
-        seen = MODEL.marker_position("right", q)
+        predicted, seen = self.hands(t)
         ev = seen - predicted
         free_energy = 0.5 * float(np.sum((sp - mu) ** 2) / 0.1 + np.sum(ev**2) / 0.005)
         return Belief(
@@ -132,6 +139,32 @@ class Reach:
             attractor=[*OBJECT, 1.0],
         )
 
+    def pixel_belief(self, t: float, seq: int) -> Belief:
+        """The 2-D controller: the same hands as left-image pixels, ρ = the object's pixel."""
+        q = self.q(t)
+        mu = self.mu(t)
+        sp = np.array([q[j] for j in ARM_JOINTS])
+        predicted, seen = (MODEL.pixel("left", ICUB_SIM_CAMERA, q, p) for p in self.hands(t))
+        target = MODEL.pixel("left", ICUB_SIM_CAMERA, q, OBJECT)
+        return Belief(
+            t=t,
+            seq=seq,
+            controller="reach2d",
+            space="2d",
+            joints=list(ARM_JOINTS),
+            mu=list(mu),
+            mu_dot=[0.0] * 4,
+            action=[0.0] * 4,
+            encoders=list(sp),
+            free_energy=0.5 * float(np.sum((seen - predicted) ** 2) / 10000.0),
+            error_proprio=list(sp - mu),
+            error_dynamics=[0.0] * 4,
+            error_visual=list(seen - predicted),
+            hand_predicted=list(predicted),
+            hand_seen=list(seen),
+            attractor=[*target, 1.0],
+        )
+
     def head_belief(self, t: float, seq: int) -> Belief:
         q = self.q(t)
         sp = [q[j] for j in HEAD_JOINTS]
@@ -151,14 +184,19 @@ class Reach:
             error_dynamics=[0.0] * 3,
         )
 
-    def write(self, path: Path) -> dict[str, int]:
-        """Write the run into ``path``; returns the message count per key."""
+    def write(self, path: Path, close: bool = True) -> dict[str, int]:
+        """Write the run into ``path``; returns the message count per key. With ``close``
+        false the file is left as a killed recorder leaves it: chunks flushed every 50
+        messages, the last ones in memory lost, no summary."""
         writer = RecordWriter(path, {"aicub": {"aicub": "test"}})
         counts: dict[str, int] = {}
         for n, (t, key, message) in enumerate(self.messages()):
             writer.write(key, T0 + round(t * 1e9) + n, message.encode())
             counts[key] = counts.get(key, 0) + 1
-        writer.close()
+            if not close and n % 50 == 49:
+                writer.flush()
+        if close:
+            writer.close()
         return counts
 
 

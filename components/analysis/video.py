@@ -94,6 +94,7 @@ def write_video(
     """Write the video of the run in ``paths``; raises ValueError if no image was recorded."""
     model = model or nominal_model()
     run = load_run(paths)
+    Path(output).parent.mkdir(parents=True, exist_ok=True)
     stream = images(paths, ("left", "right") if both else ("left",))
     views: Iterator[Sequence[tuple[str, Image]]] = (
         ((("left", a), ("right", b)) for a, b in paired(stream))
