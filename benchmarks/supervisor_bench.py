@@ -1,0 +1,168 @@
+"""Supervisor figures: start-up time to all-live, restart time after SIGKILL, replacement time
+of a SIGSTOPped (hung) component, and the swap gap in control periods.
+
+    python benchmarks/supervisor_bench.py [--file reach] [--repeats 3]
+
+Runs ``aicub up`` on a free port with the given deployment (default: the shipped reach.toml;
+when some of its commands do not exist yet, the components that do). Times are wall-clock
+seconds from the supervisor's status, polled every 20 ms; the swap gap is measured on the robot
+server's own log of obeyed commands (sim time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import signal
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from deploy import control
+from deploy.cli import COMMANDS
+from deploy.deployment import DeploymentError, load, resolve
+from protocols import keys
+from protocols.rpc import encode_request
+from tests.deployed import Deployed
+
+CONTROL_PERIOD = 0.020  # s of sim time
+
+
+def available_deployment(spec: str) -> tuple[str, str]:
+    """The deployment text to run, and a note on what was left out."""
+    path = resolve(spec)
+    text = path.read_text()
+    try:
+        load(path)
+        return text, ""
+    except DeploymentError as exc:
+        blocks = text.split("[[component]]")
+        kept = [blocks[0]]
+        dropped = []
+        for block in blocks[1:]:
+            command = block.split('command = "', 1)[1].split('"', 1)[0]
+            (kept if command in COMMANDS else dropped).append(block)
+        if not dropped:
+            raise
+        names = [b.split('name = "', 1)[1].split('"', 1)[0] for b in dropped]
+        return "[[component]]".join(kept), f"without {', '.join(names)} ({exc})"
+
+
+def wait(d: Deployed, done, timeout: float = 120.0) -> tuple[float, dict]:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        status = d.status()
+        if status is not None and done(status):
+            return time.monotonic() - t0, status
+        time.sleep(0.02)
+    raise TimeoutError(d.log()[-4000:])
+
+
+def unit(status: dict, name: str) -> dict:
+    return next(u for u in status["units"] if u["name"] == name)
+
+
+def replaced(name: str, old_pid: int):
+    def done(status: dict) -> bool:
+        u = unit(status, name)
+        return u["state"] == "running" and u["alive"] and u["pid"] not in (None, old_pid)
+
+    return done
+
+
+def all_live(status: dict) -> bool:
+    return status["busy"] is None
+
+
+def summary(values: list[float]) -> str:
+    if len(values) == 1:
+        return f"{values[0]:.2f} s"
+    low, high = min(values), max(values)
+    return f"median {statistics.median(values):.2f} s (min {low:.2f}, max {high:.2f})"
+
+
+def swap_gaps(d: Deployed, part: str, old: str, new: str) -> tuple[float, int]:
+    """The longest interval between obeyed commands around the handover (s of sim time) and
+    how many commands of the old controller were obeyed after the new one's first."""
+    info = d.bus().call(keys.part_rpc("icubSim", part), encode_request("info"))
+    log = [(t, s) for t, s in info["obeyed_log"] if s in (old, new)]
+    first_new = next(i for i, (_, s) in enumerate(log) if s == new)
+    overlap = sum(1 for _, s in log[first_new:] if s == old)
+    around = log[max(0, first_new - 5) : first_new + 5]
+    gap = max(b[0] - a[0] for a, b in itertools.pairwise(around))
+    return gap, overlap
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--file", default="reach")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    text, note = available_deployment(args.file)
+    print(f"deployment {args.file} {note}".rstrip())
+
+    startups, restarts, hangs = [], {}, []
+    swaps: list[tuple[str, float, float, int]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.repeats):
+            d = Deployed(Path(tmp), text, f"bench{i}")
+            try:
+                elapsed, status = wait(d, all_live)
+                startups.append(elapsed)
+                components = [u["name"] for u in status["units"] if u["name"] != "router"]
+                live = [u["name"] for u in status["units"] if u["state"] == "running"]
+                for name in live:
+                    if name == "router":
+                        continue
+                    old = unit(d.status(), name)["pid"]
+                    os.kill(old, signal.SIGKILL)
+                    took, _ = wait(d, replaced(name, old))
+                    restarts.setdefault(name, []).append(took)
+                victim = "vision" if "vision" in live else live[-1]
+                old = unit(d.status(), victim)["pid"]
+                os.kill(old, signal.SIGSTOP)
+                took, _ = wait(d, replaced(victim, old))
+                hangs.append(took)
+                if "arm_ik" in components and "arm_ai" in live:
+                    for kind, old_name, new_name in (
+                        ("ik", "arm_ai", "arm_ik"),
+                        ("active-inference", "arm_ik", "arm_ai"),
+                    ):
+                        t0 = time.monotonic()
+                        answer = control.request(
+                            d.bus(), "swap", None, 120.0, part="right_arm", controller=kind
+                        )[0]
+                        took = time.monotonic() - t0
+                        if not answer["ok"]:
+                            print(f"swap to {kind} failed: {answer['error']}")
+                            continue
+                        time.sleep(1.0)
+                        gap, overlap = swap_gaps(d, "right_arm", old_name, new_name)
+                        swaps.append((f"{old_name} → {new_name}", took, gap, overlap))
+            finally:
+                d.close()
+
+    print(f"start-up to all live ({args.repeats} runs): {summary(startups)}")
+    print("restart after SIGKILL, to live again (includes the 0.5 s first backoff):")
+    for name, values in restarts.items():
+        print(f"  {name:<10} {summary(values)}")
+    print(f"hung (SIGSTOP) {victim} replaced after: {summary(hangs)} (lease 1 s)")
+    for label, took, gap, overlap in swaps:
+        print(
+            f"swap {label}: {took:.2f} s; longest gap between obeyed commands "
+            f"{1000 * gap:.1f} ms = {gap / CONTROL_PERIOD:.2f} control periods; "
+            f"old commands obeyed after the new one's first: {overlap}"
+        )
+    if not swaps:
+        print("swap: not measured (the deployment has no arm_ai/arm_ik controllers yet)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
