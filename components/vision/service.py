@@ -4,7 +4,7 @@ Subscribes to ``<robot>/cam/left``, ``<robot>/cam/right``, ``<robot>/head/state`
 ``<robot>/torso/state``; publishes one Observation per image pair on ``vision/hand`` and
 ``vision/object`` (``t`` = the images' sim time). ``--monocular`` uses the left eye alone
 (pixels only, for the 2-D experiments). ``--debug-images`` also publishes each eye's image
-with the detections drawn on ``vision/debug/left|right``. ``vision/rpc`` answers ``info``
+with the detections drawn on ``vision/debug/cam/left|right``. ``vision/rpc`` answers ``info``
 with counters and latency figures.
 
 Threads: zenoh callbacks only decode, validate and pair; a worker thread processes the newest
@@ -46,7 +46,8 @@ log = logging.getLogger("aicub.vision")
 
 
 def debug_key(eye: str) -> str:
-    return f"vision/debug/{eye}"
+    """The annotated image of ``eye`` (under ``cam/`` so that it travels as bulk data)."""
+    return f"vision/debug/cam/{eye}"
 
 
 def annotate(image: Image, blobs: dict[str, Blob | None], seq: int) -> Image:
@@ -181,7 +182,8 @@ class VisionService:
                 if self._waiting is None:
                     self._ready.wait(timeout=0.1)
                 taken, self._waiting = self._waiting, None
-                q = None if taken is None else self.history.at(taken[0].t)
+                needs_q = taken is not None and not self.pairer.monocular
+                q = self.history.at(taken[0].t) if needs_q else None
             if taken is not None:
                 self._process(*taken, q)
             if time.monotonic() >= next_stats:
@@ -189,7 +191,7 @@ class VisionService:
                 log.info("%s", self.stats())
 
     def _process(self, pair: ImagePair, arrival: float, q: dict[str, float] | None) -> None:
-        if q is None:
+        if q is None and not self.pairer.monocular:
             self.without_state += 1
             if self._warn_no_state():
                 log.warning(
@@ -272,7 +274,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--pair-tolerance", type=float, default=1e-4, help="max Δt of a left/right pair, s"
     )
     parser.add_argument(
-        "--debug-images", action="store_true", help="publish annotated images on vision/debug/*"
+        "--debug-images", action="store_true", help="publish annotated images on vision/debug/cam/*"
     )
     parser.add_argument("--stats-interval", type=float, default=10.0, help="log stats every s")
     return parser.parse_args(argv)
