@@ -105,6 +105,14 @@ def test_wrong_or_no_credentials_are_refused(secured):
     assert not refused(d.endpoint, "viewer", "view-pw")
     # The components logged in with their deployment users (the sim is up and serving).
     assert d.states(d.status()) == {"router": "running", "sim": "running", "arm": "stopped"}
+    # `aicub ps -f FILE --user U` takes the password from the deployment's users file; only
+    # operators may ask the supervisor.
+    ps = d.cli("ps", "-f", str(d.path), "--user", "op")
+    assert ps.returncode == 0 and "sim" in ps.stdout, ps.stderr
+    ps = d.cli("ps", "-f", str(d.path), "--user", "viewer")
+    assert ps.returncode == 1 and "no supervisor answered" in ps.stderr
+    ps = d.cli("ps")
+    assert ps.returncode == 1 and "cannot reach the router" in ps.stderr
 
 
 def test_a_client_without_permission_cannot_move_the_robot(secured):
@@ -154,65 +162,36 @@ def test_a_client_without_permission_cannot_move_the_robot(secured):
 
 
 def make_certificates(directory: Path) -> dict[str, Path]:
-    """A CA, a router certificate for 127.0.0.1 signed by it, and an unrelated CA."""
+    """A CA; a router certificate for 127.0.0.1 and a client certificate signed by it; and
+    an unrelated CA. Keys are ``<name>.key`` next to ``<name>.pem``."""
 
     def openssl(*args: str) -> None:
         subprocess.run(["openssl", *args], cwd=directory, check=True, capture_output=True)
 
     for ca in ("ca", "other-ca"):
-        openssl(
-            "req",
-            "-x509",
-            "-newkey",
-            "rsa:2048",
-            "-nodes",
-            "-days",
-            "2",
-            "-keyout",
-            f"{ca}.key",
-            "-out",
-            f"{ca}.pem",
-            "-subj",
-            f"/CN=aicub test {ca}",
-        )
-    openssl(
-        "req",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-keyout",
-        "router.key",
-        "-out",
-        "router.csr",
-        "-subj",
-        "/CN=127.0.0.1",
-    )
-    (directory / "san.ext").write_text("subjectAltName=IP:127.0.0.1\n")
-    openssl(
-        "x509",
-        "-req",
-        "-in",
-        "router.csr",
-        "-CA",
-        "ca.pem",
-        "-CAkey",
-        "ca.key",
-        "-CAcreateserial",
-        "-days",
-        "2",
-        "-out",
-        "router.pem",
-        "-extfile",
-        "san.ext",
-    )
-    return {n: directory / f"{n}.pem" for n in ("ca", "other-ca", "router")}
+        subject = f"/CN=aicub test {ca}"
+        openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2",
+                "-keyout", f"{ca}.key", "-out", f"{ca}.pem", "-subj", subject)  # fmt: skip
+    for name, subject, extension in (
+        ("router", "/CN=127.0.0.1", "subjectAltName=IP:127.0.0.1"),
+        ("client", "/CN=aicub client", "extendedKeyUsage=clientAuth"),
+    ):
+        (directory / f"{name}.ext").write_text(extension + "\n")
+        openssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", f"{name}.key",
+                "-out", f"{name}.csr", "-subj", subject)  # fmt: skip
+        openssl("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+                "-CAcreateserial", "-days", "2", "-out", f"{name}.pem",
+                "-extfile", f"{name}.ext")  # fmt: skip
+    return {n: directory / f"{n}.pem" for n in ("ca", "other-ca", "router", "client")}
+
+
+TLS = 'tls = {{ certificate = "router.pem", private_key = "router.key", root_ca = "ca.pem"{} }}'
 
 
 def test_tls_router_is_reached_only_with_its_certificate_authority(tmp_path):
     certs = make_certificates(tmp_path)
     (tmp_path / "users.txt").write_text(USERS)
-    tls = 'tls = { certificate = "router.pem", private_key = "router.key", root_ca = "ca.pem" }'
-    toml = SECURED.replace("{tls}", tls) + '[router]\nlisten = ["tls/127.0.0.1:7447"]\n'
+    toml = SECURED.replace("{tls}", TLS.format("")) + '[router]\nlisten = ["tls/127.0.0.1:7447"]\n'
     operator = {"user": "op", "password": "op-pw", "tls_root_ca": str(certs["ca"])}
     d = Deployed(tmp_path, toml, "tls", scheme="tls", login=operator)
     try:
@@ -233,5 +212,28 @@ def test_tls_router_is_reached_only_with_its_certificate_authority(tmp_path):
         assert refused(d.endpoint, "viewer", "view-pw")  # the system's roots do not know it
         plain = d.endpoint.replace("tls/", "tcp/")
         assert refused(plain, "viewer", "view-pw")  # no unencrypted listener
+    finally:
+        d.close()
+
+
+def test_mutual_tls_refuses_a_client_without_a_certificate(tmp_path):
+    certs = make_certificates(tmp_path)
+    (tmp_path / "users.txt").write_text(USERS)
+    mtls = ', mtls = true, client_certificate = "client.pem", client_private_key = "client.key"'
+    toml = SECURED.replace("{tls}", TLS.format(mtls)) + '[router]\nlisten = ["tls/127.0.0.1:0"]\n'
+    ca = {"transport/link/tls/root_ca_certificate": str(certs["ca"])}
+    with_certificate = {
+        **ca,
+        "transport/link/tls/enable_mtls": True,
+        "transport/link/tls/connect_certificate": str(certs["client"]),
+        "transport/link/tls/connect_private_key": str(tmp_path / "client.key"),
+    }
+    operator = {"user": "op", "password": "op-pw", "extra": dict(with_certificate)}
+    d = Deployed(tmp_path, toml, "mtls", scheme="tls", login=operator)
+    try:
+        status = d.wait_up(120)
+        assert d.states(status)["sim"] == "running"  # components present the client certificate
+        assert refused(d.endpoint, "viewer", "view-pw", **ca)
+        assert not refused(d.endpoint, "viewer", "view-pw", **with_certificate)
     finally:
         d.close()
