@@ -72,6 +72,9 @@ class PartController:
         self.obeyed_log: deque[tuple[float, str]] = deque(maxlen=OBEYED_LOG_SIZE)
         self.clamped = 0
         self.watchdog_stops = 0
+        #: False when the last step moved nothing and no velocity is commanded: the next step
+        #: would repeat it, so :meth:`step` returns at once (physics runs 1000 steps/s).
+        self.active = True
         self.hold(positions)
 
     # --- commands --------------------------------------------------------------------------
@@ -91,6 +94,7 @@ class PartController:
             np.asarray(positions, dtype=float), self.limits.lower, self.limits.upper
         )
         self.speed[:] = min(speed, self.limits.ref_speed)
+        self.active = True
 
     def set_active_source(self, source: str | None) -> None:
         self.active_source = source or None
@@ -124,22 +128,32 @@ class PartController:
             self.speed[idx] = speeds
         if np.any(clamped != values):
             self.clamped += 1
+        self.active = True
         return True
 
     # --- control step ----------------------------------------------------------------------
 
     def step(self, t: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Advance the reference to sim time ``t`` by ``dt``; returns (r, ṙ) in rad, rad/s."""
-        expired = self.velocity_mode & (t - self.last_velocity_t > self.watchdog)
-        moving = expired & (self.velocity_command != 0.0)
-        if np.any(moving):
+        if not self.active:
+            return self.reference, self.rate
+        # np.minimum/np.maximum rather than np.clip: a third of the cost on 3–7 joints.
+        commanded = self.velocity_mode & (self.velocity_command != 0.0)
+        expired = commanded & (t - self.last_velocity_t > self.watchdog)
+        if expired.any():
             self.watchdog_stops += 1
-        self.velocity_command[expired] = 0.0
-        to_target = np.clip((self.target - self.reference) / dt, -self.speed, self.speed)
+            self.velocity_command[expired] = 0.0
+            commanded &= ~expired
+        to_target = np.minimum(
+            np.maximum((self.target - self.reference) / dt, -self.speed), self.speed
+        )
         rate = np.where(self.velocity_mode, self.velocity_command, to_target)
-        new = np.clip(self.reference + rate * dt, self.limits.lower, self.limits.upper)
+        new = np.minimum(
+            np.maximum(self.reference + rate * dt, self.limits.lower), self.limits.upper
+        )
         self.rate = (new - self.reference) / dt
         self.reference = new
+        self.active = bool(self.rate.any() or commanded.any())
         return self.reference, self.rate
 
     # --- introspection ---------------------------------------------------------------------

@@ -81,6 +81,9 @@ class Simulation:
             for part, names in PARTS.items()
             for s in (self.layout.part_slices[part],)
         }
+        self._boards = [(self.layout.part_slices[p], b) for p, b in self.controllers.items()]
+        self._motor_ref = np.zeros(len(self.layout.motor_ids))
+        self._motor_rate = np.zeros(len(self.layout.motor_ids))
         self.reset()
 
     @property
@@ -102,7 +105,7 @@ class Simulation:
         self.data.mocap_pos[self._ids.object_mocap] = self.world.path.position(self.t)
         for part, board in self.controllers.items():
             board.hold(motor[self.layout.part_slices[part]])
-        self._apply_references()
+        self._apply_references(force=True)
         mujoco.mj_forward(self.model, self.data)
 
     def command(self, part: str, cmd: JointCommand) -> bool:
@@ -131,17 +134,19 @@ class Simulation:
         self.data.mocap_pos[self._ids.object_mocap] = self.world.path.position(self.t + self.dt)
         mujoco.mj_step(self.model, self.data)
 
-    def _apply_references(self) -> None:
-        motor_ref = np.empty(len(self.layout.motor_ids))
-        motor_rate = np.empty_like(motor_ref)
-        for part, board in self.controllers.items():
-            s = self.layout.part_slices[part]
-            motor_ref[s], motor_rate[s] = board.step(self.t, self.dt)
-        hinge_ref = np.clip(
-            self.layout.hinges(motor_ref), self.layout.hinge_lower, self.layout.hinge_upper
+    def _apply_references(self, force: bool = False) -> None:
+        """Servo ctrl from the boards' references; skipped when no board can change them."""
+        if not force and not any(board.active for board in self.controllers.values()):
+            return
+        t, ref, rate = self.t, self._motor_ref, self._motor_rate
+        for s, board in self._boards:
+            if board.active:
+                ref[s], rate[s] = board.step(t, self.dt)
+        layout = self.layout
+        hinge_ref = np.minimum(
+            np.maximum(layout.hinges(ref), layout.hinge_lower), layout.hinge_upper
         )
-        hinge_rate = self.layout.hinges(motor_rate)
-        self.data.ctrl[self.layout.actuator_of_hinge] = hinge_ref + self._lead * hinge_rate
+        self.data.ctrl[layout.actuator_of_hinge] = hinge_ref + self._lead * layout.hinges(rate)
 
     def _apply_marker(self, arm: str, offset: tuple[float, float, float]) -> None:
         self.model.geom_pos[self._ids.markers[arm]] = offset

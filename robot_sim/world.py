@@ -60,6 +60,8 @@ class ObjectPath:
 
     def position(self, t: float) -> np.ndarray:
         """The object's centre (m, root frame) at sim time ``t``."""
+        if len(self.times) == 1:
+            return self.waypoints[0].copy()
         s = t - self.start
         return np.array([np.interp(s, self.times, self.waypoints[:, k]) for k in range(3)])
 

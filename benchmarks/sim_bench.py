@@ -1,0 +1,159 @@
+"""Robot server figures: physics speed, render time, and the real-time factor it achieves.
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/sim_bench.py [--seconds 6]
+
+1. In-process: physics steps per second of ``Simulation.step`` (the boards, the servo
+   references, the object path and ``mj_step``) and of ``mj_step`` alone; render time of one
+   eye image at 320×240 and 640×480; msgpack encoding time of one Image message.
+2. Live: router + ``aicub sim`` as processes, with both cameras at 30 Hz and every state,
+   truth and skin message published. ``--rtf max`` at both camera sizes gives the real-time
+   factor the server achieves (sim seconds per wall second); ``--rtf 1`` gives its CPU load
+   and whether it keeps time (pacer resets: times it fell > 100 ms behind).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from protocols import keys  # noqa: E402
+from protocols.messages import JointCommand  # noqa: E402
+from protocols.rpc import encode_request  # noqa: E402
+from robot_sim.mjcf import CameraSpec  # noqa: E402
+from robot_sim.simulation import SimConfig, Simulation  # noqa: E402
+from tests.processes import Stack  # noqa: E402
+
+
+def steps_per_second(sim: Simulation, seconds: float) -> dict[str, float]:
+    """Physics steps per wall second: bare ``mj_step``; ``Simulation.step`` with the robot
+    holding still; and with the arm and torso boards driven by velocity commands at 50 Hz."""
+    arm = JointCommand(
+        t=0.0, seq=0, source="bench", mode="velocity", names=["elbow"], values=[0.05]
+    )
+    torso = JointCommand(
+        t=0.0, seq=0, source="bench", mode="velocity", names=["torso_yaw"], values=[0.05]
+    )
+
+    def driven() -> None:
+        if round(sim.t / sim.dt) % 20 == 0:
+            sim.command("right_arm", arm)
+            sim.command("torso", torso)
+        sim.step()
+
+    cases = {
+        "mj_step": lambda: mujoco.mj_step(sim.model, sim.data),
+        "holding": sim.step,
+        "driven": driven,
+    }
+    rates = {}
+    for name, step in cases.items():
+        sim.reset()
+        n, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            for _ in range(100):
+                step()
+            n += 100
+        rates[name] = n / (time.perf_counter() - start)
+    return rates
+
+
+def render_ms(size: str, frames: int) -> tuple[float, float, float]:
+    """(median, p95) ms to render one eye, and ms to msgpack-encode one Image message."""
+    sim = Simulation(SimConfig(camera=CameraSpec.named(size)))
+    try:
+        sim.render("left")  # creates the GL context
+        times = []
+        for k in range(frames):
+            sim.step()
+            start = time.perf_counter()
+            sim.render("left" if k % 2 else "right")
+            times.append(time.perf_counter() - start)
+        image = sim.image("left", 0)
+        start = time.perf_counter()
+        for _ in range(20):
+            image.encode()
+        encode = (time.perf_counter() - start) / 20
+        return 1e3 * float(np.median(times)), 1e3 * float(np.percentile(times, 95)), 1e3 * encode
+    finally:
+        sim.close()
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (s), from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def live(rtf: str, size: str, seconds: float) -> dict:
+    """Run ``aicub sim`` and read its achieved real-time factor and CPU use."""
+    with tempfile.TemporaryDirectory() as logs:
+        stack = Stack(Path(logs))
+        try:
+            proc = stack.start("sim", ["sim", "--rtf", rtf, "--camera-size", size])
+            stack.wait_alive("sim")
+            bus = stack.bus()
+            call = lambda: bus.call(keys.world_rpc("icubSim"), encode_request("info"), 5.0)  # noqa: E731
+            first, cpu0, wall0 = call(), cpu_seconds(proc.pid), time.monotonic()
+            time.sleep(seconds)
+            last, cpu1, wall1 = call(), cpu_seconds(proc.pid), time.monotonic()
+            return {
+                "rtf": (last["t"] - first["t"]) / (wall1 - wall0),
+                "cpu": (cpu1 - cpu0) / (wall1 - wall0),
+                "resets": last["pacer_resets"],
+                "dropped": last["dropped_messages"],
+            }
+        finally:
+            stack.close()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=6.0, help="wall time per live run")
+    parser.add_argument("--frames", type=int, default=200, help="images per render figure")
+    args = parser.parse_args()
+
+    load = os.getloadavg()[0]
+    print(f"machine: {os.cpu_count()} cores, load {load:.2f}; mujoco {mujoco.__version__}")
+    sim = Simulation()
+    try:
+        rates = steps_per_second(sim, 2.0)
+    finally:
+        sim.close()
+    print(
+        f"physics: {rates['holding']:6.0f} steps/s holding still, {rates['driven']:6.0f} with "
+        f"arm + torso commanded at 50 Hz, {rates['mj_step']:6.0f} bare mj_step"
+    )
+    for size in ("320x240", "640x480"):
+        median, p95, encode = render_ms(size, args.frames)
+        print(
+            f"render {size}: {median:5.2f} ms/image median, {p95:5.2f} p95; "
+            f"Image msgpack encode {encode:5.2f} ms"
+        )
+    for size in ("320x240", "640x480"):
+        r = live("max", size, args.seconds)
+        print(
+            f"live --rtf max {size}: real-time factor {r['rtf']:5.2f} "
+            f"(CPU {100 * r['cpu']:3.0f}% of a core, dropped {r['dropped']})"
+        )
+    for size in ("320x240", "640x480"):
+        r = live("1.0", size, args.seconds)
+        print(
+            f"live --rtf 1   {size}: real-time factor {r['rtf']:5.3f}, CPU {100 * r['cpu']:3.0f}% "
+            f"of a core, pacer resets {r['resets']}, dropped {r['dropped']}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
