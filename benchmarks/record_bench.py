@@ -1,0 +1,190 @@
+"""Recorder figures: writer throughput, bytes per second, and the live headroom factor.
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/record_bench.py [--seconds 5] [--scales 1 2 4 6 8]
+
+1. Writer alone (no bus): system traffic (4 joint states and the world truth at 100 Hz, two
+   320×240 rgb8 MuJoCo-rendered images at 30 Hz: ~13.9 MB/s of payload) written as fast as
+   it goes, chunks closed every 0.5 s of data; for zstd and lz4: MB/s of payload the writer
+   takes (÷ the system rate = the writer's own headroom) and the file's bytes per second of
+   recorded time.
+2. Live: router + ``aicub record`` as processes, a publisher in this process sending ``scale``
+   × the system rate for ``--seconds`` (congestion control BLOCK, so that only the recorder
+   can lose anything). A scale is sustained when the publisher kept its schedule (within
+   5 %), the recorder dropped nothing and every message is in the file. The headroom factor
+   is the largest sustained scale. The recorder's CPU share is read from /proc.
+3. The bus itself at 1× with the project's live QoS (DROP, zenoh's default queues): messages
+   lost before they reach the recorder (not the recorder's doing, but what a run loses).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import zenoh  # noqa: E402
+
+from components.recorder.process import status_key  # noqa: E402
+from components.recorder.writer import RecordWriter  # noqa: E402
+from components.records.layout import LIVELINESS_TOPIC  # noqa: E402
+from components.records.reader import Recording  # noqa: E402
+from components.records.synthetic import SystemTraffic  # noqa: E402
+from protocols.bus import qos_for  # noqa: E402
+from protocols.rpc import RpcError, encode_request  # noqa: E402
+from tests.processes import Stack  # noqa: E402
+
+
+def writer_throughput(traffic: SystemTraffic, seconds: float, compression: str, tmp: Path):
+    """(payload MB/s the writer takes, file bytes per recorded second)."""
+    items = [(m.t, m.key, m.message.encode()) for m in traffic.messages(seconds)]
+    payload = sum(len(p) for _, _, p in items)
+    path = tmp / f"writer-{compression}.mcap"
+    writer = RecordWriter(path, compression=compression)
+    next_flush = 0.5
+    start = time.perf_counter()
+    for n, (t, key, data) in enumerate(items):
+        writer.write(key, 10**18 + n, data)
+        if t >= next_flush:
+            writer.flush()
+            next_flush += 0.5
+    writer.close()
+    elapsed = time.perf_counter() - start
+    return payload / elapsed / 1e6, path.stat().st_size / seconds
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def wait_status(bus, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            return bus.call(status_key("recorder"), encode_request("status"), timeout=1.0)
+        except RpcError:
+            time.sleep(0.1)
+    raise TimeoutError("recorder did not answer")
+
+
+def live_run(traffic: SystemTraffic, seconds: float, reliable: bool, tmp: Path) -> dict:
+    """One recorded run at ``traffic.scale`` × the system rate."""
+    with tempfile.TemporaryDirectory(dir=tmp) as logs:
+        stack = Stack(Path(logs))
+        try:
+            out = tmp / f"live-{traffic.scale:g}-{'block' if reliable else 'drop'}.mcap"
+            proc = stack.start("recorder", ["record", "-o", str(out)])
+            bus = stack.bus()
+            wait_status(bus)
+            publishers = {}
+            for key, _ in traffic.streams():
+                qos = qos_for(key)
+                if reliable:
+                    qos["congestion_control"] = zenoh.CongestionControl.BLOCK
+                publishers[key] = bus.session.declare_publisher(key, **qos)
+            time.sleep(0.5)
+            cpu0 = cpu_seconds(proc.pid)
+            sent, sent_bytes = 0, 0
+            start = time.monotonic()
+            for item in traffic.messages(seconds):
+                delay = start + item.t - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                payload = item.message.encode()
+                publishers[item.key].put(payload)
+                sent += 1
+                sent_bytes += len(payload)
+            elapsed = time.monotonic() - start
+            deadline = time.monotonic() + 30
+            status = wait_status(bus)
+            while status["written"] < sent + 1 and time.monotonic() < deadline:
+                time.sleep(0.2)
+                previous = status["written"]
+                status = wait_status(bus)
+                if status["written"] == previous and time.monotonic() > start + elapsed + 3:
+                    break  # nothing more is coming
+            cpu = cpu_seconds(proc.pid) - cpu0
+            stack.stop("recorder")
+            counts: dict[str, int] = {}
+            for m in Recording(out).raw():
+                counts[m.key] = counts.get(m.key, 0) + 1
+            counts.pop(LIVELINESS_TOPIC, None)
+            return {
+                "scale": traffic.scale,
+                "sent": sent,
+                "recorded": sum(counts.values()),
+                "counts": counts,
+                "dropped": status["dropped"],
+                "payload_mb_s": sent_bytes / elapsed / 1e6,
+                "on_schedule": elapsed <= seconds * 1.05 + 0.05,
+                "elapsed": elapsed,
+                "cpu_share": cpu / elapsed,
+                "file_bytes_s": out.stat().st_size / elapsed,
+                "queue_peak_mb": status["queue_peak_bytes"] / 1e6,
+            }
+        finally:
+            stack.close()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--scales", type=float, nargs="+", default=[1, 2, 4, 6, 8, 12])
+    args = parser.parse_args()
+    base = SystemTraffic()
+    system_rate = base.bytes_per_second
+    print(f"system rate: {system_rate / 1e6:.2f} MB/s of payload")
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        print("\n1. writer alone")
+        for compression in ("zstd", "lz4"):
+            mb_s, file_rate = writer_throughput(base, 4.0, compression, tmp)
+            print(
+                f"  {compression}: takes {mb_s:7.1f} MB/s = {mb_s * 1e6 / system_rate:5.1f}× the"
+                f" system rate; file {file_rate / 1e6:.3f} MB per recorded second"
+                f" ({file_rate / system_rate:.1%} of the payload)"
+            )
+
+        print(f"\n2. live recorder, {args.seconds:g} s per scale (publisher BLOCK)")
+        headroom = 0.0
+        for scale in args.scales:
+            traffic = base if scale == 1 else SystemTraffic(scale=scale)
+            r = live_run(traffic, args.seconds, reliable=True, tmp=tmp)
+            ok = r["on_schedule"] and r["dropped"] == 0 and r["recorded"] == r["sent"]
+            print(
+                f"  {scale:4g}×: {r['payload_mb_s']:6.1f} MB/s, sent {r['sent']:6d},"
+                f" recorded {r['recorded']:6d}, dropped {r['dropped']},"
+                f" publisher {'on schedule' if r['on_schedule'] else 'BEHIND'}"
+                f" ({r['elapsed']:.2f} s), recorder CPU {r['cpu_share']:.0%},"
+                f" queue peak {r['queue_peak_mb']:.1f} MB,"
+                f" file {r['file_bytes_s'] / 1e6:.3f} MB/s  {'ok' if ok else 'NOT sustained'}"
+            )
+            if not ok:
+                break
+            headroom = scale
+        print(f"  headroom factor: {headroom:g} (largest sustained scale tried)")
+
+        print("\n3. the bus at 1× with the live QoS (DROP)")
+        r = live_run(base, args.seconds, reliable=False, tmp=tmp)
+        lost = r["sent"] - r["recorded"] - r["dropped"]
+        print(
+            f"  sent {r['sent']}, recorded {r['recorded']}, recorder dropped {r['dropped']},"
+            f" lost on the bus {lost} ({lost / r['sent']:.3%})"
+        )
+        expected = {key: round(rate * args.seconds) for key, rate in base.streams()}
+        for key, count in expected.items():
+            missing = count - r["counts"].get(key, 0)
+            if missing:
+                print(f"    {key}: {missing} of {count} lost")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
