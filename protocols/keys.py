@@ -55,6 +55,11 @@ def target(controller: str) -> str:
     return f"controllers/{controller}/target"
 
 
+def experiment_events(experiment: str) -> str:
+    """Trial and phase marks of a running experiment (``ExperimentEvent``)."""
+    return f"experiments/{experiment}/events"
+
+
 def alive(component: str) -> str:
     """Liveliness token of a running component."""
     return f"aicub/alive/{component}"

@@ -197,8 +197,38 @@ class Belief(Message):
         _same_length(self, "joints", "mu", "mu_dot", "action", "encoders", "error_proprio")
 
 
+@dataclass(frozen=True)
+class ExperimentEvent(Message):
+    """A mark in a run's record: an experiment, a trial or a phase starts or ends.
+
+    Metrics are computed from the record alone; these marks say which stretch of it is which
+    trial, under which ``condition`` (a modality, a controller, a noise level …), towards which
+    ``target`` (m in 3d, px in 2d). ``detail`` is free text (JSON by convention).
+    """
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    experiment: str
+    kind: Literal["start", "trial_start", "trial_end", "event", "end"]
+    trial: int = -1
+    condition: str = ""
+    space: Literal["3d", "2d"] | None = None
+    target: list[float] | None = None
+    detail: str = ""
+
+
 #: Every message type, by name (the recorder's schema names).
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.__name__: cls
-    for cls in (JointState, JointCommand, Image, WorldTruth, Touch, Observation, Target, Belief)
+    for cls in (
+        JointState,
+        JointCommand,
+        Image,
+        WorldTruth,
+        Touch,
+        Observation,
+        Target,
+        Belief,
+        ExperimentEvent,
+    )
 }
