@@ -4,8 +4,8 @@ from protocols.codec import Message, ProtocolError
 from protocols.messages import (
     MESSAGE_TYPES,
     Belief,
-    EyeDetection,
     ExperimentEvent,
+    EyeDetection,
     Image,
     JointCommand,
     JointState,
@@ -18,8 +18,8 @@ from protocols.messages import (
 __all__ = [
     "MESSAGE_TYPES",
     "Belief",
-    "EyeDetection",
     "ExperimentEvent",
+    "EyeDetection",
     "Image",
     "JointCommand",
     "JointState",
