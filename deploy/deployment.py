@@ -187,7 +187,13 @@ class AccessControl:
 
     command_publishers: tuple[str, ...]
     operators: tuple[str, ...] = ()
-    open_keys: tuple[str, ...] = ("vision/**", "controllers/**", "replay/**", "recorder/**")
+    open_keys: tuple[str, ...] = (
+        "vision/**",
+        "controllers/**",
+        "experiments/**",
+        "replay/**",
+        "recorder/**",
+    )
 
 
 @dataclass(frozen=True)

@@ -174,6 +174,8 @@ class Supervisor:
                 try:
                     self._start(unit)
                 except StartError as exc:
+                    if self.stopping.is_set():
+                        return 130
                     if unit.spec.required:
                         log.error("deployment %s did not start: %s", self.d.name, exc)
                         return 1
