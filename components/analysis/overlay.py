@@ -4,8 +4,8 @@ The seed paper's robot-vision figure: the camera image with the detected hand an
 hand the controller predicts, g_v(μ), and its target ρ. :func:`marks_at` works out those pixels
 from a run's series; :func:`draw` paints them.
 
-- Detections: the vision observations of the image's own time (``vision/<what>`` carries the
-  image time ``t``; matched within half a frame).
+- Detections: the vision observations of the image's own time (``vision/<what>`` is stamped
+  with the time ``t`` of the images it was computed from; matched within 1 ms).
 - A 3-D controller's prediction and target are root-frame points: they are projected into the
   eye with the nominal kinematics at the head and torso encoders of time ``t`` (linear between
   the two recorded states around ``t``) and the image's intrinsics K,
@@ -29,8 +29,8 @@ from kinematics import ICubModel, PinholeCamera
 
 Kind = Literal["hand", "object", "prediction", "target"]
 
-#: Observations are stamped with their image's time: anything within half a 30 Hz frame.
-FRAME_TOLERANCE = 1.0 / 60.0
+#: Observations carry their images' time exactly; this only absorbs rounding (s).
+MATCH_TOLERANCE = 1e-3
 #: A belief older than this (s) at the image time is not drawn (the controller stopped).
 MAX_BELIEF_AGE = 0.1
 #: Points nearer than this (m) to the camera plane, or behind it, are not projected.
@@ -73,7 +73,7 @@ def marks_at(run: Run, eye: str, t: float, camera: PinholeCamera, model: ICubMod
     marks: list[Mark] = []
     for key, kind in (("vision/hand", "hand"), ("vision/object", "object")):
         series = run.observations.get(key)
-        i = None if series is None else series.index_at(t, FRAME_TOLERANCE)
+        i = None if series is None else series.index_at(t, MATCH_TOLERANCE)
         if i is not None and np.all(np.isfinite(series.eye(eye)[i])):
             u, v, radius = series.eye(eye)[i]
             marks.append(Mark(kind, key, float(u), float(v), float(radius)))

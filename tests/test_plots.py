@@ -1,0 +1,196 @@
+"""Series extraction and ``aicub plot`` on exact records written with the project's writer."""
+
+from __future__ import annotations
+
+import shutil
+
+import matplotlib.image
+import numpy as np
+import pytest
+
+from components.analysis import plots
+from components.analysis.errors import centring_error, target_errors
+from components.analysis.series import load_run
+from components.recorder.writer import RecordWriter
+from components.records.reader import Recording
+from kinematics.camera import ICUB_SIM_CAMERA
+from protocols import keys
+from tests.analysis_records import ARM_JOINTS, MODEL, OBJECT, T0, Reach
+
+ALL_FIGURES = {
+    "paths_reach.png",
+    "belief_reach.png",
+    "prediction_errors_reach.png",
+    "paths_reach2d.png",
+    "belief_reach2d.png",
+    "prediction_errors_reach2d.png",
+    "belief_gaze.png",
+    "prediction_errors_gaze.png",
+    "free_energy.png",
+    "target_error.png",
+    "encoders.png",
+}
+
+
+@pytest.fixture(scope="module")
+def record(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "reach.mcap"
+    counts = Reach(pixels=True).write(path)
+    return path, counts
+
+
+def pixels(path) -> np.ndarray:
+    return matplotlib.image.imread(str(path))
+
+
+def test_series_hold_exactly_what_was_recorded(record):
+    path, counts = record
+    reach = Reach(pixels=True)
+    run = load_run(path)
+    assert set(run.beliefs) == {"reach", "reach2d", "gaze"}
+    assert run.skipped == {}
+    arm = run.beliefs["reach"]
+    assert arm.joints == ARM_JOINTS and arm.space == "3d" and arm.arm == "right"
+    assert len(arm.t) == counts[keys.belief("reach")] == 50
+    np.testing.assert_allclose(arm.t, np.arange(50) / 50)
+    np.testing.assert_allclose(arm.mu, [reach.mu(t) for t in arm.t], atol=1e-15)
+    np.testing.assert_allclose(arm.hand_predicted, [reach.hands(t)[0] for t in arm.t])
+    np.testing.assert_allclose(arm.target, np.tile(OBJECT, (50, 1)))
+    np.testing.assert_allclose(arm.attractor[:, 3], 1.0)
+    head = run.beliefs["gaze"]
+    assert head.is_head and head.arm is None
+    assert np.isnan(head.hand_predicted).all() and head.hand_predicted.shape == (50, 3)
+    np.testing.assert_allclose(head.free_energy, 1.0 + head.t)
+    for part in ("torso", "head", "right_arm", "left_arm"):
+        series = run.joints[part]
+        assert len(series.t) == counts[keys.state("icubSim", part)] == 100
+    elbow = run.joints["right_arm"].names.index("elbow")
+    np.testing.assert_allclose(
+        np.degrees(run.joints["right_arm"].position[:, elbow]),
+        [np.degrees(reach.q(t)["right_arm/elbow"]) for t in np.arange(100) / 100],
+    )
+    hand = run.observations[keys.VISION_HAND]
+    assert len(hand.t) == 30 and np.isfinite(hand.xyz).all()
+    assert run.cameras["left"] == ICUB_SIM_CAMERA
+    assert run.truth is not None and len(run.truth.t) == 100
+    assert run.span == (0.0, 0.99)
+
+
+def test_target_errors_are_distances_to_the_attractor(record):
+    run = load_run(record[0])
+    reach = Reach()
+    arm = run.beliefs["reach"]
+    errors = target_errors(arm, run.truth)
+    expect_seen = [np.linalg.norm(reach.hands(t)[1] - OBJECT) for t in arm.t]
+    np.testing.assert_allclose(errors["seen"], expect_seen, rtol=1e-12)
+    # The simulated vision is perfect, so the truth (interpolated at belief times) agrees.
+    np.testing.assert_allclose(errors["truth"], expect_seen, rtol=1e-9)
+    expect_predicted = [np.linalg.norm(reach.hands(t)[0] - OBJECT) for t in arm.t]
+    np.testing.assert_allclose(errors["predicted"], expect_predicted, rtol=1e-12)
+    pixel_errors = target_errors(run.beliefs["reach2d"])
+    assert "truth" not in pixel_errors  # no ground truth in pixels
+    seen_px = [
+        np.linalg.norm(
+            MODEL.pixel("left", ICUB_SIM_CAMERA, reach.q(t), reach.hands(t)[1])
+            - MODEL.pixel("left", ICUB_SIM_CAMERA, reach.q(t), OBJECT)
+        )
+        for t in arm.t
+    ]
+    np.testing.assert_allclose(pixel_errors["seen"], seen_px, rtol=1e-9)
+    obj = run.observations[keys.VISION_OBJECT]
+    u, v = MODEL.pixel("left", ICUB_SIM_CAMERA, reach.q(0.0), OBJECT)
+    assert centring_error(obj, ICUB_SIM_CAMERA)[0] == pytest.approx(np.hypot(u - 160, v - 120))
+
+
+def test_aicub_plot_writes_every_figure_with_its_description(record, tmp_path, capsys):
+    out = tmp_path / "figures"
+    assert plots.main([str(record[0]), "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert {p.name for p in out.iterdir()} == ALL_FIGURES
+    assert "run: 0.000 … 0.990 s of simulation time" in printed
+    for name in ALL_FIGURES:
+        assert f"{out / name}:" in printed
+        image = pixels(out / name)
+        assert image.ndim == 3 and image.shape[0] > 300 and image.shape[1] > 400
+        assert image[..., :3].std() > 0.05, f"{name} is blank"
+
+
+def test_a_changed_run_changes_its_figures_and_the_same_run_does_not(record, tmp_path):
+    """The arm moves differently: every figure with arm data changes; the head's figures (its
+    data unchanged) and a rerun of the same run are identical to the pixel."""
+    same = tmp_path / "same.mcap"
+    Reach(pixels=True).write(same)
+    changed = tmp_path / "changed.mcap"
+    Reach(pixels=True, elbow_deg_per_s=-25.0, belief_offset_deg=8.0).write(changed)
+    figures = {}
+    for name, path in (("a", record[0]), ("same", same), ("changed", changed)):
+        figures[name] = plots.plot_run(load_run(path), tmp_path / name)
+    for a, same_fig, changed_fig in zip(*figures.values(), strict=True):
+        assert a.path.name == same_fig.path.name == changed_fig.path.name
+        first = pixels(a.path)
+        np.testing.assert_array_equal(first, pixels(same_fig.path))
+        other = pixels(changed_fig.path)
+        differs = first.shape != other.shape or bool(np.any(first != other))
+        assert differs == ("gaze" not in a.path.name), a.path.name
+
+
+def test_a_truncated_record_plots_what_it_kept(tmp_path):
+    path = tmp_path / "killed.mcap"
+    Reach().write(path, close=False)
+    recording = Recording(path)
+    assert not recording.closed_cleanly
+    cut = tmp_path / "cut.mcap"
+    shutil.copyfile(path, cut)
+    with open(cut, "r+b") as f:  # and cut the last chunk in its middle
+        f.truncate(recording.size - 100)
+    for record in (path, cut):
+        run = load_run(record)
+        arm = run.beliefs["reach"]
+        assert 10 < len(arm.t) < 50  # the tail is lost, the rest is plotted
+        written = plots.plot_run(run, tmp_path / record.stem)
+        assert {"paths_reach.png", "free_energy.png"} <= {f.path.name for f in written}
+
+
+def test_a_second_source_of_one_stream_is_left_out_and_said(tmp_path):
+    path = tmp_path / "two.mcap"
+    reach = Reach(duration=0.2, images=False, head=False)
+    writer = RecordWriter(path)
+    for n, (t, key, message) in enumerate(reach.messages()):
+        writer.write(key, T0 + round(t * 1e9) + 2 * n, message.encode())
+        if key == keys.belief("reach"):  # the same controller name on another key
+            writer.write(
+                "replayed/controllers/reach/belief",
+                T0 + round(t * 1e9) + 2 * n + 1,
+                message.encode(),
+            )
+        if key == keys.state("icubSim", "torso"):
+            writer.write(
+                keys.state("other", "torso"), T0 + round(t * 1e9) + 2 * n + 1, message.encode()
+            )
+    writer.close()
+    run = load_run(path)
+    assert len(run.beliefs["reach"].t) == 10
+    assert run.beliefs["reach"].key == keys.belief("reach")
+    assert run.joints["torso"].key == "icubSim/torso/state"
+    assert sorted(run.skipped.values()) == [10, 20]
+    assert any("replayed/controllers/reach/belief" in why for why in run.skipped)
+
+
+def test_a_record_without_controllers_gets_the_scene_and_encoders(tmp_path):
+    path = tmp_path / "bare.mcap"
+    writer = RecordWriter(path)
+    for n, (t, key, message) in enumerate(Reach(duration=0.3, images=False).messages()):
+        if not key.startswith("controllers/"):
+            writer.write(key, T0 + round(t * 1e9) + n, message.encode())
+    writer.close()
+    names = {f.path.name for f in plots.plot_run(load_run(path), tmp_path / "out")}
+    assert names == {"free_energy.png", "target_error.png", "encoders.png", "scene.png"}
+
+
+def test_bad_files_get_a_clear_error(tmp_path, capsys):
+    assert plots.main([str(tmp_path / "missing.mcap"), "-o", str(tmp_path)]) == 1
+    assert "missing.mcap: no such file" in capsys.readouterr().err
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    assert plots.main([str(junk), "-o", str(tmp_path)]) == 1
+    assert "not an MCAP file" in capsys.readouterr().err
