@@ -55,6 +55,8 @@ TARGETS = ("hand", "object")
 
 def row(label: str, e3_m: np.ndarray, px: np.ndarray | None) -> str:
     e3 = np.asarray(e3_m) * 1e3
+    if not len(e3):
+        return f"{label:<44} {0:>5}  (no observation with xyz)"
     cells = f"{label:<44} {len(e3):>5} {np.median(e3):>7.2f} {np.percentile(e3, 95):>7.2f}"
     cells += f" {e3.max():>7.2f}"
     if px is not None and len(px):
@@ -176,14 +178,14 @@ def sweep(n_scenes: int, seed: int) -> None:
         print("\nmarker never hidden by the robot's links in the sampled poses")
 
 
-def live(n_poses: int, seconds: float, seed: int) -> None:
+def live(n_poses: int, seconds: float, seed: int, discrepancy: str) -> None:
     from tests.processes import Stack
 
     source = "vision_bench"
     with tempfile.TemporaryDirectory() as logs:
         stack = Stack(Path(logs))
         try:
-            stack.start("sim", ["sim"])
+            stack.start("sim", ["sim", "--discrepancy", discrepancy, "--seed", str(seed)])
             stack.start("vision", ["vision", "--stats-interval", "3600"])
             stack.wait_alive("sim")
             stack.wait_alive("vision")
@@ -217,13 +219,19 @@ def live(n_poses: int, seconds: float, seed: int) -> None:
                 command = JointCommand(0.0, 1000 + seq, source, "velocity", ["neck_yaw"], [yaw])
                 bus.publish(keys.command(keys.DEFAULT_ROBOT, "head"), command)
                 time.sleep(0.04)
-            moving = {name: probe.xyz_errors(name, probe.since(name, t0 + 0.2)) for name in TARGETS}
+            moving = {}
+            for name in TARGETS:
+                observations = probe.since(name, t0 + 0.2)
+                moving[name] = (probe.xyz_errors(name, observations), len(observations))
             stats = bus.call(VISION_RPC, encode_request("info"))
             rtf = bus.call(keys.world_rpc(keys.DEFAULT_ROBOT), encode_request("info"))
         finally:
             stack.close()
 
-    print("\n## Live: router + aicub sim + aicub vision (320×240, 30 Hz, zero discrepancy)\n")
+    print(
+        f"\n## Live: router + aicub sim + aicub vision (320×240, 30 Hz, discrepancy "
+        f"{discrepancy!r})\n"
+    )
     lat = stats["latency_ms"]
     print(
         f"latency, image pair arrival → observations published: median {lat['median']:.2f} ms, "
@@ -231,14 +239,15 @@ def live(n_poses: int, seconds: float, seed: int) -> None:
     )
     print(
         f"pairs {stats['pairs']}, dropped while busy {stats['dropped_busy']}, stale "
-        f"{stats['stale_images']}, unmatched {stats['unmatched_images']}, sim rtf achieved "
-        f"{rtf.get('rtf_achieved')}\n"
+        f"{stats['stale_images']}, unmatched {stats['unmatched_images']}, rays missed "
+        f"{stats['rays_missed']}, without state {stats['without_state']}, sim rtf achieved "
+        f"{rtf.get('rtf_achieved'):.3f}\n"
     )
     print(HEADER)
     for name, (e3, px) in static.items():
         print(row(f"{name}: static ({n_poses} poses)", np.array(e3), np.array(px)))
-    for name, e3 in moving.items():
-        print(row(f"{name}: head 10 deg/s", e3, None))
+    for name, (e3, seen) in moving.items():
+        print(row(f"{name}: head 10 deg/s", e3, None) + f"  ({seen} observations)")
 
 
 def main() -> int:
@@ -248,6 +257,11 @@ def main() -> int:
     parser.add_argument("--live-poses", type=int, default=5)
     parser.add_argument("--live-seconds", type=float, default=5.0, help="sim s of static poses")
     parser.add_argument("--no-live", action="store_true", help="skip the multi-process part")
+    parser.add_argument(
+        "--discrepancy",
+        default="none",
+        help="aicub sim --discrepancy for the live part (the vision keeps the nominal model)",
+    )
     args = parser.parse_args()
 
     print("## Processing time per image pair (in-process, both targets, both eyes)\n")
@@ -256,7 +270,7 @@ def main() -> int:
         print(f"{size}: median {median:.2f} ms, p95 {p95:.2f} ms")
     sweep(args.scenes, args.seed)
     if not args.no_live:
-        live(args.live_poses, args.live_seconds, args.seed)
+        live(args.live_poses, args.live_seconds, args.seed, args.discrepancy)
     return 0
 
 

@@ -61,7 +61,7 @@ class Observer:
         self,
         model: ICubModel,
         targets: Sequence[TargetColour],
-        max_reprojection_px: float = 2.0,
+        max_reprojection_px: float = 6.0,
     ) -> None:
         self.model = model
         self.targets = tuple(targets)

@@ -1,10 +1,10 @@
 """Measuring a running vision service against a running simulator, over the bus.
 
 A :class:`TruthProbe` listens to the simulator's joint states and world truth and to the
-vision observations; each observation is compared with the WorldTruth message nearest to its
-image time (truth comes at 100 Hz, images at 30 Hz: at most 5 ms apart, 10 ms when one truth
-message was dropped). Poses are commanded as any controller would, with JointCommand in
-position mode. Used by the live test and by ``benchmarks/vision_bench.py``.
+vision observations; each observation is compared with the truth at its image time,
+interpolated between the WorldTruth messages around it (100 Hz; images come at 30 Hz).
+Poses are commanded as any controller would, with JointCommand in position mode. Used by
+the live test and by ``benchmarks/vision_bench.py``.
 """
 
 from __future__ import annotations
@@ -79,13 +79,19 @@ class TruthProbe:
         with self._lock:
             return [o for o in self.observations[name] if o.t > t0]
 
-    def truth_of(self, name: str, t: float) -> np.ndarray:
-        """The true centre of ``name`` (m) in the truth message nearest to sim time ``t``."""
+    def truth_of(self, name: str, t: float, max_gap: float = 0.05) -> np.ndarray:
+        """The true centre of ``name`` (m) at sim time ``t``: interpolated between the truth
+        messages around ``t`` (100 Hz; some may be dropped), at most ``max_gap`` s apart."""
         with self._lock:
-            nearest = min(self.truths, key=lambda tr: abs(tr.t - t))
-        if abs(nearest.t - t) > 0.011:
-            raise LookupError(f"no world truth within 11 ms of t={t:.3f}")
-        return np.array(getattr(nearest, TRUTH_FIELD[name]))
+            truths = sorted(self.truths, key=lambda tr: tr.t)
+        before = [tr for tr in truths if tr.t <= t]
+        after = [tr for tr in truths if tr.t >= t]
+        if not before or not after or after[0].t - before[-1].t > max_gap:
+            raise LookupError(f"no world truth around t={t:.3f} within {max_gap} s")
+        a, b = before[-1], after[0]
+        pa, pb = (np.array(getattr(tr, TRUTH_FIELD[name])) for tr in (a, b))
+        w = 0.0 if b.t == a.t else (t - a.t) / (b.t - a.t)
+        return (1.0 - w) * pa + w * pb
 
     def xyz_errors(self, name: str, observations: list[Observation]) -> np.ndarray:
         """3-D errors (m) of observations that have ``xyz``."""

@@ -267,8 +267,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--max-reprojection-px",
         type=float,
-        default=2.0,
-        help="no xyz when the triangulated point reprojects farther than this from a centroid",
+        default=6.0,
+        help="no xyz when the triangulated point reprojects farther than this from a centroid "
+        "(two blobs that are not one point; calibration error alone stays below it)",
     )
     parser.add_argument(
         "--pair-tolerance", type=float, default=1e-4, help="max Δt of a left/right pair, s"
