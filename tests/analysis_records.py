@@ -11,7 +11,7 @@ at μ, ρ = the object) and a head controller a joint-space Belief.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +23,7 @@ from protocols import keys
 from protocols.joints import PARTS, joint_id
 from protocols.messages import (
     Belief,
+    ExperimentEvent,
     EyeDetection,
     Image,
     JointState,
@@ -57,6 +58,7 @@ class Reach:
     images: bool = True
     head: bool = True
     pixels: bool = False  # also a 2-D (left-image pixel) arm controller, "reach2d"
+    debug_images: bool = False  # also the vision service's annotated (white) images
 
     def q(self, t: float) -> dict[str, float]:
         """Joint id → rad at time ``t``."""
@@ -92,6 +94,9 @@ class Reach:
                     K = [float(k) for k in ICUB_SIM_CAMERA.matrix.ravel()]
                     image = Image(t, i, f"{eye}_eye", 320, 240, "rgb8", data, K)
                     out.append((t, keys.camera(ROBOT, eye), image))
+                    if self.debug_images:
+                        white = replace(image, data=bytes([255]) * len(data))
+                        out.append((t, f"vision/debug/cam/{eye}", white))
             hand = MODEL.marker_position("right", q)
             out.append((t, keys.VISION_HAND, observation(t, i, q, hand, radius=6.0)))
             out.append((t, keys.VISION_OBJECT, observation(t, i, q, OBJECT, radius=9.0)))
@@ -103,6 +108,10 @@ class Reach:
             if self.pixels:
                 out.append((t, keys.belief("reach2d"), self.pixel_belief(t, i)))
         out.append((0.0, keys.target("reach"), Target(0.0, 0, "3d", list(OBJECT))))
+        events = "experiments/reach/events"
+        for seq, (t, kind) in enumerate(((0.0, "trial_start"), (self.duration / 2, "trial_start"))):
+            event = ExperimentEvent(t, seq, "reach", kind, trial=seq, condition="both")
+            out.append((t, events, event))
         out.sort(key=lambda m: m[0])
         return out
 

@@ -74,6 +74,8 @@ def test_series_hold_exactly_what_was_recorded(record):
     assert run.cameras["left"] == ICUB_SIM_CAMERA
     assert run.truth is not None and len(run.truth.t) == 100
     assert run.span == (0.0, 0.99)
+    assert list(run.events.times("trial_start")) == [0.0, 0.5]
+    assert run.events.trial == (0, 1) and run.events.condition == ("both", "both")
 
 
 def test_target_errors_are_distances_to_the_attractor(record):

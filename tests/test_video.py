@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -122,6 +124,15 @@ def test_aicub_video_writes_one_frame_per_image_with_the_marks(still, tmp_path, 
     assert len(pictures) == 30 and pictures[0].shape == (262, 640, 3)
     b, g, r = pictures[5][122, 320 + 114].astype(int)  # right eye: right half
     assert r > 150 and g < 100 and b < 100
+
+
+def test_only_the_robot_cameras_make_frames(tmp_path):
+    """The vision service's annotated copies (vision/debug/cam/*) are not camera images."""
+    path = tmp_path / "debug.mcap"
+    replace(STILL, debug_images=True).write(path)
+    pictures = frames(video.write_video([path], tmp_path / "v.mp4", both=True).path)
+    assert len(pictures) == 30
+    assert np.abs(pictures[3][400, 40].astype(int) - GREY).max() < 8  # grey, not white
 
 
 def test_a_changed_run_changes_the_video(still, moving, tmp_path):

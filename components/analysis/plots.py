@@ -13,6 +13,9 @@ seconds, angles in degrees, distances in cm (3-D) or px (2-D):
 - ``encoders.png``: every recorded joint;
 - ``scene.png``: seen and true hand and object, when no 3-D arm controller was recorded.
 
+Recorded trial starts (``experiments/<e>/events``) are dotted vertical lines on the free
+energy and target error panels.
+
 Figures are drawn on :class:`matplotlib.figure.Figure` with the Agg canvas: no pyplot state,
 no display needed.
 """
@@ -209,6 +212,7 @@ def free_energy_figure(run: Run) -> Figure:
         role = "head" if belief.is_head else f"{belief.arm or ''} arm".strip()
         ax.set_title(f"{belief.controller} ({role})", fontsize="medium")
         ax.set_ylabel("free energy F")
+        _trial_marks(ax, run)
     axes[-1].set_xlabel(TIME_LABEL)
     return fig
 
@@ -221,6 +225,7 @@ def target_error_figure(run: Run) -> Figure:
     if not beliefs:
         _nothing(axes[0], "no controller beliefs recorded")
     for ax, belief in zip(axes, beliefs, strict=False):
+        _trial_marks(ax, run)
         if belief.is_head:
             _head_error(ax, belief, run)
             continue
@@ -298,6 +303,13 @@ def scene_figure(run: Run) -> Figure:
     ax.set_zlabel("z (m)")
     ax.set_title("scene, root frame")
     return fig
+
+
+def _trial_marks(ax: Axes, run: Run) -> None:
+    """Thin vertical lines at the recorded trial starts (ExperimentEvent marks)."""
+    if run.events is not None:
+        for t in run.events.times("trial_start"):
+            ax.axvline(t, color="grey", lw=0.6, ls=":")
 
 
 def _ordered(run: Run) -> list[BeliefSeries]:

@@ -9,6 +9,8 @@ not seen, no attractor yet) is a row of NaN, so that rows stay aligned with ``t`
 
 Images are not held here (a minute of both eyes is ~800 MB); only each eye's intrinsics are
 kept, from its first image. :func:`images` streams them when a frame-by-frame pass needs them.
+The eyes are the robot's cameras ``<robot>/cam/<eye>``; images the vision service derives
+(``vision/debug/cam/<eye>``, already annotated) are not camera images and are left aside.
 """
 
 from __future__ import annotations
@@ -26,14 +28,29 @@ from components.records.reader import Recording
 from kinematics import PinholeCamera
 from protocols.codec import ProtocolError
 from protocols.joints import joint_id
-from protocols.messages import Belief, Image, JointState, Observation, Target, WorldTruth
+from protocols.messages import (
+    Belief,
+    ExperimentEvent,
+    Image,
+    JointState,
+    Observation,
+    Target,
+    WorldTruth,
+)
 
 log = logging.getLogger("aicub.analysis")
 
 Eye = Literal["left", "right"]
 
 #: The schema names :func:`load_run` decodes; everything else is skipped undecoded.
-_WANTED = {"JointState", "Belief", "Observation", "Target", "WorldTruth"}
+_WANTED = {"JointState", "Belief", "Observation", "Target", "WorldTruth", "ExperimentEvent"}
+
+
+def camera_eye(key: str) -> str | None:
+    """The eye of a robot camera key ``<robot>/cam/<eye>``, None for any other key."""
+    parts = key.split("/")
+    is_camera = len(parts) >= 3 and parts[-2] == "cam" and parts[0] != "vision"
+    return parts[-1] if is_camera and parts[-1] in ("left", "right") else None
 
 
 def _rows(values: Sequence[Sequence[float] | None], width: int) -> np.ndarray:
@@ -122,6 +139,21 @@ class TargetSeries:
 
 
 @dataclass(frozen=True)
+class EventSeries:
+    """Experiment marks (trial starts and ends…) in record order."""
+
+    t: np.ndarray
+    experiment: tuple[str, ...]
+    kind: tuple[str, ...]
+    trial: tuple[int, ...]
+    condition: tuple[str, ...]
+
+    def times(self, kind: str) -> np.ndarray:
+        """Sim times (s) of the marks of one ``kind`` (e.g. "trial_start")."""
+        return self.t[[k == kind for k in self.kind]] if len(self.t) else self.t
+
+
+@dataclass(frozen=True)
 class BeliefSeries:
     """One controller's Belief messages as arrays (see :class:`protocols.messages.Belief`).
 
@@ -200,6 +232,7 @@ class Run:
     observations: dict[str, ObservationSeries] = field(default_factory=dict)  # by key
     targets: dict[str, TargetSeries] = field(default_factory=dict)  # by controller
     truth: TruthSeries | None = None
+    events: EventSeries | None = None
     cameras: dict[str, PinholeCamera] = field(default_factory=dict)  # by eye
     #: Messages left out, with why (a second robot prefix, a controller changing its joints).
     skipped: dict[str, int] = field(default_factory=dict)
@@ -236,6 +269,7 @@ class _Collector:
         self.targets: dict[str, list[Target]] = {}
         self.truth: list[WorldTruth] = []
         self.truth_key: str | None = None
+        self.events: list[ExperimentEvent] = []
         self.cameras: dict[str, PinholeCamera] = {}
         self.skipped: dict[str, int] = {}
 
@@ -285,9 +319,11 @@ class _Collector:
                 self.skip(key, f"a second world truth (using {self.truth_key})")
                 return
             self.truth.append(message)
+        elif isinstance(message, ExperimentEvent):
+            self.events.append(message)
         elif isinstance(message, Image):
-            eye = key.split("/")[-1]
-            if eye in ("left", "right") and eye not in self.cameras:
+            eye = camera_eye(key)
+            if eye is not None and eye not in self.cameras:
                 self.cameras[eye] = PinholeCamera.from_matrix(
                     message.width, message.height, message.K
                 )
@@ -327,6 +363,14 @@ class _Collector:
                 hand_right=np.array([m.hand_right for m in self.truth]),
                 hand_left=np.array([m.hand_left for m in self.truth]),
                 object=np.array([m.object for m in self.truth]),
+            )
+        if self.events:
+            run.events = EventSeries(
+                t=np.array([m.t for m in self.events]),
+                experiment=tuple(m.experiment for m in self.events),
+                kind=tuple(m.kind for m in self.events),
+                trial=tuple(m.trial for m in self.events),
+                condition=tuple(m.condition for m in self.events),
             )
         return run
 
@@ -373,7 +417,9 @@ def _decoded(paths: Sequence[str | Path]) -> Iterator[tuple[str, object]]:
     first_image: set[str] = set()
     for path in paths:
         for m in Recording(path).raw():
-            wanted = m.schema in _WANTED or (m.schema == "Image" and m.key not in first_image)
+            wanted = m.schema in _WANTED or (
+                m.schema == "Image" and camera_eye(m.key) is not None and m.key not in first_image
+            )
             if not wanted:
                 continue
             try:
@@ -396,13 +442,13 @@ def load_run(paths: str | Path | Sequence[str | Path]) -> Run:
 def images(
     paths: str | Path | Sequence[str | Path], eyes: Iterable[str] = ("left", "right")
 ) -> Iterator[tuple[str, Image]]:
-    """(eye, Image) of the camera keys ``…/cam/<eye>`` in record order, decoded one by one."""
+    """(eye, Image) of the robot's camera keys in record order, decoded one by one."""
     if isinstance(paths, (str, Path)):
         paths = [paths]
     wanted = set(eyes)
     for path in paths:
         for m in Recording(path).raw():
-            eye = m.key.rsplit("/", 1)[-1]
+            eye = camera_eye(m.key)
             if m.schema != "Image" or eye not in wanted:
                 continue
             try:
