@@ -20,7 +20,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 from components.records.layout import LIVELINESS_TOPIC
@@ -65,6 +66,60 @@ class Remap:
                     break
             self._cache[key] = out
         return out
+
+
+class Prefetch:
+    """Reads a record ahead on its own thread, up to ``limit`` payload bytes, so that the
+    schedule never waits for a chunk to be read and decompressed."""
+
+    def __init__(self, messages: Iterator[RawMessage], limit: int = 64 * 1024 * 1024) -> None:
+        self._messages = messages
+        self._limit = limit
+        self._items: deque[RawMessage | None] = deque()  # None: the end
+        self._bytes = 0
+        self._error: BaseException | None = None
+        self._closed = False
+        self._cv = threading.Condition()
+        self._thread = threading.Thread(target=self._read, name="replay-prefetch", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        try:
+            for message in self._messages:
+                with self._cv:
+                    while self._bytes >= self._limit and not self._closed:
+                        self._cv.wait()
+                    if self._closed:
+                        return
+                    self._items.append(message)
+                    self._bytes += len(message.payload)
+                    self._cv.notify_all()
+        except BaseException as exc:  # handed to the consumer
+            self._error = exc
+        with self._cv:
+            self._items.append(None)
+            self._cv.notify_all()
+
+    def __iter__(self) -> Iterator[RawMessage]:
+        while True:
+            with self._cv:
+                while not self._items:
+                    self._cv.wait()
+                message = self._items.popleft()
+                if message is not None:
+                    self._bytes -= len(message.payload)
+                self._cv.notify_all()
+            if message is None:
+                if self._error is not None:
+                    raise self._error
+                return
+            yield message
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+        self._thread.join()
 
 
 class Player:
@@ -214,13 +269,17 @@ class Player:
 
     def _play_from(self, begin: int, stop: threading.Event | None) -> str:
         """Play [begin, range end); returns "end", "seek" or "stop"."""
-        for message in self.recording.raw(self.keys, begin, self.range_end):
-            if message.key == LIVELINESS_TOPIC:
-                continue  # not bus data
-            outcome = self._wait_for(message, stop)
-            if outcome != "publish":
-                return outcome
-            self._send(message)
+        ahead = Prefetch(self.recording.raw(self.keys, begin, self.range_end))
+        try:
+            for message in ahead:
+                if message.key == LIVELINESS_TOPIC:
+                    continue  # not bus data
+                outcome = self._wait_for(message, stop)
+                if outcome != "publish":
+                    return outcome
+                self._send(message)
+        finally:
+            ahead.close()
         return "end"
 
     def _wait_for(self, message: RawMessage, stop: threading.Event | None) -> str:
