@@ -75,9 +75,11 @@ class TruthProbe:
             return self.truths[-1].t if self.truths else 0.0
 
     def since(self, name: str, t0: float) -> list[Observation]:
-        """Observations of ``name`` with image time after ``t0``."""
+        """Observations of ``name`` with image time after ``t0`` and that the truth received
+        so far covers (an observation can overtake the truth message of its instant)."""
         with self._lock:
-            return [o for o in self.observations[name] if o.t > t0]
+            t1 = self.truths[-1].t if self.truths else -np.inf
+            return [o for o in self.observations[name] if t0 < o.t <= t1]
 
     def truth_of(self, name: str, t: float, max_gap: float = 0.05) -> np.ndarray:
         """The true centre of ``name`` (m) at sim time ``t``: interpolated between the truth
