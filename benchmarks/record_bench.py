@@ -14,11 +14,14 @@
    is the largest sustained scale. The recorder's CPU share is read from /proc.
 3. The bus itself at 1× with the project's live QoS (DROP, zenoh's default queues): messages
    lost before they reach the recorder (not the recorder's doing, but what a run loses).
+4. A real run: ``aicub sim`` (real-time, both cameras) recorded by ``aicub record``: bytes
+   per second of the file, rate per key (from sim time), and gaps in each key's ``seq``.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import sys
 import tempfile
@@ -133,6 +136,39 @@ def live_run(traffic: SystemTraffic, seconds: float, reliable: bool, tmp: Path) 
             stack.close()
 
 
+def real_run(seconds: float, tmp: Path) -> None:
+    with tempfile.TemporaryDirectory(dir=tmp) as logs:
+        stack = Stack(Path(logs))
+        try:
+            out = tmp / "real.mcap"
+            stack.start("sim", ["sim"])
+            stack.wait_alive("sim")
+            stack.start("recorder", ["record", "-o", str(out)])
+            bus = stack.bus()
+            wait_status(bus)
+            time.sleep(seconds)
+            status = wait_status(bus)
+            stack.stop("recorder")
+        finally:
+            stack.close()
+    rec = Recording(out)
+    span = rec.time_range()
+    duration = (span[1] - span[0]) / 1e9
+    print(
+        f"  {duration:.2f} s recorded, file {out.stat().st_size / duration / 1e6:.3f} MB/s,"
+        f" recorder dropped {status['dropped']}"
+    )
+    series: dict[str, list[tuple[float, int]]] = {}
+    for m in rec.messages():
+        if m.key != LIVELINESS_TOPIC:
+            series.setdefault(m.key, []).append((m.message.t, m.message.seq))
+    for key, points in sorted(series.items()):
+        sim_span = points[-1][0] - points[0][0]
+        rate = (len(points) - 1) / sim_span if sim_span > 0 else 0.0
+        gaps = sum(b[1] - a[1] - 1 for a, b in itertools.pairwise(points))
+        print(f"    {key:<28} {len(points):6d} msgs {rate:7.2f} Hz (sim time), seq gaps {gaps}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0)
@@ -183,6 +219,9 @@ def main() -> int:
             missing = count - r["counts"].get(key, 0)
             if missing:
                 print(f"    {key}: {missing} of {count} lost")
+
+        print(f"\n4. a real run: aicub sim + aicub record, {args.seconds:g} s")
+        real_run(args.seconds, tmp)
     return 0
 
 
