@@ -162,6 +162,8 @@ def tune_servos(compiled: mujoco.MjModel, hz: float = _SERVO_HZ) -> None:
     With I the joint's inertia (mass-matrix diagonal at the zero pose, armature included),
     kp = I·ω² and kv = 2·I·ω, ω = 2π·hz. The server commands ``ctrl = q_ref + (kv/kp)·q̇_ref``
     so that the force kp·(q_ref − q) + kv·(q̇_ref − q̇) tracks a moving reference without lag.
+    A reference that stops abruptly from speed v is overshot by about v/(e·ω) for ~50 ms
+    (0.05° from 10 deg/s, 0.3° from 60 deg/s, also into a joint limit).
     """
     data = mujoco.MjData(compiled)
     mujoco.mj_forward(compiled, data)
