@@ -39,6 +39,7 @@ from protocols.messages import JointCommand
 from protocols.rpc import Request, as_vector
 from robot_sim import discrepancy, mjcf, poses
 from robot_sim.simulation import DEFAULT_OBJECT_POSITION, SimConfig, Simulation
+from robot_sim.world import ObjectPath
 
 log = logging.getLogger("aicub.sim")
 
@@ -378,6 +379,10 @@ def config_from_args(args: argparse.Namespace) -> tuple[SimConfig, float | None]
         value = getattr(args, name)
         if not (math.isfinite(value) and value >= 0):
             raise ValueError(f"--{name.replace('_', '-')} {value}: must be ≥ 0")
+    try:
+        ObjectPath.static(args.object)
+    except ProtocolError as exc:
+        raise ValueError(f"--object: {exc}") from None
     start = poses.pose_from_toml(args.pose) if args.pose else dict(poses.SEED_START_POSE_DEG)
     start.update(poses.pose_from_assignments(args.joint))
     config = SimConfig(
