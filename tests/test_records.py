@@ -23,6 +23,7 @@ from components.records.synthetic import SystemTraffic
 from protocols.messages import (
     MESSAGE_TYPES,
     Belief,
+    ExperimentEvent,
     Image,
     JointCommand,
     JointState,
@@ -73,8 +74,12 @@ def test_key_layout_picks_message_types():
         "icubSim/world/rpc": None,
         "something/else": None,
         "controllers/aif_arm/status": None,
+        "experiments/reach/events": ExperimentEvent,
+        "experiments/reach/other": None,
     }
     assert {k: message_type_for(k) for k in expect} == expect
+    # every protocol message type has its key in the layout (a new type needs a rule there)
+    assert set(expect.values()) - {None} == set(MESSAGE_TYPES.values())
 
 
 def test_clean_file_reads_back_exactly(tmp_path, traffic):
@@ -260,6 +265,22 @@ def test_rotation_by_size_writes_complete_files(tmp_path, traffic):
     assert seen == total - 1
 
 
+def test_rotation_by_duration(tmp_path, traffic):
+    files = RotatingWriter(tmp_path / "run.mcap", rotation=Rotation(max_seconds=0.5))
+    items = list(traffic.messages(1.6))
+    for item in items:
+        files.write(item.key, T0 + round(item.t * 1e9), item.message.encode())
+    files.close()
+    spans = []
+    for path in files.paths:
+        first, last = Recording(path).time_range()
+        spans.append((first - T0, last - T0))
+    assert len(spans) == 4  # [0, 0.5), [0.5, 1.0), [1.0, 1.5), [1.5, 1.6)
+    assert all(last - first < 0.5e9 for first, last in spans)
+    counts = [c for p in files.paths for _, c in Recording(p).channel_counts().values()]
+    assert sum(counts) == len(items)
+
+
 def test_receive_queue_is_bounded_in_bytes():
     clock = iter(range(100, 200))
     queue = ReceiveQueue(capacity=1000, clock=lambda: next(clock))
@@ -271,24 +292,3 @@ def test_receive_queue_is_bounded_in_bytes():
     assert [(i.key, i.log_time) for i in items] == [("a", 100), ("c", 102)]
     assert queue.queued_bytes == 0 and queue.put("b", b"x" * 900)
     assert queue.take(timeout=0)[0].key == "b" and queue.take(timeout=0.01) == []
-
-
-def test_message_types_table_is_complete():
-    # Every protocol message type can be the schema of some key of the layout.
-    names = {
-        t.__name__
-        for t in map(
-            message_type_for,
-            [
-                "r/p/state",
-                "r/p/command",
-                "r/cam/left",
-                "r/world/truth",
-                "r/skin/h",
-                "vision/x",
-                "controllers/c/belief",
-                "controllers/c/target",
-            ],
-        )
-    }
-    assert names == set(MESSAGE_TYPES)

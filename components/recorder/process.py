@@ -126,16 +126,19 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     options = BusOptions.from_args(args)
     output = args.output or Path("runs") / time.strftime("record-%Y%m%d-%H%M%S.mcap")
-    files = RotatingWriter(
-        output,
-        run_metadata(args, options, argv),
-        Rotation(
-            max_bytes=None if args.split_size is None else int(args.split_size * 1e6),
-            max_seconds=args.split_duration,
-        ),
-        compression=args.compression,
-        chunk_size=int(args.chunk_mb * MIB),
-    )
+    try:
+        files = RotatingWriter(
+            output,
+            run_metadata(args, options, argv),
+            Rotation(
+                max_bytes=None if args.split_size is None else int(args.split_size * 1e6),
+                max_seconds=args.split_duration,
+            ),
+            compression=args.compression,
+            chunk_size=int(args.chunk_mb * MIB),
+        )
+    except OSError as exc:
+        raise SystemExit(f"aicub record: cannot write {output}: {exc.strerror or exc}") from None
     recorder = Recorder(files, int(args.queue_mb * MIB), args.flush_interval).start()
 
     def serve(bus: Bus, stop: threading.Event) -> None:

@@ -15,6 +15,7 @@ crossed the bus. A key's message type follows from its shape (the key layout of
 | ``controllers/<c>/belief`` | Belief       |
 | ``controllers/<c>/target`` | Target       |
 | ``experiments/<e>/events`` | ExperimentEvent |
+| ``experiments/<e>/events`` | ExperimentEvent |
 
 The type's JSON Schema is the channel's schema (``encoding = "jsonschema"``, named after the
 type); any other key gets a schema-less channel. Liveliness changes (components coming and
@@ -77,6 +78,8 @@ def message_type_for(key: str) -> type[Message] | None:
     parent = parts[-2] if len(parts) >= 2 else ""
     if len(parts) >= 3 and parts[-3] == "controllers":
         return {"belief": Belief, "target": Target}.get(last)
+    if len(parts) >= 3 and parts[-3] == "experiments":
+        return ExperimentEvent if last == "events" else None
     if len(parts) >= 3 and parts[-3] == "experiments" and last == "events":
         return ExperimentEvent
     if last == "state":
