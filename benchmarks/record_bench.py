@@ -16,6 +16,8 @@
    lost before they reach the recorder (not the recorder's doing, but what a run loses).
 4. A real run: ``aicub sim`` (real-time, both cameras) recorded by ``aicub record``: bytes
    per second of the file, rate per key (from sim time), and gaps in each key's ``seq``.
+5. kill -9: the recorder is killed 3 s into a 1× run, several times; the loss is the time from
+   the last message found in the file to the kill (by the publisher's clock).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import os
+import signal
 import sys
 import tempfile
 import time
@@ -169,6 +172,33 @@ def real_run(seconds: float, tmp: Path) -> None:
         print(f"    {key:<28} {len(points):6d} msgs {rate:7.2f} Hz (sim time), seq gaps {gaps}")
 
 
+def kill_loss(traffic: SystemTraffic, tmp: Path) -> float:
+    """Seconds of data lost by a kill -9 of the recorder 3 s into a run."""
+    with tempfile.TemporaryDirectory(dir=tmp) as logs:
+        stack = Stack(Path(logs))
+        try:
+            out = tmp / "killed.mcap"
+            proc = stack.start("recorder", ["record", "-o", str(out)])
+            bus = stack.bus()
+            wait_status(bus)
+            sent_at: dict[bytes, float] = {}
+            start = time.monotonic()
+            for item in traffic.messages(3.0):
+                delay = start + item.t - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                payload = item.message.encode()
+                bus.publish(item.key, payload)
+                sent_at[payload] = time.monotonic()
+            killed = time.monotonic()
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        finally:
+            stack.close()
+    last = max(sent_at[m.payload] for m in Recording(out).raw() if m.payload in sent_at)
+    return killed - last
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0)
@@ -222,6 +252,12 @@ def main() -> int:
 
         print(f"\n4. a real run: aicub sim + aicub record, {args.seconds:g} s")
         real_run(args.seconds, tmp)
+
+        print("\n5. kill -9 of the recorder at 1× (flush interval 0.5 s)")
+        losses = [kill_loss(base, tmp) for _ in range(5)]
+        print(
+            "  data lost: " + ", ".join(f"{x:.2f}" for x in losses) + f" s (max {max(losses):.2f})"
+        )
     return 0
 
 
