@@ -39,7 +39,7 @@ MIN_DEPTH = 0.01
 #: BGR colours (OpenCV order).
 COLOURS: dict[Kind, tuple[int, int, int]] = {
     "hand": (0, 200, 0),  # green circle: the detected hand marker
-    "object": (255, 160, 0),  # light blue circle: the detected object
+    "object": (0, 140, 255),  # orange circle: the detected (blue) object
     "prediction": (0, 0, 255),  # red cross: g_v(μ)
     "target": (255, 0, 255),  # magenta diamond: ρ
 }
