@@ -218,7 +218,6 @@ def _link_body(
 ) -> mujoco.MjsBody:
     """A body at ``pose`` (in ``parent``) holding the hinge of ``link`` about its z axis."""
     body = _body(parent, joint, pose)
-    body.gravcomp = 1.0
     body.add_joint(
         name=joint,
         type=mujoco.mjtJoint.mjJNT_HINGE,
@@ -232,7 +231,10 @@ def _link_body(
 
 
 def _body(parent: mujoco.MjsBody, name: str, pose: np.ndarray) -> mujoco.MjsBody:
-    return parent.add_body(name=name, pos=pose[:3, 3].tolist(), quat=_quat(pose[:3, :3]).tolist())
+    """A body at ``pose`` in ``parent``, its weight compensated (as every body of the robot)."""
+    body = parent.add_body(name=name, pos=pose[:3, 3].tolist(), quat=_quat(pose[:3, :3]).tolist())
+    body.gravcomp = 1.0
+    return body
 
 
 def _add_arm(torso_yaw: mujoco.MjsBody, arm: str, chain: Chain, marker: Sequence[float]) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -168,6 +169,21 @@ def test_the_servos_hold_the_start_pose(sim):
     for _ in range(500):
         sim.step()
     assert np.abs(sim.layout.positions(sim.data) - start).max() < 1e-4
+
+
+def test_gravity_is_compensated_on_every_body(sim):
+    """With the servos switched off the robot neither falls nor drifts."""
+    sim.reset()
+    start = sim.layout.positions(sim.data).copy()
+    flags = sim.model.opt.disableflags
+    sim.model.opt.disableflags = flags | int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+    try:
+        for _ in range(500):
+            sim.step()
+    finally:
+        sim.model.opt.disableflags = flags
+    assert np.abs(sim.layout.positions(sim.data) - start).max() < 1e-9
+    sim.reset()
 
 
 def test_the_joint_follows_a_velocity_command_at_the_commanded_speed(sim):
