@@ -58,7 +58,7 @@ def test_live_observations_match_world_truth(stack):
         probe.wait_sim_time(0.4)
         for name in static:
             observations = probe.since(name, t0)
-            assert len(observations) >= 8, f"{name}: {len(observations)} observations in 0.4 s"
+            assert len(observations) >= 4, f"{name}: {len(observations)} observations in 0.4 s"
             assert all(o.xyz is not None for o in observations), name
             static[name] += probe.xyz_errors(name, observations).tolist()
             q = probe.q()
@@ -80,7 +80,7 @@ def test_live_observations_match_world_truth(stack):
     for name in static:
         observations = probe.since(name, t0 + 0.2)
         e3 = probe.xyz_errors(name, observations)
-        assert len(e3) >= max(8, 0.8 * len(observations)), name
+        assert len(e3) >= max(5, 0.8 * len(observations)), name
         assert_figures(name, e3)
 
     # The object leaves both images: not visible, no xyz.

@@ -13,6 +13,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 
 from components.vision.evaluation import TruthRenderer, sample_clear_scene
 from components.vision.observe import camera_of
@@ -75,7 +76,7 @@ def publish_states(bus, q: dict[str, float], t: float) -> None:
         names = list(PARTS[part])
         position = [q.get(f"{part}/{n}", 0.0) for n in names]
         state = JointState(t=t, seq=0, names=names, position=position, velocity=[0.0] * len(names))
-        bus.publish(keys.state(ROBOT, part), state)
+        reliably(bus, keys.state(ROBOT, part), state.encode())
     time.sleep(0.05)  # states and images travel at different priorities: states first
 
 
@@ -92,9 +93,15 @@ def retimed(image: Image, t: float, seq: int) -> Image:
     )
 
 
+def reliably(bus, key: str, payload: bytes) -> None:
+    """Put with congestion control BLOCK: the bus sends images as droppable bulk data, and a
+    loaded test machine would drop some of the test's (the service must cope: the sim test)."""
+    bus.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 def publish_image(bus, eye: str, image: Image) -> None:
-    bus.publish(keys.camera(ROBOT, eye), image)
-    time.sleep(0.03)  # images are droppable under congestion: no bursts (the sim sends 30 Hz)
+    reliably(bus, keys.camera(ROBOT, eye), image.encode())
+    time.sleep(0.03)  # no bursts: the sim sends 30 Hz
 
 
 def publish_pair(bus, images: dict[str, Image], t: float, order=("left", "right")) -> None:
@@ -111,14 +118,7 @@ def start_vision(stack, *args: str):
     stack.wait_alive("vision")
     bus = stack.bus()
     collector = Collector(bus)
-    # Declare the publishers now: a fresh publisher can miss its first samples while it
-    # learns which subscribers match.
-    for key in (
-        *(keys.camera(ROBOT, e) for e in ("left", "right")),
-        *(keys.state(ROBOT, p) for p in ("torso", "head")),
-    ):
-        bus.publisher(key)
-    time.sleep(0.5)  # let the declarations reach the router
+    time.sleep(0.5)  # let the subscriptions reach the router
     return bus, collector
 
 
@@ -171,15 +171,12 @@ def test_bad_input_is_counted_and_the_service_goes_on(stack, rendered):
     bad = [(left, b"\x00not msgpack"), (left, msgpack.packb(short)), (left, msgpack.packb(bad_k))]
     bad += [(head, msgpack.packb(nan_state)), (head, msgpack.packb(unknown_joint))]
     for key, payload in bad:
-        # each one is counted (images may be dropped on a loaded machine: send again then)
+        # each one is counted
         before = info(bus)["rejected"].get(key, 0)
-        for _ in range(5):
-            bus.publish(key, payload)
-            deadline = time.monotonic() + 1.0
-            while info(bus)["rejected"].get(key, 0) == before and time.monotonic() < deadline:
-                time.sleep(0.05)
-            if info(bus)["rejected"].get(key, 0) > before:
-                break
+        reliably(bus, key, payload)
+        deadline = time.monotonic() + 10.0
+        while info(bus)["rejected"].get(key, 0) == before and time.monotonic() < deadline:
+            time.sleep(0.05)
         assert info(bus)["rejected"].get(key, 0) == before + 1, payload[:20]
     publish_states(bus, scene.q, 2.0)
     publish_pair(bus, images, 2.0)

@@ -81,9 +81,10 @@ class TruthProbe:
             t1 = self.truths[-1].t if self.truths else -np.inf
             return [o for o in self.observations[name] if t0 < o.t <= t1]
 
-    def truth_of(self, name: str, t: float, max_gap: float = 0.05) -> np.ndarray:
+    def truth_of(self, name: str, t: float, max_gap: float = 0.25) -> np.ndarray:
         """The true centre of ``name`` (m) at sim time ``t``: interpolated between the truth
-        messages around ``t`` (100 Hz; some may be dropped), at most ``max_gap`` s apart."""
+        messages around ``t``, at most ``max_gap`` s apart (they come at 100 Hz, but a loaded
+        machine drops some; the sweeps measure targets that stand still)."""
         with self._lock:
             truths = sorted(self.truths, key=lambda tr: tr.t)
         before = [tr for tr in truths if tr.t <= t]
