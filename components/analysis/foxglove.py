@@ -280,7 +280,7 @@ class FoxgloveWriter:
         if error is not None:
             raise ValueError(f"{topic}: exported message is not a valid {name}: {error.message}")
         ns = round(t * 1e9)
-        self.writer.add_message(channel, ns, json.dumps(obj).encode(), ns)
+        self.writer.add_message(channel, ns, json.dumps(obj, allow_nan=False).encode(), ns)
         _, count = self.summary.topics.get(topic, (name, 0))
         self.summary.topics[topic] = (name, count + 1)
 
