@@ -153,6 +153,24 @@ def test_a_truncated_record_plots_what_it_kept(tmp_path):
         assert {"paths_reach.png", "free_energy.png"} <= {f.path.name for f in written}
 
 
+def test_a_rotated_run_reads_as_one(record, tmp_path):
+    messages = Reach(pixels=True).messages()
+    halves = [tmp_path / "run_000.mcap", tmp_path / "run_001.mcap"]
+    for path, part in zip(
+        halves, (messages[: len(messages) // 2], messages[len(messages) // 2 :]), strict=True
+    ):
+        writer = RecordWriter(path)
+        for n, (t, key, message) in enumerate(part):
+            writer.write(key, T0 + round(t * 1e9) + n, message.encode())
+        writer.close()
+    whole, split = load_run(record[0]), load_run(halves)
+    for name, belief in whole.beliefs.items():
+        np.testing.assert_array_equal(belief.t, split.beliefs[name].t)
+        np.testing.assert_array_equal(belief.mu, split.beliefs[name].mu)
+    for part, series in whole.joints.items():
+        np.testing.assert_array_equal(series.position, split.joints[part].position)
+
+
 def test_a_second_source_of_one_stream_is_left_out_and_said(tmp_path):
     path = tmp_path / "two.mcap"
     reach = Reach(duration=0.2, images=False, head=False)
