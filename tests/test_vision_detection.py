@@ -137,6 +137,7 @@ def test_distorted_centroids_are_moved_to_the_ideal_pinhole_pixel():
 def test_intrinsics_that_are_not_a_pinhole_are_refused():
     good = ICUB_SIM_CAMERA.matrix.flatten().tolist()
     assert camera_of(_image(good)).fx == pytest.approx(257.34, abs=0.01)
-    for bad in ([0.0, *good[1:]], [*good[:6], 0.0, 1.0, 1.0], [*good[:8], 2.0]):
+    skewed = [good[0], 0.5, *good[2:]]
+    for bad in ([0.0, *good[1:]], skewed, [*good[:6], 0.0, 1.0, 1.0], [*good[:8], 2.0]):
         with pytest.raises(ProtocolError, match="K"):
             camera_of(_image(bad))

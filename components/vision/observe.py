@@ -32,7 +32,7 @@ def camera_of(image: Image) -> PinholeCamera:
     """The pinhole intrinsics an Image was taken with; ProtocolError if K is not one."""
     k = np.asarray(image.K).reshape(3, 3)
     fx, fy = k[0, 0], k[1, 1]
-    if not (fx > 0 and fy > 0) or np.any(k[[1, 2, 2], [0, 0, 1]] != 0) or k[2, 2] != 1:
+    if not (fx > 0 and fy > 0) or np.any(k[[0, 1, 2, 2], [1, 0, 0, 1]] != 0) or k[2, 2] != 1:
         raise ProtocolError(f"K: not a pinhole intrinsics matrix: {image.K}")
     return PinholeCamera.from_matrix(image.width, image.height, image.K)
 

@@ -16,6 +16,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
+from components.vision.service import OBSERVATION_KEYS
 from kinematics import ICubModel, PinholeCamera
 from protocols import keys
 from protocols.bus import Bus
@@ -25,7 +26,6 @@ from protocols.messages import JointCommand, JointState, Observation, WorldTruth
 #: The parts a sweep moves, and the truth field of each target.
 MOVED_PARTS = ("torso", "right_arm", "head")
 TRUTH_FIELD = {"hand": "hand_right", "object": "object"}
-OBSERVATION_KEYS = {"hand": keys.VISION_HAND, "object": keys.VISION_OBJECT}
 
 
 class TruthProbe:
