@@ -11,9 +11,10 @@ import pytest
 from components.analysis import video
 from components.analysis.overlay import COLOURS, Mark, draw, marks_at
 from components.analysis.series import load_run
+from components.recorder.writer import RecordWriter
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys
-from tests.analysis_records import GREY, MODEL, OBJECT, Reach
+from tests.analysis_records import GREY, MODEL, OBJECT, T0, Reach
 
 STILL = Reach(elbow_deg_per_s=0.0, shoulder_roll_deg_per_s=0.0, belief_offset_deg=0.0)
 
@@ -77,6 +78,22 @@ def test_marks_follow_the_image_time(moving):
     between = by_kind(marks_at(run, "left", t + 1 / 60, ICUB_SIM_CAMERA, MODEL))
     assert not any(kind in ("hand", "object") for kind, _ in between)
     assert marks_at(run, "left", 5.0, ICUB_SIM_CAMERA, MODEL) == []
+
+
+def test_a_controller_without_beliefs_shows_its_last_target(tmp_path):
+    """The IK baseline publishes targets, no Belief: its target is drawn from the Target."""
+    path = tmp_path / "ik.mcap"
+    writer = RecordWriter(path)
+    for n, (t, key, message) in enumerate(STILL.messages()):
+        if not key.endswith("/belief"):
+            writer.write(key, T0 + round(t * 1e9) + n, message.encode())
+    writer.close()
+    run = load_run(path)
+    assert not run.beliefs and "reach" in run.targets
+    marks = by_kind(marks_at(run, "right", 0.5, ICUB_SIM_CAMERA, MODEL))
+    expect = MODEL.pixel("right", ICUB_SIM_CAMERA, STILL.q(0.5), OBJECT)
+    assert (marks["target", "reach"].u, marks["target", "reach"].v) == pytest.approx(tuple(expect))
+    assert ("prediction", "reach") not in marks
 
 
 def test_draw_paints_each_mark_in_its_colour_at_its_scaled_pixel():

@@ -13,7 +13,8 @@ from a run's series; :func:`draw` paints them.
   camera is not drawn.
 - A 2-D controller's ``hand_predicted`` and target already are left-image pixels: drawn on the
   left eye only.
-- The controller's state is its last Belief at or before ``t`` (at most ``MAX_BELIEF_AGE``).
+- The controller's state is its last Belief at or before ``t`` (at most ``MAX_BELIEF_AGE``);
+  a controller that publishes targets but no beliefs (the IK baseline) gets its last target.
 """
 
 from __future__ import annotations
@@ -77,7 +78,17 @@ def marks_at(run: Run, eye: str, t: float, camera: PinholeCamera, model: ICubMod
         if i is not None and np.all(np.isfinite(series.eye(eye)[i])):
             u, v, radius = series.eye(eye)[i]
             marks.append(Mark(kind, key, float(u), float(v), float(radius)))
-    q = None
+    q: dict[str, float] | None = None
+
+    def pixel_of(space: str, point) -> tuple[float, float] | None:
+        nonlocal q
+        if space == "2d":
+            ok = eye == "left" and bool(np.all(np.isfinite(point)))
+            return (float(point[0]), float(point[1])) if ok else None
+        if q is None:
+            q = run.encoders_at(t, parts=("torso", "head"))
+        return project(model, eye, camera, q, point)
+
     for belief in sorted(run.beliefs.values(), key=lambda b: b.controller):
         if belief.is_head:
             continue
@@ -85,16 +96,16 @@ def marks_at(run: Run, eye: str, t: float, camera: PinholeCamera, model: ICubMod
         if i is None:
             continue
         for kind, point in (("prediction", belief.hand_predicted[i]), ("target", belief.target[i])):
-            if belief.space == "2d":
-                pixel = (float(point[0]), float(point[1])) if eye == "left" else None
-                if pixel is not None and not np.all(np.isfinite(pixel)):
-                    pixel = None
-            else:
-                if q is None:
-                    q = run.encoders_at(t, parts=("torso", "head"))
-                pixel = project(model, eye, camera, q, point)
+            pixel = pixel_of(belief.space, point)
             if pixel is not None:
                 marks.append(Mark(kind, belief.controller, *pixel))
+    for name, targets in sorted(run.targets.items()):
+        # A controller without beliefs (the IK baseline): its last target holds until replaced.
+        i = int(np.searchsorted(targets.t, t + 1e-9, side="right")) - 1
+        if name not in run.beliefs and i >= 0:
+            pixel = pixel_of(targets.space, targets.position[i])
+            if pixel is not None:
+                marks.append(Mark("target", name, *pixel))
     return marks
 
 
