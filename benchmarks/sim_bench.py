@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from protocols import keys  # noqa: E402
 from protocols.messages import JointCommand  # noqa: E402
-from protocols.rpc import encode_request  # noqa: E402
+from protocols.rpc import RpcError, encode_request  # noqa: E402
 from robot_sim.mjcf import CameraSpec  # noqa: E402
 from robot_sim.simulation import SimConfig, Simulation  # noqa: E402
 from tests.processes import Stack  # noqa: E402
@@ -104,7 +104,17 @@ def live(rtf: str, size: str, seconds: float) -> dict:
             stack.wait_alive("sim")
             bus = stack.bus()
             call = lambda: bus.call(keys.world_rpc("icubSim"), encode_request("info"), 5.0)  # noqa: E731
-            first, cpu0, wall0 = call(), cpu_seconds(proc.pid), time.monotonic()
+            # The liveliness token comes a moment before the queryables: retry the first call.
+            deadline = time.monotonic() + 10.0
+            while True:
+                try:
+                    first = call()
+                    break
+                except RpcError:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.05)
+            cpu0, wall0 = cpu_seconds(proc.pid), time.monotonic()
             time.sleep(seconds)
             last, cpu1, wall1 = call(), cpu_seconds(proc.pid), time.monotonic()
             return {
