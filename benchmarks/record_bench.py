@@ -16,8 +16,9 @@
    lost before they reach the recorder (not the recorder's doing, but what a run loses).
 4. A real run: ``aicub sim`` (real-time, both cameras) recorded by ``aicub record``: bytes
    per second of the file, rate per key (from sim time), and gaps in each key's ``seq``.
-5. kill -9: the recorder is killed 3 s into a 1× run, several times; the loss is the time from
-   the last message found in the file to the kill (by the publisher's clock).
+5. kill -9: the recorder is killed 3.0, 3.1 … 3.5 s into a 1× run (every phase of the flush
+   timer); the loss is the time from the last message found in the file to the kill (by the
+   publisher's clock).
 """
 
 from __future__ import annotations
@@ -172,8 +173,8 @@ def real_run(seconds: float, tmp: Path) -> None:
         print(f"    {key:<28} {len(points):6d} msgs {rate:7.2f} Hz (sim time), seq gaps {gaps}")
 
 
-def kill_loss(traffic: SystemTraffic, tmp: Path) -> float:
-    """Seconds of data lost by a kill -9 of the recorder 3 s into a run."""
+def kill_loss(traffic: SystemTraffic, seconds: float, tmp: Path) -> float:
+    """Seconds of data lost by a kill -9 of the recorder ``seconds`` into a run."""
     with tempfile.TemporaryDirectory(dir=tmp) as logs:
         stack = Stack(Path(logs))
         try:
@@ -183,7 +184,7 @@ def kill_loss(traffic: SystemTraffic, tmp: Path) -> float:
             wait_status(bus)
             sent_at: dict[bytes, float] = {}
             start = time.monotonic()
-            for item in traffic.messages(3.0):
+            for item in traffic.messages(seconds):
                 delay = start + item.t - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
@@ -202,7 +203,7 @@ def kill_loss(traffic: SystemTraffic, tmp: Path) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0)
-    parser.add_argument("--scales", type=float, nargs="+", default=[1, 2, 4, 6, 8, 12])
+    parser.add_argument("--scales", type=float, nargs="+", default=[1, 2, 4, 8, 12, 16, 24])
     args = parser.parse_args()
     base = SystemTraffic()
     system_rate = base.bytes_per_second
@@ -254,7 +255,8 @@ def main() -> int:
         real_run(args.seconds, tmp)
 
         print("\n5. kill -9 of the recorder at 1× (flush interval 0.5 s)")
-        losses = [kill_loss(base, tmp) for _ in range(5)]
+        # run lengths spread over one flush interval, so that kills fall at every phase of it
+        losses = [kill_loss(base, 3.0 + 0.1 * k, tmp) for k in range(6)]
         print(
             "  data lost: " + ", ".join(f"{x:.2f}" for x in losses) + f" s (max {max(losses):.2f})"
         )

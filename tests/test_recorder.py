@@ -160,7 +160,8 @@ def test_record_a_run_and_read_it_back(stack, tmp_path, traffic):
 
 def test_record_only_the_given_keys(stack, tmp_path, traffic):
     out = tmp_path / "states.mcap"
-    stack.start("recorder", ["record", "-o", str(out), "--keys", "icubSim/*/state", "vision/**"])
+    keys = ["icubSim/*/state", "icubSim/torso/**", "vision/**"]  # overlapping: torso once
+    stack.start("recorder", ["record", "-o", str(out), "--keys", *keys])
     bus = stack.bus()
     wait_ready(stack, bus)
     pub = Publisher(bus, traffic, duration=0.5).run()

@@ -26,6 +26,7 @@ import zenoh
 from components.recorder.recorder import Recorder
 from components.recorder.writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE, RotatingWriter, Rotation
 from components.records.layout import META_DEPLOYMENT, META_RUN, META_VERSIONS
+from components.records.reader import KeyFilter
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.component import run_component
@@ -141,10 +142,20 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"aicub record: cannot write {output}: {exc.strerror or exc}") from None
     recorder = Recorder(files, int(args.queue_mb * MIB), args.flush_interval).start()
 
+    expressions = args.keys or ["**"]
+
     def serve(bus: Bus, stop: threading.Event) -> None:
-        def on_sample(sample: zenoh.Sample) -> None:
-            if sample.kind == zenoh.SampleKind.PUT:
-                recorder.submit(str(sample.key_expr), sample.payload.to_bytes())
+        def on_sample_for(index: int):
+            # A key matched by several expressions arrives once per subscriber: only the
+            # first matching expression's subscriber records it.
+            earlier = KeyFilter(expressions[:index]) if index else None
+
+            def on_sample(sample: zenoh.Sample) -> None:
+                key = str(sample.key_expr)
+                if sample.kind == zenoh.SampleKind.PUT and not (earlier and earlier(key)):
+                    recorder.submit(key, sample.payload.to_bytes())
+
+            return on_sample
 
         def on_token(sample: zenoh.Sample) -> None:
             component = str(sample.key_expr).removeprefix(keys.alive(""))
@@ -153,13 +164,13 @@ def main(argv: list[str] | None = None) -> int:
         def on_status(_request: Request) -> dict:
             return dict(recorder.status())
 
-        subscribers = [bus.subscribe_raw(expr, on_sample) for expr in args.keys or ["**"]]
+        subscribers = [bus.subscribe_raw(e, on_sample_for(i)) for i, e in enumerate(expressions)]
         subscribers.append(
             bus.session.liveliness().declare_subscriber(keys.ALIVE_ALL, on_token, history=True)
         )
         bus.serve(status_key(args.name), on_status)
         logging.getLogger("aicub.recorder").info(
-            "recording %s to %s", " ".join(args.keys or ["**"]), files.current.path
+            "recording %s to %s", " ".join(expressions), files.current.path
         )
         # A failed writer ends the run instead of silently recording nothing.
         threading.Thread(target=lambda: recorder.failed.wait() and stop.set(), daemon=True).start()

@@ -129,8 +129,9 @@ class Recording:
         start: int | None = None,
         end: int | None = None,
     ) -> Iterator[RawMessage]:
-        """Messages with ``start <= log_time < end`` (ns) on keys matching ``keys``, in log-time
-        order, payloads as recorded."""
+        """Messages with ``start <= log_time < end`` (ns) on keys matching ``keys``, payloads as
+        recorded; in log-time order (for a file that was not closed: in file order, which is
+        log-time order for the recorder's files)."""
         wanted = KeyFilter(keys)
         if self.summary is not None:
             with open(self.path, "rb") as f:
