@@ -27,6 +27,7 @@ import numpy as np
 
 from components.analysis.series import Run
 from kinematics import ICubModel, PinholeCamera
+from protocols import keys
 
 Kind = Literal["hand", "object", "prediction", "target"]
 
@@ -72,7 +73,7 @@ def project(
 def marks_at(run: Run, eye: str, t: float, camera: PinholeCamera, model: ICubModel) -> list[Mark]:
     """Everything to draw on ``eye``'s image of time ``t`` (see the module docstring)."""
     marks: list[Mark] = []
-    for key, kind in (("vision/hand", "hand"), ("vision/object", "object")):
+    for key, kind in ((keys.VISION_HAND, "hand"), (keys.VISION_OBJECT, "object")):
         series = run.observations.get(key)
         i = None if series is None else series.index_at(t, MATCH_TOLERANCE)
         if i is not None and np.all(np.isfinite(series.eye(eye)[i])):

@@ -37,6 +37,7 @@ from matplotlib.figure import Figure
 from components.analysis.errors import centring_error, target_errors
 from components.analysis.series import BeliefSeries, Run, load_run
 from kinematics.camera import ICUB_SIM_CAMERA
+from protocols import keys
 
 TIME_LABEL = "simulation time (s)"
 #: The paper's "reached" thresholds: a 0.5 cm sphere (3-D, experiment 4), a 5 px disk (2-D).
@@ -251,7 +252,7 @@ def target_error_figure(run: Run) -> Figure:
 
 
 def _head_error(ax: Axes, belief: BeliefSeries, run: Run) -> None:
-    observation = run.observations.get("vision/object")
+    observation = run.observations.get(keys.VISION_OBJECT)
     camera = run.cameras.get("left", ICUB_SIM_CAMERA)
     ax.set_title(f"{belief.controller}: object to image centre (left eye)", fontsize="medium")
     ax.set_ylabel("error (px)")
