@@ -10,6 +10,11 @@ A component is a short program around a session (as in the zenoh examples)::
 
 SIGINT and SIGTERM set ``stop``; the bus is closed on the way out, which withdraws the
 liveliness token so that the supervisor and the other components see the exit at once.
+
+The token means "serving": it is declared once setup is done, i.e. when ``serve`` first asks
+whether to stop (``stop.wait()`` or ``stop.is_set()``), or earlier if it calls
+``stop.ready()``. So a peer that sees the token can rely on the component's queryables and
+subscribers being declared.
 """
 
 from __future__ import annotations
@@ -41,17 +46,42 @@ def install_stop_signals(stop: threading.Event) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
-def run_component(
-    name: str, options: BusOptions, serve: Callable[[Bus, threading.Event], None]
-) -> int:
+class Lifecycle(threading.Event):
+    """The stop flag of a component, which also declares its liveliness token when ready."""
+
+    def __init__(self, on_ready: Callable[[], None]) -> None:
+        super().__init__()
+        self._on_ready: Callable[[], None] | None = on_ready
+        self._ready_lock = threading.Lock()
+
+    def ready(self) -> None:
+        """Announce the component (idempotent)."""
+        with self._ready_lock:
+            announce, self._on_ready = self._on_ready, None
+        if announce is not None:
+            announce()
+
+    def is_set(self) -> bool:
+        self.ready()
+        return super().is_set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        self.ready()
+        return super().wait(timeout)
+
+
+def run_component(name: str, options: BusOptions, serve: Callable[[Bus, Lifecycle], None]) -> int:
     """Open the bus, announce ``name``, run ``serve`` until stopped; returns an exit code."""
     log = setup_logging(name)
-    stop = threading.Event()
-    install_stop_signals(stop)
     bus = Bus(options)
-    try:
+
+    def announce() -> None:
         bus.announce(name)
         log.info("up (robot=%s, router=%s)", options.robot, ",".join(options.connect))
+
+    stop = Lifecycle(announce)
+    install_stop_signals(stop)
+    try:
         serve(bus, stop)
     finally:
         bus.close()
