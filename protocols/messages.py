@@ -132,7 +132,7 @@ class EyeDetection(Record):
     u: float | None = field(default=None, metadata={"unit": "px"})
     v: float | None = field(default=None, metadata={"unit": "px"})
     radius: float | None = field(default=None, metadata={"unit": "px"})
-    #: the blob touches the image border: partly outside the image, its centroid biased
+    #: the target is not seen whole (cut by the image border or partly hidden): u, v biased
     clipped: bool | None = None
 
     def _check(self) -> None:

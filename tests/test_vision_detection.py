@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ from components.vision.detection import (
     SIM_OBJECT,
     HsvRange,
     detect,
+    is_whole,
     largest_blob,
     to_hsv,
 )
@@ -80,6 +83,21 @@ def test_a_blob_on_the_border_is_clipped():
     blob = detect(to_hsv(rgb), SIM_HAND)
     assert blob is not None and blob.clipped
     assert largest_blob(np.zeros((240, 320), np.uint8), 12.0) is None
+
+
+def test_a_ball_partly_hidden_is_not_whole():
+    """A disc with a grey link across a quarter of it: its fill drops below 0.75."""
+    rgb = canvas()
+    disc(rgb, (160.0, 120.0), 12.0, BLUE)
+    hsv = to_hsv(rgb)
+    whole = detect(hsv, SIM_OBJECT)
+    assert whole.fill > 0.9 and is_whole(whole, SIM_OBJECT)
+    rgb[:, 166:] = GREY  # the right quarter of the disc hidden
+    hidden = detect(to_hsv(rgb), SIM_OBJECT)
+    assert hidden is not None and not hidden.clipped
+    assert hidden.fill < 0.75 and not is_whole(hidden, SIM_OBJECT)
+    not_a_ball = replace(SIM_OBJECT, ball=False)
+    assert is_whole(hidden, not_a_ball)
 
 
 def test_the_authors_thresholds_lose_the_shaded_side():

@@ -59,6 +59,32 @@ def test_sweep_of_poses_meets_the_accuracy_figures(renderer):
         assert np.median(px) <= 1.0, (name, px)
 
 
+def test_an_object_partly_hidden_behind_the_marker_gives_no_xyz(renderer):
+    """The object 6 cm behind the hand marker on the left eye's ray: the marker hides a
+    third of it, its blobs are not whole (``clipped``), no 3-D point; slid sideways out of
+    the marker's shadow it is whole again and triangulated."""
+    rng = np.random.default_rng(5)
+    scene, _ = sample_clear_scene(rng, renderer, MODEL, margin=40.0)
+    marker = renderer.truth()["hand"]
+    pose = MODEL.camera_pose("left", scene.q)
+    ray = (marker - pose[:3, 3]) / np.linalg.norm(marker - pose[:3, 3])
+    for sideways, hidden in ((0.01, True), (0.045, False)):
+        obj = marker + 0.06 * ray + sideways * pose[:3, 0]
+        renderer.pose(Scene(scene.q, obj))
+        fractions = renderer.visible_fraction(renderer.spec.pinhole, scene.q, MODEL)
+        assert (min(fractions["object"].values()) < 0.8) == hidden
+        observations, truth = observe(renderer, Scene(scene.q, obj))
+        seen = observations["object"]
+        assert seen.left.visible and seen.right.visible
+        assert seen.left.clipped == hidden and seen.right.clipped == hidden
+        if hidden:
+            assert seen.xyz is None
+        else:
+            assert np.linalg.norm(np.array(seen.xyz) - truth["object"]) < 3e-3
+        hand = observations["hand"]
+        assert np.linalg.norm(np.array(hand.xyz) - truth["hand"]) < 3e-3
+
+
 def u_extent(camera, centre: np.ndarray, radius: float) -> tuple[float, float]:
     """The image columns between which a ball (camera frame, m) appears: its tangent planes
     through the camera's y axis, at azimuths φ ± asin(R / √(X² + Z²))."""

@@ -5,7 +5,10 @@ of the target's ranges (a union, so that a red target can wrap the hue circle), 
 opening (removes specks) and closing (fills the specular highlight), the external contours,
 the LARGEST one above ``min_area`` (the authors' code kept the last contour found, which is an
 arbitrary blob when there are several: a bug not reproduced here), then the centroid from the
-image moments of the filled contour and the radius of the disc of equal area.
+image moments of the filled contour and the radius of the disc of equal area. The blob's
+*fill*, its area over that of its smallest enclosing circle, tells a whole ball (a disc or a
+mildly stretched ellipse: fill ≥ 0.8 over the simulator sweeps) from one partly hidden by an
+arm link or another target (a quarter hidden: fill ≈ 0.72).
 
 Pixel convention: continuous coordinates with the image's top-left corner at (0, 0), so the
 centre of pixel (row i, column j) is at (u, v) = (j + ½, i + ½). That is the convention in
@@ -64,6 +67,8 @@ class TargetColour:
     ranges: tuple[HsvRange, ...]
     min_area: float = 12.0
     ball: bool = True
+    #: a ball's blob with a smaller fill (see the module docstring) is taken as partly hidden
+    min_fill: float = 0.75
 
 
 #: The authors' thresholds on the real iCub's 320×240 images (their yellow marker, blue ball).
@@ -81,13 +86,15 @@ SIM_OBJECT = TargetColour("object", (HsvRange((90, 100, 40), (110, 255, 255)),))
 
 @dataclass(frozen=True)
 class Blob:
-    """The chosen blob: centroid (px, convention above), radius (px), area (px²), and whether
-    it touches the image border (then it is partly outside the image and its centroid biased)."""
+    """The chosen blob: centroid (px, convention above), radius (px), area (px²), fill (area
+    over the enclosing circle's), and whether it touches the image border (then it is partly
+    outside the image and its centroid biased)."""
 
     u: float
     v: float
     radius: float
     area: float
+    fill: float
     clipped: bool
 
 
@@ -126,13 +133,21 @@ def largest_blob(mask: np.ndarray, min_area: float) -> Blob | None:
     if area < min_area:
         return None
     height, width = mask.shape
+    _, enclosing = cv2.minEnclosingCircle(best)  # through pixel centres: ½ px inside the edge
     return Blob(
         u=x + m["m10"] / area + 0.5,
         v=y + m["m01"] / area + 0.5,
         radius=float(np.sqrt(area / np.pi)),
         area=float(area),
+        fill=float(area / (np.pi * (enclosing + 0.5) ** 2)),
         clipped=x == 0 or y == 0 or x + w == width or y + h == height,
     )
+
+
+def is_whole(blob: Blob, target: TargetColour) -> bool:
+    """Whether the blob shows all of the target: not cut by the border, and for a ball not
+    partly hidden (fill ≥ ``min_fill``). Only a whole blob's centroid is unbiased."""
+    return not blob.clipped and (not target.ball or blob.fill >= target.min_fill)
 
 
 def detect(hsv: np.ndarray, target: TargetColour) -> Blob | None:

@@ -6,7 +6,8 @@ distortion coefficients, move the centroid to where an ideal pinhole would have 
 it from the silhouette's centre to the projection of the ball's centre
 (:mod:`components.vision.sphere`), so that every published pixel is the projection
 u = fx·X/Z + cx of the target's centre. Then, when both eyes see the target whole (not
-clipped by an image border) and the head/torso encoders at the image time are known,
+clipped by an image border nor partly hidden: ``clipped`` is false) and the head/torso
+encoders at the image time are known,
 triangulate it into the root frame (:mod:`components.vision.stereo`); ``xyz`` stays None
 otherwise, and also when the two rays do not meet within ``max_reprojection_px``.
 """
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from components.vision.detection import Blob, TargetColour, detect, to_hsv
+from components.vision.detection import Blob, TargetColour, detect, is_whole, to_hsv
 from components.vision.sphere import ball_centre_pixel
 from components.vision.stereo import StereoView, triangulate
 from components.vision.sync import ImagePair
@@ -108,9 +109,10 @@ class Observer:
         if blob is None:
             return EyeDetection(visible=False), None
         u, v = ideal_pixel(image, camera, blob.u, blob.v)
-        if target.ball and not blob.clipped:  # a clipped blob's area says nothing of its size
+        whole = is_whole(blob, target)
+        if target.ball and whole:  # a partial blob's area says nothing of the ball's size
             u, v = ball_centre_pixel(camera, u, v, blob.area)
-        return EyeDetection(visible=True, u=u, v=v, radius=blob.radius, clipped=blob.clipped), blob
+        return EyeDetection(visible=True, u=u, v=v, radius=blob.radius, clipped=not whole), blob
 
     def _xyz(
         self, view: StereoView | None, left: EyeDetection, right: EyeDetection
