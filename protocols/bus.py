@@ -149,9 +149,11 @@ def qos_for(key: str) -> dict[str, Any]:
         }
     if "/cam/" in key:
         return {"priority": zenoh.Priority.DATA, "congestion_control": zenoh.CongestionControl.DROP}
+    # States, observations and beliefs are small: losing one costs a controller a cycle,
+    # while waiting for room costs microseconds. Only bulk images may be dropped.
     return {
         "priority": zenoh.Priority.INTERACTIVE_HIGH,
-        "congestion_control": zenoh.CongestionControl.DROP,
+        "congestion_control": zenoh.CongestionControl.BLOCK,
         "express": True,
     }
 
