@@ -2,8 +2,9 @@
 
 Every component is a zenoh *client* of one router (``aicub router``), multicast scouting off,
 explicit endpoints. Quality of service per key kind: commands travel at real-time priority
-and are never dropped; states and observations are interactive; images are bulk data that may
-be dropped under congestion so that nothing waits behind them.
+and are never dropped; states, observations and beliefs are interactive and never dropped
+either; images are bulk data that may be dropped under congestion so that nothing waits
+behind them.
 """
 
 from __future__ import annotations
