@@ -1,0 +1,263 @@
+"""The Laplace-encoded variational free energy of the seed model, its gradients and one Euler step.
+
+Pure numpy, no I/O, independent of what the joints move (arm or head): the body-specific
+parts (the visual forward model g_v and the attractor f) arrive as a :class:`Prediction`.
+
+With belief μ ∈ Rⁿ (rad), its first-order dynamics μ′ (rad/s), encoders s_p (rad), a visual
+feature s_v (m or px) and the attractor dynamics f(μ, ρ) (rad/s), dropping the constant
+log-determinant terms:
+
+    F = ½ |s_p − μ|² / Σ_p + ½ |s_v − g_v(μ)|² / Σ_v + ½ |μ′ − f(μ, ρ)|² / Σ_μ
+
+with scalar variances Σ_p (rad²), Σ_v (m² or px²) and Σ_μ ((rad/s)²). A missing sensor (its
+term switched off, or the hand not seen) drops its term. The gradients, as in the paper:
+
+    ∂F/∂μ  = −(s_p − μ)/Σ_p − (∂g_v/∂μ)ᵀ (s_v − g_v)/Σ_v − (∂f/∂μ)ᵀ (μ′ − f)/Σ_μ
+    ∂F/∂μ′ =  (μ′ − f)/Σ_μ
+    ∂F/∂a  =  (∂s_p/∂a)ᵀ (s_p − μ)/Σ_p + (∂s_v/∂a)ᵀ (s_v − g_v)/Σ_v
+
+Action a (rad/s) is a joint velocity held for one period T, so q_{k+1} = q_k + a·T gives
+∂s_p/∂a = T·I and ∂s_v/∂a = T·∂g_v/∂μ. The authors' code replaced ∂f/∂μ by −I; a
+:class:`Prediction` without ``df_dmu`` means that simplification (the attractor term of
+∂F/∂μ is then (μ′ − f)/Σ_μ, not the gradient of F).
+
+Optionally (not in the paper) the encoders' velocity s_p′ (rad/s) senses μ′: a term
+½ |s_p′ − μ′|² / Σ_p′, Σ_p′ in (rad/s)². Under velocity control s_p′ = a, so ∂s_p′/∂a = I;
+the term adds −(s_p′ − μ′)/Σ_p′ to ∂F/∂μ′ and (s_p′ − μ′)/Σ_p′ to ∂F/∂a, so the action
+also tracks the belief's velocity, which damps the reach.
+
+Updates (first-order Euler over dt):
+
+    μ ← μ + dt (μ′ − ∂F/∂μ)        μ′ ← μ′ − dt k_μ′ ∂F/∂μ′        a ← a − dt k_a ∂F/∂a
+
+k_μ′ (dimensionless) and k_a (per joint, dimensionless) scale the descent rates; the authors'
+"Σ = 1 for μ̇′" with Σ_μ = 0.1 is k_μ′ = 0.1 here, which keeps one F for every gradient.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Central-difference step for Jacobians of f (rad).
+FD_STEP = 1e-5
+
+
+@dataclass(frozen=True)
+class Variances:
+    """Σ_p (rad²), Σ_v (m² in 3-D, px² in 2-D), Σ_μ and Σ_p′ ((rad/s)²)."""
+
+    proprio: float
+    visual: float
+    dynamics: float
+    velocity: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("proprio", "visual", "dynamics", "velocity"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"variance {name} must be positive and finite, got {value}")
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The generative model evaluated at one belief μ.
+
+    ``g_v`` (n_v) and ``dg_v`` (n_v × n) are the visual forward model and its Jacobian, None
+    when there is no visual term; ``f`` (n, rad/s) is the attractor dynamics and ``df_dmu``
+    (n × n) its Jacobian, None for the authors' −I simplification.
+    """
+
+    f: np.ndarray
+    g_v: np.ndarray | None = None
+    dg_v: np.ndarray | None = None
+    df_dmu: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Sensation:
+    """Sensory input of one update (None: no such term): encoders s_p (rad), the visual
+    feature s_v (m or px) and the encoders' velocity s_p′ (rad/s)."""
+
+    s_p: np.ndarray | None
+    s_v: np.ndarray | None = None
+    s_p_dot: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class State:
+    """The internal state: belief μ (rad), its dynamics μ′ (rad/s) and the action a (rad/s)."""
+
+    mu: np.ndarray
+    mu_dot: np.ndarray
+    action: np.ndarray
+
+    @classmethod
+    def at(cls, mu: np.ndarray) -> State:
+        """A belief at rest at ``mu``."""
+        mu = np.asarray(mu, dtype=float)
+        return cls(mu.copy(), np.zeros_like(mu), np.zeros_like(mu))
+
+
+@dataclass(frozen=True)
+class Errors:
+    """Prediction errors: s_p − μ (rad), s_v − g_v (m or px), μ′ − f and s_p′ − μ′ (rad/s)."""
+
+    proprio: np.ndarray | None
+    visual: np.ndarray | None
+    dynamics: np.ndarray
+    velocity: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Gradients:
+    """∂F/∂μ, ∂F/∂μ′ and ∂F/∂a."""
+
+    mu: np.ndarray
+    mu_dot: np.ndarray
+    action: np.ndarray
+
+
+def errors(state: State, sensation: Sensation, prediction: Prediction) -> Errors:
+    """The three prediction errors; a term without its sensor gives None."""
+    visual = None
+    if sensation.s_v is not None and prediction.g_v is not None:
+        visual = sensation.s_v - prediction.g_v
+    proprio = None if sensation.s_p is None else sensation.s_p - state.mu
+    velocity = None if sensation.s_p_dot is None else sensation.s_p_dot - state.mu_dot
+    return Errors(proprio, visual, state.mu_dot - prediction.f, velocity)
+
+
+def free_energy(
+    state: State, sensation: Sensation, prediction: Prediction, variances: Variances
+) -> float:
+    """F (dimensionless): the precision-weighted squared prediction errors, halved."""
+    e = errors(state, sensation, prediction)
+    total = 0.5 * float(e.dynamics @ e.dynamics) / variances.dynamics
+    if e.proprio is not None:
+        total += 0.5 * float(e.proprio @ e.proprio) / variances.proprio
+    if e.visual is not None:
+        total += 0.5 * float(e.visual @ e.visual) / variances.visual
+    if e.velocity is not None:
+        total += 0.5 * float(e.velocity @ e.velocity) / variances.velocity
+    return total
+
+
+def gradients(
+    state: State,
+    sensation: Sensation,
+    prediction: Prediction,
+    variances: Variances,
+    period: float,
+) -> Gradients:
+    """∂F/∂μ, ∂F/∂μ′, ∂F/∂a (the module docstring's equations); ``period`` is T (s)."""
+    e = errors(state, sensation, prediction)
+    weighted_dynamics = e.dynamics / variances.dynamics
+    if prediction.df_dmu is None:
+        d_mu = weighted_dynamics.copy()  # −(−I)ᵀ (μ′ − f)/Σ_μ
+    else:
+        d_mu = -prediction.df_dmu.T @ weighted_dynamics
+    d_action = np.zeros_like(state.mu)
+    if e.proprio is not None:
+        weighted = e.proprio / variances.proprio
+        d_mu -= weighted
+        d_action += period * weighted
+    if e.visual is not None:
+        weighted = prediction.dg_v.T @ (e.visual / variances.visual)
+        d_mu -= weighted
+        d_action += period * weighted
+    d_mu_dot = weighted_dynamics
+    if e.velocity is not None:
+        weighted = e.velocity / variances.velocity
+        d_mu_dot = d_mu_dot - weighted
+        d_action += weighted
+    return Gradients(d_mu, d_mu_dot, d_action)
+
+
+@dataclass(frozen=True)
+class StepLimits:
+    """Box limits applied after each step: belief (rad), |μ′| (rad/s) and |a| (rad/s)."""
+
+    mu_min: np.ndarray
+    mu_max: np.ndarray
+    mu_dot_max: float
+    action_max: float
+
+
+def euler_step(
+    state: State,
+    grads: Gradients,
+    dt: float,
+    mu_dot_gain: float,
+    action_gain: np.ndarray,
+    limits: StepLimits,
+) -> State:
+    """One Euler step of μ̇ = μ′ − ∂F/∂μ, μ̇′ = −k_μ′ ∂F/∂μ′, ȧ = −k_a ∂F/∂a, then the limits."""
+    mu = state.mu + dt * (state.mu_dot - grads.mu)
+    mu_dot = state.mu_dot - dt * mu_dot_gain * grads.mu_dot
+    action = state.action - dt * action_gain * grads.action
+    return State(
+        np.clip(mu, limits.mu_min, limits.mu_max),
+        np.clip(mu_dot, -limits.mu_dot_max, limits.mu_dot_max),
+        np.clip(action, -limits.action_max, limits.action_max),
+    )
+
+
+def pseudo_inverse(jacobian: np.ndarray, cutoff: float) -> np.ndarray:
+    """Moore–Penrose pseudo-inverse by SVD, J⁺ = V Σ⁺ Uᵀ, zeroing singular values < ``cutoff``.
+
+    ``cutoff`` is absolute, in the Jacobian's units (m/rad or px/rad): near a singularity
+    the ill-conditioned directions get no motion instead of an unbounded one.
+    """
+    u, s, vt = np.linalg.svd(jacobian, full_matrices=False)
+    inverse = np.divide(1.0, s, out=np.zeros_like(s), where=s >= cutoff)
+    return (vt.T * inverse) @ u.T
+
+
+def resolved_pull(
+    jacobian: np.ndarray,
+    pull: np.ndarray,
+    mu: np.ndarray,
+    limits: tuple[np.ndarray, np.ndarray] | None,
+    cutoff: float,
+) -> np.ndarray:
+    """Joint velocities J⁺·pull (rad/s) for a task-space velocity ``pull``, respecting limits.
+
+    A joint whose belief sits at a limit while the result would push it further out gets no
+    share (its column of J is zeroed and J⁺ recomputed), so the other joints take over
+    instead of the pull being lost against the limit.
+    """
+    velocity = pseudo_inverse(jacobian, cutoff) @ pull
+    if limits is None:
+        return velocity
+    lo, hi = limits
+    free = np.ones(mu.size, dtype=bool)
+    for _ in range(mu.size):
+        blocked = free & (((mu <= lo) & (velocity < 0.0)) | ((mu >= hi) & (velocity > 0.0)))
+        if not blocked.any():
+            break
+        free &= ~blocked
+        velocity = pseudo_inverse(jacobian * free, cutoff) @ pull
+        velocity[~free] = 0.0  # exactly: rounding must not nudge a blocked joint outwards
+    return velocity
+
+
+def central_difference(fn: Callable[[np.ndarray], np.ndarray], mu: np.ndarray) -> np.ndarray:
+    """∂fn/∂μ (m × n) by central differences with step :data:`FD_STEP`."""
+    mu = np.asarray(mu, dtype=float)
+    columns = []
+    for i in range(mu.size):
+        step = np.zeros_like(mu)
+        step[i] = FD_STEP
+        columns.append((fn(mu + step) - fn(mu - step)) / (2.0 * FD_STEP))
+    return np.column_stack(columns)
+
+
+def scale_to_limit(velocity: np.ndarray, limit: float | None) -> np.ndarray:
+    """``velocity`` scaled down as a whole (direction kept) so that no entry exceeds ``limit``."""
+    peak = float(np.max(np.abs(velocity), initial=0.0))
+    if limit is None or peak <= limit:
+        return velocity
+    return velocity * (limit / peak)

@@ -1,0 +1,109 @@
+"""The head's generative model: an attractor that brings the object to the left image's centre.
+
+Belief μ_e over neck_pitch, neck_yaw, eyes_tilt (rad); the other head joints (neck_roll,
+eyes_version, eyes_vergence) and the torso enter from their encoders and are held. The only
+sensor is the encoders, so F has no visual sensory term; vision sets the causal variable: the
+object's root-frame position x (m), fixed in the world. Its predicted left-eye pixel at the
+belief is y(μ_e) = π(μ_e, x) with the nominal body model, and
+
+    A_e = ρ₄ (c − y(μ_e))         f_e = J_v⁺(μ_e) A_e      (rad/s)
+
+with c the principal point (the image centre in the simulator) and J_v = ∂y/∂μ_e the 2×3
+pixel Jacobian of a world-fixed point (px/rad). Evaluated at the encoders of the image's time,
+y is the observed pixel itself (the paper's ρ₅, ρ₆); evaluated at the belief it moves with
+the head as the paper's "dynamically updates with head motion", without the camera latency.
+Each joint's action comes from its own errors only (the authors' eyes_tilt row summed all
+three joints' errors: not reproduced).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from components.active_inference.free_energy import (
+    Prediction,
+    central_difference,
+    resolved_pull,
+    scale_to_limit,
+)
+from kinematics import ICubModel, PinholeCamera, nominal_model
+from kinematics.camera import ICUB_SIM_CAMERA
+
+EYE = "left"
+
+
+@dataclass(frozen=True)
+class HeadModel:
+    """y(μ_e) and f_e for the head; ``joints`` are the belief's joint ids, in belief order."""
+
+    joints: tuple[str, ...]
+    attractor_gain: float = 1.0
+    pinv_cutoff: float = 1e-4
+    #: Belief limits (rad, per joint) the attractor respects; None: no limits.
+    limits: tuple[np.ndarray, np.ndarray] | None = None
+    #: Largest joint speed f may ask for (rad/s), direction kept; None: unbounded.
+    speed_limit: float | None = None
+    body: ICubModel = field(default_factory=nominal_model)
+    camera: PinholeCamera = ICUB_SIM_CAMERA
+
+    def configuration(self, mu: np.ndarray, encoders: Mapping[str, float]) -> dict[str, float]:
+        """Encoders (rad) with the belief's joints replaced by μ_e."""
+        q = dict(encoders)
+        q.update(zip(self.joints, (float(x) for x in mu), strict=True))
+        return q
+
+    def object_pixel(
+        self, mu: np.ndarray, encoders: Mapping[str, float], point: Sequence[float]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(y, ∂y/∂μ_e): the left-eye pixel of a world-fixed root-frame point and its Jacobian."""
+        q = self.configuration(mu, encoders)
+        return self.body.pixel_jacobian(EYE, self.camera, q, point, self.joints)
+
+    def attractor(
+        self, mu: np.ndarray, encoders: Mapping[str, float], point: Sequence[float]
+    ) -> np.ndarray:
+        """f_e = J_v⁺ ρ₄ (c − y(μ_e)) (rad/s)."""
+        mu = np.asarray(mu, dtype=float)
+        y, jac = self.object_pixel(mu, encoders, point)
+        return self._attractor(mu, y, jac)
+
+    def _attractor(self, mu: np.ndarray, y: np.ndarray, jac: np.ndarray) -> np.ndarray:
+        pull = self.attractor_gain * (self.camera.centre - y)
+        velocity = resolved_pull(jac, pull, mu, self.limits, self.pinv_cutoff)
+        return scale_to_limit(velocity, self.speed_limit)
+
+    def predict(
+        self,
+        mu: np.ndarray,
+        encoders: Mapping[str, float],
+        point: Sequence[float] | None,
+        exact_attractor_gradient: bool,
+    ) -> Prediction:
+        """f_e (and ∂f_e/∂μ_e if exact) at μ_e; without an object (None) there is no pull."""
+        mu = np.asarray(mu, dtype=float)
+        n = mu.size
+        if point is None:
+            return Prediction(
+                np.zeros(n), df_dmu=np.zeros((n, n)) if exact_attractor_gradient else None
+            )
+        y, jac = self.object_pixel(mu, encoders, point)
+        f = self._attractor(mu, y, jac)
+        df = None
+        if exact_attractor_gradient:
+            df = central_difference(lambda m: self.attractor(m, encoders, point), mu)
+        return Prediction(f, df_dmu=df)
+
+    def locate(
+        self, pixel: Sequence[float], encoders: Mapping[str, float], depth: float
+    ) -> np.ndarray:
+        """The root-frame point (m) seen at a left-eye ``pixel``, ``depth`` (m) in front of the eye
+        (camera-frame z)."""
+        u, v = pixel
+        cam = self.body.camera_pose(EYE, encoders)
+        ray = np.array(
+            [(u - self.camera.cx) / self.camera.fx, (v - self.camera.cy) / self.camera.fy, 1.0]
+        )
+        return cam[:3, :3] @ (depth * ray) + cam[:3, 3]

@@ -1,0 +1,282 @@
+"""Controller parameters: the packaged ``defaults.toml``, a user file over it, ``--set`` on top.
+
+A parameter file has an ``[arm]`` and a ``[head]`` table (see ``defaults.toml`` for every key,
+its unit and why it has its value). Loading is strict: an unknown key, a value of the wrong
+type, a non-positive variance or period, or a joint without limits raises
+:class:`ParamsError` naming the file (or ``--set``) and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+import numpy as np
+
+from components.active_inference.free_energy import StepLimits, Variances
+from kinematics import PinholeCamera
+from protocols.joints import PARTS, joint_id
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class ParamsError(ValueError):
+    """A parameter file or override that is not valid."""
+
+
+@dataclass(frozen=True)
+class CommonParams:
+    """What the arm and the head share (units in ``defaults.toml``)."""
+
+    period: float
+    joints: tuple[str, ...]
+    sigma_p: float
+    sigma_mu: float
+    mu_dot_gain: float
+    attractor_gain: float
+    exact_attractor_gradient: bool
+    pinv_cutoff: float
+    use_velocity: bool
+    sigma_p_dot: float
+    mu_dot_limit_deg: float
+    action_limit_deg: float
+    max_observation_age: float
+    camera_size: tuple[int, int]
+    camera_fovy_deg: float
+    action_gain: dict[str, float]
+    limits_deg: dict[str, tuple[float, float]]
+
+    def _validate(self, where: str) -> None:
+        positive = (
+            "period",
+            "sigma_p",
+            "sigma_mu",
+            "sigma_p_dot",
+            "mu_dot_gain",
+            "attractor_gain",
+            "pinv_cutoff",
+            "mu_dot_limit_deg",
+            "action_limit_deg",
+            "max_observation_age",
+            "camera_fovy_deg",
+        )
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ParamsError(f"{where}.{name}: must be positive, got {getattr(self, name)}")
+        if not self.joints or len(set(self.joints)) != len(self.joints):
+            raise ParamsError(f"{where}.joints: must be a non-empty list without repeats")
+        for joint in self.joints:
+            if joint not in self.action_gain:
+                raise ParamsError(f"{where}.action_gain: no gain for joint {joint!r}")
+            if self.action_gain[joint] < 0:
+                raise ParamsError(f"{where}.action_gain.{joint}: must not be negative")
+        for joint, (lo, hi) in self.limits_deg.items():
+            if not lo < hi:
+                raise ParamsError(f"{where}.limits_deg.{joint}: min {lo} is not below max {hi}")
+
+    def gains(self) -> np.ndarray:
+        """k_a per belief joint."""
+        return np.array([self.action_gain[j] for j in self.joints])
+
+    def step_limits(self, default_limits: Mapping[str, tuple[float, float]]) -> StepLimits:
+        """Belief limits (rad; ``limits_deg`` or else ``default_limits`` in rad) and saturations."""
+        bounds = [
+            np.radians(self.limits_deg[j]) if j in self.limits_deg else default_limits[j]
+            for j in self.joints
+        ]
+        lo, hi = (np.array(b, dtype=float) for b in zip(*bounds, strict=True))
+        return StepLimits(
+            lo, hi, np.radians(self.mu_dot_limit_deg), np.radians(self.action_limit_deg)
+        )
+
+    def camera(self) -> PinholeCamera:
+        width, height = self.camera_size
+        return PinholeCamera.from_fovy(width, height, self.camera_fovy_deg)
+
+
+@dataclass(frozen=True)
+class ArmParams(CommonParams):
+    space: Literal["3d", "2d"]
+    use_encoders: bool
+    use_vision: bool
+    sigma_v_3d: float
+    sigma_v_2d: float
+
+    def _validate(self, where: str) -> None:
+        super()._validate(where)
+        for name in ("sigma_v_3d", "sigma_v_2d"):
+            if not getattr(self, name) > 0:
+                raise ParamsError(f"{where}.{name}: must be positive, got {getattr(self, name)}")
+
+    def joint_ids(self, arm: str) -> tuple[str, ...]:
+        """The belief's joint ids for ``arm``: torso joints from the torso, others the arm's."""
+        part = f"{arm}_arm"
+        ids = []
+        for joint in self.joints:
+            owner = "torso" if joint in PARTS["torso"] else part
+            if joint not in PARTS[owner]:
+                raise ParamsError(f"arm.joints: {joint!r} is not a torso or arm joint")
+            ids.append(joint_id(owner, joint))
+        return tuple(ids)
+
+    def variances(self) -> Variances:
+        visual = self.sigma_v_3d if self.space == "3d" else self.sigma_v_2d
+        return Variances(self.sigma_p, visual, self.sigma_mu, self.sigma_p_dot)
+
+
+@dataclass(frozen=True)
+class HeadParams(CommonParams):
+    object_depth: float
+
+    def _validate(self, where: str) -> None:
+        super()._validate(where)
+        if not self.object_depth > 0:
+            raise ParamsError(f"{where}.object_depth: must be positive")
+
+    def joint_ids(self) -> tuple[str, ...]:
+        """The belief's joint ids (head part)."""
+        unknown = [j for j in self.joints if j not in PARTS["head"]]
+        if unknown:
+            raise ParamsError(f"head.joints: not head joints: {unknown}")
+        return tuple(joint_id("head", j) for j in self.joints)
+
+    def variances(self) -> Variances:
+        # The head has no visual sensory term; Σ_v is never used.
+        return Variances(self.sigma_p, 1.0, self.sigma_mu, self.sigma_p_dot)
+
+
+SECTIONS: dict[str, type[CommonParams]] = {"arm": ArmParams, "head": HeadParams}
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except OSError as exc:
+        raise ParamsError(f"{path}: cannot read ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParamsError(f"{path}: not valid TOML ({exc})") from None
+
+
+def default_table() -> dict[str, Any]:
+    """The packaged defaults, all sections."""
+    text = resources.files("components.active_inference").joinpath("defaults.toml").read_text()
+    return tomllib.loads(text)
+
+
+def parse_override(item: str) -> tuple[list[str], Any]:
+    """``"a.b=VALUE"`` → (["a", "b"], value); VALUE is TOML, or a bare string."""
+    key, sep, text = item.partition("=")
+    if not sep or not key.strip():
+        raise ParamsError(f"--set {item!r}: expected KEY=VALUE")
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text
+    return key.strip().split("."), value
+
+
+def load(
+    section: Literal["arm", "head"],
+    path: str | Path | None = None,
+    overrides: Sequence[str] = (),
+) -> CommonParams:
+    """The parameters of ``section``: defaults, then the file at ``path``, then overrides."""
+    table = default_table()[section]
+    if path is not None:
+        user = read_toml(path)
+        unknown = set(user) - set(SECTIONS)
+        if unknown:
+            raise ParamsError(f"{path}: unknown section(s) {sorted(unknown)}")
+        table = _merge(table, user.get(section, {}), f"{path}:{section}")
+    for item in overrides:
+        keys, value = parse_override(item)
+        nested: Any = value
+        for k in reversed(keys):
+            nested = {k: nested}
+        table = _merge(table, nested, f"--set {item}")
+    return build(section, table, path or "defaults")
+
+
+def build(section: str, table: Mapping[str, Any], where: Any) -> CommonParams:
+    """Validate a merged table into the section's dataclass."""
+    cls = SECTIONS[section]
+    hints = get_type_hints(cls)
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in table:
+            raise ParamsError(f"{where}:{section}.{f.name}: missing")
+        values[f.name] = _convert(table[f.name], hints[f.name], f"{where}:{section}.{f.name}")
+    unknown = set(table) - set(values)
+    if unknown:
+        raise ParamsError(f"{where}:{section}: unknown key(s) {sorted(unknown)}")
+    params = cls(**values)
+    params._validate(f"{where}:{section}")
+    return params
+
+
+def _merge(base: Mapping[str, Any], update: Mapping[str, Any], where: str) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in update.items():
+        if key not in out:
+            raise ParamsError(f"{where}: unknown key {key!r}")
+        if isinstance(out[key], dict):  # per-joint tables: entries add to or replace defaults
+            if not isinstance(value, dict):
+                raise ParamsError(f"{where}.{key}: expected a table")
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = value
+    return out
+
+
+def _convert(value: Any, tp: Any, where: str) -> Any:
+    origin = get_origin(tp)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParamsError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ParamsError(f"{where}: not finite")
+        return float(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ParamsError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParamsError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ParamsError(f"{where}: expected a string, got {value!r}")
+        return value
+    if origin is Literal:
+        if value not in get_args(tp):
+            raise ParamsError(f"{where}: {value!r} is not one of {list(get_args(tp))}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise ParamsError(f"{where}: expected a list, got {value!r}")
+        args = get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ParamsError(f"{where}: expected {len(args)} values, got {len(value)}")
+        return tuple(
+            _convert(v, a, f"{where}[{i}]")
+            for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ParamsError(f"{where}: expected a table, got {value!r}")
+        _, item = get_args(tp)
+        return {str(k): _convert(v, item, f"{where}.{k}") for k, v in value.items()}
+    raise TypeError(f"unsupported parameter type {tp!r} at {where}")  # a bug here

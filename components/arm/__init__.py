@@ -1,0 +1,1 @@
+"""Arm controllers (active inference, inverse kinematics) and the process shell that runs them."""

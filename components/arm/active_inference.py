@@ -1,0 +1,169 @@
+"""The active inference arm controller: perception and action by descent on the free energy.
+
+Each period it takes the encoders s_p of the belief's joints, the hand as vision sees it s_v
+(stereo xyz in 3-D, the left-eye pixel in 2-D) and the causal variable ρ (the object as vision
+sees it, or a target), evaluates the arm model at the belief, and takes one Euler step of
+μ, μ′ and a (:mod:`components.active_inference.free_energy`). The action a (rad/s) is the
+velocity command of the belief's joints.
+
+- The visual term drops out while the hand is unseen or its observation is older than
+  ``max_observation_age``; the arm then runs on encoders and the forward model.
+- A hand observation is from its image's time, up to a few frames ago: it is carried to
+  the tick by the forward model's motion between the two encoder readings,
+  s_v ← s_v + g_v(q_now) − g_v(q_image), so the visual error does not lag the arm.
+- ρ keeps its last value while the object is unseen; a Target message, once received, takes
+  over from vision (``attractor="auto"``), or only one source is used.
+- Palm contact stops the action (a = 0) while it lasts, as touch did in the paper.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Literal
+
+import numpy as np
+
+from components.active_inference.arm_model import ArmModel
+from components.active_inference.free_energy import (
+    Sensation,
+    State,
+    errors,
+    euler_step,
+    free_energy,
+    gradients,
+)
+from components.active_inference.params import ArmParams
+from components.arm.controller import Command, Inputs, Output, as_list, fresh
+from kinematics import ICubModel, nominal_model
+from protocols.messages import Belief, Observation
+
+AttractorSource = Literal["auto", "object", "target"]
+
+
+def model_joint_limits(body: ICubModel) -> dict[str, tuple[float, float]]:
+    """Joint id → (min, max) rad from the body's DH tables (links driven by one joint)."""
+    limits = {}
+    for chain in (*body.arms.values(), *body.eyes.values()):
+        for link in chain.links:
+            if len(link.coupling) == 1:
+                limits[link.name] = (link.min_angle, link.max_angle)
+    return limits
+
+
+class ActiveInferenceArm:
+    """One arm (and the torso joints in its belief) driven by active inference."""
+
+    def __init__(
+        self,
+        name: str,
+        arm: Literal["right", "left"],
+        params: ArmParams,
+        attractor: AttractorSource = "auto",
+        body: ICubModel | None = None,
+    ) -> None:
+        body = body or nominal_model()
+        self.name = name
+        self.params = params
+        self.attractor_source = attractor
+        self.joints = params.joint_ids(arm)
+        self.period = params.period
+        self.parts = ("torso", f"{arm}_arm") + (("head",) if params.space == "2d" else ())
+        self.limits = params.step_limits(model_joint_limits(body))
+        self.model = ArmModel(
+            arm,
+            self.joints,
+            params.space,
+            params.attractor_gain,
+            params.pinv_cutoff,
+            (self.limits.mu_min, self.limits.mu_max),
+            self.limits.mu_dot_max,
+            body,
+            params.camera(),
+        )
+        self.variances = params.variances()
+        self.gains = params.gains()
+        self.state: State | None = None
+        self.rho: np.ndarray | None = None
+        self._last_t = 0.0
+
+    def reset(self, t: float, encoders: Mapping[str, float]) -> None:
+        """Belief at rest at the encoders (clipped into the belief limits), no attractor."""
+        s_p = self._encoders(encoders)
+        self.state = State.at(np.clip(s_p, self.limits.mu_min, self.limits.mu_max))
+        self.rho = None
+        self._last_t = t
+
+    def update(self, inputs: Inputs) -> Output:
+        if self.state is None:
+            self.reset(inputs.t, inputs.encoders)
+        dt = inputs.t - self._last_t
+        if not 0.0 < dt <= 5.0 * self.period:
+            dt = self.period
+        self._last_t = inputs.t
+        state = self.state
+        s_p = self._encoders(inputs.encoders)
+        s_v = self.seen_hand(inputs) if self.params.use_vision else None
+        self.rho = self._attractor(inputs)
+        prediction = self.model.predict(
+            state.mu, inputs.encoders, self.rho, self.params.exact_attractor_gradient
+        )
+        s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
+        sensation = Sensation(s_p if self.params.use_encoders else None, s_v, s_p_dot)
+        grads = gradients(state, sensation, prediction, self.variances, self.period)
+        energy = free_energy(state, sensation, prediction, self.variances)
+        errs = errors(state, sensation, prediction)
+        new = euler_step(state, grads, dt, self.params.mu_dot_gain, self.gains, self.limits)
+        if inputs.touch:
+            new = State(new.mu, new.mu_dot, np.zeros_like(new.action))
+        self.state = new
+        belief = Belief(
+            t=inputs.t,
+            seq=0,
+            controller=self.name,
+            space=self.params.space,
+            joints=list(self.joints),
+            mu=as_list(new.mu),
+            mu_dot=as_list(new.mu_dot),
+            action=as_list(new.action),
+            encoders=as_list(s_p),
+            free_energy=energy,
+            error_proprio=as_list(s_p - state.mu),
+            error_dynamics=as_list(errs.dynamics),
+            error_visual=as_list(errs.visual),
+            hand_predicted=as_list(prediction.g_v),
+            hand_seen=as_list(s_v),
+            attractor=as_list(self.rho),
+        )
+        return Output(Command("velocity", self.joints, new.action.copy()), belief)
+
+    def _encoders(self, encoders: Mapping[str, float]) -> np.ndarray:
+        return np.array([encoders.get(j, 0.0) for j in self.joints])
+
+    def _feature(self, observation: Observation) -> np.ndarray | None:
+        """The observation in the model's visual space, or None if not seen there."""
+        if self.params.space == "3d":
+            return None if observation.xyz is None else np.array(observation.xyz)
+        left = observation.left
+        return np.array([left.u, left.v]) if left.visible else None
+
+    def seen_hand(self, inputs: Inputs) -> np.ndarray | None:
+        """s_v: the fresh hand observation carried to the tick's time, or None."""
+        hand = fresh(inputs.hand, inputs.t, self.params.max_observation_age)
+        s_v = None if hand is None else self._feature(hand)
+        if s_v is None or inputs.history is None:
+            return s_v
+        then = inputs.history.at(hand.t)
+        if then is None:
+            return s_v
+        now_g, _ = self.model.hand(self._encoders(inputs.encoders), inputs.encoders)
+        then_g, _ = self.model.hand(self._encoders(then), then)
+        return s_v + now_g - then_g
+
+    def _attractor(self, inputs: Inputs) -> np.ndarray | None:
+        use_target = self.attractor_source == "target" or (
+            self.attractor_source == "auto" and inputs.target is not None
+        )
+        if use_target:
+            return None if inputs.target is None else np.array(inputs.target.position)
+        seen = None if inputs.object is None else self._feature(inputs.object)
+        return self.rho if seen is None else seen

@@ -1,0 +1,106 @@
+"""The controller interface shared by the arm and head processes (in the ros2_control spirit).
+
+A controller is a pure object: the process shell (:mod:`components.arm.loop`) hands it the
+latest inputs every period of simulation time and publishes what it returns. It never
+touches the bus or the clock itself, so it runs unchanged on a numpy plant in the tests.
+
+- ``reset(t, encoders)``: (re)initialise the internal state at the encoders (at start-up and
+  after a robot restart, when the state messages' sim time jumps back).
+- ``update(inputs) -> Output``: one control period: the joint command and a Belief message.
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+
+from protocols.messages import Belief, Observation, Target
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What a controller sees at one tick. Observations are the latest received, any age."""
+
+    t: float  #: sim time of the tick (s), from the state messages
+    encoders: Mapping[str, float]  #: joint id → rad, every part the shell listens to
+    velocities: Mapping[str, float] = field(default_factory=dict)  #: joint id → rad/s
+    hand: Observation | None = None
+    object: Observation | None = None
+    target: Target | None = None
+    touch: bool = False  #: palm contact of the controlled arm
+    history: EncoderHistory | None = None  #: recent encoders, for observations' times
+
+
+@dataclass(frozen=True)
+class Command:
+    """A command to some joints (ids ``"<part>/<joint>"``), rad/s or rad (+ rad/s speeds)."""
+
+    mode: Literal["velocity", "position"]
+    joints: tuple[str, ...]
+    values: np.ndarray
+    ref_speed: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Output:
+    command: Command
+    belief: Belief  #: ``seq`` is the shell's to set
+
+
+class Controller(Protocol):
+    """What the shell drives. ``parts`` are the parts whose states must be fresh to step."""
+
+    parts: tuple[str, ...]
+    period: float
+
+    def reset(self, t: float, encoders: Mapping[str, float]) -> None: ...
+
+    def update(self, inputs: Inputs) -> Output: ...
+
+
+@dataclass
+class EncoderHistory:
+    """The encoders over the last ``span`` seconds of sim time, to look up an image's time."""
+
+    span: float = 1.0
+    times: list[float] = field(default_factory=list)
+    values: list[dict[str, float]] = field(default_factory=list)
+
+    def append(self, t: float, encoders: Mapping[str, float]) -> None:
+        if self.times and t < self.times[-1]:
+            self.clear()
+        self.times.append(t)
+        self.values.append(dict(encoders))
+        cut = bisect.bisect_left(self.times, t - self.span)
+        if cut:
+            del self.times[:cut], self.values[:cut]
+
+    def at(self, t: float) -> dict[str, float] | None:
+        """The encoders nearest to sim time ``t`` (None if empty)."""
+        if not self.times:
+            return None
+        i = bisect.bisect_left(self.times, t)
+        if i == len(self.times) or (i > 0 and t - self.times[i - 1] <= self.times[i] - t):
+            i -= 1
+        return self.values[i]
+
+    def clear(self) -> None:
+        self.times.clear()
+        self.values.clear()
+
+
+def fresh(observation: Observation | None, t: float, max_age: float) -> Observation | None:
+    """The observation if its time is within ``max_age`` s of ``t``, else None. An image a
+    little newer than the latest state is fresh; one far in the future is from before a
+    robot restart."""
+    if observation is None or abs(t - observation.t) > max_age:
+        return None
+    return observation
+
+
+def as_list(values: np.ndarray | None) -> list[float] | None:
+    return None if values is None else [float(x) for x in values]

@@ -1,0 +1,1 @@
+"""The active inference head controller and its process."""

@@ -1,0 +1,123 @@
+"""The active inference head controller: keep the object at the centre of the left image.
+
+Belief μ_e over neck_pitch, neck_yaw, eyes_tilt with the encoders as the only sensor
+(:mod:`components.active_inference.head_model`). The causal variable is the object's
+root-frame position: the stereo point when both eyes see it, else the left-eye pixel
+back-projected at ``object_depth`` with the encoders of the image's time. While no fresh
+observation of the object exists (older than ``max_observation_age``) there is no pull and
+the head comes to rest. Each period is one Euler step on the head's free energy; the action
+(rad/s) is the velocity command of the belief's joints, the other head joints are held.
+
+The Belief message's ``hand_predicted`` is the object's predicted pixel y(μ_e),
+``hand_seen`` its observed left-eye pixel, ``attractor`` the image centre (px).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from components.active_inference.free_energy import (
+    Sensation,
+    State,
+    errors,
+    euler_step,
+    free_energy,
+    gradients,
+)
+from components.active_inference.head_model import HeadModel
+from components.active_inference.params import HeadParams
+from components.arm.active_inference import model_joint_limits
+from components.arm.controller import Command, Inputs, Output, as_list, fresh
+from kinematics import ICubModel, nominal_model
+from protocols.messages import Belief
+
+
+class ActiveInferenceHead:
+    parts = ("torso", "head")
+
+    def __init__(self, name: str, params: HeadParams, body: ICubModel | None = None) -> None:
+        body = body or nominal_model()
+        self.name = name
+        self.params = params
+        self.period = params.period
+        self.joints = params.joint_ids()
+        self.limits = params.step_limits(model_joint_limits(body))
+        self.model = HeadModel(
+            self.joints,
+            params.attractor_gain,
+            params.pinv_cutoff,
+            (self.limits.mu_min, self.limits.mu_max),
+            self.limits.mu_dot_max,
+            body,
+            params.camera(),
+        )
+        self.variances = params.variances()
+        self.gains = params.gains()
+        self.state: State | None = None
+        self._last_t = 0.0
+
+    def reset(self, t: float, encoders: Mapping[str, float]) -> None:
+        s_p = self._encoders(encoders)
+        self.state = State.at(np.clip(s_p, self.limits.mu_min, self.limits.mu_max))
+        self._last_t = t
+
+    def update(self, inputs: Inputs) -> Output:
+        if self.state is None:
+            self.reset(inputs.t, inputs.encoders)
+        dt = inputs.t - self._last_t
+        if not 0.0 < dt <= 5.0 * self.period:
+            dt = self.period
+        self._last_t = inputs.t
+        state = self.state
+        s_p = self._encoders(inputs.encoders)
+        point, seen_pixel = self.object_point(inputs)
+        prediction = self.model.predict(
+            state.mu, inputs.encoders, point, self.params.exact_attractor_gradient
+        )
+        s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
+        sensation = Sensation(s_p, None, s_p_dot)
+        grads = gradients(state, sensation, prediction, self.variances, self.period)
+        energy = free_energy(state, sensation, prediction, self.variances)
+        errs = errors(state, sensation, prediction)
+        new = euler_step(state, grads, dt, self.params.mu_dot_gain, self.gains, self.limits)
+        self.state = new
+        predicted = None
+        if point is not None:
+            predicted, _ = self.model.object_pixel(state.mu, inputs.encoders, point)
+        belief = Belief(
+            t=inputs.t,
+            seq=0,
+            controller=self.name,
+            space="2d",
+            joints=list(self.joints),
+            mu=as_list(new.mu),
+            mu_dot=as_list(new.mu_dot),
+            action=as_list(new.action),
+            encoders=as_list(s_p),
+            free_energy=energy,
+            error_proprio=as_list(errs.proprio),
+            error_dynamics=as_list(errs.dynamics),
+            hand_predicted=as_list(predicted),
+            hand_seen=as_list(seen_pixel),
+            attractor=as_list(self.model.camera.centre),
+        )
+        return Output(Command("velocity", self.joints, new.action.copy()), belief)
+
+    def _encoders(self, encoders: Mapping[str, float]) -> np.ndarray:
+        return np.array([encoders.get(j, 0.0) for j in self.joints])
+
+    def object_point(self, inputs: Inputs) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(root-frame object point or None, its observed left-eye pixel or None)."""
+        seen = fresh(inputs.object, inputs.t, self.params.max_observation_age)
+        if seen is None:
+            return None, None
+        pixel = np.array([seen.left.u, seen.left.v]) if seen.left.visible else None
+        if seen.xyz is not None:
+            return np.array(seen.xyz), pixel
+        if pixel is None:
+            return None, None
+        then = inputs.history.at(seen.t) if inputs.history is not None else None
+        encoders = inputs.encoders if then is None else then
+        return self.model.locate(pixel, encoders, self.params.object_depth), pixel

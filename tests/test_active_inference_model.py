@@ -1,0 +1,209 @@
+"""The free energy, its gradients and the arm/head generative models (pure numpy, no bus)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from components.active_inference.arm_model import ArmModel
+from components.active_inference.free_energy import (
+    Prediction,
+    Sensation,
+    State,
+    Variances,
+    free_energy,
+    gradients,
+    pseudo_inverse,
+    resolved_pull,
+)
+from components.active_inference.head_model import HeadModel
+from kinematics import nominal_model
+from kinematics.camera import ICUB_SIM_CAMERA
+
+D = np.radians
+ARM_JOINTS = (
+    "torso/torso_yaw",
+    "right_arm/shoulder_roll",
+    "right_arm/shoulder_yaw",
+    "right_arm/elbow",
+)
+HEAD_JOINTS = ("head/neck_pitch", "head/neck_yaw", "head/eyes_tilt")
+#: The seed's initial pose (reference table), joint id → rad.
+SEED_POSE = {
+    "torso/torso_yaw": D(-10.49),
+    "right_arm/shoulder_pitch": D(-25.0),
+    "right_arm/shoulder_roll": D(22.14),
+    "right_arm/shoulder_yaw": D(5.40),
+    "right_arm/elbow": D(55.48),
+    "right_arm/wrist_prosup": D(45.0),
+    "head/neck_pitch": D(-30.0),
+    "head/neck_yaw": D(-28.8),
+    "head/eyes_tilt": D(-20.0),
+}
+T = 0.02
+
+
+def numeric_gradient(fn, x, h=1e-6):
+    x = np.asarray(x, dtype=float)
+    out = np.zeros_like(x)
+    for i in range(x.size):
+        step = np.zeros_like(x)
+        step[i] = h
+        out[i] = (fn(x + step) - fn(x - step)) / (2 * h)
+    return out
+
+
+def seed_mu():
+    return np.array([SEED_POSE[j] for j in ARM_JOINTS])
+
+
+@pytest.mark.parametrize("space", ["3d", "2d"])
+def test_arm_gradients_equal_central_differences_of_free_energy(space):
+    """∂F/∂μ, ∂F/∂μ′, ∂F/∂a as implemented equal the numerical gradients of F as written."""
+    rng = np.random.default_rng(7 if space == "3d" else 8)
+    model = ArmModel("right", ARM_JOINTS, space, attractor_gain=1.5)
+    scale = 1.0 if space == "3d" else 500.0  # px per m, roughly
+    variances = Variances(0.1, 0.005 * scale**2, 0.1, velocity=2.0)
+    for _ in range(5):
+        mu = seed_mu() + rng.uniform(-0.15, 0.15, 4)
+        state = State(mu, rng.normal(0, 0.05, 4), rng.normal(0, 0.05, 4))
+        g, jac = model.hand(mu, SEED_POSE)
+        rho = g + rng.normal(0, 0.05, model.visual_size) * scale
+        sensation = Sensation(
+            mu + rng.normal(0, 0.05, 4),
+            g + rng.normal(0, 0.01, g.size) * scale,
+            s_p_dot=rng.normal(0, 0.05, 4),
+        )
+
+        def energy_of_mu(m, state=state, sensation=sensation, rho=rho):
+            prediction = model.predict(m, SEED_POSE, rho, exact_attractor_gradient=False)
+            return free_energy(
+                State(m, state.mu_dot, state.action), sensation, prediction, variances
+            )
+
+        def energy_of_mu_dot(md, state=state, sensation=sensation, rho=rho):
+            prediction = model.predict(state.mu, SEED_POSE, rho, False)
+            return free_energy(State(state.mu, md, state.action), sensation, prediction, variances)
+
+        def energy_of_action(a, state=state, sensation=sensation, rho=rho, jac=jac):
+            # The sensory consequences of holding a for one period: s_p + aT, s_v + J a T,
+            # and the encoders' velocity is a itself.
+            moved = Sensation(
+                sensation.s_p + a * T, sensation.s_v + jac @ a * T, sensation.s_p_dot + a
+            )
+            prediction = model.predict(state.mu, SEED_POSE, rho, False)
+            return free_energy(state, moved, prediction, variances)
+
+        prediction = model.predict(mu, SEED_POSE, rho, exact_attractor_gradient=True)
+        grads = gradients(state, sensation, prediction, variances, T)
+        np.testing.assert_allclose(
+            grads.mu, numeric_gradient(energy_of_mu, mu), rtol=1e-5, atol=1e-5
+        )
+        np.testing.assert_allclose(
+            grads.mu_dot, numeric_gradient(energy_of_mu_dot, state.mu_dot), rtol=1e-6, atol=1e-6
+        )
+        np.testing.assert_allclose(
+            grads.action, numeric_gradient(energy_of_action, np.zeros(4)), rtol=1e-6, atol=1e-8
+        )
+
+
+def test_minus_identity_replaces_the_attractor_jacobian():
+    """Without ∂f/∂μ the attractor term of ∂F/∂μ is (μ′ − f)/Σ_μ, the authors' form."""
+    variances = Variances(0.1, 0.005, 0.1)
+    state = State(np.zeros(4), np.full(4, 0.2), np.zeros(4))
+    f = np.array([0.1, -0.1, 0.3, 0.0])
+    grads = gradients(state, Sensation(None), Prediction(f), variances, T)
+    np.testing.assert_allclose(grads.mu, (state.mu_dot - f) / 0.1)
+    np.testing.assert_allclose(grads.action, 0.0)
+
+
+@pytest.mark.parametrize("space", ["3d", "2d"])
+def test_attractor_jacobian_at_the_target_is_minus_gain_times_projector(space):
+    """Where A = 0 the derivative of J⁺ drops out: ∂f/∂μ = −ρ₄ J⁺J (an independent form)."""
+    model = ArmModel("right", ARM_JOINTS, space, attractor_gain=2.0)
+    mu = seed_mu() + D(np.array([5.0, -3.0, 4.0, 10.0]))
+    g, jac = model.hand(mu, SEED_POSE)
+    df = model.predict(mu, SEED_POSE, g, exact_attractor_gradient=True).df_dmu
+    np.testing.assert_allclose(df, -2.0 * np.linalg.pinv(jac) @ jac, atol=1e-6)
+
+
+def test_2d_forward_model_is_the_left_eye_projection_of_the_marker():
+    """At the seed's initial pose the marker is at (165.5, 122.2) px left (reference table)."""
+    model = ArmModel("right", ARM_JOINTS, "2d")
+    pixel, jac = model.hand(seed_mu(), SEED_POSE)
+    np.testing.assert_allclose(pixel, [165.5, 122.2], atol=0.1)
+
+    def pixel_of(m):
+        q = model.configuration(m, SEED_POSE)
+        body = nominal_model()
+        return body.pixel("left", ICUB_SIM_CAMERA, q, body.marker_position("right", q))
+
+    numeric = np.column_stack(
+        [numeric_gradient(lambda m, k=k: pixel_of(m)[k], seed_mu()) for k in range(2)]
+    ).T
+    np.testing.assert_allclose(jac, numeric, rtol=1e-5, atol=1e-4)
+
+
+def test_pseudo_inverse_zeroes_small_singular_values():
+    rng = np.random.default_rng(1)
+    jac = rng.normal(size=(3, 4))
+    np.testing.assert_allclose(pseudo_inverse(jac, 1e-4), np.linalg.pinv(jac), atol=1e-12)
+    u, _, vt = np.linalg.svd(jac, full_matrices=False)
+    nearly_singular = u @ np.diag([1.0, 0.5, 1e-6]) @ vt
+    expected = vt[:2].T @ np.diag([1.0, 2.0]) @ u[:, :2].T
+    np.testing.assert_allclose(pseudo_inverse(nearly_singular, 1e-4), expected, atol=1e-12)
+
+
+def test_resolved_pull_hands_a_blocked_joint_share_to_the_others():
+    rng = np.random.default_rng(2)
+    jac = rng.normal(size=(3, 4))
+    pull = np.array([0.1, -0.2, 0.05])
+    free_velocity = np.linalg.pinv(jac) @ pull
+    blocked = int(np.argmax(np.abs(free_velocity)))
+    mu = np.zeros(4)
+    lo, hi = np.full(4, -1.0), np.full(4, 1.0)
+    (lo if free_velocity[blocked] < 0 else hi)[blocked] = 0.0  # the joint sits at that limit
+    velocity = resolved_pull(jac, pull, mu, (lo, hi), 1e-4)
+    assert velocity[blocked] == 0.0
+    np.testing.assert_allclose(jac @ velocity, pull, atol=1e-12)
+
+
+# --- head ----------------------------------------------------------------------------------
+
+
+def head_mu():
+    return np.array([SEED_POSE[j] for j in HEAD_JOINTS])
+
+
+def test_head_gradients_equal_central_differences_of_free_energy():
+    rng = np.random.default_rng(3)
+    model = HeadModel(HEAD_JOINTS, attractor_gain=2.0)
+    variances = Variances(0.1, 1.0, 0.5)
+    point = nominal_model().marker_position("right", SEED_POSE) + np.array([0.02, -0.03, 0.05])
+    for _ in range(5):
+        mu = head_mu() + rng.uniform(-0.1, 0.1, 3)
+        state = State(mu, rng.normal(0, 0.05, 3), rng.normal(0, 0.05, 3))
+        sensation = Sensation(mu + rng.normal(0, 0.05, 3))
+
+        def energy_of_mu(m, state=state, sensation=sensation):
+            prediction = model.predict(m, SEED_POSE, point, False)
+            return free_energy(
+                State(m, state.mu_dot, state.action), sensation, prediction, variances
+            )
+
+        grads = gradients(state, sensation, model.predict(mu, SEED_POSE, point, True), variances, T)
+        np.testing.assert_allclose(
+            grads.mu, numeric_gradient(energy_of_mu, mu), rtol=1e-5, atol=1e-5
+        )
+
+
+def test_head_attractor_vanishes_at_the_image_centre_and_points_there():
+    model = HeadModel(HEAD_JOINTS, attractor_gain=2.0)
+    centre_point = model.locate(ICUB_SIM_CAMERA.centre, SEED_POSE, depth=0.4)
+    np.testing.assert_allclose(model.attractor(head_mu(), SEED_POSE, centre_point), 0.0, atol=1e-9)
+    off = model.locate([220.0, 60.0], SEED_POSE, depth=0.4)
+    pixel, jac = model.object_pixel(head_mu(), SEED_POSE, off)
+    np.testing.assert_allclose(pixel, [220.0, 60.0], atol=1e-9)
+    # The pull moves the pixel straight towards the centre (J f = ρ₄ (c − y)).
+    f = model.attractor(head_mu(), SEED_POSE, off)
+    np.testing.assert_allclose(jac @ f, 2.0 * (ICUB_SIM_CAMERA.centre - pixel), rtol=1e-9)

@@ -1,0 +1,194 @@
+"""The active inference arm controller on a pure-numpy plant (q ← q + aT, vision = exact FK)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from components.active_inference import params
+from components.arm.active_inference import ActiveInferenceArm, model_joint_limits
+from components.arm.controller import EncoderHistory, Inputs
+from components.arm.plant import KinematicPlant, run_closed_loop
+from kinematics import RIGHT_MARKER_OFFSET, nominal_model
+from kinematics.camera import ICUB_SIM_CAMERA
+from protocols.messages import Target
+
+D = np.radians
+SEED_POSE = {
+    "torso/torso_yaw": D(-10.49),
+    "right_arm/shoulder_pitch": D(-25.0),
+    "right_arm/shoulder_roll": D(22.14),
+    "right_arm/shoulder_yaw": D(5.40),
+    "right_arm/elbow": D(55.48),
+    "right_arm/wrist_prosup": D(45.0),
+    "head/neck_pitch": D(-30.0),
+    "head/neck_yaw": D(-28.8),
+    "head/eyes_tilt": D(-20.0),
+}
+NOMINAL = nominal_model()
+#: Reachable targets: the marker at arm poses inside the belief limits (deg: torso_yaw,
+#: shoulder_roll, shoulder_yaw, elbow), away from the start.
+REACHABLE_POSES_DEG = [
+    (-25.0, 40.0, 0.0, 70.0),
+    (0.0, 30.0, 20.0, 40.0),
+    (-35.0, 55.0, -10.0, 60.0),
+]
+
+
+def controller(*overrides: str, arm: str = "right") -> ActiveInferenceArm:
+    return ActiveInferenceArm("test", arm, params.load("arm", overrides=overrides))
+
+
+def plant(body=NOMINAL, field_of_view=False) -> KinematicPlant:
+    return KinematicPlant(
+        body, dict(SEED_POSE), model_joint_limits(NOMINAL), field_of_view=field_of_view
+    )
+
+
+def marker_at(pose_deg) -> np.ndarray:
+    q = dict(SEED_POSE)
+    joints = (
+        "torso/torso_yaw",
+        "right_arm/shoulder_roll",
+        "right_arm/shoulder_yaw",
+        "right_arm/elbow",
+    )
+    q.update(zip(joints, D(pose_deg), strict=True))
+    return NOMINAL.marker_position("right", q)
+
+
+def target(position, space="3d") -> Target:
+    return Target(t=0.0, seq=1, space=space, position=[float(x) for x in position])
+
+
+@pytest.mark.parametrize("pose_deg", REACHABLE_POSES_DEG)
+def test_reaches_a_reachable_3d_target_and_the_belief_meets_the_encoders(pose_deg):
+    goal = marker_at(pose_deg)
+    robot = plant()
+    trace = run_closed_loop(controller(), robot, 20.0, target=target(goal), vision_delay=0.06)
+    assert np.linalg.norm(robot.hand("right") - goal) < 1e-3
+    last = trace.outputs[-1].belief
+    np.testing.assert_allclose(last.mu, last.encoders, atol=D(0.2))
+    # The path really moved (it did not start at the goal).
+    assert np.linalg.norm(trace.hand[0] - goal) > 0.03
+
+
+def test_reaches_a_2d_target_in_the_left_image():
+    goal_pixel = NOMINAL.pixel(
+        "left", ICUB_SIM_CAMERA, SEED_POSE, marker_at(REACHABLE_POSES_DEG[1])
+    )
+    robot = plant(field_of_view=True)
+    trace = run_closed_loop(
+        controller('space="2d"'), robot, 20.0, target=target(goal_pixel, "2d"), vision_delay=0.06
+    )
+    seen = NOMINAL.pixel("left", ICUB_SIM_CAMERA, robot.q, robot.hand("right"))
+    assert np.linalg.norm(seen - goal_pixel) < 1.0
+    assert np.linalg.norm(np.array(trace.outputs[0].belief.hand_seen) - goal_pixel) > 30.0
+
+
+def biased_body():
+    """The true robot's marker sits 17 mm away from where the nominal model puts it."""
+    moved = np.add(RIGHT_MARKER_OFFSET, [0.01, 0.01, -0.01])
+    return NOMINAL.with_marker_offset("right", moved)
+
+
+def test_encoders_only_with_a_biased_model_converges_to_the_biased_point():
+    """The paper's encoders-only failure: the model's hand reaches ρ, the real hand does not."""
+    goal = marker_at(REACHABLE_POSES_DEG[0])
+    robot = plant(body=biased_body())
+    run_closed_loop(controller("use_vision=false"), robot, 20.0, target=target(goal))
+    believed = NOMINAL.marker_position("right", robot.q)
+    assert np.linalg.norm(believed - goal) < 1e-3
+    bias = np.linalg.norm(robot.hand("right") - believed)
+    assert np.linalg.norm(robot.hand("right") - goal) == pytest.approx(bias, abs=1e-3)
+    assert bias > 0.015
+
+
+def test_vision_corrects_most_of_the_model_bias():
+    goal = marker_at(REACHABLE_POSES_DEG[0])
+    robot = plant(body=biased_body())
+    run_closed_loop(controller(), robot, 20.0, target=target(goal), vision_delay=0.06)
+    # The equilibrium trades encoders against vision: (I + Σ_p/Σ_v JJᵀ)⁻¹ of the 17 mm bias.
+    assert np.linalg.norm(robot.hand("right") - goal) < 0.007
+
+
+def test_reaches_the_object_that_vision_sees():
+    goal = marker_at(REACHABLE_POSES_DEG[2])
+    robot = plant()
+    run_closed_loop(controller(), robot, 20.0, object_point=goal, vision_delay=0.06)
+    assert np.linalg.norm(robot.hand("right") - goal) < 1e-3
+
+
+def test_left_arm_reaches_a_mirrored_target():
+    q = {j.replace("right_arm", "left_arm"): v for j, v in SEED_POSE.items()}
+    q["torso/torso_yaw"] = D(10.49)
+    robot = KinematicPlant(NOMINAL, q, model_joint_limits(NOMINAL), field_of_view=False)
+    start = NOMINAL.marker_position("left", q)
+    goal = start + np.array([-0.03, -0.04, 0.05])
+    run_closed_loop(controller(arm="left"), robot, 20.0, arm="left", target=target(goal))
+    assert np.linalg.norm(robot.hand("left") - goal) < 1e-3
+
+
+def test_visual_term_drops_out_when_the_hand_is_unseen_or_stale():
+    ctl = controller()
+    robot = plant()
+    ctl.reset(0.0, robot.q)
+    hand = robot.observe(robot.hand("right"))
+    inputs = Inputs(
+        t=0.0, encoders=dict(robot.q), hand=hand, target=target(marker_at((0, 30, 20, 40)))
+    )
+    assert ctl.update(inputs).belief.error_visual is not None
+    stale = replace(inputs, t=0.5)  # the observation is 0.5 s old: more than 0.1 s
+    assert ctl.update(stale).belief.error_visual is None
+    unseen = replace(inputs, t=0.52, hand=replace(hand, t=0.52, xyz=None))
+    out = ctl.update(unseen)
+    assert out.belief.error_visual is None and out.belief.hand_seen is None
+
+
+def test_delayed_hand_observation_is_carried_to_the_tick():
+    """s_v from an image 60 ms old equals the hand now when the arm moved in between."""
+    ctl = controller()
+    robot = plant()
+    history = EncoderHistory()
+    history.append(0.0, robot.q)
+    old = robot.observe(robot.hand("right"), t=0.0)
+    robot.q["right_arm/elbow"] += D(0.3)
+    robot.q["torso/torso_yaw"] -= D(0.3)
+    history.append(0.06, robot.q)
+    inputs = Inputs(t=0.06, encoders=dict(robot.q), hand=old, history=history)
+    np.testing.assert_allclose(ctl.seen_hand(inputs), robot.hand("right"), atol=1e-12)
+
+
+def test_touch_stops_the_action():
+    robot = plant()
+    far = marker_at(REACHABLE_POSES_DEG[0])
+    trace = run_closed_loop(
+        controller(), robot, 6.0, target=target(far), touch=lambda plant: plant.t > 3.0
+    )
+    moving = trace.outputs[round(2.9 / 0.02)].command.values
+    stopped = [o.command.values for o in trace.outputs if o.belief.t > 3.0]
+    assert np.abs(moving).max() > D(1.0)
+    assert all(np.all(v == 0.0) for v in stopped)
+
+
+def test_reset_puts_the_belief_at_rest_on_the_encoders():
+    ctl = controller()
+    robot = plant()
+    run_closed_loop(ctl, robot, 1.0, target=target(marker_at(REACHABLE_POSES_DEG[0])))
+    assert np.abs(ctl.state.mu_dot).max() > 0
+    robot.q["right_arm/elbow"] = D(30.0)
+    ctl.reset(0.0, robot.q)
+    assert ctl.state.mu[3] == pytest.approx(D(30.0))
+    assert not ctl.state.mu_dot.any() and not ctl.state.action.any() and ctl.rho is None
+
+
+def test_commands_and_belief_respect_the_saturations():
+    robot = plant()
+    trace = run_closed_loop(controller(), robot, 4.0, target=target(marker_at((0, 30, 20, 40))))
+    actions = np.array([o.command.values for o in trace.outputs])
+    mu_dots = np.array([o.belief.mu_dot for o in trace.outputs])
+    assert np.abs(actions).max() <= D(5.0) + 1e-12
+    assert np.abs(mu_dots).max() <= D(5.0) + 1e-12
+    assert np.abs(actions).max() == pytest.approx(D(5.0))  # saturated while far away
