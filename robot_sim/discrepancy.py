@@ -7,19 +7,25 @@ Every parameter gets an independent Gaussian error of the configured standard de
 - **joint offsets**: each motor joint's encoder zero, σ ``joint_offset`` (rad), entering every
   link it drives by its coupling (θ₀ += Σ cⱼ·δⱼ: the eye pans get δ_version ± δ_vergence/2);
 - **marker offset**: each hand marker, per palm-frame axis, σ ``marker_offset`` (m);
-- **camera mount**: each eye camera, a translation per axis σ ``camera_position`` (m) and a
-  rotation exp([ω]ₓ) with ω per axis σ ``camera_rotation`` (rad).
+- **camera mount**: the eyes' cameras, a translation per axis σ ``camera_position`` (m) and a
+  rotation exp([ω]ₓ) with ω per axis σ ``camera_rotation`` (rad), *common to both eyes*: a
+  real iCub's stereo pair is calibrated, so its model error is mostly where the pair looks, not
+  how the two eyes sit relative to each other. Each eye adds its own small rotation, σ
+  ``stereo_rotation`` (rad), and the vergence encoder's zero is taken as calibrated (no offset
+  error on ``head/eyes_vergence``). Independent per-eye errors of the size of the common ones
+  would put the triangulated hand 2–10 cm off, which no calibrated robot shows.
 
 Links that several chains share get one error: torso links 0–1 (all chains), the neck links
-2–5 (both eyes), and the torso_yaw joint's offset everywhere. The same seed gives the same
+2–6 (both eyes; link 6 holds half the baseline, so the pair moves but keeps its baseline),
+and the torso_yaw joint's offset everywhere. The same seed gives the same
 body. Presets (:data:`PRESETS`; figures are the hand-marker error over random arm poses,
 seed 0, median / p95, printed by ``python -m robot_sim.discrepancy``):
 
 | preset | lengths | offsets | marker | camera | hand error |
 |---|---|---|---|---|---|
 | ``none`` | 0 | 0 | 0 | 0 | 0 |
-| ``small`` | 1 mm | 0.3° | 1 mm | 1 mm, 0.2° | 3.9 / 7.2 mm |
-| ``real-robot`` | 3 mm | 1.5° | 3 mm | 2 mm, 0.5° | 13.5 / 26 mm |
+| ``small`` | 1 mm | 0.3° | 1 mm | 1 mm, 0.2° (pair 0.02°) | 3.8 / 6.6 mm |
+| ``real-robot`` | 3 mm | 1.5° | 3 mm | 2 mm, 0.5° (pair 0.05°) | 11.1 / 22.6 mm |
 
 ``real-robot`` matches the iCub's known model error of about 1–2 cm at the hand; the draw
 varies with the seed (seeds 0–5: median 10–35 mm; ``small`` 2.6–8 mm).
@@ -54,6 +60,7 @@ class Discrepancy:
     marker_offset: float = 0.0
     camera_position: float = 0.0
     camera_rotation: float = 0.0
+    stereo_rotation: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -75,6 +82,7 @@ class Discrepancy:
             "marker_offset_mm": self.marker_offset * 1e3,
             "camera_position_mm": self.camera_position * 1e3,
             "camera_rotation_deg": math.degrees(self.camera_rotation),
+            "stereo_rotation_deg": math.degrees(self.stereo_rotation),
             "seed": self.seed,
         }
 
@@ -109,13 +117,14 @@ class Discrepancy:
         # Draw in a fixed order of named quantities so that a seed always gives the same body.
         joints = sorted({j for c in _chains(model).values() for j in c.joints})
         offset_error = {j: rng.normal(0.0, self.joint_offset) for j in joints}
+        offset_error[CALIBRATED_VERGENCE] = 0.0
         length_error = {k: rng.normal(0.0, self.link_length, 2) for k in _length_keys(model)}
         marker_error = {arm: rng.normal(0.0, self.marker_offset, 3) for arm in sorted(model.arms)}
+        common_mount = _rigid(
+            rng.normal(0.0, self.camera_position, 3), rng.normal(0.0, self.camera_rotation, 3)
+        )
         mount_error = {
-            eye: (
-                rng.normal(0.0, self.camera_position, 3),
-                rng.normal(0.0, self.camera_rotation, 3),
-            )
+            eye: common_mount @ _rigid(np.zeros(3), rng.normal(0.0, self.stereo_rotation, 3))
             for eye in sorted(model.eyes)
         }
 
@@ -128,18 +137,21 @@ class Discrepancy:
             return replace(chain, links=tuple(links))
 
         torso = {0: "torso/link0", 1: "torso/link1"}
-        neck = {**torso, **{i: f"head/link{i}" for i in range(2, 6)}}
+        # Eye link 6 carries half the baseline (d = ±0.034): one error for both eyes shifts
+        # the calibrated pair without changing its baseline.
+        neck = {**torso, **{i: f"head/link{i}" for i in range(2, 7)}}
         arms = {arm: perturb(c, f"{arm}_arm", torso) for arm, c in model.arms.items()}
         eyes = {eye: perturb(c, f"{eye}_eye", neck) for eye, c in model.eyes.items()}
         markers = {
             arm: tuple(float(x) for x in np.add(offset, marker_error[arm]))
             for arm, offset in model.marker_offset.items()
         }
-        mounts = {
-            eye: model.camera_mount[eye] @ _rigid(*mount_error[eye]) for eye in model.camera_mount
-        }
+        mounts = {eye: model.camera_mount[eye] @ mount_error[eye] for eye in model.camera_mount}
         return ICubModel(arms=arms, eyes=eyes, marker_offset=markers, camera_mount=mounts)
 
+
+#: The stereo pair's vergence zero is part of its calibration: no offset error.
+CALIBRATED_VERGENCE = "head/eyes_vergence"
 
 #: Named discrepancies (see the module docstring for what they do to the hand).
 PRESETS: dict[str, Discrepancy] = {
@@ -150,6 +162,7 @@ PRESETS: dict[str, Discrepancy] = {
         marker_offset=0.001,
         camera_position=0.001,
         camera_rotation=math.radians(0.2),
+        stereo_rotation=math.radians(0.02),
     ),
     "real-robot": Discrepancy(
         link_length=0.003,
@@ -157,6 +170,7 @@ PRESETS: dict[str, Discrepancy] = {
         marker_offset=0.003,
         camera_position=0.002,
         camera_rotation=math.radians(0.5),
+        stereo_rotation=math.radians(0.05),
     ),
 }
 
@@ -166,6 +180,7 @@ _HUMAN_UNITS: dict[str, tuple[str, float]] = {
     "marker_offset_mm": ("marker_offset", 1e-3),
     "camera_position_mm": ("camera_position", 1e-3),
     "camera_rotation_deg": ("camera_rotation", math.pi / 180.0),
+    "stereo_rotation_deg": ("stereo_rotation", math.pi / 180.0),
     "seed": ("seed", 1.0),
 }
 
@@ -203,9 +218,9 @@ def _chains(model: ICubModel) -> dict[str, Chain]:
 
 
 def _length_keys(model: ICubModel) -> list[str]:
-    keys = {"torso/link0", "torso/link1", *(f"head/link{i}" for i in range(2, 6))}
+    keys = {"torso/link0", "torso/link1", *(f"head/link{i}" for i in range(2, 7))}
     for name, chain in _chains(model).items():
-        first = 2 if name.endswith("_arm") else 6
+        first = 2 if name.endswith("_arm") else 7
         keys.update(f"{name}/link{i}" for i in range(first, len(chain.links)))
     return sorted(keys)
 

@@ -120,22 +120,45 @@ def test_discrepancy_shares_the_shared_links():
     for chain in chains:
         assert chain.links[:2] == body.arms["right"].links[:2]
     assert body.eyes["left"].links[:6] == body.eyes["right"].links[:6]
+    # Link 6 holds half the baseline: both eyes move by the same error, the baseline stays.
+    d6 = {eye: body.eyes[eye].links[6].d - nominal.eyes[eye].links[6].d for eye in body.eyes}
+    assert d6["left"] == pytest.approx(d6["right"], abs=1e-15) and d6["left"] != 0.0
     # The torso_yaw encoder error is one number, in every chain that hangs from the joint.
     yaw_errors = {
         round(chain.links[2].offset - ref.links[2].offset, 15)
         for chain, ref in zip(chains, [*nominal.arms.values(), *nominal.eyes.values()], strict=True)
     }
     assert len(yaw_errors) == 1 and next(iter(yaw_errors)) != 0.0
-    # Vergence and version errors enter the pans with the coupling: left − right = δ_vergence.
+    # The version error turns both pans; the vergence zero is calibrated (no relative error).
     pan_error = {
         eye: body.eyes[eye].links[7].offset - nominal.eyes[eye].links[7].offset
         for eye in ("left", "right")
     }
-    assert pan_error["left"] != pan_error["right"]
+    assert pan_error["left"] == pytest.approx(pan_error["right"], abs=1e-15)
+    assert pan_error["left"] != 0.0
     # Zero lengths stay zero (structure), non-zero ones move.
     for got, ref in zip(body.arms["right"].links, nominal.arms["right"].links, strict=True):
         assert (got.a == 0.0) == (ref.a == 0.0) and (got.d == 0.0) == (ref.d == 0.0)
     assert body.arms["right"].links[5].d != nominal.arms["right"].links[5].d
+
+
+def test_discrepancy_keeps_the_stereo_pair_calibrated():
+    """The eyes' relative pose errs only by the small per-eye ``stereo_rotation``."""
+    q = radians(SEED_START_POSE_DEG)
+    for seed in range(5):
+        body = body_model("real-robot", seed=seed)
+        nominal = nominal_model()
+        relative = {
+            name: np.linalg.inv(m.camera_pose("left", q)) @ m.camera_pose("right", q)
+            for name, m in (("body", body), ("nominal", nominal))
+        }
+        baseline = np.linalg.norm(relative["body"][:3, 3]) - np.linalg.norm(
+            relative["nominal"][:3, 3]
+        )
+        assert abs(baseline) < 1e-4
+        turn = relative["body"][:3, :3] @ relative["nominal"][:3, :3].T
+        angle = np.degrees(np.arccos(np.clip((np.trace(turn) - 1) / 2, -1, 1)))
+        assert 0.0 < angle < 0.3  # σ 0.05° per eye and axis
 
 
 def test_discrepancy_is_seeded_and_zero_by_default():
