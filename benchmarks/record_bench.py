@@ -12,8 +12,9 @@
    can lose anything). A scale is sustained when the publisher kept its schedule (within
    5 %), the recorder dropped nothing and every message is in the file. The headroom factor
    is the largest sustained scale. The recorder's CPU share is read from /proc.
-3. The bus itself at 1× with the project's live QoS (DROP, zenoh's default queues): messages
-   lost before they reach the recorder (not the recorder's doing, but what a run loses).
+3. The bus itself at 1× with the project's live QoS (``protocols.bus.qos_for``: images may be
+   dropped under congestion), zenoh's default queues: messages lost before they reach the
+   recorder (not the recorder's doing, but what a run loses).
 4. A real run: ``aicub sim`` (real-time, both cameras) recorded by ``aicub record``: bytes
    per second of the file, rate per key (from sim time), and gaps in each key's ``seq``.
 5. kill -9: the recorder is killed 3.0, 3.1 … 3.5 s into a 1× run (every phase of the flush
@@ -86,7 +87,7 @@ def live_run(traffic: SystemTraffic, seconds: float, reliable: bool, tmp: Path) 
     with tempfile.TemporaryDirectory(dir=tmp) as logs:
         stack = Stack(Path(logs))
         try:
-            out = tmp / f"live-{traffic.scale:g}-{'block' if reliable else 'drop'}.mcap"
+            out = tmp / f"live-{traffic.scale:g}-{'block' if reliable else 'live'}.mcap"
             proc = stack.start("recorder", ["record", "-o", str(out)])
             bus = stack.bus()
             wait_status(bus)
@@ -238,7 +239,7 @@ def main() -> int:
             headroom = scale
         print(f"  headroom factor: {headroom:g} (largest sustained scale tried)")
 
-        print("\n3. the bus at 1× with the live QoS (DROP)")
+        print("\n3. the bus at 1× with the live QoS (qos_for)")
         r = live_run(base, args.seconds, reliable=False, tmp=tmp)
         lost = r["sent"] - r["recorded"] - r["dropped"]
         print(

@@ -55,10 +55,9 @@ def wait_written(bus, count, name="recorder", timeout=20.0) -> dict:
 class Publisher:
     """Publishes system traffic in real time from a thread; remembers what it sent and when.
 
-    With congestion control BLOCK (kept by the router on the way to the recorder): the bus's
-    own QoS for states is DROP with zenoh's default 2-batch queues, which loses a burst of
-    express messages now and then even to an idle subscriber. Here every message must arrive,
-    so that any loss is the recorder's.
+    With congestion control BLOCK on every key (kept by the router on the way to the recorder);
+    the bus's live QoS lets images be dropped under congestion. Here every message must
+    arrive, so that any loss is the recorder's.
     """
 
     def __init__(self, bus, traffic, duration):

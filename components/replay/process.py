@@ -57,7 +57,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--reliable",
         action="store_true",
         help="publish with congestion control BLOCK: every message arrives (a slow subscriber "
-        "slows the replay) instead of each key's live QoS, which drops under congestion",
+        "slows the replay) instead of each key's live QoS, which lets images be dropped",
     )
     parser.add_argument("--name", default="replay", help="component name (default replay)")
     BusOptions.add_arguments(parser)
