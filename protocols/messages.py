@@ -159,11 +159,16 @@ class Target(Message):
     seq: int
     space: Literal["3d", "2d"]
     position: list[float] = field(metadata={"unit": "m (3d) or px (2d)"})
+    #: How long the move should take (s of sim time), for controllers that plan a motion
+    #: (the IK baseline); None: the controller's own default.
+    duration: float | None = field(default=None, metadata={"unit": "s"})
 
     def _check(self) -> None:
         want = 3 if self.space == "3d" else 2
         if len(self.position) != want:
             raise ProtocolError(f"position: {self.space} target needs {want} values")
+        if self.duration is not None and self.duration <= 0:
+            raise ProtocolError("duration: must be positive")
 
 
 @dataclass(frozen=True)
