@@ -24,6 +24,12 @@ import msgpack
 SCHEMA_VERSION = 1
 #: Upper bound of one decoded payload (bytes); a 640×480 rgb8 image is 0.9 MiB.
 MAX_PAYLOAD = 16 * 1024 * 1024
+#: Structure bounds of a decoded message or request: the longest list or map, and how many
+#: lists and maps one payload may hold (what the stack sends has a few dozen of a few dozen
+#: items). They cap what a payload expands into at MAX_CONTAINERS × MAX_ITEMS objects;
+#: without them 15 MB of nested empty lists decode into 15 million lists (1 GB, 5 s).
+MAX_ITEMS = 1024
+MAX_CONTAINERS = 256
 
 
 class ProtocolError(ValueError):
@@ -66,7 +72,10 @@ class Record:
             obj = cls(**values)
         except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
             raise ProtocolError(f"{where or cls.__name__}: {exc}") from exc
-        obj._check()
+        try:
+            obj._check()
+        except ProtocolError as exc:
+            raise ProtocolError(f"{where}: {exc}" if where else str(exc)) from None
         return obj
 
     @classmethod
@@ -119,14 +128,34 @@ class Message(Record):
         return schema
 
 
-def unpack(payload: bytes | bytearray | memoryview, what: str) -> Any:
-    """msgpack-decode a payload with bounded sizes; raises ProtocolError."""
+def unpack(payload: bytes | bytearray | memoryview, what: str, bounded: bool = True) -> Any:
+    """msgpack-decode a payload of at most MAX_PAYLOAD bytes; raises ProtocolError.
+
+    ``bounded``: also refuse lists and maps longer than MAX_ITEMS and payloads holding more
+    than MAX_CONTAINERS of them (off only for replies of trusted servers, e.g. board logs).
+    """
     if len(payload) > MAX_PAYLOAD:
         raise ProtocolError(f"{what}: payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
+    limits: dict[str, Any] = {}
+    if bounded:
+        containers = 0
+
+        def count(container: Any) -> Any:
+            nonlocal containers
+            containers += 1
+            if containers > MAX_CONTAINERS:
+                raise ValueError(f"more than {MAX_CONTAINERS} lists and maps")
+            return container
+
+        limits = dict(
+            max_array_len=MAX_ITEMS, max_map_len=MAX_ITEMS, list_hook=count, object_hook=count
+        )
     try:
-        return msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+        return msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, **limits)
     except Exception as exc:  # msgpack raises several unrelated types
-        raise ProtocolError(f"{what}: not msgpack ({type(exc).__name__}: {exc})") from None
+        raise ProtocolError(
+            f"{what}: not msgpack or beyond the size limits ({type(exc).__name__}: {exc})"
+        ) from None
 
 
 def _kind(value: Any) -> str:

@@ -78,7 +78,7 @@ def encode_reply(ok: bool = True, error: str | None = None, **fields: Any) -> by
 
 def decode_reply(payload: bytes) -> dict[str, Any]:
     """The reply map; raises RpcError if the server said ``ok: false``."""
-    data = unpack(payload, "reply")
+    data = unpack(payload, "reply", bounded=False)  # board logs hold thousands of entries
     if not isinstance(data, dict) or "ok" not in data:
         raise RpcError(f"malformed reply: {data!r}")
     if not data["ok"]:

@@ -28,13 +28,19 @@ from kinematics import ICubModel, PinholeCamera
 from protocols.codec import ProtocolError
 from protocols.messages import EyeDetection, Image, Observation
 
+#: Distortion vector lengths OpenCV takes: (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [τx τy]]]]).
+DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
+
 
 def camera_of(image: Image) -> PinholeCamera:
-    """The pinhole intrinsics an Image was taken with; ProtocolError if K is not one."""
+    """The pinhole intrinsics an Image was taken with; ProtocolError if K is not one, or if
+    its distortion D has a length OpenCV cannot use."""
     k = np.asarray(image.K).reshape(3, 3)
     fx, fy = k[0, 0], k[1, 1]
     if not (fx > 0 and fy > 0) or np.any(k[[0, 1, 2, 2], [1, 0, 0, 1]] != 0) or k[2, 2] != 1:
         raise ProtocolError(f"K: not a pinhole intrinsics matrix: {image.K}")
+    if image.D is not None and len(image.D) not in DISTORTION_LENGTHS:
+        raise ProtocolError(f"D: {len(image.D)} coefficients, expected 4, 5, 8, 12 or 14")
     return PinholeCamera.from_matrix(image.width, image.height, image.K)
 
 
@@ -112,6 +118,10 @@ class Observer:
         whole = is_whole(blob, target)
         if target.ball and whole:  # a partial blob's area says nothing of the ball's size
             u, v = ball_centre_pixel(camera, u, v, blob.area)
+        if not (np.isfinite(u) and np.isfinite(v)):  # K or D far from any real camera
+            raise ProtocolError(
+                f"K, D: the blob at ({blob.u:.1f}, {blob.v:.1f}) px maps to {u}, {v}"
+            )
         return EyeDetection(visible=True, u=u, v=v, radius=blob.radius, clipped=not whole), blob
 
     def _xyz(
