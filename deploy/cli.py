@@ -31,6 +31,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "restart": ("deploy.control", "restart a component of the running deployment"),
     "swap": ("deploy.control", "hand a part to another controller while the robot runs"),
     "down": ("deploy.control", "stop the running deployment"),
+    "arm": ("components.arm.node", "run an arm controller (active inference or IK baseline)"),
+    "head": ("components.head.node", "run the active inference head controller"),
+    "experiment": ("experiments.cli", "run one of the seed paper's experiments end to end"),
+    "demo": ("experiments.cli", "the main demo: the prism experiment, active inference vs IK"),
+    "metrics": ("experiments.cli", "recompute an experiment's results from its record"),
 }
 
 

@@ -147,6 +147,7 @@ class EventSeries:
     kind: tuple[str, ...]
     trial: tuple[int, ...]
     condition: tuple[str, ...]
+    marks: tuple[ExperimentEvent, ...] = ()  #: the messages themselves (targets, details)
 
     def times(self, kind: str) -> np.ndarray:
         """Sim times (s) of the marks of one ``kind`` (e.g. "trial_start")."""
@@ -371,6 +372,7 @@ class _Collector:
                 kind=tuple(m.kind for m in self.events),
                 trial=tuple(m.trial for m in self.events),
                 condition=tuple(m.condition for m in self.events),
+                marks=tuple(self.events),
             )
         return run
 

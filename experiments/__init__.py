@@ -1,0 +1,1 @@
+"""The seed paper's experiments, run on the full multi-process stack and measured from records."""

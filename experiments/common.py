@@ -1,0 +1,155 @@
+"""What every experiment shares: its options, its components, progress output, results files."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from experiments.stack import ComponentSpec
+
+#: Where runs go unless ``--out`` says otherwise.
+DEFAULT_OUT = Path("runs/experiments")
+
+
+@dataclass
+class Options:
+    """The options common to every experiment (see ``aicub experiment --help``)."""
+
+    seed: int = 0
+    discrepancy: str = "none"
+    encoder_noise_deg: float = 0.0
+    out: Path = DEFAULT_OUT
+    repeat: int = 1
+    rtf: str = "1.0"
+    arm_overrides: list[str] = field(default_factory=list)
+    head_overrides: list[str] = field(default_factory=list)
+    quiet: bool = False
+
+    @staticmethod
+    def add_arguments(parser: argparse.ArgumentParser, discrepancy: str) -> None:
+        parser.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
+        parser.add_argument(
+            "--discrepancy",
+            default=discrepancy,
+            help=f"body error: a preset (none, small, real-robot) or a TOML file "
+            f"(default {discrepancy})",
+        )
+        parser.add_argument(
+            "--encoder-noise-deg",
+            type=float,
+            default=0.0,
+            help="σ of the encoders' Gaussian noise (deg)",
+        )
+        parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
+        parser.add_argument(
+            "--repeat",
+            type=int,
+            default=1,
+            help="runs with seeds seed, seed+1, … (results averaged)",
+        )
+        parser.add_argument("--rtf", default="1.0", help="real-time factor of the simulator")
+        parser.add_argument(
+            "--set",
+            dest="arm_overrides",
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help="arm controller parameter override",
+        )
+        parser.add_argument(
+            "--head-set",
+            dest="head_overrides",
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help="head controller parameter override",
+        )
+        parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Options:
+        if args.repeat < 1:
+            raise SystemExit("--repeat: expected at least 1")
+        return cls(
+            seed=args.seed,
+            discrepancy=args.discrepancy,
+            encoder_noise_deg=args.encoder_noise_deg,
+            out=args.out,
+            repeat=args.repeat,
+            rtf=args.rtf,
+            arm_overrides=args.arm_overrides,
+            head_overrides=args.head_overrides,
+            quiet=args.quiet,
+        )
+
+
+def sim_component(options: Options, seed: int, extra: Sequence[str] = ()) -> ComponentSpec:
+    return ComponentSpec(
+        "sim",
+        "sim",
+        [
+            "--rtf",
+            options.rtf,
+            "--discrepancy",
+            options.discrepancy,
+            "--seed",
+            str(seed),
+            "--encoder-noise-deg",
+            str(options.encoder_noise_deg),
+            *extra,
+        ],
+    )
+
+
+def recorder_component() -> ComponentSpec:
+    return ComponentSpec(
+        "recorder",
+        "record",
+        ["-o", "{run_dir}/record.mcap", "--deployment", "{run_dir}/deployment.toml"],
+    )
+
+
+def overrides(flags: Sequence[str]) -> list[str]:
+    return [arg for flag in flags for arg in ("--set", flag)]
+
+
+class Progress:
+    """One line per step on stderr, with the wall time since the start."""
+
+    def __init__(self, name: str, quiet: bool = False) -> None:
+        self.name = name
+        self.quiet = quiet
+        self.start = time.monotonic()
+
+    def __call__(self, text: str) -> None:
+        if not self.quiet:
+            print(
+                f"[{self.name} {time.monotonic() - self.start:6.1f}s] {text}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+
+def write_results(path: Path, results: dict[str, Any]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def fmt(value: float | None, digits: int = 2) -> str:
+    return "—" if value is None else f"{value:.{digits}f}"
+
+
+def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A plain-text table with aligned columns."""
+    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows, strict=True)]
+    lines = ["  ".join(str(h).ljust(w) for h, w in zip(header, widths, strict=True))]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    return "\n".join(lines)

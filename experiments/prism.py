@@ -1,0 +1,286 @@
+"""Experiment 4 of the seed paper: active inference against inverse kinematics on a prism.
+
+The right arm and the torso reach the 8 vertices of a rectangular prism in turn while the head
+tracks the hand; first the active inference controller, then — swapped in at runtime through
+the supervisor, from the same start pose — the IK baseline, each of whose moves is timed to
+last as long as active inference took for that vertex (as the paper matched durations). The
+simulated body differs from the controllers' nominal model (``--discrepancy``, default
+``real-robot``), so open-loop IK inherits the model error that active inference corrects
+through vision. A vertex is reached when the stereo-seen hand is within 0.5 cm of it.
+
+Results (``results.json``): per controller ``mean_error_cm``, ``min_error_cm``, ``reached``
+and ``vertices`` (``target``, ``error_cm`` seen RMS over the settled last second,
+``true_error_cm`` from the simulator's truth, ``reached``, ``time_s``), and ``seed``,
+``discrepancy`` at the top.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from components.analysis.series import load_run
+from experiments import metrics
+from experiments.common import (
+    Options,
+    Progress,
+    fmt,
+    overrides,
+    recorder_component,
+    sim_component,
+    table,
+    write_results,
+)
+from experiments.stack import ComponentSpec, RunningStack
+from experiments.watch import Watcher, seen_error
+
+NAME = "prism"
+CONTROLLERS = ("active-inference", "ik")
+REACHED_M = 0.005
+#: The paper's vertex list, true vertices (the authors' shipped list had a typo).
+DEFAULT_PRISM = (-0.325, -0.400, 0.0, 0.10, 0.05, 0.20)
+
+
+def vertices(prism: tuple[float, ...] = DEFAULT_PRISM) -> list[list[float]]:
+    """The 8 vertices of the box x ∈ {x0, x1}, y ∈ {y0, y1}, z ∈ {z0, z1} (m), in the order
+    the arm visits them: near face first, a closed loop on each face."""
+    x0, x1, y0, y1, z0, z1 = prism
+    loop = [(y0, z0), (y1, z0), (y1, z1), (y0, z1)]
+    return [[x, y, z] for x in (x0, x1) for y, z in loop]
+
+
+@dataclass
+class PrismOptions(Options):
+    targets: list[list[float]] | None = None
+    trial_timeout_s: float = 15.0
+    settle_s: float = 1.5
+
+    @classmethod
+    def parse(cls, argv: list[str] | None) -> PrismOptions:
+        parser = argparse.ArgumentParser(prog="aicub experiment prism", description=__doc__)
+        Options.add_arguments(parser, discrepancy="real-robot")
+        group = parser.add_mutually_exclusive_group()
+        group.add_argument("--prism", help="X0,X1,Y0,Y1,Z0,Z1 (m), root frame")
+        group.add_argument("--vertices", type=Path, help="file of targets, one 'x y z' a line")
+        parser.add_argument(
+            "--trial-timeout",
+            type=float,
+            default=15.0,
+            help="sim seconds per vertex before giving up",
+        )
+        parser.add_argument(
+            "--settle",
+            type=float,
+            default=1.5,
+            help="sim seconds held at a vertex after reaching it",
+        )
+        args = parser.parse_args(argv)
+        base = Options.from_args(args)
+        opts = cls(**vars(base), trial_timeout_s=args.trial_timeout, settle_s=args.settle)
+        if args.prism:
+            try:
+                box = tuple(float(x) for x in args.prism.split(","))
+            except ValueError:
+                raise SystemExit(f"--prism {args.prism!r}: expected 6 numbers") from None
+            if len(box) != 6:
+                raise SystemExit(f"--prism {args.prism!r}: expected 6 numbers, got {len(box)}")
+            opts.targets = vertices(box)
+        elif args.vertices:
+            opts.targets = read_vertices(args.vertices)
+        return opts
+
+
+def read_vertices(path: Path) -> list[list[float]]:
+    out = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.split("#")[0].strip()
+        if not line:
+            continue
+        try:
+            point = [float(x) for x in line.replace(",", " ").split()]
+        except ValueError:
+            raise SystemExit(f"{path}:{n}: expected 3 numbers, got {line!r}") from None
+        if len(point) != 3:
+            raise SystemExit(f"{path}:{n}: expected 3 numbers, got {len(point)}")
+        out.append(point)
+    if not out:
+        raise SystemExit(f"{path}: no vertices")
+    return out
+
+
+def components(opts: PrismOptions, seed: int) -> list[ComponentSpec]:
+    arm = ["--arm", "right", "--name", "{name}", *overrides(opts.arm_overrides)]
+    return [
+        sim_component(opts, seed),
+        ComponentSpec("vision", "vision"),
+        ComponentSpec(
+            "head",
+            "head",
+            ["--name", "{name}", "--track", "hand", *overrides(opts.head_overrides)],
+            controls=["head"],
+            controller="active-inference",
+        ),
+        ComponentSpec(
+            "arm_ai",
+            "arm",
+            ["--controller", "active-inference", *arm],
+            controls=["torso", "right_arm"],
+            controller="active-inference",
+        ),
+        ComponentSpec(
+            "arm_ik",
+            "arm",
+            ["--controller", "ik", *arm],
+            controls=["torso", "right_arm"],
+            controller="ik",
+            autostart=False,
+        ),
+        recorder_component(),
+    ]
+
+
+def drive(stack: RunningStack, opts: PrismOptions, progress: Progress) -> None:
+    """Visit every vertex with each controller; marks go into the record."""
+    targets = opts.targets or vertices()
+    watcher = Watcher(stack._bus())
+    start_pose = stack.part("right_arm", "info")  # also proves the robot answers
+    del start_pose
+    ai_times: list[float] = []
+    for controller in CONTROLLERS:
+        if controller == "ik":
+            stack.world("reset")
+            watcher.wait_sim(watcher.t + 1.0)
+            answer = stack.supervisor("swap", part="right_arm", controller="ik")
+            progress(f"swapped right_arm to ik (handover {1000 * answer['handover_s']:.0f} ms)")
+        else:
+            stack.world("reset")
+            watcher.wait_sim(watcher.t + 1.0)
+        name = "arm_ai" if controller == "active-inference" else "arm_ik"
+        stack.event(NAME, watcher.t, "start", condition=controller)
+        for i, target in enumerate(targets):
+            goal = np.asarray(target)
+            duration = ai_times[i] if controller == "ik" else None
+            t0 = watcher.t
+            stack.event(
+                NAME, t0, "trial_start", trial=i, condition=controller, space="3d", target=target
+            )
+
+            def send(t: float, goal=goal, duration=duration, name=name) -> None:
+                stack.target(name, t, "3d", goal, duration=duration)
+
+            send(t0)
+            if controller == "ik":
+                watcher.wait_until(lambda _s: False, duration or opts.trial_timeout_s, 0.1, send)
+                reached = seen_error(watcher.snapshot(), goal)
+            else:
+                watcher.wait_until(
+                    lambda s, g=goal: (e := seen_error(s, g)) is not None and e <= REACHED_M,
+                    opts.trial_timeout_s,
+                    0.02,
+                    send,
+                )
+                ai_times.append(watcher.t - t0)
+                reached = seen_error(watcher.snapshot(), goal)
+            watcher.wait_until(lambda _s: False, opts.settle_s, 0.1, send)
+            stack.event(
+                NAME,
+                watcher.t,
+                "trial_end",
+                trial=i,
+                condition=controller,
+                space="3d",
+                target=target,
+            )
+            progress(
+                f"{controller}: vertex {i + 1}/{len(targets)} {target} "
+                f"seen error {fmt(None if reached is None else 100 * reached)} cm "
+                f"after {watcher.t - t0:.1f} s"
+            )
+        stack.event(NAME, watcher.t, "end", condition=controller)
+
+
+def summarize(
+    record: Path | list[Path], seed: int | None = None, discrepancy: str | None = None
+) -> dict[str, Any]:
+    """The results of a prism run from its record alone."""
+    run = load_run(record)
+    out: dict[str, Any] = {"experiment": NAME, "seed": seed, "discrepancy": discrepancy}
+    for controller in CONTROLLERS:
+        rows = []
+        for trial in metrics.trials(run):
+            if trial.experiment != NAME or trial.condition != controller:
+                continue
+            m = metrics.reach_metrics(metrics.error_trace(run, trial), trial, REACHED_M)
+            rows.append(
+                {
+                    "target": trial.target.tolist(),
+                    "error_cm": None if m["error"] is None else 100 * m["error"],
+                    "true_error_cm": None if m["true_error"] is None else 100 * m["true_error"],
+                    "reached": m["reached"],
+                    "time_s": m["time_s"],
+                    "duration_s": m["duration_s"],
+                    "path_length_m": m["path_length"],
+                }
+            )
+        errors = [r["error_cm"] for r in rows if r["error_cm"] is not None]
+        true_errors = [r["true_error_cm"] for r in rows if r["true_error_cm"] is not None]
+        out[controller] = {
+            "mean_error_cm": float(np.mean(errors)) if errors else None,
+            "min_error_cm": float(np.min(errors)) if errors else None,
+            "mean_true_error_cm": float(np.mean(true_errors)) if true_errors else None,
+            "reached": sum(r["reached"] for r in rows),
+            "vertices": rows,
+        }
+    return out
+
+
+def report(results: dict[str, Any]) -> str:
+    rows = []
+    for controller in CONTROLLERS:
+        r = results.get(controller)
+        if not r:
+            continue
+        times = [v["time_s"] for v in r["vertices"] if v["time_s"] is not None]
+        rows.append(
+            [
+                controller,
+                fmt(r["mean_error_cm"]),
+                fmt(r["min_error_cm"]),
+                fmt(r["mean_true_error_cm"]),
+                f"{r['reached']}/{len(r['vertices'])}",
+                fmt(float(np.mean(times)) if times else None, 1),
+            ]
+        )
+    head = [
+        "controller",
+        "mean error cm",
+        "min error cm",
+        "mean true error cm",
+        "reached",
+        "mean time s",
+    ]
+    paper = "paper (real iCub): active inference mean 0.67 cm, min 0.42; IK mean 1.69, min 1.1"
+    return table(head, rows) + "\n" + paper
+
+
+def run(opts: PrismOptions) -> list[dict[str, Any]]:
+    """Run the experiment ``opts.repeat`` times; returns each run's results."""
+    all_results = []
+    for seed in itertools.islice(itertools.count(opts.seed), opts.repeat):
+        run_id = f"{NAME}-seed{seed}"
+        progress = Progress(run_id, opts.quiet)
+        progress(f"starting the deployment (discrepancy {opts.discrepancy}, seed {seed})")
+        with RunningStack(NAME, components(opts, seed), opts.out, run_id) as stack:
+            progress(f"all components live; record {stack.record}")
+            drive(stack, opts, progress)
+        results = summarize(stack.record, seed, opts.discrepancy)
+        results["record"] = str(stack.record)
+        write_results(stack.run_dir / "results.json", results)
+        all_results.append(results)
+        progress(f"results in {stack.run_dir / 'results.json'}")
+    return all_results
