@@ -26,6 +26,8 @@ from protocols.codec import Message, ProtocolError
 from protocols.rpc import Request, RpcError, decode_reply, decode_request, encode_reply
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: Transmission queue sizes (batches) per zenoh priority, raised from the default of 2.
+TX_QUEUE_BATCHES = {"real_time": 8, "interactive_high": 16, "data": 16}
 
 log = logging.getLogger("aicub.bus")
 M = TypeVar("M", bound=Message)
@@ -96,6 +98,10 @@ class BusOptions:
             # Keep retrying the router forever: a component outlives a router restart.
             conf.insert_json5("connect/timeout_ms", "-1")
             conf.insert_json5("connect/exit_on_failure", "false")
+        # All parts' states go out in the same instant, and a camera frame is ~4 batches:
+        # zenoh's default queues (2 batches) drop such bursts on a loaded machine.
+        for queue, batches in TX_QUEUE_BATCHES.items():
+            conf.insert_json5(f"transport/link/tx/queue/size/{queue}", str(batches))
         if self.user is not None:
             conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
             conf.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password or ""))
