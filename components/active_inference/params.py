@@ -204,23 +204,24 @@ def load(
         for k in reversed(keys):
             nested = {k: nested}
         table = _merge(table, nested, f"--set {item}")
-    return build(section, table, path or "defaults")
+    return build(section, table)
 
 
-def build(section: str, table: Mapping[str, Any], where: Any) -> CommonParams:
-    """Validate a merged table into the section's dataclass."""
+def build(section: str, table: Mapping[str, Any]) -> CommonParams:
+    """Validate a merged table (defaults, file, overrides) into the section's dataclass; errors
+    name the key as ``section.key``."""
     cls = SECTIONS[section]
     hints = get_type_hints(cls)
     values: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         if f.name not in table:
-            raise ParamsError(f"{where}:{section}.{f.name}: missing")
-        values[f.name] = _convert(table[f.name], hints[f.name], f"{where}:{section}.{f.name}")
+            raise ParamsError(f"{section}.{f.name}: missing")
+        values[f.name] = _convert(table[f.name], hints[f.name], f"{section}.{f.name}")
     unknown = set(table) - set(values)
     if unknown:
-        raise ParamsError(f"{where}:{section}: unknown key(s) {sorted(unknown)}")
+        raise ParamsError(f"{section}: unknown key(s) {sorted(unknown)}")
     params = cls(**values)
-    params._validate(f"{where}:{section}")
+    params._validate(section)
     return params
 
 

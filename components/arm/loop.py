@@ -1,0 +1,243 @@
+"""The process shell around a controller: bus in, one update per period of sim time, bus out.
+
+Subscribes to the states of the controller's parts (``<robot>/<part>/state``) and, as asked,
+``vision/hand``, ``vision/object``, the controller's target key and the palm's skin. The
+clock is the robot's: a tick is due when every part has reported a state at least one period
+T after the last tick (states come at 100 Hz, so at T = 20 ms every other state). The wall
+clock is only used to wait. At each tick it hands the latest inputs to the controller and
+publishes the command, one JointCommand per part with ``source`` = the controller's name, and
+the Belief on ``controllers/<name>/belief`` (so a Belief means "running, with a state
+estimate").
+
+A part's state time going backwards means the robot restarted: the stored states are
+dropped, and once a fresh set is in, the controller is reset to those encoders. Bad input is
+counted and logged by the bus (wrong schema, unknown joints, a target in the wrong space)
+and otherwise ignored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+
+import numpy as np
+
+from components.arm.controller import Command, Controller, EncoderHistory, Inputs, Output
+from protocols import keys
+from protocols.bus import Bus
+from protocols.codec import ProtocolError
+from protocols.joints import PARTS, joint_id, split_joint_id
+from protocols.messages import JointCommand, JointState, Observation, Target, Touch
+
+log = logging.getLogger("aicub.control")
+
+#: A tick is due this much (s of sim time) before a full period, so rounding never skips one.
+TICK_TOLERANCE = 0.001
+#: A palm contact older than this (s of sim time) no longer counts.
+TOUCH_MAX_AGE = 0.1
+#: Wall-clock seconds without a complete set of states before the shell says so.
+STALL_WARNING = 2.0
+
+
+def commands_by_part(
+    command: Command, t: float, seq: int, source: str
+) -> list[tuple[str, JointCommand]]:
+    """The command split into (part, JointCommand) pairs, joints in the command's order."""
+    names: dict[str, list[int]] = {}
+    for k, jid in enumerate(command.joints):
+        part, _ = split_joint_id(jid)
+        names.setdefault(part, []).append(k)
+    out = []
+    for part, index in names.items():
+        out.append(
+            (
+                part,
+                JointCommand(
+                    t=t,
+                    seq=seq,
+                    source=source,
+                    mode=command.mode,
+                    names=[split_joint_id(command.joints[k])[1] for k in index],
+                    values=[float(command.values[k]) for k in index],
+                    ref_speed=None
+                    if command.ref_speed is None
+                    else [float(command.ref_speed[k]) for k in index],
+                ),
+            )
+        )
+    return out
+
+
+class ControlLoop:
+    """Runs ``controller`` as the component ``name`` on ``bus``."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        controller: Controller,
+        name: str,
+        hand: bool = False,
+        obj: bool = False,
+        target_space: str | None = None,
+        touch_hand: str | None = None,
+    ) -> None:
+        self.bus = bus
+        self.controller = controller
+        self.name = name
+        self.target_space = target_space
+        self.touch_hand = touch_hand
+        self._subscribe_hand = hand
+        self._subscribe_object = obj
+        self._cond = threading.Condition()
+        self._states: dict[str, JointState] = {}
+        self._hand: Observation | None = None
+        self._object: Observation | None = None
+        self._target: Target | None = None
+        self._touch: Touch | None = None
+        self._history = EncoderHistory()
+        self._last_tick: float | None = None
+        self._seq = 0
+        self.ticks = 0
+        self.restarts = 0
+
+    # --- input -----------------------------------------------------------------------------
+
+    def subscribe(self) -> None:
+        robot = self.bus.robot
+        for part in self.controller.parts:
+            self.bus.subscribe(
+                keys.state(robot, part),
+                JointState,
+                lambda _k, msg, part=part: self._on_state(part, msg),
+                validate=lambda _k, msg, part=part: _check_state(part, msg),
+            )
+        if self._subscribe_hand:
+            self.bus.subscribe(keys.VISION_HAND, Observation, lambda _k, m: self._store("_hand", m))
+        if self._subscribe_object:
+            self.bus.subscribe(
+                keys.VISION_OBJECT, Observation, lambda _k, m: self._store("_object", m)
+            )
+        if self.target_space is not None:
+            self.bus.subscribe(
+                keys.target(self.name),
+                Target,
+                lambda _k, m: self._store("_target", m),
+                validate=self._check_target,
+            )
+        if self.touch_hand is not None:
+            self.bus.subscribe(
+                keys.skin(robot, self.touch_hand), Touch, lambda _k, m: self._store("_touch", m)
+            )
+
+    def _check_target(self, _key: str, target: Target) -> None:
+        if target.space != self.target_space:
+            raise ProtocolError(
+                f"space: a {target.space} target for a controller in {self.target_space}"
+            )
+
+    def _store(self, attribute: str, message: object) -> None:
+        with self._cond:
+            setattr(self, attribute, message)
+
+    def _on_state(self, part: str, state: JointState) -> None:
+        with self._cond:
+            previous = self._states.get(part)
+            if previous is not None and state.t < previous.t - 1e-9:
+                log.warning(
+                    "%s state time went back (%.3f → %.3f s): robot restarted",
+                    part,
+                    previous.t,
+                    state.t,
+                )
+                self._states.clear()
+                self._history.clear()
+            self._states[part] = state
+            self._cond.notify()
+
+    # --- the loop ----------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        """Step until ``stop`` is set (call :meth:`subscribe` first)."""
+        stop_ready = getattr(stop, "ready", None)
+        if stop_ready is not None:
+            stop_ready()
+        last_progress = time.monotonic()
+        warned = False
+        while not stop.is_set():
+            with self._cond:
+                self._cond.wait(0.05)
+                inputs = self._due_inputs()
+            if inputs is None:
+                if not warned and time.monotonic() - last_progress > STALL_WARNING:
+                    missing = [p for p in self.controller.parts if p not in self._states]
+                    log.warning(
+                        "no complete robot state for %.0f s (missing: %s)",
+                        STALL_WARNING,
+                        ", ".join(missing) or "none, time stands still",
+                    )
+                    warned = True
+                continue
+            last_progress, warned = time.monotonic(), False
+            self._publish(inputs.t, self.controller.update(inputs))
+
+    def _due_inputs(self) -> Inputs | None:
+        """The inputs of a due tick (resetting the controller first if needed), else None."""
+        if any(p not in self._states for p in self.controller.parts):
+            return None
+        t = min(self._states[p].t for p in self.controller.parts)
+        encoders, velocities = self._encoders()
+        if not self._history.times or t > self._history.times[-1]:
+            self._history.append(t, encoders)
+        last = self._last_tick
+        if last is None or t < last - 1e-9:
+            if last is not None:
+                self.restarts += 1
+            self.controller.reset(t, encoders)
+            self._last_tick = t
+        elif t < last + self.controller.period - TICK_TOLERANCE:
+            return None
+        else:
+            behind = t - last >= 2.0 * self.controller.period - TICK_TOLERANCE
+            self._last_tick = t if behind else last + self.controller.period
+        touch = self._touch
+        touching = touch is not None and touch.contact and abs(t - touch.t) <= TOUCH_MAX_AGE
+        return Inputs(
+            t=t,
+            encoders=encoders,
+            velocities=velocities,
+            hand=self._hand,
+            object=self._object,
+            target=self._target,
+            touch=touching,
+            history=self._history,
+        )
+
+    def _encoders(self) -> tuple[dict[str, float], dict[str, float]]:
+        positions: dict[str, float] = {}
+        velocities: dict[str, float] = {}
+        for part, state in self._states.items():
+            for name, p, v in zip(state.names, state.position, state.velocity, strict=True):
+                positions[joint_id(part, name)] = p
+                velocities[joint_id(part, name)] = v
+        return positions, velocities
+
+    # --- output ------------------------------------------------------------------------------
+
+    def _publish(self, t: float, output: Output) -> None:
+        values = np.asarray(output.command.values, dtype=float)
+        if not np.all(np.isfinite(values)):
+            log.error("controller produced a non-finite command %s: not sent", values)
+            return
+        self._seq += 1
+        self.ticks += 1
+        for part, command in commands_by_part(output.command, t, self._seq, self.name):
+            self.bus.publish(keys.command(self.bus.robot, part), command)
+        self.bus.publish(keys.belief(self.name), dataclasses.replace(output.belief, seq=self._seq))
+
+
+def _check_state(part: str, state: JointState) -> None:
+    unknown = [n for n in state.names if n not in PARTS[part]]
+    if unknown:
+        raise ProtocolError(f"names: unknown joints of {part}: {unknown}")

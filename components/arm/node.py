@@ -1,0 +1,146 @@
+"""``aicub arm``: an arm controller process (active inference or the IK baseline).
+
+    aicub arm --arm right --controller active-inference --name right_arm_ai
+    aicub arm --arm right --controller ik --duration 6 --name right_arm_ik
+
+Both read ``<robot>/torso/state`` and ``<robot>/<arm>_arm/state`` (and ``head/state`` in 2-D),
+``vision/hand``, ``vision/object`` and ``controllers/<name>/target``, step every period T of
+simulation time, and publish on ``<robot>/torso/command`` and ``<robot>/<arm>_arm/command``
+(``source`` = the name) and ``controllers/<name>/belief``. The active inference controller
+sends velocities and stops on palm contact (``<robot>/skin/<arm>_hand``); the IK controller
+sends position moves. Parameters: ``components/active_inference/defaults.toml``, a file
+(``--params``) and ``--set KEY=VALUE`` overrides; the IK controller takes its joints' limits
+from the same ``limits_deg`` table, so that both controllers work in the same box.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+import numpy as np
+
+from components.active_inference import params as params_module
+from components.active_inference.params import ArmParams, ParamsError
+from components.arm.active_inference import ActiveInferenceArm, model_joint_limits
+from components.arm.loop import ControlLoop
+from components.ik.controller import InverseKinematicsArm
+from components.ik.solver import IkSolver
+from kinematics import nominal_model
+from protocols.bus import BusOptions
+from protocols.component import run_component
+
+log = logging.getLogger("aicub.arm")
+
+CONTROLLERS = ("active-inference", "ik")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="aicub arm", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--arm", choices=("right", "left"), default="right")
+    parser.add_argument("--controller", choices=CONTROLLERS, default="active-inference")
+    parser.add_argument(
+        "--name", help="component and source name (default <arm>_arm_ai or <arm>_arm_ik)"
+    )
+    parser.add_argument("--params", metavar="FILE", help="parameter file over the defaults")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="parameter override, TOML value (e.g. sigma_v_3d=0.01, use_vision=false)",
+    )
+    parser.add_argument("--space", choices=("3d", "2d"), help="visual space (same as --set)")
+    parser.add_argument(
+        "--attractor",
+        choices=("auto", "object", "target"),
+        default="auto",
+        help="ρ from vision/object, from the target key, or the target once one arrived (auto)",
+    )
+    ik = parser.add_argument_group("inverse kinematics")
+    ik.add_argument(
+        "--duration", type=float, default=6.0, help="seconds each move lasts (default 6)"
+    )
+    ik.add_argument(
+        "--ik-joints",
+        metavar="J,J,...",
+        help="joints to solve (default: the belief's joints, the 'joints' parameter)",
+    )
+    ik.add_argument(
+        "--retarget-mm",
+        type=float,
+        default=5.0,
+        help="a target that moves less than this is not solved again (default 5)",
+    )
+    BusOptions.add_arguments(parser)
+    return parser
+
+
+def load_params(args: argparse.Namespace) -> ArmParams:
+    overrides = list(args.overrides)
+    if args.space is not None:
+        overrides.append(f'space="{args.space}"')
+    if args.controller == "ik" and args.ik_joints:
+        names = ", ".join(f'"{j.strip()}"' for j in args.ik_joints.split(","))
+        overrides.append(f"joints=[{names}]")
+    params = params_module.load("arm", args.params, overrides)
+    params.joint_ids(args.arm)  # names are checked here, before the bus is opened
+    return params
+
+
+def build_controller(args: argparse.Namespace, params: ArmParams, name: str):
+    if args.controller == "active-inference":
+        return ActiveInferenceArm(name, args.arm, params, attractor=args.attractor)
+    if params.space != "3d":
+        raise ParamsError('the IK controller works in 3-D: space must be "3d"')
+    body = nominal_model()
+    limits = params.step_limits(model_joint_limits(body))
+    solver = IkSolver(args.arm, params.joint_ids(args.arm), limits.mu_min, limits.mu_max, body)
+    return InverseKinematicsArm(
+        name,
+        args.arm,
+        solver,
+        args.duration,
+        params.period,
+        attractor=args.attractor,
+        retarget=args.retarget_mm / 1000.0,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    short = "ai" if args.controller == "active-inference" else "ik"
+    name = args.name or f"{args.arm}_arm_{short}"
+    try:
+        params = load_params(args)
+        controller = build_controller(args, params, name)
+    except (ParamsError, ValueError) as exc:
+        parser.error(str(exc))
+    if not np.isfinite(args.duration) or args.duration <= 0:
+        parser.error(f"--duration {args.duration}: must be positive")
+    options = BusOptions.from_args(args)
+
+    def serve(bus, stop) -> None:
+        loop = ControlLoop(
+            bus,
+            controller,
+            name,
+            hand=True,
+            obj=True,
+            target_space=params.space,
+            touch_hand=f"{args.arm}_hand" if args.controller == "active-inference" else None,
+        )
+        loop.subscribe()
+        log.info(
+            "%s controller of the %s arm, %s, joints %s",
+            args.controller,
+            args.arm,
+            params.space,
+            ", ".join(controller.joints),
+        )
+        loop.run(stop)
+        log.info("%d ticks, %d robot restarts", loop.ticks, loop.restarts)
+
+    return run_component(name, options, serve)

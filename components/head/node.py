@@ -1,0 +1,58 @@
+"""``aicub head``: the active inference head controller process.
+
+Reads ``<robot>/head/state``, ``<robot>/torso/state`` and ``vision/object``; every period T
+of simulation time publishes velocities of neck_pitch, neck_yaw and eyes_tilt on
+``<robot>/head/command`` (``source`` = the name) and a Belief on ``controllers/<name>/belief``.
+Parameters: the ``[head]`` table of ``components/active_inference/defaults.toml``, a file
+(``--params``) and ``--set KEY=VALUE`` overrides.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+from components.active_inference import params as params_module
+from components.active_inference.params import ParamsError
+from components.arm.loop import ControlLoop
+from components.head.controller import ActiveInferenceHead
+from protocols.bus import BusOptions
+from protocols.component import run_component
+
+log = logging.getLogger("aicub.head")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="aicub head", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--name", default="head", help="component and source name (head)")
+    parser.add_argument("--params", metavar="FILE", help="parameter file over the defaults")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="parameter override, TOML value (e.g. attractor_gain=1)",
+    )
+    BusOptions.add_arguments(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        params = params_module.load("head", args.params, args.overrides)
+        controller = ActiveInferenceHead(args.name, params)
+    except (ParamsError, ValueError) as exc:
+        parser.error(str(exc))
+    options = BusOptions.from_args(args)
+
+    def serve(bus, stop) -> None:
+        loop = ControlLoop(bus, controller, args.name, obj=True)
+        loop.subscribe()
+        log.info("head controller, joints %s", ", ".join(controller.joints))
+        loop.run(stop)
+        log.info("%d ticks, %d robot restarts", loop.ticks, loop.restarts)
+
+    return run_component(args.name, options, serve)

@@ -1,0 +1,1 @@
+"""The inverse kinematics baseline: a constrained solver on the nominal model and its controller."""

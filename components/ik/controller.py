@@ -1,0 +1,128 @@
+"""The inverse kinematics baseline arm controller: solve on the nominal model, move open loop.
+
+As the paper used iKin: for each new 3-D target it solves the joint angles on the nominal
+model from the current encoders (:mod:`components.ik.solver`), then moves there in position
+mode with each joint's reference speed set so that every joint arrives after ``duration``
+seconds, |q* − q₀| / duration (at least ``min_speed``). Vision is not used to correct: the
+model's error shows as the distance between where the model puts the hand and where the
+eyes see it. The command is re-sent every period, so the robot always has a fresh command
+from its active source. A target that moves less than ``retarget`` (m) from the one solved
+for is the same target (the stereo object jitters by a millimetre or so). Before the first
+target the arm holds the pose it was reset at.
+
+The Belief message, as for the active inference controller (so that records, plots and a
+controller swap treat both alike): ``mu`` is the joint set-point q* (rad), ``mu_dot`` and
+``action`` the planned joint velocity (signed reference speed until a joint is within
+0.1° of q*, then 0), ``error_proprio`` s_p − q*, ``error_dynamics`` zeros, ``free_energy``
+the solver's residual |g(q*) − x| (m), ``hand_predicted`` the model's marker at the encoders,
+``hand_seen`` the stereo hand, ``error_visual`` their difference, ``attractor`` the target.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Literal
+
+import numpy as np
+
+from components.arm.active_inference import AttractorSource
+from components.arm.controller import Command, Inputs, Output, as_list, fresh
+from components.ik.solver import IkSolution, IkSolver
+from protocols.messages import Belief
+
+#: A joint within this of its set-point (rad) has arrived.
+ARRIVED = np.radians(0.1)
+#: Hand observations older than this (s) are not reported.
+MAX_OBSERVATION_AGE = 0.1
+
+
+class InverseKinematicsArm:
+    """One arm (and torso joints among ``solver.joints``) moved open loop to IK solutions."""
+
+    def __init__(
+        self,
+        name: str,
+        arm: Literal["right", "left"],
+        solver: IkSolver,
+        duration: float,
+        period: float = 0.02,
+        attractor: AttractorSource = "auto",
+        retarget: float = 0.005,
+        min_speed: float = np.radians(0.1),
+    ) -> None:
+        if not duration > 0:
+            raise ValueError(f"duration must be positive, got {duration}")
+        self.name = name
+        self.solver = solver
+        self.joints = solver.joints
+        self.duration = duration
+        self.period = period
+        self.attractor_source = attractor
+        self.retarget = retarget
+        self.min_speed = min_speed
+        self.parts = ("torso", f"{arm}_arm")
+        self.goal: np.ndarray | None = None
+        self.speed: np.ndarray | None = None
+        self.target: np.ndarray | None = None
+        self.solution: IkSolution | None = None
+
+    def reset(self, t: float, encoders: Mapping[str, float]) -> None:
+        """Hold the pose at the encoders; forget the target."""
+        self.goal = self._encoders(encoders)
+        self.speed = np.full(len(self.joints), self.min_speed)
+        self.target = None
+        self.solution = None
+
+    def update(self, inputs: Inputs) -> Output:
+        if self.goal is None:
+            self.reset(inputs.t, inputs.encoders)
+        q = self._encoders(inputs.encoders)
+        target = self._target(inputs)
+        if target is not None and (
+            self.target is None or np.linalg.norm(target - self.target) > self.retarget
+        ):
+            self._plan(target, inputs.encoders, q)
+        moving = np.abs(self.goal - q) > ARRIVED
+        velocity = np.where(moving, np.sign(self.goal - q) * self.speed, 0.0)
+        predicted, _ = self.solver.marker(q, inputs.encoders)
+        hand = fresh(inputs.hand, inputs.t, MAX_OBSERVATION_AGE)
+        seen = None if hand is None or hand.xyz is None else np.array(hand.xyz)
+        belief = Belief(
+            t=inputs.t,
+            seq=0,
+            controller=self.name,
+            space="3d",
+            joints=list(self.joints),
+            mu=as_list(self.goal),
+            mu_dot=as_list(velocity),
+            action=as_list(velocity),
+            encoders=as_list(q),
+            free_energy=0.0 if self.solution is None else self.solution.residual,
+            error_proprio=as_list(q - self.goal),
+            error_dynamics=[0.0] * len(self.joints),
+            error_visual=None if seen is None else as_list(seen - predicted),
+            hand_predicted=as_list(predicted),
+            hand_seen=as_list(seen),
+            attractor=as_list(self.target),
+        )
+        command = Command("position", self.joints, self.goal.copy(), self.speed.copy())
+        return Output(command, belief)
+
+    def _plan(self, target: np.ndarray, encoders: Mapping[str, float], q: np.ndarray) -> None:
+        self.solution = self.solver.solve(target, encoders)
+        self.target = target
+        self.goal = self.solution.q
+        self.speed = np.maximum(np.abs(self.goal - q) / self.duration, self.min_speed)
+
+    def _encoders(self, encoders: Mapping[str, float]) -> np.ndarray:
+        return np.array([encoders.get(j, 0.0) for j in self.joints])
+
+    def _target(self, inputs: Inputs) -> np.ndarray | None:
+        use_target = self.attractor_source == "target" or (
+            self.attractor_source == "auto" and inputs.target is not None
+        )
+        if use_target:
+            return None if inputs.target is None else np.array(inputs.target.position)
+        if inputs.object is None or inputs.object.xyz is None:
+            return self.target
+        return np.array(inputs.object.xyz)

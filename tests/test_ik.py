@@ -1,0 +1,112 @@
+"""The IK baseline: the solver on the nominal model, the open-loop controller on a numpy plant."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from components.active_inference import params
+from components.arm.active_inference import model_joint_limits
+from components.arm.controller import Inputs
+from components.arm.plant import KinematicPlant, run_closed_loop
+from components.ik.controller import InverseKinematicsArm
+from components.ik.solver import IkSolver
+from kinematics import RIGHT_MARKER_OFFSET, nominal_model
+from protocols.messages import Target
+
+D = np.radians
+SEED_POSE = {
+    "torso/torso_yaw": D(-10.49),
+    "right_arm/shoulder_pitch": D(-25.0),
+    "right_arm/shoulder_roll": D(22.14),
+    "right_arm/shoulder_yaw": D(5.40),
+    "right_arm/elbow": D(55.48),
+    "right_arm/wrist_prosup": D(45.0),
+}
+JOINTS = ("torso/torso_yaw", "right_arm/shoulder_roll", "right_arm/shoulder_yaw", "right_arm/elbow")
+#: The seed's soft limits of those joints (deg).
+LOWER, UPPER = D([-50.0, 10.0, -30.0, 15.0]), D([45.0, 150.0, 70.0, 100.0])
+NOMINAL = nominal_model()
+#: The eight vertices of the paper's prism (root frame, m).
+PRISM = [np.array(v) for v in itertools.product([-0.325, -0.400], [0.0, 0.10], [0.05, 0.20])]
+
+
+def solver(joints=JOINTS, lower=LOWER, upper=UPPER) -> IkSolver:
+    return IkSolver("right", joints, lower, upper)
+
+
+@pytest.mark.parametrize("vertex", PRISM, ids=lambda v: ",".join(f"{x:g}" for x in v))
+def test_solver_reaches_every_prism_vertex_within_limits(vertex):
+    solution = solver().solve(vertex, SEED_POSE)
+    q = dict(SEED_POSE) | solution.as_dict()
+    assert np.linalg.norm(NOMINAL.marker_position("right", q) - vertex) < 1e-4
+    assert solution.residual < 1e-4
+    assert np.all(solution.q >= LOWER) and np.all(solution.q <= UPPER)
+
+
+def test_solver_with_more_joints_and_an_unreachable_target():
+    joints = (*JOINTS, "right_arm/shoulder_pitch")
+    more = solver(joints, np.append(LOWER, D(-95.5)), np.append(UPPER, D(5.0)))
+    assert more.solve([-0.42, 0.05, 0.25], SEED_POSE).residual < 1e-4
+    # Out of reach: the closest point, at about the distance the arm falls short.
+    far = solver().solve([-0.70, 0.10, 0.10], SEED_POSE)
+    assert 0.2 < far.residual < 0.45
+
+
+def ik(duration=4.0) -> InverseKinematicsArm:
+    return InverseKinematicsArm("ik", "right", solver(), duration)
+
+
+def plant(body=NOMINAL) -> KinematicPlant:
+    return KinematicPlant(body, dict(SEED_POSE), model_joint_limits(NOMINAL), field_of_view=False)
+
+
+@pytest.mark.parametrize("vertex", PRISM[::3], ids=lambda v: ",".join(f"{x:g}" for x in v))
+def test_controller_reaches_the_target_in_the_set_duration(vertex):
+    robot = plant()
+    target = Target(t=0.0, seq=1, space="3d", position=list(vertex))
+    trace = run_closed_loop(ik(duration=4.0), robot, 6.0, target=target)
+    errors = np.array([np.linalg.norm(h - vertex) for h in trace.hand])
+    assert errors[-1] < 2e-3
+    arrival = trace.t[int(np.argmax(errors < 2e-3))]
+    assert 3.5 < arrival < 4.5  # every joint arrives together, after the set duration
+    commands = [o.command for o in trace.outputs]
+    assert all(c.mode == "position" for c in commands)
+    np.testing.assert_allclose(commands[-1].values, trace.outputs[-1].belief.mu)
+
+
+def test_open_loop_keeps_the_model_error():
+    """With a moved marker the IK arm arrives where the model says, off by the model error."""
+    vertex = PRISM[0]
+    moved = NOMINAL.with_marker_offset("right", np.add(RIGHT_MARKER_OFFSET, [0.01, 0.01, -0.01]))
+    robot = plant(moved)
+    run_closed_loop(
+        ik(), robot, 6.0, target=Target(t=0.0, seq=1, space="3d", position=list(vertex))
+    )
+    believed = NOMINAL.marker_position("right", robot.q)
+    assert np.linalg.norm(believed - vertex) < 2e-3
+    assert np.linalg.norm(robot.hand("right") - vertex) > 0.015
+
+
+def test_a_jittering_target_is_not_replanned():
+    ctl = ik()
+    robot = plant()
+    ctl.reset(0.0, robot.q)
+    first = Target(t=0.0, seq=1, space="3d", position=list(PRISM[1]))
+    ctl.update(Inputs(t=0.0, encoders=dict(robot.q), target=first))
+    solved = ctl.solution
+    jitter = Target(t=0.02, seq=2, space="3d", position=list(PRISM[1] + 0.001))
+    ctl.update(Inputs(t=0.02, encoders=dict(robot.q), target=jitter))
+    assert ctl.solution is solved
+    far = Target(t=0.04, seq=3, space="3d", position=list(PRISM[2]))
+    ctl.update(Inputs(t=0.04, encoders=dict(robot.q), target=far))
+    assert ctl.solution is not solved
+
+
+def test_limits_come_from_the_active_inference_parameters():
+    arm = params.load("arm")
+    limits = arm.step_limits(model_joint_limits(NOMINAL))
+    np.testing.assert_allclose(limits.mu_min, LOWER)
+    np.testing.assert_allclose(limits.mu_max, UPPER)
