@@ -151,6 +151,7 @@ class RunningStack:
             answers = request(self.bus, "status", self.name, timeout=1.0)
             status = next((a for a in answers if a.get("ok")), None)
             if status is not None and status["busy"] is None:
+                self.run_dir = Path(status["run_dir"])  # the supervisor picks a free name
                 bad = [u for u in status["units"] if u["state"] in ("failed", "exited")]
                 if bad:
                     raise ExperimentError(f"components failed: {bad}")
