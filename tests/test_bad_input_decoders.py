@@ -17,9 +17,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import types
-import typing
-from typing import Any, Literal, get_args, get_origin
 
 import msgpack
 import numpy as np
@@ -34,7 +31,7 @@ from components.vision.sync import ImagePair
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import MESSAGE_TYPES, ProtocolError
-from protocols.codec import MAX_PAYLOAD, Record
+from protocols.codec import MAX_PAYLOAD
 from protocols.joints import PARTS
 from protocols.messages import (
     Belief,
@@ -49,6 +46,7 @@ from protocols.messages import (
     WorldTruth,
 )
 from protocols.rpc import Request, decode_request, encode_request
+from tests.faults import mutated, mutations
 
 SETTINGS = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -184,76 +182,6 @@ def test_valid_messages_round_trip_and_extra_fields_change_nothing(message, extr
 
 
 # --- one field mutated -------------------------------------------------------------------------
-
-MISSING = object()  #: a mutation that deletes the field
-
-
-def wrong_values(tp: Any, meta: typing.Mapping[str, Any]) -> list[Any]:
-    """Values a field of annotation ``tp`` must refuse (None included when it is required)."""
-    optional = get_origin(tp) in (typing.Union, types.UnionType)
-    if optional:
-        (tp,) = [a for a in get_args(tp) if a is not type(None)]
-    nulls = [] if optional else [None]
-    origin = get_origin(tp)
-    if tp is float:
-        return [*nulls, math.nan, math.inf, -math.inf, "1.0", True, [1.0]]
-    if tp is int:
-        return [*nulls, 1.5, True, "1", b"1"]
-    if tp is str:
-        return [*nulls, 1, b"x", ["a"], 1.0]
-    if tp is bytes:
-        return [*nulls, "text", 1, [1, 2]]
-    if tp is bool:
-        return [*nulls, 1, "true", 0.0]
-    if origin is Literal:
-        return [*nulls, "nonsense", 1, ""]
-    if origin is list:
-        out: list[Any] = [*nulls, {}, "abc", 1.0]
-        length = meta.get("length")
-        if length is not None:
-            out += [[0.0] * (length - 1), [0.0] * (length + 1)]
-        return out
-    if isinstance(tp, type) and issubclass(tp, Record):
-        return [*nulls, [1], "x", 1.0]
-    raise AssertionError(f"no wrong values for {tp!r}")
-
-
-def mutations(cls: type[Record], data: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
-    """Every (path, wrong value) of one decoded map: each field, nested records' fields and
-    each item of a float list."""
-    hints = typing.get_type_hints(cls)
-    out: list[tuple[str, Any]] = []
-    for f in dataclasses.fields(cls):
-        path = f"{prefix}{f.name}"
-        if f.default is dataclasses.MISSING:
-            out.append((path, MISSING))
-        out += [(path, v) for v in wrong_values(hints[f.name], f.metadata)]
-        value = data.get(f.name)
-        if isinstance(value, dict):
-            nested = hints[f.name]
-            nested = next((a for a in get_args(nested) if a is not type(None)), nested)
-            out += mutations(nested, value, f"{path}.")
-        elif isinstance(value, list) and value and isinstance(value[0], float):
-            i = len(value) - 1
-            out += [(f"{path}[{i}]", v) for v in (math.nan, math.inf, "x", None)]
-    return out
-
-
-def mutated(data: dict[str, Any], path: str, value: Any) -> dict[str, Any]:
-    """A deep copy of ``data`` with ``path`` (``a.b`` / ``a[i]``) set to ``value`` or deleted."""
-    out = msgpack.unpackb(msgpack.packb(data, use_bin_type=True), raw=False)
-    *parents, last = path.split(".")
-    node = out
-    for name in parents:
-        node = node[name]
-    if last.endswith("]"):
-        name, index = last[:-1].split("[")
-        node[name][int(index)] = value
-    elif value is MISSING:
-        del node[last]
-    else:
-        node[last] = value
-    return out
 
 
 @SETTINGS

@@ -2,7 +2,8 @@
 
 Subscribes to ``**`` (or ``--keys``) and to liveliness changes, hands every sample to the
 :class:`~components.recorder.recorder.Recorder`, and answers ``recorder/<name>/status`` with
-its counters (declared after the subscriptions: a reply means the recorder is listening).
+its counters and the bad status requests it refused, per key (declared after the
+subscriptions: a reply means the recorder is listening).
 SIGINT/SIGTERM finish the file with its summary and index; SIGKILL loses at most about
 ``--flush-interval`` seconds.
 """
@@ -30,7 +31,7 @@ from components.records.reader import KeyFilter
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.component import run_component
-from protocols.rpc import Request
+from protocols.rpc import Request, RpcError
 
 MIB = 1024 * 1024
 
@@ -161,8 +162,10 @@ def main(argv: list[str] | None = None) -> int:
             component = str(sample.key_expr).removeprefix(keys.alive(""))
             recorder.liveliness(component, sample.kind == zenoh.SampleKind.PUT)
 
-        def on_status(_request: Request) -> dict:
-            return dict(recorder.status())
+        def on_status(request: Request) -> dict:
+            if request.op != "status":
+                raise RpcError(f"unknown op {request.op!r} ({status_key(args.name)} knows: status)")
+            return {**recorder.status(), "rejected": bus.rejections.snapshot()}
 
         subscribers = [bus.subscribe_raw(e, on_sample_for(i)) for i, e in enumerate(expressions)]
         subscribers.append(

@@ -32,9 +32,7 @@ import json
 import math
 from typing import Any
 
-import msgpack
-
-from protocols.codec import unpack
+from protocols.codec import ProtocolError, unpack
 from protocols.messages import (
     MESSAGE_TYPES,
     Belief,
@@ -111,9 +109,9 @@ def message_times(payload: bytes, log_time: int) -> tuple[int, int]:
     Falls back to (log_time, 0) for a payload that is not a msgpack map with a finite,
     non-negative ``t``: the recorder stores bad input too, it only cannot date it.
     """
-    try:
-        data = msgpack.unpackb(payload, raw=False)
-    except Exception:  # msgpack raises several unrelated types on garbage
+    try:  # bounded: a payload of nested lists must not cost the recorder a gigabyte
+        data = unpack(payload, "payload")
+    except ProtocolError:
         return log_time, 0
     if not isinstance(data, dict):
         return log_time, 0

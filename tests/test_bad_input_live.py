@@ -1,0 +1,305 @@
+"""Bad input, live: thousands of malformed messages on every key each running component reads.
+
+A deployment (router, robot server, vision, recorder, supervisor; no restarts, so that a
+crash shows) gets, on every key one of its components decodes, a corpus of payloads that must
+be refused (:func:`tests.faults.malformed`: garbage, a memory bomb, another schema version,
+every one-field mutation, unknown joint names, intrinsics OpenCV cannot use) cycled to
+``PER_KEY`` messages, as fast as the test can send them; and bad requests on every rpc key.
+Judged from the components themselves:
+
+- every process is still the one that started (same pid, no restart);
+- each refused message is counted, on its key, exactly (the receivers' rpc ``info``/status);
+- the logs name the key and the reason, rate-limited (not one line per message);
+- every bad request gets ``ok: false`` with an error that is not an internal one;
+- valid traffic goes on during the flood: states without a seq gap, observations, a valid
+  command obeyed; a command beyond the limits is clamped;
+- resident memory after a second flood is within ``RSS_GROWTH_MIB`` of after the first.
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from components.records.reader import Recording
+from kinematics.camera import ICUB_SIM_CAMERA
+from protocols import keys
+from protocols.joints import PARTS
+from protocols.messages import Image, JointCommand, JointState, Observation
+from protocols.rpc import encode_request
+from tests.deployed import Deployed
+from tests.faults import GARBAGE, flood, flood_queries, malformed, repeat, rss_mib, wait_until
+
+pytestmark = pytest.mark.slow
+
+ROBOT = "icubSim"
+PER_KEY = 1000  #: malformed messages per key and flood
+REQUESTS_PER_KEY = 150  #: bad requests per rpc key and flood
+RSS_GROWTH_MIB = 30.0  #: allowed resident-memory growth between the two floods
+#: How far the joint servo may pass a limit the reference stops at (0.3° at 60 deg/s, 0.5° at
+#: the 100 deg/s position-mode speed limit): the reference itself never passes it.
+SERVO_OVERSHOOT = 0.012
+
+DEPLOYMENT = """
+name = "badinput"
+[router]
+lease_ms = 1000
+[defaults]
+restart = "never"
+start_timeout_s = 90
+[[component]]
+name = "sim"
+command = "sim"
+[[component]]
+name = "vision"
+command = "vision"
+[[component]]
+name = "recorder"
+command = "record"
+args = ["-o", "{run_dir}/record.mcap"]
+"""
+
+SIM_K = ICUB_SIM_CAMERA.matrix.ravel().tolist()
+
+
+def command_corpus(part: str) -> list[tuple[str, bytes]]:
+    example = JointCommand(0.0, 0, "fuzz", "velocity", [PARTS[part][0]], [0.0])
+    unknown = JointCommand(0.0, 0, "fuzz", "velocity", ["nose"], [0.1])
+    other_arm = "right_arm" if part != "right_arm" else "torso"
+    wrong_part = JointCommand(0.0, 0, "fuzz", "velocity", [PARTS[other_arm][0]], [0.1])
+    if PARTS[other_arm][0] in PARTS[part]:  # both arms share joint names
+        wrong_part = unknown
+    return malformed(
+        example, [("unknown joint", unknown.encode()), ("other part", wrong_part.encode())]
+    )
+
+
+def image_corpus() -> list[tuple[str, bytes]]:
+    def image(K: list[float], D: list[float] | None = None) -> bytes:
+        return Image(0.0, 0, "left", 4, 2, "rgb8", bytes(24), K, D).encode()
+
+    skewed = [*SIM_K[:1], 3.0, *SIM_K[2:]]
+    extra = [
+        ("skewed K", image(skewed)),
+        ("zero focal length", image([0.0, 0, 160, 0, 0.0, 120, 0, 0, 1])),
+        ("3 distortion coefficients", image(SIM_K, [0.1, 0.2, 0.3])),
+    ]
+    return malformed(Image.decode(image(SIM_K)), extra)
+
+
+def state_corpus(part: str) -> list[tuple[str, bytes]]:
+    example = JointState(0.0, 0, [PARTS[part][0]], [0.0], [0.0])
+    unknown = JointState(0.0, 0, ["shoulder_pitch"], [0.0], [0.0])
+    return malformed(example, [("joint of another part", unknown.encode())])
+
+
+def bad_requests(extra: list[dict]) -> list[bytes]:
+    generic = [p for _, p in GARBAGE] + [
+        msgpack.packb({"no_op": 1}),
+        msgpack.packb({"op": 7}),
+        msgpack.packb({"op": ""}),
+        encode_request("no_such_op"),
+    ]
+    return generic + [msgpack.packb(r) for r in extra]
+
+
+PART_REQUESTS = [
+    {"op": "set_active_source"},
+    {"op": "set_active_source", "source": 5},
+    {"op": "info", "log": "all"},
+    {"op": "info", "log": True},
+]
+WORLD_REQUESTS = [
+    {"op": "set_object"},
+    {"op": "set_object", "position": [0.1, float("nan"), 0.2]},
+    {"op": "set_object", "position": [0.1, 0.2]},
+    {"op": "set_object", "waypoints": "here", "times": [0.0]},
+    {"op": "set_object", "waypoints": [[0, 0, 0], [1, 1]], "times": [0.0, 1.0]},
+    {"op": "set_object", "waypoints": [[0, 0, 0], [0, 0, 1]], "times": [1.0, 0.0]},
+    {"op": "set_object", "waypoints": [[0, 0, 0], [0, 0, 1]], "times": [0.0]},
+    {"op": "set_object", "waypoints": [], "times": []},
+    {"op": "set_marker_offset", "arm": "middle", "offset": [0, 0, 0]},
+    {"op": "set_marker_offset", "arm": "right", "offset": [0, 0, float("inf")]},
+    {"op": "reset", "pose": "home"},
+    {"op": "reset", "pose": {"right_arm/nose": 0.1}},
+    {"op": "reset", "pose": {"right_arm/elbow": float("nan")}},
+    {"op": "reset", "pose": {"right_arm/elbow": "bent"}},
+]
+SUPERVISOR_REQUESTS = [
+    {"op": "start"},
+    {"op": "stop", "name": "nobody"},
+    {"op": "restart", "name": 3},
+    {"op": "swap", "part": "tail", "kind": "ik"},
+    {"op": "swap"},
+]
+
+
+def record_states(bus, part: str) -> tuple[list[tuple[float, JointState]], object]:
+    got: list[tuple[float, JointState]] = []
+    sub = bus.subscribe(
+        keys.state(ROBOT, part), JointState, lambda _k, m: got.append((time.monotonic(), m))
+    )
+    return got, sub
+
+
+def seq_gaps(states: list[JointState]) -> int:
+    """States missing between the first and the last received (by ``seq``)."""
+    seqs = [s.seq for s in states]
+    return (seqs[-1] - seqs[0] + 1) - len(set(seqs)) if seqs else 0
+
+
+@pytest.fixture(scope="module")
+def deployed(tmp_path_factory):
+    """One deployment for the module (start-up costs ~10 s); the record test closes it."""
+    d = Deployed(tmp_path_factory.mktemp("badinput"), DEPLOYMENT, "badinput")
+    try:
+        d.wait_up(180)
+        yield d
+    finally:
+        d.close()
+
+
+def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_nothing(deployed):
+    d = deployed
+    bus = d.bus()
+    start = d.status()
+    pids = {u["name"]: u["pid"] for u in start["units"]}
+
+    traffic = {keys.command(ROBOT, part): command_corpus(part) for part in PARTS}
+    traffic |= {keys.camera(ROBOT, eye): image_corpus() for eye in ("left", "right")}
+    traffic |= {keys.state(ROBOT, part): state_corpus(part) for part in ("head", "torso")}
+    payloads = {key: repeat(corpus, PER_KEY) for key, corpus in traffic.items()}
+    requests = {keys.part_rpc(ROBOT, part): bad_requests(PART_REQUESTS) for part in PARTS}
+    requests[keys.world_rpc(ROBOT)] = bad_requests(WORLD_REQUESTS)
+    requests["vision/rpc"] = bad_requests([])
+    requests["recorder/recorder/status"] = bad_requests([])
+    requests["supervisor/badinput/rpc"] = bad_requests(SUPERVISOR_REQUESTS)
+    queries = {k: (r * REQUESTS_PER_KEY)[:REQUESTS_PER_KEY] for k, r in requests.items()}
+
+    arm_states, arm_sub = record_states(bus, "right_arm")
+    hand: list[Observation] = []
+    bus.subscribe(keys.VISION_HAND, Observation, lambda _k, m: hand.append(m))
+
+    rss: list[dict[str, float]] = []
+    rates, replies = [], []
+    windows = []
+    for _ in range(2):
+        begin = (time.monotonic(), len(hand))
+        rpc = threading.Thread(
+            target=lambda: replies.append(flood_queries(bus.session, queries)), daemon=True
+        )
+        rpc.start()
+        rates.append(flood(bus.session, payloads))
+        rpc.join(120)
+        windows.append((begin, (time.monotonic(), len(hand))))
+        time.sleep(1.0)  # let the receivers drain what is in flight
+        rss.append({name: rss_mib(pid) for name, pid in pids.items()})
+    print(f"flood rates {[round(r) for r in rates]} messages/s; RSS MiB {rss}")
+
+    # Every process is the one that started.
+    status = d.status()
+    assert {u["name"]: (u["pid"], u["state"]) for u in status["units"]} == {
+        name: (pid, "running") for name, pid in pids.items()
+    }, d.log()[-4000:]
+
+    # Each refused message counted on its key, exactly.
+    def sim_counts() -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for part in PARTS:
+            info = bus.call(keys.part_rpc(ROBOT, part), encode_request("info", log=0), 5.0)
+            counts |= info["rejections"]
+        world = bus.call(keys.world_rpc(ROBOT), encode_request("info"), 5.0)
+        return counts | world["rejections"]
+
+    expected_sim = {k: 2 * PER_KEY for k in payloads if k.endswith("/command")}
+    expected_sim |= {k: 2 * REQUESTS_PER_KEY for k in requests if k.startswith(ROBOT)}
+    wait_until("the robot server's counts", lambda: sim_counts() == expected_sim, 30, 0.5)
+    expected_vision = {k: 2 * PER_KEY for k in payloads if "/cam/" in k or k.endswith("/state")}
+    expected_vision["vision/rpc"] = 2 * REQUESTS_PER_KEY
+
+    def vision_counts() -> dict[str, int]:
+        return bus.call("vision/rpc", encode_request("info"), 5.0)["rejected"]
+
+    wait_until("vision's counts", lambda: vision_counts() == expected_vision, 30, 0.5)
+    recorder = bus.call("recorder/recorder/status", encode_request("status"), 5.0)
+    assert recorder["rejected"] == {"recorder/recorder/status": 2 * REQUESTS_PER_KEY}
+
+    # Every bad request refused with a reason, none by an internal error.
+    for flood_replies in replies:
+        for key, answers in flood_replies.items():
+            assert len(answers) == REQUESTS_PER_KEY, key
+            for answer in answers:
+                assert answer["ok"] is False and answer["error"], (key, answer)
+                assert "internal error" not in answer["error"], (key, answer)
+
+    # Logged with key and reason, at most about once a second per key.
+    logs = d.run_dir / "logs"
+    sim_log = (logs / "sim.log").read_text()
+    for part in PARTS:
+        lines = re.findall(rf"rejected message on {ROBOT}/{part}/command: .+", sim_log)
+        assert 1 <= len(lines) < 20, (part, len(lines))
+    vision_log = (logs / "vision.log").read_text()
+    assert re.search(rf"rejected message on {ROBOT}/cam/left: D: 3 coefficients", vision_log) or (
+        re.search(rf"rejected message on {ROBOT}/cam/left: .+more since last report", vision_log)
+    )
+
+    # Valid traffic went on: no state lost, observations kept coming during each flood.
+    arm_sub.undeclare()
+    states = [s for _, s in arm_states]
+    assert seq_gaps(states) == 0
+    assert np.allclose(np.diff([s.t for s in states]), 0.01, atol=1e-6)  # 100 Hz of sim time
+    for (t0, n0), (t1, n1) in windows:
+        print(f"{n1 - n0} hand observations in a {t1 - t0:.1f} s flood")
+        assert n1 > n0
+
+    # Memory stays bounded: a second flood grows no process by more than a few MiB.
+    for name in pids:
+        assert rss[1][name] - rss[0][name] < RSS_GROWTH_MIB, (name, rss)
+
+
+def test_commands_beyond_the_limits_are_clamped_and_the_robot_stays_in_them(deployed):
+    d = deployed
+    bus = d.bus()
+    arm = keys.part_rpc(ROBOT, "right_arm")
+    info = bus.call(arm, encode_request("info", log=0), 5.0)
+    elbow = info["names"].index("elbow")
+    upper = info["upper"][elbow]
+    states, sub = record_states(bus, "right_arm")
+    for i in range(10):
+        far = JointCommand(0.0, i, "test", "position", ["elbow"], [100.0], [10.0])
+        bus.publish(keys.command(ROBOT, "right_arm"), far)
+    wait_until(
+        "the elbow at its upper limit",
+        lambda: states and abs(states[-1][1].position[elbow] - upper) < 0.01,
+        20,
+    )
+    after = bus.call(arm, encode_request("info", log=0), 5.0)
+    assert after["clamped"] - info["clamped"] == 10
+    time.sleep(0.5)
+    sub.undeclare()
+    overshoot = max(s.position[elbow] for _, s in states) - upper
+    print(f"elbow overshoot beyond its limit: {overshoot * 1e3:.3f} mrad")
+    assert overshoot < SERVO_OVERSHOOT
+
+
+def test_the_record_keeps_bad_input_as_received_and_every_state(deployed):
+    """The recorder stores what it received, garbage included; its readers skip what does
+    not decode, and the robot's own states are all there."""
+    d = deployed
+    bus = d.bus()
+    key = keys.command(ROBOT, "left_arm")
+    corpus = command_corpus("left_arm")
+    flood(bus.session, {key: repeat(corpus, 300)})
+    time.sleep(1.5)
+    d.close()
+    record = Recording(d.run_dir / "record.mcap")
+    assert record.closed_cleanly
+    raw = [m.payload for m in record.raw([key])]
+    assert raw[-300:] == repeat(corpus, 300)
+    states = [m.message for m in record.messages([keys.state(ROBOT, "right_arm")])]
+    assert len(states) > 100 and seq_gaps(states) == 0
