@@ -197,7 +197,7 @@ def live(n_poses: int, seconds: float, seed: int, discrepancy: str) -> None:
                 sample_clear_scene(rng, renderer, MODEL, margin=30.0)[0] for _ in range(n_poses)
             ]
             renderer.close()
-            probe.wait(lambda: len(probe.states) == 3 and probe.truths, 30.0, "states and truth")
+            probe.wait(probe.ready, 30.0, "states and truth")
 
             static = {name: ([], []) for name in TARGETS}
             for k, scene in enumerate(scenes):

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 DEFAULT_ROBOT = "icubSim"
 
-VISION_HAND = "vision/hand"
+VISION_HAND = "vision/hand"  # the right hand's marker: the seed model's s_v
+VISION_HAND_LEFT = "vision/hand_left"
 VISION_OBJECT = "vision/object"
 
 

@@ -13,7 +13,8 @@ sign included; the joint ranges are the link limits.
   left = version + vergence/2, right = version − vergence/2 (see :mod:`robot_sim.layout`).
 - Each eye's end body carries a camera. A MuJoCo camera looks along its −z with +y up, the
   iKin eye frame has z forward and y down: the camera sits at mount·Rx(π) in the end frame.
-- Each palm (arm end frame) carries a yellow marker sphere at the marker offset (palm frame);
+- Each palm (arm end frame) carries a marker sphere at the marker offset (palm frame), yellow
+  on the right hand and magenta on the left so that vision tells the hands apart;
   it and the hand capsule collide with the object (a blue mocap ball) for palm touch; nothing
   else collides. Every body has gravity compensation; each joint has a position servo.
 
@@ -58,9 +59,14 @@ MARKER_RADIUS = 0.012  # m: about 10 px across at 0.3 m in a 320×240 eye
 OBJECT_RADIUS = 0.025  # m
 HAND_RADIUS = 0.011  # m: thin, so that the hand does not hide the marker 4 cm beside it
 
-#: sRGB colours (0..1). HSV in OpenCV units (H 0–180): marker H≈27 S≈200, object H≈101 S≈226,
-#: inside the seed authors' thresholds (marker H 15–34, S 101–231; object H 90–105, S ≥ 75).
+#: sRGB colours (0..1). HSV in OpenCV units (H 0–180) of their pixels as rendered under the
+#: scene's lights (20 poses with both hands in view): right marker H 24–30 S 187–208, object
+#: H 96–102 S 215–228, inside the seed authors' thresholds (marker H 15–34, S 101–231; object
+#: H 90–105, S ≥ 75); left marker H 150–155 S 197–212, about 50 hue units from both (the hue
+#: circle is 180 units); V 76–255 for all three (shaded rim to highlight).
 MARKER_RGBA = (0.95, 0.80, 0.18, 1.0)
+LEFT_MARKER_RGBA = (0.85, 0.15, 0.75, 1.0)
+MARKER_COLOURS = {"right": MARKER_RGBA, "left": LEFT_MARKER_RGBA}
 OBJECT_RGBA = (0.10, 0.60, 0.90, 1.0)
 BODY_RGBA = (0.72, 0.72, 0.70, 1.0)
 JOINT_RGBA = (0.45, 0.45, 0.47, 1.0)
@@ -258,7 +264,7 @@ def _add_arm(torso_yaw: mujoco.MjsBody, arm: str, chain: Chain, marker: Sequence
         type=mujoco.mjtGeom.mjGEOM_SPHERE,
         size=[MARKER_RADIUS, 0.0, 0.0],
         pos=list(marker),
-        rgba=list(MARKER_RGBA),
+        rgba=list(MARKER_COLOURS[arm]),
         contype=_HAND_BIT,
         conaffinity=0,
         mass=0.001,
@@ -417,8 +423,11 @@ __all__ = [
     "EYE_PANS",
     "FOVY_DEG",
     "HANDS",
+    "LEFT_MARKER_RGBA",
     "MARKERS",
+    "MARKER_COLOURS",
     "MARKER_RADIUS",
+    "MARKER_RGBA",
     "OBJECT_BODY",
     "OBJECT_GEOM",
     "OBJECT_RADIUS",

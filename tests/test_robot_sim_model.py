@@ -270,6 +270,41 @@ def test_right_marker_is_yellow_where_kinematics_projects_it_at_the_start_pose(e
         assert np.count_nonzero(yellow) > 0.6 * len(rows)
 
 
+def mirrored(q: dict[str, float]) -> dict[str, float]:
+    """The mirror image of a pose through the sagittal plane: the right arm's angles on the
+    left arm (the iCub's arms are mirror chains), yaws and rolls of torso and neck negated."""
+    flipped = {"torso/torso_yaw", "torso/torso_roll", "head/neck_yaw", "head/neck_roll"}
+    out = {j: -x if j in flipped else x for j, x in q.items() if not j.startswith("right_arm/")}
+    arm = {
+        j.replace("right_arm/", "left_arm/"): x for j, x in q.items() if j.startswith("right_arm/")
+    }
+    return out | arm
+
+
+def test_left_marker_is_magenta_where_kinematics_projects_it_in_the_mirrored_start_pose(eyes):
+    """The seed's start pose mirrored: the head looks at the left hand. Its marker renders
+    magenta (H 150–155 of OpenCV's 180) where the kinematics projects it: no pixel of it is in
+    the yellow marker's window, so vision cannot take one hand for the other."""
+    q = mirrored(radians(SEED_START_POSE_DEG))
+    eyes.pose(q)
+    marker = nominal_model().marker_position("left", q)
+    np.testing.assert_allclose(marker, (-0.3256, -0.1005, 0.0506), atol=1e-4)
+    marker_id = eyes.mj.geom(mjcf.MARKERS["left"]).id
+    for eye in ("left", "right"):
+        u, v = nominal_model().pixel(eye, eyes.camera, q, marker)
+        hsv = cv2.cvtColor(eyes.render(eye), cv2.COLOR_RGB2HSV)
+        rows, cols = np.nonzero(eyes.render(eye, segment=True) == marker_id)
+        assert (cols.mean() + 0.5, rows.mean() + 0.5) == pytest.approx((u, v), abs=0.15)
+        depth = nominal_model().to_camera(eye, q, marker)[2]
+        assert len(rows) == pytest.approx(
+            math.pi * (eyes.camera.fx * mjcf.MARKER_RADIUS / depth) ** 2, rel=0.1
+        )
+        hue, saturation = hsv[rows, cols, 0], hsv[rows, cols, 1]
+        assert hue.min() >= 148 and hue.max() <= 157, (eye, hue.min(), hue.max())
+        assert saturation.min() >= 180, eye
+        assert not (yellow_mask(eyes.render(eye))[rows, cols]).any(), eye
+
+
 def test_arm_links_never_hide_the_marker_over_reaching_poses(eyes):
     """Over the seed's reaching joints and head poses that see the marker, no pixel of the
     marker's image belongs to the robot's body (a partly hidden marker biases stereo)."""

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from components.vision.evaluation import TruthRenderer, sample_clear_scene
+from components.vision.evaluation import BOTH_HANDS, TruthRenderer, sample_clear_scene
 from components.vision.probe import TruthProbe, command_pose
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
@@ -45,7 +45,7 @@ def test_live_observations_match_world_truth(stack):
     rng = np.random.default_rng(4)
     scenes = [sample_clear_scene(rng, renderer, MODEL, margin=30.0)[0] for _ in range(3)]
     renderer.close()
-    probe.wait(lambda: len(probe.states) == 3 and probe.truths, 20.0, "joint states and truth")
+    probe.wait(probe.ready, 20.0, "joint states and truth")
 
     static: dict[str, list[float]] = {"hand": [], "object": []}
     pixel: dict[str, list[float]] = {"hand": [], "object": []}
@@ -90,3 +90,33 @@ def test_live_observations_match_world_truth(stack):
     gone = probe.since("object", t0 + 0.1)
     assert gone and all(not o.left.visible and not o.right.visible for o in gone)
     assert all(o.xyz is None for o in gone)
+
+
+def test_live_left_hand_marker_is_published_on_its_own_key(stack):
+    """Both hands and the object in view: vision/hand follows the right marker, vision/hand_left
+    the left one (world truth ``hand_left``) and vision/object the object, each in 3-D."""
+    stack.start("sim", ["sim"])
+    stack.start("vision", ["vision"])
+    stack.wait_alive("sim")
+    stack.wait_alive("vision")
+    bus = stack.bus()
+    probe = TruthProbe(bus)
+    renderer = TruthRenderer(MODEL)
+    scene, _ = sample_clear_scene(
+        np.random.default_rng(6), renderer, MODEL, margin=30.0, **BOTH_HANDS
+    )
+    renderer.close()
+    probe.wait(probe.ready, 20.0, "joint states and truth")
+    place = encode_request("set_object", position=scene.object_position.tolist())
+    bus.call(keys.world_rpc(ROBOT), place)
+    command_pose(bus, scene.q, SOURCE)
+    probe.wait(lambda: probe.settled(scene.q), 30.0, "both-hands pose reached")
+    t0 = probe.now()
+    probe.wait_sim_time(0.4)
+    q = probe.q()
+    for name in ("hand", "hand_left", "object"):
+        observations = probe.since(name, t0)
+        assert len(observations) >= 4, f"{name}: {len(observations)} observations in 0.4 s"
+        assert all(o.xyz is not None for o in observations), name
+        pixel = probe.pixel_errors(name, observations, MODEL, ICUB_SIM_CAMERA, q)
+        assert_figures(name, probe.xyz_errors(name, observations), pixel)

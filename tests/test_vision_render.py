@@ -9,8 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from components.vision.detection import SIM_HAND, SIM_OBJECT
+from components.vision.detection import SIM_HAND, SIM_HAND_LEFT, SIM_OBJECT
 from components.vision.evaluation import (
+    BOTH_HANDS,
     Scene,
     TruthRenderer,
     errors,
@@ -33,10 +34,10 @@ def renderer():
     r.close()
 
 
-def observe(renderer: TruthRenderer, scene: Scene, q_vision=None):
+def observe(renderer: TruthRenderer, scene: Scene, q_vision=None, targets=(SIM_HAND, SIM_OBJECT)):
     renderer.pose(scene)
     images = renderer.images()
-    observer = Observer(MODEL, [SIM_HAND, SIM_OBJECT])
+    observer = Observer(MODEL, targets)
     seen = observer.observe(ImagePair(0.0, images["left"], images["right"]), q_vision or scene.q)
     return {name: s.observation for name, s in seen.items()}, renderer.truth()
 
@@ -57,6 +58,33 @@ def test_sweep_of_poses_meets_the_accuracy_figures(renderer):
         e3, px = np.array(errors_3d[name]), np.array(errors_px[name])
         assert np.median(e3) <= 3e-3 and np.percentile(e3, 95) <= 6e-3, (name, e3)
         assert np.median(px) <= 1.0, (name, px)
+
+
+def test_both_hands_in_view_each_marker_is_reported_on_its_own_target(renderer):
+    """Both arms reach in front of the eyes with the object: ``hand`` (vision/hand) is the right
+    marker and ``hand_left`` (vision/hand_left) the left one, against the projections of
+    MuJoCo's marker positions. In most scenes the left marker is nearer the eyes (its blob the
+    larger): had it the right one's colour, ``hand`` would then be the left marker."""
+    rng = np.random.default_rng(3)
+    camera = renderer.spec.pinhole
+    names = ("hand", "hand_left", "object")
+    errors_3d: dict[str, list[float]] = {name: [] for name in names}
+    left_nearer = 0
+    for _ in range(8):
+        scene, _ = sample_clear_scene(rng, renderer, MODEL, **BOTH_HANDS)
+        observations, truth = observe(
+            renderer, scene, targets=(SIM_HAND, SIM_HAND_LEFT, SIM_OBJECT)
+        )
+        depth = {n: MODEL.to_camera("left", scene.q, truth[n])[2] for n in ("hand", "hand_left")}
+        left_nearer += depth["hand_left"] < depth["hand"]
+        for name, error in errors(observations, truth, MODEL, camera, scene.q).items():
+            assert None not in error.pixel.values(), (name, "not seen")
+            assert max(error.pixel.values()) <= 0.5, (name, error)
+            errors_3d[name].append(error.xyz)
+    assert left_nearer >= 3
+    for name in names:
+        e3 = np.array(errors_3d[name])
+        assert np.median(e3) <= 3e-3 and e3.max() <= 6e-3, (name, e3)
 
 
 def test_an_object_partly_hidden_behind_the_marker_gives_no_xyz(renderer):

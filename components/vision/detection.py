@@ -75,12 +75,15 @@ class TargetColour:
 AUTHORS_HAND = TargetColour("hand", (HsvRange((15, 101, 144), (34, 231, 255)),))
 AUTHORS_OBJECT = TargetColour("object", (HsvRange((90, 75, 0), (105, 255, 255)),))
 
-#: Defaults for this project's simulator (``robot_sim.mjcf``): the yellow hand marker
-#: (rgb (0.95, 0.80, 0.18): H ≈ 24, S ≈ 207) and the blue ball (rgb (0.10, 0.60, 0.90): H ≈ 101,
-#: S ≈ 227), shaded by its lights. The hues are the authors' windows, widened a little; the
-#: S and V floors are low enough to keep the shaded side of a sphere (the authors' V ≥ 144
-#: drops the marker's dark crescent and shifts its centroid by about a pixel).
+#: Defaults for this project's simulator (``robot_sim.mjcf``): the yellow right-hand marker
+#: (rgb (0.95, 0.80, 0.18): H ≈ 24, S ≈ 207), the magenta left-hand marker (rgb (0.85, 0.15,
+#: 0.75): H 150–155, S ≈ 210) and the blue ball (rgb (0.10, 0.60, 0.90): H ≈ 101, S ≈ 227),
+#: shaded by its lights. The hues are the authors' windows, widened a little (the left marker's
+#: a window of the same width around its hue, 50 units from the others); the S and V floors are
+#: low enough to keep the shaded side of a sphere (the authors' V ≥ 144 drops the marker's dark
+#: crescent and shifts its centroid by about a pixel).
 SIM_HAND = TargetColour("hand", (HsvRange((15, 100, 50), (35, 255, 255)),))
+SIM_HAND_LEFT = TargetColour("hand_left", (HsvRange((142, 100, 50), (165, 255, 255)),))
 SIM_OBJECT = TargetColour("object", (HsvRange((90, 100, 40), (110, 255, 255)),))
 
 

@@ -1,9 +1,10 @@
 """Accuracy of the vision pipeline against the simulator's ground truth, on MuJoCo renders.
 
 Used by the unit tests and by ``benchmarks/vision_bench.py``. A *scene* is a joint
-configuration and an object position such that both targets are in both eyes' view at
-0.25–0.5 m from the left eye, at least ``margin`` pixels inside the images and not touching
-each other in either image. Scenes are drawn by rejection sampling with the nominal
+configuration and an object position such that the targets (the right hand's marker and the
+object; with :data:`BOTH_HANDS` the left hand's marker too) are in both eyes' view at
+0.25–0.5 m from the left eye (by default), at least ``margin`` pixels inside the images and not
+touching each other in either image. Scenes are drawn by rejection sampling with the nominal
 kinematics (cheap); whether the robot's own links hide part of a target is then measured on
 the rendered segmentation (:meth:`TruthRenderer.visible_fraction`), since that is a property
 of the simulator's geometry.
@@ -16,8 +17,9 @@ and the true centre (MuJoCo's own body and geom positions, not the DH model).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from itertools import combinations
 
 import mujoco
 import numpy as np
@@ -48,6 +50,35 @@ HEAD_BOX_DEG: dict[str, tuple[float, float]] = {
     "head/eyes_tilt": (-20.0, 5.0),
     "head/eyes_version": (-15.0, 15.0),
     "head/eyes_vergence": (0.0, 15.0),
+}
+#: Per arm whose marker is a target, the box its joints are drawn from (the others stay at 0).
+RIGHT_ARM_BOXES_DEG = {"right": ARM_BOX_DEG}
+#: The target name of each arm's marker.
+MARKER_TARGETS = {"right": "hand", "left": "hand_left"}
+
+
+def _mirrored(box_deg: Mapping[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+    """The right arm's joints of a box on the left arm: the iCub's left arm chain is the right
+    one's mirror image through the sagittal plane, at the same joint angles."""
+    prefix = "right_arm/"
+    return {
+        "left_arm/" + j.removeprefix(prefix): b for j, b in box_deg.items() if j.startswith(prefix)
+    }
+
+
+_INWARD_ARM_BOX_DEG = ARM_BOX_DEG | {
+    "right_arm/shoulder_roll": (15.0, 35.0),
+    "right_arm/shoulder_yaw": (15.0, 40.0),
+    "right_arm/elbow": (60.0, 95.0),
+}
+#: :func:`sample_scene` constraints of scenes with both hands in view (about 3 % of the draws
+#: put both markers in view, 0.2 % with the one-arm boxes): each hand nearer the midline
+#: (less shoulder roll, more shoulder yaw and elbow), the left arm the right one's mirror, the
+#: neck yaw symmetric, and from 0.2 m (the hands are then nearer the eyes).
+BOTH_HANDS: dict = {
+    "arm_boxes_deg": {"right": _INWARD_ARM_BOX_DEG, "left": _mirrored(_INWARD_ARM_BOX_DEG)},
+    "head_box_deg": HEAD_BOX_DEG | {"head/neck_yaw": (-15.0, 15.0)},
+    "depth": (0.2, 0.5),
 }
 
 
@@ -93,31 +124,48 @@ def sample_scene(
     margin: float = 20.0,
     depth: tuple[float, float] = (0.25, 0.5),
     head_box_deg: Mapping[str, tuple[float, float]] = HEAD_BOX_DEG,
+    arm_boxes_deg: Mapping[str, Mapping[str, tuple[float, float]]] = RIGHT_ARM_BOXES_DEG,
     tries: int = 10_000,
 ) -> Scene:
-    """A random scene with both targets in view (see the module docstring)."""
+    """A random scene with its targets in view (see the module docstring): the marker of each
+    arm of ``arm_boxes_deg`` (its joints drawn from its box) and the object."""
     for _ in range(tries):
-        q = sample_box(rng, ARM_BOX_DEG) | sample_box(rng, head_box_deg)
-        marker = model.marker_position("right", q)
-        if not in_view(model, camera, q, marker, mjcf.MARKER_RADIUS, margin, depth):
+        q: dict[str, float] = {}
+        for box in arm_boxes_deg.values():
+            q |= sample_box(rng, box)
+        q |= sample_box(rng, head_box_deg)
+        markers = [model.marker_position(arm, q) for arm in arm_boxes_deg]
+        if not all(
+            in_view(model, camera, q, m, mjcf.MARKER_RADIUS, margin, depth) for m in markers
+        ):
             continue
         pose = model.camera_pose("left", q)
         local = np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.15, 0.15), 1.0])
         obj = pose[:3, :3] @ (local * rng.uniform(*depth)) + pose[:3, 3]
         if not in_view(model, camera, q, obj, mjcf.OBJECT_RADIUS, margin, depth):
             continue
-        sizes = sum(
-            camera.fx * r / model.to_camera("left", q, p)[2]
-            for p, r in ((marker, mjcf.MARKER_RADIUS), (obj, mjcf.OBJECT_RADIUS))
-        )
-        apart = all(
-            np.linalg.norm(model.pixel(e, camera, q, obj) - model.pixel(e, camera, q, marker))
-            > margin + sizes
-            for e in ("left", "right")
-        )
-        if apart:
+        balls = [(m, mjcf.MARKER_RADIUS) for m in markers] + [(obj, mjcf.OBJECT_RADIUS)]
+        if all(_apart(model, camera, q, a, b, margin) for a, b in combinations(balls, 2)):
             return Scene(q, obj)
-    raise RuntimeError(f"no scene with both targets in view in {tries} tries")
+    raise RuntimeError(f"no scene with all targets in view in {tries} tries")
+
+
+def _apart(
+    model: ICubModel,
+    camera: PinholeCamera,
+    q: Mapping[str, float],
+    a: tuple[np.ndarray, float],
+    b: tuple[np.ndarray, float],
+    margin: float,
+) -> bool:
+    """Whether two balls (centre, radius) are more than ``margin`` px apart in both images
+    (their image radii taken at their depths from the left eye)."""
+    sizes = sum(camera.fx * r / model.to_camera("left", q, p)[2] for p, r in (a, b))
+    return all(
+        np.linalg.norm(model.pixel(e, camera, q, a[0]) - model.pixel(e, camera, q, b[0]))
+        > margin + sizes
+        for e in ("left", "right")
+    )
 
 
 class TruthRenderer:
@@ -130,8 +178,11 @@ class TruthRenderer:
         self.data = mujoco.MjData(self.model)
         self.renderer = mujoco.Renderer(self.model, self.spec.height, self.spec.width)
         self.layout = JointLayout(self.model, model)
-        self._marker = self.model.geom(mjcf.MARKERS["right"]).id
-        self._object = self.model.geom(mjcf.OBJECT_GEOM).id
+        #: target name → (geom id, radius m)
+        self._targets = {
+            name: (self.model.geom(mjcf.MARKERS[arm]).id, mjcf.MARKER_RADIUS)
+            for arm, name in MARKER_TARGETS.items()
+        } | {"object": (self.model.geom(mjcf.OBJECT_GEOM).id, mjcf.OBJECT_RADIUS)}
         self._object_mocap = int(self.model.body(mjcf.OBJECT_BODY).mocapid[0])
 
     def close(self) -> None:
@@ -143,11 +194,9 @@ class TruthRenderer:
         self.layout.set_pose(self.model, self.data, scene.q)
 
     def truth(self) -> dict[str, np.ndarray]:
-        """True centres (root frame = MuJoCo world, m) of the right marker and the object."""
-        return {
-            "hand": self.data.geom_xpos[self._marker].copy(),
-            "object": self.data.geom_xpos[self._object].copy(),
-        }
+        """True centres (root frame = MuJoCo world, m) of the targets: ``hand`` (the right
+        marker), ``hand_left`` (the left marker) and ``object``."""
+        return {name: self.data.geom_xpos[gid].copy() for name, (gid, _) in self._targets.items()}
 
     def images(self, t: float = 0.0, seq: int = 0) -> dict[str, Image]:
         """Both eyes' renders as Image messages (rgb8, row 0 at the top, K attached)."""
@@ -168,22 +217,28 @@ class TruthRenderer:
             )
         return out
 
-    def visible_fraction(self, camera: PinholeCamera, q: Mapping[str, float], model: ICubModel):
-        """Per target and eye: visible pixels of its geom over the pixels of the disc it would
-        cover alone (from its true centre and radius); below ~0.95 something hides it."""
-        radii = {"hand": mjcf.MARKER_RADIUS, "object": mjcf.OBJECT_RADIUS}
-        ids = {"hand": self._marker, "object": self._object}
+    def visible_fraction(
+        self,
+        camera: PinholeCamera,
+        q: Mapping[str, float],
+        model: ICubModel,
+        names: Sequence[str] = ("hand", "object"),
+    ):
+        """Per target of ``names`` and eye: visible pixels of its geom over the pixels of the
+        disc it would cover alone (from its true centre and radius); below ~0.95 something
+        hides it."""
         truth = self.truth()
-        out: dict[str, dict[str, float]] = {name: {} for name in ids}
+        out: dict[str, dict[str, float]] = {name: {} for name in names}
         self.renderer.enable_segmentation_rendering()
         try:
             for eye, cam_name in mjcf.CAMERAS.items():
                 self.renderer.update_scene(self.data, camera=cam_name)
                 seg = self.renderer.render()
                 is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
-                for name, gid in ids.items():
+                for name in names:
+                    gid, radius = self._targets[name]
                     z = model.to_camera(eye, q, truth[name])[2]
-                    disc = np.pi * (camera.fx * radii[name] / z) ** 2
+                    disc = np.pi * (camera.fx * radius / z) ** 2
                     out[name][eye] = float(np.count_nonzero(is_geom & (seg[..., 0] == gid)) / disc)
         finally:
             self.renderer.disable_segmentation_rendering()
@@ -201,11 +256,13 @@ def sample_clear_scene(
     sampled scenes were rejected for a hidden target on the way (``constraints`` go to
     :func:`sample_scene`)."""
     camera = renderer.spec.pinhole
+    arms = constraints.get("arm_boxes_deg", RIGHT_ARM_BOXES_DEG)
+    names = [MARKER_TARGETS[arm] for arm in arms] + ["object"]
     rejected = 0
     while True:
         scene = sample_scene(rng, model, camera, **constraints)
         renderer.pose(scene)
-        fractions = renderer.visible_fraction(camera, scene.q, model)
+        fractions = renderer.visible_fraction(camera, scene.q, model, names)
         if min(min(eyes.values()) for eyes in fractions.values()) >= min_fraction:
             return scene, rejected
         rejected += 1

@@ -25,18 +25,26 @@ from protocols.messages import JointCommand, JointState, Observation, WorldTruth
 
 #: The parts a sweep moves, and the truth field of each target.
 MOVED_PARTS = ("torso", "right_arm", "head")
-TRUTH_FIELD = {"hand": "hand_right", "object": "object"}
+TRUTH_FIELD = {"hand": "hand_right", "hand_left": "hand_left", "object": "object"}
+#: Moved too when a pose names its joints (the left arm stays put in one-hand sweeps).
+OPTIONAL_PARTS = ("left_arm",)
+
+
+def moved_parts(q: Mapping[str, float]) -> tuple[str, ...]:
+    """The parts a pose moves: :data:`MOVED_PARTS` and any optional part it names."""
+    named = {joint.split("/")[0] for joint in q}
+    return MOVED_PARTS + tuple(part for part in OPTIONAL_PARTS if part in named)
 
 
 class TruthProbe:
-    """The latest states, the recent truths, and every observation of the hand and object."""
+    """The latest states, the recent truths, and every observation of each target."""
 
     def __init__(self, bus: Bus, robot: str = keys.DEFAULT_ROBOT) -> None:
         self._lock = threading.Lock()
         self.states: dict[str, JointState] = {}
         self.truths: deque[WorldTruth] = deque(maxlen=400)
         self.observations: dict[str, list[Observation]] = {name: [] for name in TRUTH_FIELD}
-        for part in MOVED_PARTS:
+        for part in MOVED_PARTS + OPTIONAL_PARTS:
             bus.subscribe(keys.state(robot, part), JointState, self._on_state(part))
         bus.subscribe(keys.world_truth(robot), WorldTruth, self._on_truth)
         for name, key in OBSERVATION_KEYS.items():
@@ -59,6 +67,11 @@ class TruthProbe:
                 self.observations[name].append(obs)
 
         return on
+
+    def ready(self) -> bool:
+        """Whether every part's state and some world truth have arrived."""
+        with self._lock:
+            return len(self.states) == len(MOVED_PARTS + OPTIONAL_PARTS) and bool(self.truths)
 
     def q(self) -> dict[str, float]:
         """The latest encoder values of the moved parts (joint id → rad)."""
@@ -126,9 +139,9 @@ class TruthProbe:
         return np.array(out)
 
     def settled(self, q: Mapping[str, float], tolerance: float = np.radians(0.05)) -> bool:
-        """Whether every joint of the moved parts is within ``tolerance`` of ``q``."""
+        """Whether every joint of the parts ``q`` moves is within ``tolerance`` of ``q``."""
         now = self.q()
-        joints = [f"{p}/{n}" for p in MOVED_PARTS for n in PARTS[p]]
+        joints = [f"{p}/{n}" for p in moved_parts(q) for n in PARTS[p]]
         return all(j in now and abs(now[j] - q.get(j, 0.0)) < tolerance for j in joints)
 
     def wait(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
@@ -153,8 +166,9 @@ def command_pose(
     speed: float = np.radians(60.0),
     robot: str = keys.DEFAULT_ROBOT,
 ) -> None:
-    """Send the moved parts to ``q`` (missing joints 0) in position mode at ``speed`` rad/s."""
-    for part in MOVED_PARTS:
+    """Send the parts ``q`` moves to ``q`` (missing joints 0) in position mode at ``speed``
+    rad/s."""
+    for part in moved_parts(q):
         names = list(PARTS[part])
         values = [q.get(f"{part}/{n}", 0.0) for n in names]
         command = JointCommand(

@@ -1,7 +1,8 @@
 """``aicub vision``: the stereo vision service (the seed model's s_v and ρ sensor).
 
 Subscribes to ``<robot>/cam/left``, ``<robot>/cam/right``, ``<robot>/head/state`` and
-``<robot>/torso/state``; publishes one Observation per image pair on ``vision/hand`` and
+``<robot>/torso/state``; publishes one Observation per image pair on ``vision/hand`` (the
+right hand's yellow marker), ``vision/hand_left`` (the left hand's magenta marker) and
 ``vision/object`` (``t`` = the images' sim time). ``--monocular`` uses the left eye alone
 (pixels only, for the 2-D experiments). ``--debug-images`` also publishes each eye's image
 with the detections drawn on ``vision/debug/cam/left|right``. ``vision/rpc`` answers ``info``
@@ -25,7 +26,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-from components.vision.detection import SIM_HAND, SIM_OBJECT, Blob, HsvRange, TargetColour
+from components.vision.detection import (
+    SIM_HAND,
+    SIM_HAND_LEFT,
+    SIM_OBJECT,
+    Blob,
+    HsvRange,
+    TargetColour,
+)
 from components.vision.observe import Observer, camera_of
 from components.vision.sync import EyeName, ImagePair, JointHistory, StereoPairer
 from kinematics import nominal_model
@@ -37,7 +45,14 @@ from protocols.joints import PARTS
 from protocols.messages import Image, JointState
 from protocols.rpc import Request, RpcError
 
-OBSERVATION_KEYS = {"hand": keys.VISION_HAND, "object": keys.VISION_OBJECT}
+#: Target name → the key its Observations are published on.
+OBSERVATION_KEYS = {
+    "hand": keys.VISION_HAND,
+    "hand_left": keys.VISION_HAND_LEFT,
+    "object": keys.VISION_OBJECT,
+}
+#: Target name → its default colours (this project's simulator).
+SIM_TARGETS = {"hand": SIM_HAND, "hand_left": SIM_HAND_LEFT, "object": SIM_OBJECT}
 VISION_RPC = "vision/rpc"
 #: parts whose encoders place the eyes
 EYE_PARTS = ("torso", "head")
@@ -51,8 +66,9 @@ def debug_key(eye: str) -> str:
 
 
 def annotate(image: Image, blobs: dict[str, Blob | None], seq: int) -> Image:
-    """A copy of ``image`` with each blob's circle and centroid drawn (hand red, object green)."""
-    colours = {"hand": (255, 0, 0), "object": (0, 255, 0)}
+    """A copy of ``image`` with each blob's circle and centroid drawn (hand red, left hand
+    cyan, object green)."""
+    colours = {"hand": (255, 0, 0), "hand_left": (0, 255, 255), "object": (0, 255, 0)}
     rgb = image.array().copy()
     for name, blob in blobs.items():
         if blob is None:
@@ -238,13 +254,18 @@ class VisionService:
         return out
 
 
+def hsv_option(name: str) -> str:
+    """The command-line option of a target's HSV ranges (``hand_left`` → ``--hand-left-hsv``)."""
+    return f"--{name.replace('_', '-')}-hsv"
+
+
 def _target(name: str, ranges: list[str] | None, default: TargetColour, min_area: float):
     if not ranges:
         return TargetColour(name, default.ranges, min_area)
     try:
         return TargetColour(name, tuple(HsvRange.parse(r) for r in ranges), min_area)
     except ValueError as exc:
-        raise SystemExit(f"--{name}-hsv: {exc}") from None
+        raise SystemExit(f"{hsv_option(name)}: {exc}") from None
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -255,13 +276,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--monocular", action="store_true", help="left eye only, pixels only (2-D experiments)"
     )
-    for name, default in (("hand", SIM_HAND), ("object", SIM_OBJECT)):
+    for name, default in SIM_TARGETS.items():
         shown = " ".join(f"{r.lower}:{r.upper}" for r in default.ranges)
         parser.add_argument(
-            f"--{name}-hsv",
+            hsv_option(name),
             action="append",
             metavar="H,S,V:H,S,V",
-            help=f"{name} HSV range, OpenCV scale, repeatable (united); default {shown}",
+            help=f"HSV range of the {OBSERVATION_KEYS[name]} target, OpenCV scale, repeatable "
+            f"(united); default {shown}",
         )
     parser.add_argument("--min-area", type=float, default=12.0, help="smallest blob, px²")
     parser.add_argument(
@@ -284,8 +306,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     targets = [
-        _target("hand", args.hand_hsv, SIM_HAND, args.min_area),
-        _target("object", args.object_hsv, SIM_OBJECT, args.min_area),
+        _target(name, getattr(args, f"{name}_hsv"), default, args.min_area)
+        for name, default in SIM_TARGETS.items()
     ]
 
     def serve(bus: Bus, stop: threading.Event) -> None:
