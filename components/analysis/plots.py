@@ -84,7 +84,7 @@ def _nothing(ax: Axes, text: str) -> None:
 
 def paths_figure(belief: BeliefSeries, run: Run) -> Figure:
     """The hand's paths: seen, predicted, target (and the truth in 3-D)."""
-    fig = Figure(figsize=(7, 6), layout="constrained")
+    fig = Figure(figsize=(7, 6), layout="tight")
     curves = {
         "seen": belief.hand_seen,
         "predicted": belief.hand_predicted,
@@ -150,7 +150,7 @@ def belief_figure(belief: BeliefSeries) -> Figure:
     n = len(belief.joints)
     cols = 2 if n > 1 else 1
     rows = math.ceil(n / cols)
-    fig = Figure(figsize=(5 * cols, 2.4 * rows + 0.6), layout="constrained")
+    fig = Figure(figsize=(5 * cols, 2.4 * rows + 0.6), layout="tight")
     axes = fig.subplots(rows, cols, sharex=True, squeeze=False).ravel()
     for j, joint in enumerate(belief.joints):
         ax = axes[j]
@@ -175,7 +175,7 @@ def belief_figure(belief: BeliefSeries) -> Figure:
 def prediction_errors_figure(belief: BeliefSeries) -> Figure:
     """The three prediction errors over time."""
     scale, unit = _visual_scale(belief.space)
-    fig = Figure(figsize=(8, 8), layout="constrained")
+    fig = Figure(figsize=(8, 8), layout="tight")
     ax_p, ax_v, ax_d = fig.subplots(3, 1, sharex=True)
     for j, joint in enumerate(belief.joints):
         ax_p.plot(belief.t, np.degrees(belief.error_proprio[:, j]), label=_short(joint))
@@ -202,7 +202,7 @@ def prediction_errors_figure(belief: BeliefSeries) -> Figure:
 def free_energy_figure(run: Run) -> Figure:
     """Free energy over time, one panel per controller (arm controllers first)."""
     beliefs = _ordered(run)
-    fig = Figure(figsize=(8, 2.6 * max(len(beliefs), 1) + 0.4), layout="constrained")
+    fig = Figure(figsize=(8, 2.6 * max(len(beliefs), 1) + 0.4), layout="tight")
     axes = fig.subplots(max(len(beliefs), 1), 1, sharex=True, squeeze=False).ravel()
     if not beliefs:
         _nothing(axes[0], "no controller beliefs recorded")
@@ -221,7 +221,7 @@ def free_energy_figure(run: Run) -> Figure:
 def target_error_figure(run: Run) -> Figure:
     """Distance to the target over time, per controller."""
     beliefs = _ordered(run)
-    fig = Figure(figsize=(8, 2.8 * max(len(beliefs), 1) + 0.4), layout="constrained")
+    fig = Figure(figsize=(8, 2.8 * max(len(beliefs), 1) + 0.4), layout="tight")
     axes = fig.subplots(max(len(beliefs), 1), 1, sharex=True, squeeze=False).ravel()
     if not beliefs:
         _nothing(axes[0], "no controller beliefs recorded")
@@ -266,7 +266,7 @@ def _head_error(ax: Axes, belief: BeliefSeries, run: Run) -> None:
 def encoders_figure(run: Run) -> Figure:
     """Every recorded part's joints (deg)."""
     parts = list(run.joints.values())
-    fig = Figure(figsize=(8, 2.4 * max(len(parts), 1) + 0.4), layout="constrained")
+    fig = Figure(figsize=(8, 2.4 * max(len(parts), 1) + 0.4), layout="tight")
     axes = fig.subplots(max(len(parts), 1), 1, sharex=True, squeeze=False).ravel()
     if not parts:
         _nothing(axes[0], "no joint states recorded")
@@ -282,7 +282,7 @@ def encoders_figure(run: Run) -> Figure:
 
 def scene_figure(run: Run) -> Figure:
     """Seen (stereo) and true positions of the hands and the object, root frame."""
-    fig = Figure(figsize=(7, 6), layout="constrained")
+    fig = Figure(figsize=(7, 6), layout="tight")
     ax = fig.add_subplot(projection="3d")
     drawn = []
     for key, series in run.observations.items():
