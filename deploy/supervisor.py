@@ -61,8 +61,15 @@ from protocols.bus import Bus
 from protocols.codec import ProtocolError
 from protocols.component import setup_logging
 from protocols.joints import PARTS
-from protocols.messages import Belief
-from protocols.rpc import Request, RpcError, decode_request, encode_reply, encode_request
+from protocols.messages import Belief, JointCommand
+from protocols.rpc import (
+    Request,
+    RpcError,
+    decode_reply,
+    decode_request,
+    encode_reply,
+    encode_request,
+)
 
 log = logging.getLogger("aicub.supervisor")
 
@@ -491,6 +498,66 @@ class Supervisor:
             del self.pending_claims[part]
             log.info("%s is the active source of %s", name, part)
 
+    def _hand_over(self, parts: list[str], old: Unit | None, new: Unit) -> list[str]:
+        """Make ``new`` the active source of ``parts`` right after a command of the old one.
+
+        Why then: the old controller has just been obeyed for this period, and the new one's
+        next command is less than a period away. The requests go out together so that every
+        part switches within a few ms of sim time. If a part refuses, the parts already
+        switched are given back to the old controller and RpcError says why.
+        """
+        assert self.bus is not None
+        if old is not None and old.state == "running":
+            commanded = threading.Event()
+
+            def on_command(_key: str, command: JointCommand) -> None:
+                if command.source == old.name:
+                    commanded.set()
+
+            subs = [
+                self.bus.subscribe(keys.command(self.d.robot, p), JointCommand, on_command)
+                for p in parts
+            ]
+            commanded.wait(timeout=1.0)  # none within a second: it is not commanding anyway
+            errors = self._set_active_sources(parts, new.name)
+            for sub in subs:
+                sub.undeclare()
+        else:
+            errors = self._set_active_sources(parts, new.name)
+        switched = [p for p in parts if errors[p] is None]
+        for p in switched:
+            self.in_charge[p] = new.name
+        refused = {p: e for p, e in errors.items() if e is not None}
+        if refused:
+            for p in switched:  # put the old one back where it was already replaced
+                self._restore(p, old)
+            self._stop(new)
+            detail = "; ".join(f"{p}: {e}" for p, e in refused.items())
+            raise RpcError(f"{self._kept(old)}: set_active_source failed: {detail}")
+        return switched
+
+    def _set_active_sources(self, parts: list[str], source: str) -> dict[str, str | None]:
+        """Send ``set_active_source`` to every part at once; part → error (None: done)."""
+        assert self.bus is not None
+        payload = encode_request("set_active_source", source=source)
+        pending = {
+            p: self.bus.session.get(keys.part_rpc(self.d.robot, p), payload=payload, timeout=2.0)
+            for p in parts
+        }
+        errors: dict[str, str | None] = {}
+        for p, replies in pending.items():
+            errors[p] = "no reply (is the robot server running?)"
+            for reply in replies:
+                try:
+                    if reply.ok is None:
+                        raise RpcError(reply.err.payload.to_bytes().decode(errors="replace"))
+                    decode_reply(reply.ok.payload.to_bytes())
+                    errors[p] = None
+                except RpcError as exc:
+                    errors[p] = str(exc)
+                break
+        return errors
+
     def _set_active_source(self, part: str, source: str, timeout: float = 2.0) -> dict[str, Any]:
         assert self.bus is not None
         key = keys.part_rpc(self.d.robot, part)
@@ -633,18 +700,7 @@ class Supervisor:
         finally:
             belief.undeclare()
         ready = time.monotonic()
-        switched: list[str] = []
-        replies: dict[str, Any] = {}
-        for p in new.spec.controls:
-            try:
-                replies[p] = self._set_active_source(p, new.name)
-            except RpcError as exc:
-                for q in switched:  # put the old one back where it was already replaced
-                    self._restore(q, old)
-                self._stop(new)
-                raise RpcError(f"{self._kept(old)}: set_active_source({p}) failed: {exc}") from None
-            switched.append(p)
-            self.in_charge[p] = new.name
+        switched = self._hand_over(list(new.spec.controls), old, new)
         handed = time.monotonic()
         if old is not None:
             self._stop(old)
