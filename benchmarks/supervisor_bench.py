@@ -12,7 +12,6 @@ server's own log of obeyed commands (sim time).
 from __future__ import annotations
 
 import argparse
-import itertools
 import os
 import signal
 import statistics
@@ -28,9 +27,10 @@ from deploy.cli import COMMANDS
 from deploy.deployment import DeploymentError, load, resolve
 from protocols import keys
 from protocols.rpc import encode_request
-from tests.deployed import Deployed
+from tests.deployed import Deployed, handover
 
 CONTROL_PERIOD = 0.020  # s of sim time
+SWAPPED_PARTS = ("torso", "right_arm")
 
 
 def available_deployment(spec: str) -> tuple[str, str]:
@@ -86,29 +86,22 @@ def summary(values: list[float]) -> str:
     return f"median {statistics.median(values):.2f} s (min {low:.2f}, max {high:.2f})"
 
 
-def swap_gaps(d: Deployed, part: str, old: str, new: str) -> tuple[float, int]:
-    """The longest interval between obeyed commands around the handover (s of sim time) and
-    how many commands of the old controller were obeyed after the new one's first."""
-    info = d.bus().call(keys.part_rpc("icubSim", part), encode_request("info"))
-    log = [(t, s) for t, s in info["obeyed_log"] if s in (old, new)]
-    first_new = next(i for i, (_, s) in enumerate(log) if s == new)
-    overlap = sum(1 for _, s in log[first_new:] if s == old)
-    around = log[max(0, first_new - 5) : first_new + 5]
-    gap = max(b[0] - a[0] for a, b in itertools.pairwise(around))
-    return gap, overlap
+def part_info(d: Deployed, part: str) -> dict:
+    return d.bus().call(keys.part_rpc("icubSim", part), encode_request("info"), timeout=5.0)
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--file", default="reach")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--swaps", type=int, default=2, help="round trips ai → ik → ai per run")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     text, note = available_deployment(args.file)
     print(f"deployment {args.file} {note}".rstrip())
 
     startups, restarts, hangs = [], {}, []
-    swaps: list[tuple[str, float, float, int]] = []
+    swaps: list[tuple[str, float, float, float, int]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeats):
             d = Deployed(Path(tmp), text, f"bench{i}")
@@ -130,21 +123,25 @@ def main() -> int:
                 took, _ = wait(d, replaced(victim, old))
                 hangs.append(took)
                 if "arm_ik" in components and "arm_ai" in live:
-                    for kind, old_name, new_name in (
-                        ("ik", "arm_ai", "arm_ik"),
-                        ("active-inference", "arm_ik", "arm_ai"),
-                    ):
-                        t0 = time.monotonic()
-                        answer = control.request(
-                            d.bus(), "swap", None, 120.0, part="right_arm", controller=kind
-                        )[0]
-                        took = time.monotonic() - t0
-                        if not answer["ok"]:
-                            print(f"swap to {kind} failed: {answer['error']}")
-                            continue
-                        time.sleep(1.0)
-                        gap, overlap = swap_gaps(d, "right_arm", old_name, new_name)
-                        swaps.append((f"{old_name} → {new_name}", took, gap, overlap))
+                    for _ in range(args.swaps):
+                        for kind, old, new in (
+                            ("ik", "arm_ai", "arm_ik"),
+                            ("active-inference", "arm_ik", "arm_ai"),
+                        ):
+                            time.sleep(2.0)  # mid-reach
+                            before = {p: part_info(d, p) for p in SWAPPED_PARTS}
+                            t0 = time.monotonic()
+                            answer = control.request(
+                                d.bus(), "swap", None, 120.0, part="right_arm", controller=kind
+                            )[0]
+                            took = time.monotonic() - t0
+                            if not answer["ok"]:
+                                print(f"swap to {kind} failed: {answer['error']}")
+                                continue
+                            time.sleep(1.0)
+                            for p in SWAPPED_PARTS:
+                                gap, jitter, late = handover(before[p], part_info(d, p), old, new)
+                                swaps.append((f"{p} {old} → {new}", took, gap, jitter, late))
             finally:
                 d.close()
 
@@ -153,11 +150,17 @@ def main() -> int:
     for name, values in restarts.items():
         print(f"  {name:<10} {summary(values)}")
     print(f"hung (SIGSTOP) {victim} replaced after: {summary(hangs)} (lease 1 s)")
-    for label, took, gap, overlap in swaps:
+    for label, took, gap, jitter, late in swaps:
         print(
-            f"swap {label}: {took:.2f} s; longest gap between obeyed commands "
-            f"{1000 * gap:.1f} ms = {gap / CONTROL_PERIOD:.2f} control periods; "
-            f"old commands obeyed after the new one's first: {overlap}"
+            f"swap {label}: {took:.2f} s; {1000 * gap:.0f} ms = {gap / CONTROL_PERIOD:.2f} "
+            f"control periods between obeyed commands (one controller's own intervals in the "
+            f"second before: up to {1000 * jitter:.0f} ms); old obeyed after new: {late}"
+        )
+    if swaps:
+        gaps = [s[2] / CONTROL_PERIOD for s in swaps]
+        print(
+            f"swap gap: median {statistics.median(gaps):.2f}, max {max(gaps):.2f} periods "
+            f"over {len(gaps)} handovers"
         )
     if not swaps:
         print("swap: not measured (the deployment has no arm_ai/arm_ik controllers yet)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import subprocess
@@ -142,3 +143,22 @@ class Deployed:
             time.sleep(0.1)
             left = {p for p in left if running(p)}
         return left
+
+
+def handover(before: dict, after: dict, old: str, new: str) -> tuple[float, float, int]:
+    """How one part changed hands, from the robot's log of obeyed commands (arrival sim time,
+    source) since ``before`` (the part's info then).
+
+    Returns (the sim time between the last command obeyed from the old controller and the
+    first from the new one; the longest interval between the old one's obeyed commands in
+    the second before, i.e. the robot's ordinary command jitter; old commands obeyed after the
+    new one's first).
+    """
+    since = before["obeyed_log"][-1][0]
+    log = [e for e in after["obeyed_log"] if e[1] in (old, new) and e[0] >= since]
+    first_new = next(i for i, (_, source) in enumerate(log) if source == new)
+    late_old = sum(1 for _, source in log[first_new:] if source == old)
+    switch = log[first_new][0]
+    steady = [e[0] for e in after["obeyed_log"] if e[1] == old and switch - 1.0 <= e[0] < switch]
+    jitter = max(b - a for a, b in itertools.pairwise(steady))
+    return switch - log[first_new - 1][0], jitter, late_old
