@@ -9,7 +9,7 @@ import pytest
 
 from components.active_inference import params
 from components.arm.active_inference import model_joint_limits
-from components.arm.controller import Inputs
+from components.arm.controller import Command, Inputs
 from components.arm.plant import KinematicPlant, run_closed_loop
 from components.head.controller import ActiveInferenceHead
 from kinematics import nominal_model
@@ -58,6 +58,29 @@ def test_head_centres_a_fixed_point_and_keeps_it_there(point, stereo):
     # Only the belief's joints moved; neck_roll and the eyes' version/vergence are held.
     commanded = set(trace.outputs[-1].command.joints)
     assert commanded == {"head/neck_pitch", "head/neck_yaw", "head/eyes_tilt"}
+
+
+@pytest.mark.parametrize("carried", [True, False])
+def test_head_keeps_the_object_centred_while_the_torso_turns(carried):
+    """The arm turns the torso at 5°/s: fed forward, the head keeps the object within a few
+    pixels; without the carried term (the paper's attractor) it lags by |q̇|/ρ₄."""
+    point = POINTS[0]
+    robot = plant()
+    ctl = head()
+    if not carried:
+        ctl.model = replace(ctl.model, carriers=())
+    run_closed_loop(ctl, robot, 4.0, object_point=point, vision_delay=0.06)  # centred first
+    turning = Command("velocity", ("torso/torso_yaw",), np.array([D(5.0)]))
+    trace = run_closed_loop(ctl, robot, 4.0, object_point=point, other=turning)
+    errors = [
+        np.linalg.norm(np.array(o.belief.hand_seen) - ICUB_SIM_CAMERA.centre)
+        for o in trace.outputs[50:]
+    ]  # after the first second of turning
+    assert robot.q["torso/torso_yaw"] > SEED_HEAD["torso/torso_yaw"] + D(15.0)
+    if carried:
+        assert max(errors) < 4.0
+    else:
+        assert max(errors) > 5.0
 
 
 def test_each_joint_acts_on_its_own_error_only():

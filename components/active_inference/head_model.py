@@ -6,12 +6,17 @@ sensor is the encoders, so F has no visual sensory term; vision sets the causal 
 object's root-frame position x (m), fixed in the world. Its predicted left-eye pixel at the
 belief is y(μ_e) = π(μ_e, x) with the nominal body model, and
 
-    A_e = ρ₄ (c − y(μ_e))         f_e = J_v⁺(μ_e) A_e      (rad/s)
+    A_e = ρ₄ (c − y(μ_e))         f_e = J_v⁺(μ_e) (A_e − J_c q̇_c)      (rad/s)
 
-with c the principal point (the image centre in the simulator) and J_v = ∂y/∂μ_e the 2×3
-pixel Jacobian of a world-fixed point (px/rad). Evaluated at the encoders of the image's time,
-y is the observed pixel itself (the paper's ρ₅, ρ₆); evaluated at the belief it moves with
-the head as the paper's "dynamically updates with head motion", without the camera latency.
+with c the principal point (the image centre in the simulator), J_v = ∂y/∂μ_e the 2×3
+pixel Jacobian of a world-fixed point (px/rad), and q̇_c the measured velocity of the joints
+that carry the head without being in the belief (the torso, moved by the arm controller),
+J_c = ∂y/∂q_c. The paper has A_e alone; the carried term makes ẏ = J_v f_e + J_c q̇_c equal
+A_e, so the object stays centred while the torso turns (without it the lag is about
+|q̇_c| / ρ₄: 2.5° at the torso's 5°/s and ρ₄ = 2, some 11 px). Evaluated at the encoders
+of the image's time, y is the observed pixel itself (the paper's ρ₅, ρ₆); evaluated at the
+belief it moves with the head as the paper's "dynamically updates with head motion", without
+the camera latency.
 Each joint's action comes from its own errors only (the authors' eyes_tilt row summed all
 three joints' errors: not reproduced).
 """
@@ -48,6 +53,8 @@ class HeadModel:
     speed_limit: float | None = None
     body: ICubModel = field(default_factory=nominal_model)
     camera: PinholeCamera = ICUB_SIM_CAMERA
+    #: Joints that move the eyes without being in the belief (their velocity is fed forward).
+    carriers: tuple[str, ...] = ("torso/torso_yaw", "torso/torso_roll", "torso/torso_pitch")
 
     def configuration(self, mu: np.ndarray, encoders: Mapping[str, float]) -> dict[str, float]:
         """Encoders (rad) with the belief's joints replaced by μ_e."""
@@ -59,19 +66,42 @@ class HeadModel:
         self, mu: np.ndarray, encoders: Mapping[str, float], point: Sequence[float]
     ) -> tuple[np.ndarray, np.ndarray]:
         """(y, ∂y/∂μ_e): the left-eye pixel of a world-fixed root-frame point and its Jacobian."""
+        y, jac, _ = self._pixel(mu, encoders, point)
+        return y, jac
+
+    def _pixel(
+        self, mu: np.ndarray, encoders: Mapping[str, float], point: Sequence[float]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(y, ∂y/∂μ_e, ∂y/∂q_c)."""
         q = self.configuration(mu, encoders)
-        return self.body.pixel_jacobian(EYE, self.camera, q, point, self.joints)
+        joints = (*self.joints, *self.carriers)
+        y, jac = self.body.pixel_jacobian(EYE, self.camera, q, point, joints)
+        n = len(self.joints)
+        return y, jac[:, :n], jac[:, n:]
 
     def attractor(
-        self, mu: np.ndarray, encoders: Mapping[str, float], point: Sequence[float]
+        self,
+        mu: np.ndarray,
+        encoders: Mapping[str, float],
+        point: Sequence[float],
+        velocities: Mapping[str, float] | None = None,
     ) -> np.ndarray:
-        """f_e = J_v⁺ ρ₄ (c − y(μ_e)) (rad/s)."""
+        """f_e = J_v⁺ (ρ₄ (c − y(μ_e)) − J_c q̇_c) (rad/s); q̇_c from ``velocities`` (rad/s)."""
         mu = np.asarray(mu, dtype=float)
-        y, jac = self.object_pixel(mu, encoders, point)
-        return self._attractor(mu, y, jac)
+        y, jac, carried = self._pixel(mu, encoders, point)
+        return self._attractor(mu, y, jac, carried, velocities)
 
-    def _attractor(self, mu: np.ndarray, y: np.ndarray, jac: np.ndarray) -> np.ndarray:
+    def _attractor(
+        self,
+        mu: np.ndarray,
+        y: np.ndarray,
+        jac: np.ndarray,
+        carried: np.ndarray,
+        velocities: Mapping[str, float] | None,
+    ) -> np.ndarray:
         pull = self.attractor_gain * (self.camera.centre - y)
+        if velocities is not None:
+            pull = pull - carried @ np.array([velocities.get(j, 0.0) for j in self.carriers])
         velocity = resolved_pull(jac, pull, mu, self.limits, self.pinv_cutoff)
         return scale_to_limit(velocity, self.speed_limit)
 
@@ -81,6 +111,7 @@ class HeadModel:
         encoders: Mapping[str, float],
         point: Sequence[float] | None,
         exact_attractor_gradient: bool,
+        velocities: Mapping[str, float] | None = None,
     ) -> Prediction:
         """f_e (and ∂f_e/∂μ_e if exact) at μ_e; without an object (None) there is no pull."""
         mu = np.asarray(mu, dtype=float)
@@ -89,11 +120,11 @@ class HeadModel:
             return Prediction(
                 np.zeros(n), df_dmu=np.zeros((n, n)) if exact_attractor_gradient else None
             )
-        y, jac = self.object_pixel(mu, encoders, point)
-        f = self._attractor(mu, y, jac)
+        y, jac, carried = self._pixel(mu, encoders, point)
+        f = self._attractor(mu, y, jac, carried, velocities)
         df = None
         if exact_attractor_gradient:
-            df = central_difference(lambda m: self.attractor(m, encoders, point), mu)
+            df = central_difference(lambda m: self.attractor(m, encoders, point, velocities), mu)
         return Prediction(f, df_dmu=df)
 
     def locate(

@@ -9,8 +9,9 @@ publishes the command, one JointCommand per part with ``source`` = the controlle
 the Belief on ``controllers/<name>/belief`` (so a Belief means "running, with a state
 estimate").
 
-A part's state time going backwards means the robot restarted: the stored states are
-dropped, and once a fresh set is in, the controller is reset to those encoders. Bad input is
+A part's state time going backwards means the robot restarted: the stored states,
+observations and contacts are dropped, and once a fresh set of states is in, the controller
+is reset to those encoders (the target, if any, stays). Bad input is
 counted and logged by the bus (wrong schema, unknown joints, a target in the wrong space)
 and otherwise ignored.
 """
@@ -153,6 +154,8 @@ class ControlLoop:
                 )
                 self._states.clear()
                 self._history.clear()
+                # Observations and contacts of the previous run describe another robot state.
+                self._hand = self._object = self._touch = None
             self._states[part] = state
             self._cond.notify()
 

@@ -34,19 +34,20 @@ class KinematicPlant:
     #: joint id → velocity (rad/s) over the last period
     velocity: dict[str, float] = field(default_factory=dict)
 
-    def apply(self, command: Command, dt: float) -> None:
-        """Hold ``command`` for ``dt`` seconds."""
-        for k, joint in enumerate(command.joints):
-            if command.mode == "velocity":
-                speed = float(np.clip(command.values[k], -self.velocity_limit, self.velocity_limit))
-                step = speed * dt
-            else:
-                reach = float(command.ref_speed[k]) * dt
-                step = float(np.clip(command.values[k] - self.q.get(joint, 0.0), -reach, reach))
-            lo, hi = self.limits[joint]
-            before = self.q.get(joint, 0.0)
-            self.q[joint] = float(np.clip(before + step, lo, hi))
-            self.velocity[joint] = (self.q[joint] - before) / dt
+    def apply(self, commands: Sequence[Command], dt: float) -> None:
+        """Hold ``commands`` (to different joints) for ``dt`` seconds."""
+        for command in commands:
+            for k, joint in enumerate(command.joints):
+                value = float(command.values[k])
+                if command.mode == "velocity":
+                    step = float(np.clip(value, -self.velocity_limit, self.velocity_limit)) * dt
+                else:
+                    reach = float(command.ref_speed[k]) * dt
+                    step = float(np.clip(value - self.q.get(joint, 0.0), -reach, reach))
+                lo, hi = self.limits[joint]
+                before = self.q.get(joint, 0.0)
+                self.q[joint] = float(np.clip(before + step, lo, hi))
+                self.velocity[joint] = (self.q[joint] - before) / dt
         self.t += dt
 
     def hand(self, arm: str) -> np.ndarray:
@@ -95,11 +96,13 @@ def run_closed_loop(
     vision: bool = True,
     vision_delay: float = 0.0,
     touch: Callable[[KinematicPlant], bool] = lambda plant: False,
+    other: Command | None = None,
 ) -> Trace:
     """Run ``controller`` on ``plant`` for ``duration`` s of plant time, one step per period.
 
     Vision reports the hand (and the object at ``object_point``) as seen ``vision_delay`` s
-    ago, rounded to whole periods, as a camera pipeline would.
+    ago, rounded to whole periods, as a camera pipeline would. ``other`` is a command of some
+    other controller held throughout (e.g. the torso turning under the head).
     """
     period = controller.period
     history = EncoderHistory()
@@ -126,6 +129,6 @@ def run_closed_loop(
         output = controller.update(inputs)
         trace.t.append(plant.t)
         trace.outputs.append(output)
-        plant.apply(output.command, period)
+        plant.apply([output.command] if other is None else [output.command, other], period)
         trace.hand.append(plant.hand(arm))
     return trace

@@ -74,7 +74,11 @@ class ActiveInferenceHead:
         s_p = self._encoders(inputs.encoders)
         point, seen_pixel = self.object_point(inputs)
         prediction = self.model.predict(
-            state.mu, inputs.encoders, point, self.params.exact_attractor_gradient
+            state.mu,
+            inputs.encoders,
+            point,
+            self.params.exact_attractor_gradient,
+            inputs.velocities,
         )
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p, None, s_p_dot)

@@ -1,0 +1,181 @@
+"""The controllers on the simulated robot: router + aicub sim + vision + head + arm processes.
+
+Judged by what the eyes see (the stereo-seen hand against the target, the object's left-eye
+pixel against the image centre) and by the simulator's ground truth; times are sim seconds.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from protocols import keys
+from protocols.messages import Belief, Observation, Target, Touch, WorldTruth
+from protocols.rpc import encode_request
+
+pytestmark = pytest.mark.slow
+
+ROBOT = "icubSim"
+CENTRE = np.array([160.0, 120.0])  # the simulator's 320×240 principal point
+#: An object up and to the robot's left of where the head first looks (106 px off the left
+#: image's centre), and a reachable point 7 cm from it, clear of it (root frame, m).
+OBJECT = np.array([-0.35, 0.0, 0.15])
+POINT = np.array([-0.35, 0.06, 0.11])
+SIM = ["--object", *(str(x) for x in OBJECT)]
+#: Marker and object radii in robot_sim.mjcf: their centres touch at this distance (m).
+TOUCH_DISTANCE = 0.012 + 0.025
+
+
+@dataclass
+class Watch:
+    """Every message of a few keys, kept in arrival order."""
+
+    messages: dict[str, list] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def listen(self, bus, key, message_type):
+        self.messages[key] = []
+
+        def keep(_key, message):
+            with self.lock:
+                self.messages[key].append(message)
+
+        bus.subscribe(key, message_type, keep)
+
+    def get(self, key) -> list:
+        with self.lock:
+            return list(self.messages[key])
+
+    def sim_time(self) -> float:
+        truths = self.get(keys.world_truth(ROBOT))
+        return truths[-1].t if truths else 0.0
+
+    def wait_sim(self, until: float, wall_timeout: float) -> None:
+        deadline = time.monotonic() + wall_timeout
+        while self.sim_time() < until:
+            assert time.monotonic() < deadline, f"sim time stuck at {self.sim_time():.2f} s"
+            time.sleep(0.1)
+
+
+def bring_up(stack, arm_args=(), sim_args=SIM) -> tuple[object, Watch]:
+    """Robot, a watch on the bus, vision, then head and arm: the watch sees it all."""
+    stack.start("sim", ["sim", *sim_args])
+    stack.wait_alive("sim")
+    bus = stack.bus()
+    watch = Watch()
+    watch.listen(bus, keys.belief("arm"), Belief)
+    watch.listen(bus, keys.belief("head"), Belief)
+    watch.listen(bus, keys.VISION_HAND, Observation)
+    watch.listen(bus, keys.VISION_OBJECT, Observation)
+    watch.listen(bus, keys.world_truth(ROBOT), WorldTruth)
+    watch.listen(bus, keys.skin(ROBOT, "right_hand"), Touch)
+    stack.start("vision", ["vision"])
+    stack.wait_alive("vision", timeout=90.0)
+    stack.start("head", ["head"])
+    stack.start("arm", ["arm", "--name", "arm", *arm_args])
+    for name in ("head", "arm"):
+        stack.wait_alive(name, timeout=90.0)
+    watch.wait_sim(watch.sim_time() + 0.5, 30.0)
+    return bus, watch
+
+
+def object_offsets(watch: Watch) -> list[tuple[float, float]]:
+    """(t, distance of the object's left-eye pixel from the image centre, px)."""
+    return [
+        (o.t, float(np.hypot(o.left.u - CENTRE[0], o.left.v - CENTRE[1])))
+        for o in watch.get(keys.VISION_OBJECT)
+        if o.left.visible
+    ]
+
+
+def test_reaches_a_point_with_the_stereo_seen_hand_while_the_head_tracks_the_object(stack):
+    bus, watch = bring_up(stack, arm_args=["--attractor", "target"])  # still until the target
+    start = watch.sim_time()
+    target = Target(t=start, seq=1, space="3d", position=POINT.tolist())
+    while not any(b.attractor == target.position for b in watch.get(keys.belief("arm"))):
+        bus.publish(keys.target("arm"), target)  # until the arm has it (discovery takes a while)
+        time.sleep(0.2)
+        assert watch.sim_time() < start + 10.0, "the arm never took the target"
+    watch.wait_sim(start + 15.0, 120.0)
+
+    errors = [
+        (o.t, float(np.linalg.norm(np.array(o.xyz) - POINT)))
+        for o in watch.get(keys.VISION_HAND)
+        if o.xyz is not None and o.t >= start
+    ]
+    reached = next((t for t, e in errors if e < 0.005), None)
+    assert reached is not None, f"closest stereo-seen hand {min(e for _, e in errors):.4f} m"
+    last = [e for t, e in errors if t > start + 13.0]
+    assert len(last) > 20 and np.median(last) < 0.005
+    truth = watch.get(keys.world_truth(ROBOT))[-1]
+    assert np.linalg.norm(np.array(truth.hand_right) - POINT) < 0.005
+    print(
+        f"\nreached {POINT} (stereo-seen hand within 5 mm) after {reached - start:.2f} s "
+        f"of sim time; final seen error {1000 * np.median(last):.2f} mm"
+    )
+
+    # The head brought the object from far off to the centre, and kept it there while the
+    # arm (and the torso under the head) moved.
+    offsets = object_offsets(watch)
+    head_start = watch.get(keys.belief("head"))[0].t
+    assert max(d for t, d in offsets if t <= head_start) > 50.0
+    centred = next(t for t, d in offsets if d < 15.0)
+    during = [d for t, d in offsets if t >= start]
+    assert centred < start and max(during) < 15.0
+    print(
+        f"object within 15 px of the centre {centred - head_start:.2f} s after the head "
+        f"started; at most {max(during):.1f} px off while the arm reached"
+    )
+    # The beliefs are at the encoders once the arm is there.
+    belief = watch.get(keys.belief("arm"))[-1]
+    np.testing.assert_allclose(belief.mu, belief.encoders, atol=np.radians(1.0))
+    # The robot obeyed the arm controller by its name on both parts it commands.
+    for part in ("torso", "right_arm"):
+        info = bus.call(keys.part_rpc(ROBOT, part), encode_request("info"), timeout=5.0)
+        assert {source for _, source in info["obeyed_log"][-10:]} == {"arm"}
+
+
+def test_reaches_the_object_until_the_palm_touches_it_then_resyncs_after_a_robot_restart(stack):
+    _, watch = bring_up(stack)
+    start = watch.sim_time()
+    deadline = time.monotonic() + 120.0
+    while not any(m.contact for m in watch.get(keys.skin(ROBOT, "right_hand"))):
+        assert time.monotonic() < deadline, "the hand never touched the object"
+        time.sleep(0.2)
+    touched = next(m.t for m in watch.get(keys.skin(ROBOT, "right_hand")) if m.contact)
+    watch.wait_sim(touched + 2.0, 30.0)
+    truth = watch.get(keys.world_truth(ROBOT))[-1]
+    gap = np.linalg.norm(np.array(truth.hand_right) - np.array(truth.object))
+    assert gap < TOUCH_DISTANCE + 0.005
+    # Every tick that knew of a contact sent no action: ticks whose skin messages of this and
+    # the two state periods before all said contact (which one the tick had is a race).
+    skin = watch.get(keys.skin(ROBOT, "right_hand"))
+    stopped = []
+    for belief in watch.get(keys.belief("arm")):
+        before = [m for m in skin if belief.t - 0.025 <= m.t <= belief.t + 0.001]
+        if before and all(m.contact for m in before):
+            stopped.append(belief)
+    assert len(stopped) > 50 and all(not any(b.action) for b in stopped)
+    print(
+        f"\ntouched the object {touched - start:.2f} s of sim time after start; marker "
+        f"centre {1000 * gap:.1f} mm from the object's (touching at {1000 * TOUCH_DISTANCE:.0f})"
+    )
+
+    # A robot restart: sim time starts again from 0; the belief restarts at the encoders.
+    before = len(watch.get(keys.belief("arm")))
+    stack.stop("sim")
+    stack.start("sim", ["sim", *SIM])
+    deadline = time.monotonic() + 90.0
+    while True:
+        fresh = [b for b in watch.get(keys.belief("arm"))[before:] if b.t < 1.0]
+        if len(fresh) >= 5:
+            break
+        assert time.monotonic() < deadline, "no belief after the robot restart"
+        time.sleep(0.2)
+    # The first update after the restart started from the encoders (s_p − μ = 0 before it).
+    np.testing.assert_allclose(fresh[0].error_proprio, 0.0, atol=1e-9)
+    assert fresh[0].t < 0.1
