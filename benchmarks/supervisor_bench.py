@@ -25,9 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from deploy import control
 from deploy.cli import COMMANDS
 from deploy.deployment import DeploymentError, load, resolve
-from protocols import keys
-from protocols.rpc import encode_request
-from tests.deployed import Deployed, handover
+from tests.deployed import Deployed, handover, part_info
 
 CONTROL_PERIOD = 0.020  # s of sim time
 SWAPPED_PARTS = ("torso", "right_arm")
@@ -84,10 +82,6 @@ def summary(values: list[float]) -> str:
         return f"{values[0]:.2f} s"
     low, high = min(values), max(values)
     return f"median {statistics.median(values):.2f} s (min {low:.2f}, max {high:.2f})"
-
-
-def part_info(d: Deployed, part: str) -> dict:
-    return d.bus().call(keys.part_rpc("icubSim", part), encode_request("info"), timeout=5.0)
 
 
 def main() -> int:

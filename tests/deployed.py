@@ -13,7 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from deploy import control
+from protocols import keys
 from protocols.bus import Bus, BusOptions
+from protocols.rpc import encode_request
 from tests.processes import ROOT, free_port
 
 
@@ -162,3 +164,19 @@ def handover(before: dict, after: dict, old: str, new: str) -> tuple[float, floa
     steady = [e[0] for e in after["obeyed_log"] if e[1] == old and switch - 1.0 <= e[0] < switch]
     jitter = max(b - a for a, b in itertools.pairwise(steady))
     return switch - log[first_new - 1][0], jitter, late_old
+
+
+def part_info(d: Deployed, part: str) -> dict:
+    return d.bus().call(keys.part_rpc("icubSim", part), encode_request("info"), timeout=5.0)
+
+
+def obeys(d: Deployed, part: str, source: str, timeout: float = 30.0) -> dict:
+    """Wait until the robot's part has obeyed ``source`` for a while; returns the part info."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        info = part_info(d, part)
+        recent = [s for _, s in info["obeyed_log"][-20:]]
+        if len(recent) == 20 and set(recent) == {source}:
+            return info
+        time.sleep(0.2)
+    raise AssertionError(f"{part} is not obeying {source}: {info['obeyed_log'][-20:]}")

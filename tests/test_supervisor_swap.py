@@ -3,13 +3,9 @@ log of which source it obeyed, at which sim time, on every part the controllers 
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
-from protocols import keys
-from protocols.rpc import encode_request
-from tests.deployed import Deployed, handover
+from tests.deployed import Deployed, handover, obeys, part_info
 
 pytestmark = pytest.mark.slow
 
@@ -51,22 +47,6 @@ controller = "broken"
 autostart = false
 restart = "never"
 """
-
-
-def part_info(d: Deployed, part: str) -> dict:
-    return d.bus().call(keys.part_rpc("icubSim", part), encode_request("info"), timeout=5.0)
-
-
-def obeys(d: Deployed, part: str, source: str, timeout: float = 30.0) -> dict:
-    """Wait until the robot's part has obeyed ``source`` for a while; returns the part info."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        info = part_info(d, part)
-        recent = [s for _, s in info["obeyed_log"][-20:]]
-        if len(recent) == 20 and set(recent) == {source}:
-            return info
-        time.sleep(0.2)
-    raise AssertionError(f"{part} is not obeying {source}: {info['obeyed_log'][-20:]}")
 
 
 @pytest.fixture
