@@ -21,13 +21,25 @@ from deploy.supervisor import RPC_ALL, rpc_key
 from protocols.bus import Bus, BusOptions
 from protocols.rpc import RpcError, decode_reply, encode_request
 
+#: Seconds to wait for the answer: starting a component waits until it is live.
+TIMEOUTS = {
+    "status": 10.0,
+    "stop": 30.0,
+    "down": 30.0,
+    "start": 180.0,
+    "restart": 180.0,
+    "swap": 180.0,
+}
 
-def _parser(prog: str, description: str) -> argparse.ArgumentParser:
+
+def _parser(prog: str, description: str, op: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=f"aicub {prog}", description=description)
     BusOptions.add_arguments(parser)
     parser.add_argument("-f", "--file", help="take the bus settings from this deployment file")
     parser.add_argument("--deployment", help="the supervisor of this deployment (default: all)")
-    parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for answers")
+    parser.add_argument(
+        "--timeout", type=float, default=TIMEOUTS[op], help=f"s to wait (default {TIMEOUTS[op]:g})"
+    )
     return parser
 
 
@@ -74,7 +86,7 @@ def request(
 
 
 def _run(prog: str, description: str, op: str, argv: list[str] | None, **extra: Any) -> int:
-    parser = _parser(prog, description)
+    parser = _parser(prog, description, op)
     for name, help_text in extra.items():
         parser.add_argument(name, help=help_text)
     args = parser.parse_args(argv)
@@ -185,7 +197,7 @@ def main_swap(argv: list[str] | None = None) -> int:
 
 def main_down(argv: list[str] | None = None) -> int:
     """Stop the deployment and wait until its supervisor is gone."""
-    parser = _parser("down", "stop every process of the running deployment(s)")
+    parser = _parser("down", "stop every process of the running deployment(s)", "down")
     args = parser.parse_args(argv)
     with connect(_options(args)) as bus:
         answers = request(bus, "down", args.deployment, args.timeout)
