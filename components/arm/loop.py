@@ -1,19 +1,18 @@
 """The process shell around a controller: bus in, one update per period of sim time, bus out.
 
 Subscribes to the states of the controller's parts (``<robot>/<part>/state``) and, as asked,
-``vision/hand``, ``vision/object``, the controller's target key and the palm's skin. The
-clock is the robot's: a tick is due when every part has reported a state at least one period
-T after the last tick (states come at 100 Hz, so at T = 20 ms every other state). The wall
-clock is only used to wait. At each tick it hands the latest inputs to the controller and
-publishes the command, one JointCommand per part with ``source`` = the controller's name, and
-the Belief on ``controllers/<name>/belief`` (so a Belief means "running, with a state
-estimate").
+the hand's observation key (``vision/hand``, ``vision/hand_left``), ``vision/object``, the
+controller's target key and the palm's skin. The clock is the robot's: a tick is due when
+every part has reported a state at least one period T after the last tick (states come at
+100 Hz, so at T = 20 ms every other state). The wall clock is only used to wait. At each tick
+it hands the latest inputs to the controller and publishes the command, one JointCommand per
+part with ``source`` = the controller's name, and the Belief on ``controllers/<name>/belief``
+(so a Belief means "running, with a state estimate").
 
 A part's state time going backwards means the robot restarted: the stored states,
 observations and contacts are dropped, and once a fresh set of states is in, the controller
-is reset to those encoders (the target, if any, stays). Bad input is
-counted and logged by the bus (wrong schema, unknown joints, a target in the wrong space)
-and otherwise ignored.
+is reset to those encoders (the target, if any, stays). Bad input is counted and logged by
+the bus (wrong schema, unknown joints, a target in the wrong space) and otherwise ignored.
 """
 
 from __future__ import annotations
@@ -79,7 +78,7 @@ class ControlLoop:
         bus: Bus,
         controller: Controller,
         name: str,
-        hand: bool = False,
+        hand_key: str | None = None,
         obj: bool = False,
         target_space: str | None = None,
         touch_hand: str | None = None,
@@ -89,7 +88,7 @@ class ControlLoop:
         self.name = name
         self.target_space = target_space
         self.touch_hand = touch_hand
-        self._subscribe_hand = hand
+        self.hand_key = hand_key
         self._subscribe_object = obj
         self._cond = threading.Condition()
         self._states: dict[str, JointState] = {}
@@ -114,8 +113,8 @@ class ControlLoop:
                 lambda _k, msg, part=part: self._on_state(part, msg),
                 validate=lambda _k, msg, part=part: _check_state(part, msg),
             )
-        if self._subscribe_hand:
-            self.bus.subscribe(keys.VISION_HAND, Observation, lambda _k, m: self._store("_hand", m))
+        if self.hand_key is not None:
+            self.bus.subscribe(self.hand_key, Observation, lambda _k, m: self._store("_hand", m))
         if self._subscribe_object:
             self.bus.subscribe(
                 keys.VISION_OBJECT, Observation, lambda _k, m: self._store("_object", m)

@@ -4,9 +4,10 @@
     aicub arm --arm right --controller ik --duration 6 --name right_arm_ik
 
 Both read ``<robot>/torso/state`` and ``<robot>/<arm>_arm/state`` (and ``head/state`` in 2-D),
-``vision/hand``, ``vision/object`` and ``controllers/<name>/target``, step every period T of
-simulation time, and publish on ``<robot>/torso/command`` and ``<robot>/<arm>_arm/command``
-(``source`` = the name) and ``controllers/<name>/belief``. The active inference controller
+the hand's marker (``vision/hand``; the left arm's ``vision/hand_left``), ``vision/object``
+and ``controllers/<name>/target``, step every period T of simulation time, and publish on
+``<robot>/torso/command`` and ``<robot>/<arm>_arm/command`` (``source`` = the name) and
+``controllers/<name>/belief``. The active inference controller
 sends velocities and stops on palm contact (``<robot>/skin/<arm>_hand``); the IK controller
 sends position moves. Parameters: ``components/active_inference/defaults.toml``, a file
 (``--params``) and ``--set KEY=VALUE`` overrides; the IK controller takes its joints' limits
@@ -27,12 +28,15 @@ from components.arm.loop import ControlLoop
 from components.ik.controller import InverseKinematicsArm
 from components.ik.solver import IkSolver
 from kinematics import nominal_model
+from protocols import keys
 from protocols.bus import BusOptions
 from protocols.component import run_component
 
 log = logging.getLogger("aicub.arm")
 
 CONTROLLERS = ("active-inference", "ik")
+#: Where vision reports each hand's marker.
+HAND_KEYS = {"right": keys.VISION_HAND, "left": keys.VISION_HAND_LEFT}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             bus,
             controller,
             name,
-            hand=True,
+            hand_key=HAND_KEYS[args.arm],
             obj=True,
             target_space=params.space,
             touch_hand=f"{args.arm}_hand" if args.controller == "active-inference" else None,
