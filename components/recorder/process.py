@@ -5,7 +5,8 @@ Subscribes to ``**`` (or ``--keys``) and to liveliness changes, hands every samp
 its counters and the bad status requests it refused, per key (declared after the
 subscriptions: a reply means the recorder is listening).
 SIGINT/SIGTERM finish the file with its summary and index; SIGKILL loses at most about
-``--flush-interval`` seconds.
+``--flush-interval`` seconds. An existing record is never overwritten: a recorder restarted
+with the same ``-o`` writes ``<stem>-1.mcap`` (then ``-2``…) next to it.
 """
 
 from __future__ import annotations
@@ -88,6 +89,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+def unused_output(path: Path) -> Path:
+    """``path``, or ``<stem>-1<suffix>``, ``<stem>-2<suffix>``… when a record of that name (or
+    its first rotated file) exists: a recorder that the supervisor restarts with the same
+    ``-o`` must not overwrite what the process it replaces recorded."""
+    candidate, n = path, 0
+    while candidate.exists() or candidate.with_name(f"{candidate.stem}_000{path.suffix}").exists():
+        n += 1
+        candidate = path.with_name(f"{path.stem}-{n}{path.suffix}")
+    return candidate
+
+
 def _version(package: str) -> str:
     try:
         return version(package)
@@ -127,7 +139,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
     options = BusOptions.from_args(args)
-    output = args.output or Path("runs") / time.strftime("record-%Y%m%d-%H%M%S.mcap")
+    wanted = args.output or Path("runs") / time.strftime("record-%Y%m%d-%H%M%S.mcap")
+    output = unused_output(wanted)
+    if output != wanted:
+        print(f"aicub record: {wanted} exists, recording to {output}", file=sys.stderr)
     try:
         files = RotatingWriter(
             output,
