@@ -74,7 +74,15 @@ def request(
     """Send ``op`` to the supervisor(s); every answer as a map (``ok`` false: ``error``)."""
     key = rpc_key(deployment) if deployment else RPC_ALL
     answers = []
-    for reply in bus.session.get(key, payload=encode_request(op, **fields), timeout=timeout):
+    # Every supervisor must get it, not only the nearest: target ALL, no consolidation.
+    replies = bus.session.get(
+        key,
+        payload=encode_request(op, **fields),
+        timeout=timeout,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+    )
+    for reply in replies:
         if reply.ok is None:
             answers.append({"ok": False, "error": reply.err.payload.to_bytes().decode()})
             continue

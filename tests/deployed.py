@@ -8,6 +8,11 @@ import signal
 import subprocess
 import sys
 import time
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -46,6 +51,7 @@ class Deployed:
         self.endpoint = f"{scheme}/127.0.0.1:{self.port}"
         self.path = tmp_path / f"{name}.toml"
         self.path.write_text(toml)
+        self.deployment = tomllib.loads(toml).get("name", name)
         self.output = tmp_path / f"{name}.out"
         self.runs = tmp_path / "runs"
         self.run_dir = self.runs / name
@@ -86,7 +92,7 @@ class Deployed:
         return subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
     def status(self) -> dict[str, Any] | None:
-        answers = control.request(self.bus(), "status", None, timeout=2.0)
+        answers = control.request(self.bus(), "status", self.deployment, timeout=2.0)
         if not answers:
             return None
         status = answers[0]

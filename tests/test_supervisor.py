@@ -5,11 +5,15 @@ from __future__ import annotations
 import os
 import signal
 import socket
+import subprocess
+import sys
 import time
 
 import pytest
 
+from deploy import control
 from tests.deployed import Deployed, running
+from tests.processes import ROOT
 
 pytestmark = pytest.mark.slow
 
@@ -262,3 +266,73 @@ def test_a_router_endpoint_in_use_is_a_clear_error(tmp_path):
         finally:
             d.close()
     assert f"router: tcp/127.0.0.1:{d.port} is already in use" in d.log()
+
+
+def test_across_routers_a_component_connects_elsewhere_and_a_deployment_uses_a_remote_router(
+    stack, tmp_path
+):
+    """Two "machines" on loopback: router A (the test stack's) runs elsewhere; deployment 1
+    has its own router B linked to A, and a vision that connects to A directly; deployment 2
+    starts no router and uses A. Each supervisor sees its components' tokens across the link."""
+    linked = f"""
+name = "one"
+[router]
+connect = ["{stack.endpoint}"]
+[defaults]
+backoff_s = 0.2
+[[component]]
+name = "vision"
+command = "vision"
+connect = ["{stack.endpoint}"]
+"""
+    one = Deployed(tmp_path, linked, "one")
+    remote = f"""
+name = "two"
+[router]
+listen = ["{stack.endpoint}"]
+start = false
+[[component]]
+name = "recorder"
+command = "record"
+args = ["-o", "{{run_dir}}/record.mcap"]
+"""
+    two_path = tmp_path / "two.toml"
+    two_path.write_text(remote)
+    two = subprocess.Popen(
+        [sys.executable, "-m", "deploy.cli", "up", str(two_path), "--runs-dir", str(tmp_path)],
+        cwd=ROOT, stdout=(tmp_path / "two.out").open("wb"), stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )  # fmt: skip
+    try:
+        status = one.wait_up()
+        assert one.states(status) == {"router": "running", "vision": "running"}
+        assert "vision" in stack.bus().alive_components()  # it is on router A
+        bus = stack.bus()
+        deadline = time.monotonic() + 60
+        answers = []
+        while time.monotonic() < deadline and len(answers) < 2:
+            answers = [a for a in control.request(bus, "status", None, 2.0) if not a["busy"]]
+            time.sleep(0.2)
+        by_name = {a["deployment"]: a for a in answers}
+        assert set(by_name) == {"one", "two"}, (tmp_path / "two.out").read_text()
+        assert [u["name"] for u in by_name["two"]["units"]] == ["recorder"]  # no router of its own
+        assert by_name["two"]["units"][0]["alive"]
+        vision = one.unit("vision")["pid"]
+        os.kill(vision, signal.SIGKILL)
+        one.wait_for(
+            "vision back",
+            lambda s: any(u["name"] == "vision" and u["alive"] and u["pid"] != vision
+                          for u in s["units"]),
+        )  # fmt: skip
+        down = subprocess.run(
+            [sys.executable, "-m", "deploy.cli", "down", "--deployment", "two", "--connect",
+             stack.endpoint], cwd=ROOT, capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert down.returncode == 0, down.stderr
+        assert two.wait(30) == 0
+        stack.check_alive("router")  # the remote router is not the deployment's to stop
+    finally:
+        one.close()
+        if two.poll() is None:
+            two.kill()
+            two.wait()
