@@ -13,6 +13,8 @@ from experiments.common import write_results
 #: experiment name → module (with ``NAME``, ``Options.parse``, ``run``, ``summarize``, ``report``)
 EXPERIMENTS: dict[str, str] = {
     "prism": "experiments.prism",
+    "poc2d": "experiments.poc2d",
+    "noise": "experiments.noise",
 }
 
 

@@ -1,0 +1,69 @@
+"""Live steps that the trial-based experiments share: a fresh start, a target held, a reach.
+
+A trial starts from the start pose with the controllers' beliefs at the encoders, as a new run
+of the controller would: the controllers are stopped (the robot's boards hold the arm), the
+world is reset (arm pose, object, markers) and the controllers are started again through the
+supervisor. Resetting the world under a running controller instead leaves its belief and its
+integrated action at the previous trial's end, and the arm drifts off the start pose before
+the belief catches up.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from experiments.stack import RunningStack
+from experiments.watch import Latest, Watcher
+
+#: Sim seconds between two repeats of a held target (the controllers keep the last one).
+TARGET_REPEAT_S = 0.5
+
+
+def fresh_start(
+    stack: RunningStack,
+    watcher: Watcher,
+    controllers: Sequence[str],
+    pose: Mapping[str, float] | None = None,
+    settle_s: float = 0.3,
+) -> float:
+    """Stop ``controllers``, reset the world (to ``pose``, joint id → rad, else the start
+    pose), start them again and let ``settle_s`` sim seconds pass; returns the sim time."""
+    for name in controllers:
+        stack.supervisor("stop", name=name)
+    if pose:
+        stack.world("reset", pose=dict(pose))
+    else:
+        stack.world("reset")
+    for name in controllers:
+        stack.supervisor("start", name=name)
+    return watcher.wait_sim(watcher.t + settle_s)
+
+
+def hold(
+    watcher: Watcher,
+    send: Callable[[float], None],
+    sim_s: float,
+    done: Callable[[Latest], bool] | None = None,
+    every: float = 0.02,
+) -> bool:
+    """Run for up to ``sim_s`` sim seconds calling ``send(t)`` every ``TARGET_REPEAT_S`` (first
+    at once); stop early once ``done(latest)`` holds. Returns whether ``done`` held."""
+    last = [-np.inf]
+
+    def tick(t: float) -> None:
+        if t - last[0] >= TARGET_REPEAT_S:
+            send(t)
+            last[0] = t
+
+    tick(watcher.t)
+    return watcher.wait_until(done or (lambda _s: False), sim_s, every, tick)
+
+
+def seen_pixel_error(latest: Latest, target: np.ndarray) -> float | None:
+    """Distance (px) of the hand's left-eye pixel from a 2-D target, None while unseen."""
+    hand = latest.hand
+    if hand is None or not hand.left.visible:
+        return None
+    return float(np.hypot(hand.left.u - target[0], hand.left.v - target[1]))
