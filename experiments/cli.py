@@ -15,6 +15,7 @@ EXPERIMENTS: dict[str, str] = {
     "prism": "experiments.prism",
     "poc2d": "experiments.poc2d",
     "noise": "experiments.noise",
+    "adaptation": "experiments.adaptation",
 }
 
 

@@ -8,6 +8,7 @@ degrees for joints, sim seconds for time.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -57,4 +58,51 @@ def averaged_paths_2d(
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
     fig.savefig(path, dpi=110)
+    return path
+
+
+@dataclass(frozen=True)
+class Line:
+    """One curve of a panel: ``y`` at ``t``; ``style`` a matplotlib format ("-", "--" …)."""
+
+    label: str | None
+    t: np.ndarray
+    y: np.ndarray
+    style: str = "-"
+    colour: str | None = None
+
+
+@dataclass(frozen=True)
+class Panel:
+    title: str
+    ylabel: str
+    lines: Sequence[Line] = ()
+    marks: Sequence[float] = ()  #: times drawn as dotted vertical lines
+    xlabel: str = TIME_LABEL
+
+
+def panels(path: Path, title: str, rows: Sequence[Sequence[Panel]]) -> Path:
+    """A grid of time-series panels, one row per sequence."""
+    ncols = max(len(r) for r in rows)
+    fig = Figure(figsize=(5.0 * ncols, 2.8 * len(rows) + 0.6), layout="constrained")
+    grid = fig.subplots(len(rows), ncols, squeeze=False)
+    for r, row in enumerate(rows):
+        for c in range(ncols):
+            ax = grid[r][c]
+            if c >= len(row):
+                ax.set_visible(False)
+                continue
+            panel = row[c]
+            for line in panel.lines:
+                ax.plot(line.t, line.y, line.style, color=line.colour, label=line.label, lw=1.3)
+            for t in panel.marks:
+                ax.axvline(t, color="grey", ls=":", lw=1)
+            ax.set_title(panel.title, fontsize=10)
+            ax.set_ylabel(panel.ylabel)
+            ax.set_xlabel(panel.xlabel)
+            ax.grid(alpha=0.3)
+            if any(line.label for line in panel.lines):
+                ax.legend(fontsize=7, loc="best")
+    fig.suptitle(title)
+    fig.savefig(path, dpi=100)
     return path

@@ -121,7 +121,7 @@ def components(opts: PrismOptions, seed: int) -> list[ComponentSpec]:
         ComponentSpec(
             "head",
             "head",
-            ["--name", "{name}", *overrides(opts.head_overrides)],
+            ["--name", "{name}", "--track", "hand", *overrides(opts.head_overrides)],
             controls=["head"],
             controller="active-inference",
         ),

@@ -82,8 +82,10 @@ class ControlLoop:
         obj: bool = False,
         target_space: str | None = None,
         touch_hand: str | None = None,
+        object_key: str = keys.VISION_OBJECT,
     ) -> None:
         self.bus = bus
+        self.object_key = object_key
         self.controller = controller
         self.name = name
         self.target_space = target_space
@@ -117,7 +119,7 @@ class ControlLoop:
             self.bus.subscribe(self.hand_key, Observation, lambda _k, m: self._store("_hand", m))
         if self._subscribe_object:
             self.bus.subscribe(
-                keys.VISION_OBJECT, Observation, lambda _k, m: self._store("_object", m)
+                self.object_key, Observation, lambda _k, m: self._store("_object", m)
             )
         if self.target_space is not None:
             self.bus.subscribe(

@@ -1,6 +1,7 @@
 """``aicub head``: the active inference head controller process.
 
-Reads ``<robot>/head/state``, ``<robot>/torso/state`` and ``vision/object``; every period T
+Reads ``<robot>/head/state``, ``<robot>/torso/state`` and ``vision/object`` (or, with
+``--track hand``, the right hand marker ``vision/hand``); every period T
 of simulation time publishes velocities of neck_pitch, neck_yaw and eyes_tilt on
 ``<robot>/head/command`` (``source`` = the name) and a Belief on ``controllers/<name>/belief``.
 Parameters: the ``[head]`` table of ``components/active_inference/defaults.toml``, a file
@@ -16,15 +17,29 @@ from components.active_inference import params as params_module
 from components.active_inference.params import ParamsError
 from components.arm.loop import ControlLoop
 from components.head.controller import ActiveInferenceHead
+from protocols import keys
 from protocols.bus import BusOptions
 from protocols.component import run_component
 
 log = logging.getLogger("aicub.head")
 
+#: ``--track`` choices → the observation key the head centres.
+TRACKED = {
+    "object": keys.VISION_OBJECT,
+    "hand": keys.VISION_HAND,
+    "hand_left": keys.VISION_HAND_LEFT,
+}
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="aicub head", description=__doc__.split("\n\n")[0])
     parser.add_argument("--name", default="head", help="component and source name (head)")
+    parser.add_argument(
+        "--track",
+        choices=sorted(TRACKED),
+        default="object",
+        help="what to keep at the image centre (default object)",
+    )
     parser.add_argument("--params", metavar="FILE", help="parameter file over the defaults")
     parser.add_argument(
         "--set",
@@ -49,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     options = BusOptions.from_args(args)
 
     def serve(bus, stop) -> None:
-        loop = ControlLoop(bus, controller, args.name, obj=True)
+        loop = ControlLoop(bus, controller, args.name, obj=True, object_key=TRACKED[args.track])
         loop.subscribe()
         log.info("head controller, joints %s", ", ".join(controller.joints))
         loop.run(stop)

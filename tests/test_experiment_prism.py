@@ -1,0 +1,74 @@
+"""The prism experiment end to end (a short version of ``aicub demo``), and its metrics."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import subprocess
+import sys
+
+import pytest
+
+from experiments import prism
+from tests.processes import ROOT
+
+
+def test_vertices_are_the_true_prism():
+    v = prism.vertices()
+    assert len(v) == 8 and len({tuple(p) for p in v}) == 8
+    assert {p[0] for p in v} == {-0.325, -0.400}
+    assert {p[1] for p in v} == {0.0, 0.10} and {p[2] for p in v} == {0.05, 0.20}
+    # consecutive vertices differ in one coordinate within a face: the arm moves along edges
+    for a, b in [*itertools.pairwise(v[:4]), *itertools.pairwise(v[4:])]:
+        assert sum(x != y for x, y in zip(a, b, strict=True)) == 1
+
+
+def test_read_vertices_names_the_bad_line(tmp_path):
+    path = tmp_path / "v.txt"
+    path.write_text("-0.3 0.0 0.1\n-0.3 oops 0.1\n")
+    with pytest.raises(SystemExit, match=r"v.txt:2"):
+        prism.read_vertices(path)
+
+
+@pytest.mark.slow
+def test_prism_run_reaches_with_active_inference_then_ik(tmp_path):
+    targets = tmp_path / "targets.txt"
+    targets.write_text("-0.325 0.10 0.05\n-0.325 0.10 0.20\n")
+    out = tmp_path / "runs"
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "deploy.cli",
+            "experiment",
+            "prism",
+            "--vertices",
+            str(targets),
+            "--trial-timeout",
+            "12",
+            "--settle",
+            "1",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "active-inference" in done.stdout and "ik" in done.stdout
+    (results_file,) = out.glob("*/results.json")
+    results = json.loads(results_file.read_text())
+    assert results["seed"] == 0 and results["discrepancy"] == "real-robot"
+    ai, ik = results["active-inference"], results["ik"]
+    assert len(ai["vertices"]) == len(ik["vertices"]) == 2
+    assert ai["reached"] >= 1
+    for v in ai["vertices"]:
+        assert v["error_cm"] is not None and v["true_error_cm"] is not None
+    # IK moves open loop on the wrong model: its true error is the model's, not zero
+    assert ik["mean_true_error_cm"] > 0.3
+    # the metrics come from the record alone: recomputing them gives the same numbers
+    again = prism.summarize(results["record"], results["seed"], results["discrepancy"])
+    assert again["active-inference"] == ai and again["ik"] == ik
