@@ -1,14 +1,24 @@
-"""``aicub router``: a zenoh session in router mode (no zenohd binary is needed)."""
+"""``aicub router``: a zenoh session in router mode (no zenohd binary is needed).
+
+Its log has zenoh's own lines for each accepted connection (with the client's address) and
+each refused login (wrong user or password), so that an intrusion attempt leaves a trace;
+``RUST_LOG`` replaces that filter. (zenoh reports access-control denials only at trace
+level, along with every message it lets through: too many to log.)
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
 import threading
 
 import zenoh
 
 from protocols.bus import DEFAULT_ENDPOINT, BusOptions
 from protocols.component import install_stop_signals, setup_logging
+
+#: zenoh's log filter: errors, plus connections accepted and logins refused.
+ZENOH_LOG = "error,zenoh_transport::unicast::establishment::accept=debug"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     log = setup_logging("router")
+    os.environ.setdefault("NO_COLOR", "1")  # plain text in log files
+    zenoh.init_log_from_env_or(ZENOH_LOG)
     options = BusOptions.from_args(
         argparse.Namespace(
             connect=[],
