@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import signal
 import subprocess
@@ -159,8 +160,8 @@ def handover(before: dict, after: dict, old: str, new: str) -> tuple[float, floa
 
     Returns (the sim time between the last command obeyed from the old controller and the
     first from the new one; the longest interval between the old one's obeyed commands in
-    the second before, i.e. the robot's ordinary command jitter; old commands obeyed after the
-    new one's first).
+    the second before, i.e. the robot's ordinary command jitter, NaN if it was not commanding;
+    old commands obeyed after the new one's first).
     """
     since = before["obeyed_log"][-1][0]
     log = [e for e in after["obeyed_log"] if e[1] in (old, new) and e[0] >= since]
@@ -168,8 +169,9 @@ def handover(before: dict, after: dict, old: str, new: str) -> tuple[float, floa
     late_old = sum(1 for _, source in log[first_new:] if source == old)
     switch = log[first_new][0]
     steady = [e[0] for e in after["obeyed_log"] if e[1] == old and switch - 1.0 <= e[0] < switch]
-    jitter = max(b - a for a, b in itertools.pairwise(steady))
-    return switch - log[first_new - 1][0], jitter, late_old
+    jitter = max((b - a for a, b in itertools.pairwise(steady)), default=math.nan)
+    previous = log[first_new - 1][0] if first_new else since
+    return switch - previous, jitter, late_old
 
 
 def part_info(d: Deployed, part: str) -> dict:
