@@ -219,13 +219,12 @@ def trial_results(run: Run, trial: metrics.Trial, t_d: float) -> dict[str, Any]:
         p_end = _at(run.truth.t, run.truth.hand_right, trial.t_end - END_WINDOW_S, trial.t_end)
         d = p_after - p_before
         m = p_end - p_after
-        cos = float(m @ d / (np.linalg.norm(m) * np.linalg.norm(d) + 1e-12))
         out.update(
             displacement_cm=(100 * d).tolist(),
             displacement_norm_cm=100 * float(np.linalg.norm(d)),
             motion_cm=(100 * m).tolist(),
             motion_norm_cm=100 * float(np.linalg.norm(m)),
-            angle_deg=float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))),
+            angle_deg=float(np.degrees(np.arctan2(np.linalg.norm(np.cross(m, d)), m @ d))),
             compensation=float(-(m @ d) / (d @ d)),
             t_jump=t_jump,
         )
