@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import threading
 import time
 import types
@@ -194,6 +195,14 @@ def flood_queries(
     for thread in pending:
         thread.join(15.0)
     return replies
+
+
+def logged_rejections(log: str, key: str) -> int:
+    """How many rejected messages on ``key`` a component's log accounts for: one per
+    ``rejected message on KEY`` line (protocols.bus.Rejections), plus the ``(+N more since
+    last report)`` it folds in. Rejections after the last line are only told by the next one."""
+    line = rf"rejected message on {re.escape(key)}: .*?(?:\(\+(\d+) more since last report\))?$"
+    return sum(1 + int(m.group(1) or 0) for m in re.finditer(line, log, re.MULTILINE))
 
 
 # --- processes ---------------------------------------------------------------------------------

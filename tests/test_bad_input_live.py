@@ -30,10 +30,28 @@ from components.records.reader import Recording
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys
 from protocols.joints import PARTS
-from protocols.messages import Image, JointCommand, JointState, Observation
+from protocols.messages import (
+    Belief,
+    EyeDetection,
+    Image,
+    JointCommand,
+    JointState,
+    Observation,
+    Target,
+    Touch,
+)
 from protocols.rpc import encode_request
 from tests.deployed import Deployed
-from tests.faults import GARBAGE, flood, flood_queries, malformed, repeat, rss_mib, wait_until
+from tests.faults import (
+    GARBAGE,
+    flood,
+    flood_queries,
+    logged_rejections,
+    malformed,
+    repeat,
+    rss_mib,
+    wait_until,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -59,10 +77,29 @@ command = "sim"
 name = "vision"
 command = "vision"
 [[component]]
+name = "head"
+command = "head"
+[[component]]
+name = "arm_ai"
+command = "arm"
+args = ["--name", "{name}"]
+[[component]]
 name = "recorder"
 command = "record"
 args = ["-o", "{run_dir}/record.mcap"]
 """
+#: What each controller reads (they have no rpc: their counts are in their logs).
+CONTROLLER_KEYS = {
+    "head": [keys.state(ROBOT, "head"), keys.state(ROBOT, "torso"), keys.VISION_OBJECT],
+    "arm_ai": [
+        keys.state(ROBOT, "torso"),
+        keys.state(ROBOT, "right_arm"),
+        keys.VISION_HAND,
+        keys.VISION_OBJECT,
+        keys.target("arm_ai"),
+        keys.skin(ROBOT, "right_hand"),
+    ],
+}
 
 SIM_K = ICUB_SIM_CAMERA.matrix.ravel().tolist()
 
@@ -94,8 +131,19 @@ def image_corpus() -> list[tuple[str, bytes]]:
 
 def state_corpus(part: str) -> list[tuple[str, bytes]]:
     example = JointState(0.0, 0, [PARTS[part][0]], [0.0], [0.0])
-    unknown = JointState(0.0, 0, ["shoulder_pitch"], [0.0], [0.0])
+    other = "shoulder_pitch" if part in ("head", "torso") else "neck_pitch"
+    unknown = JointState(0.0, 0, [other], [0.0], [0.0])
     return malformed(example, [("joint of another part", unknown.encode())])
+
+
+def observation_corpus() -> list[tuple[str, bytes]]:
+    seen = EyeDetection(True, 160.0, 120.0, 8.0, False)
+    return malformed(Observation(0.0, 0, seen, EyeDetection(False), [-0.3, 0.1, 0.1]))
+
+
+def target_corpus() -> list[tuple[str, bytes]]:
+    pixel = Target(0.0, 0, "2d", [160.0, 120.0])  # the arm controller works in 3-D
+    return malformed(Target(0.0, 0, "3d", [-0.3, 0.1, 0.1]), [("2d target", pixel.encode())])
 
 
 def bad_requests(extra: list[dict]) -> list[bytes]:
@@ -172,7 +220,10 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
 
     traffic = {keys.command(ROBOT, part): command_corpus(part) for part in PARTS}
     traffic |= {keys.camera(ROBOT, eye): image_corpus() for eye in ("left", "right")}
-    traffic |= {keys.state(ROBOT, part): state_corpus(part) for part in ("head", "torso")}
+    traffic |= {keys.state(ROBOT, p): state_corpus(p) for p in ("head", "torso", "right_arm")}
+    traffic |= {key: observation_corpus() for key in (keys.VISION_HAND, keys.VISION_OBJECT)}
+    traffic[keys.target("arm_ai")] = target_corpus()
+    traffic[keys.skin(ROBOT, "right_hand")] = malformed(Touch(0.0, 0, 1.0, True))
     payloads = {key: repeat(corpus, PER_KEY) for key, corpus in traffic.items()}
     requests = {keys.part_rpc(ROBOT, part): bad_requests(PART_REQUESTS) for part in PARTS}
     requests[keys.world_rpc(ROBOT)] = bad_requests(WORLD_REQUESTS)
@@ -182,24 +233,31 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
     queries = {k: (r * REQUESTS_PER_KEY)[:REQUESTS_PER_KEY] for k, r in requests.items()}
 
     arm_states, arm_sub = record_states(bus, "right_arm")
-    hand: list[Observation] = []
-    bus.subscribe(keys.VISION_HAND, Observation, lambda _k, m: hand.append(m))
+    valid: dict[str, list[float]] = {"hand": [], "arm_ai": [], "head": []}
+    bus.subscribe(keys.VISION_HAND, Observation, lambda _k, m: valid["hand"].append(m.t))
+    for name in CONTROLLER_KEYS:
+        bus.subscribe(keys.belief(name), Belief, lambda _k, m, name=name: valid[name].append(m.t))
 
     rss: list[dict[str, float]] = []
+    queues: list[dict] = []
     rates, replies = [], []
     windows = []
     for _ in range(2):
-        begin = (time.monotonic(), len(hand))
+        begin = {name: len(got) for name, got in valid.items()}
+        started = time.monotonic()
         rpc = threading.Thread(
             target=lambda: replies.append(flood_queries(bus.session, queries)), daemon=True
         )
         rpc.start()
         rates.append(flood(bus.session, payloads))
         rpc.join(120)
-        windows.append((begin, (time.monotonic(), len(hand))))
+        windows.append((time.monotonic() - started, begin, {n: len(g) for n, g in valid.items()}))
         time.sleep(1.0)  # let the receivers drain what is in flight
         rss.append({name: rss_mib(pid) for name, pid in pids.items()})
+        queues.append(bus.call("recorder/recorder/status", encode_request("status"), 5.0))
     print(f"flood rates {[round(r) for r in rates]} messages/s; RSS MiB {rss}")
+    peaks = [q["queue_peak_bytes"] / 2**20 for q in queues]
+    print(f"recorder queue peak after each flood: {peaks} MiB")
 
     # Every process is the one that started.
     status = d.status()
@@ -208,6 +266,8 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
     }, d.log()[-4000:]
 
     # Each refused message counted on its key, exactly.
+    logs = d.run_dir / "logs"
+
     def sim_counts() -> dict[str, int]:
         counts: dict[str, int] = {}
         for part in PARTS:
@@ -219,7 +279,9 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
     expected_sim = {k: 2 * PER_KEY for k in payloads if k.endswith("/command")}
     expected_sim |= {k: 2 * REQUESTS_PER_KEY for k in requests if k.startswith(ROBOT)}
     wait_until("the robot server's counts", lambda: sim_counts() == expected_sim, 30, 0.5)
-    expected_vision = {k: 2 * PER_KEY for k in payloads if "/cam/" in k or k.endswith("/state")}
+    vision_reads = [keys.camera(ROBOT, e) for e in ("left", "right")]
+    vision_reads += [keys.state(ROBOT, p) for p in ("head", "torso")]
+    expected_vision = {k: 2 * PER_KEY for k in vision_reads}
     expected_vision["vision/rpc"] = 2 * REQUESTS_PER_KEY
 
     def vision_counts() -> dict[str, int]:
@@ -238,7 +300,6 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
                 assert "internal error" not in answer["error"], (key, answer)
 
     # Logged with key and reason, at most about once a second per key.
-    logs = d.run_dir / "logs"
     sim_log = (logs / "sim.log").read_text()
     for part in PARTS:
         lines = re.findall(rf"rejected message on {ROBOT}/{part}/command: .+", sim_log)
@@ -248,31 +309,49 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
         re.search(rf"rejected message on {ROBOT}/cam/left: .+more since last report", vision_log)
     )
 
-    # Valid traffic went on: no state lost, observations kept coming during each flood.
+    # The controllers have no rpc: their logs account for every rejection once a last bad
+    # message per key, a second after the flood, makes them tell what they held back.
+    time.sleep(1.1)
+    read = {key for keys_ in CONTROLLER_KEYS.values() for key in keys_}
+    flood(bus.session, {key: [GARBAGE[1][1]] for key in read})
+    for name, reads in CONTROLLER_KEYS.items():
+        for key in reads:
+
+            def accounted(name: str = name, key: str = key) -> bool:
+                log = (logs / f"{name}.log").read_text()
+                return logged_rejections(log, key) == 2 * PER_KEY + 1
+
+            wait_until(f"{name}'s log to account for every rejection on {key}", accounted, 10)
+
+    # Valid traffic went on: no state lost, observations and beliefs kept coming during each
+    # flood (the garbage on the controllers' keys never reached them).
     arm_sub.undeclare()
-    states = [s for _, s in arm_states]
+    states = [s for _, s in arm_states if s.names == list(PARTS["right_arm"])]
     assert seq_gaps(states) == 0
     assert np.allclose(np.diff([s.t for s in states]), 0.01, atol=1e-6)  # 100 Hz of sim time
-    for (t0, n0), (t1, n1) in windows:
-        print(f"{n1 - n0} hand observations in a {t1 - t0:.1f} s flood")
-        assert n1 > n0
+    for seconds, before, after in windows:
+        made = {name: after[name] - before[name] for name in before}
+        print(f"during a {seconds:.1f} s flood: {made}")
+        assert all(n > 0 for n in made.values()), made
 
-    # Memory stays bounded: a second flood grows no process by more than a few MiB.
+    # Memory stays bounded: a second flood grows no process by more than a few MiB, except
+    # the recorder by what its receive queue (bounded, --queue-mb) held at its peak.
     for name in pids:
-        assert rss[1][name] - rss[0][name] < RSS_GROWTH_MIB, (name, rss)
+        allowed = RSS_GROWTH_MIB + (peaks[1] if name == "recorder" else 0.0)
+        assert rss[1][name] - rss[0][name] < allowed, (name, rss)
 
 
 def test_commands_beyond_the_limits_are_clamped_and_the_robot_stays_in_them(deployed):
     d = deployed
     bus = d.bus()
-    arm = keys.part_rpc(ROBOT, "right_arm")
+    arm = keys.part_rpc(ROBOT, "left_arm")  # the arm no controller commands here
     info = bus.call(arm, encode_request("info", log=0), 5.0)
     elbow = info["names"].index("elbow")
     upper = info["upper"][elbow]
-    states, sub = record_states(bus, "right_arm")
+    states, sub = record_states(bus, "left_arm")
     for i in range(10):
         far = JointCommand(0.0, i, "test", "position", ["elbow"], [100.0], [10.0])
-        bus.publish(keys.command(ROBOT, "right_arm"), far)
+        bus.publish(keys.command(ROBOT, "left_arm"), far)
     wait_until(
         "the elbow at its upper limit",
         lambda: states and abs(states[-1][1].position[elbow] - upper) < 0.01,
@@ -301,5 +380,7 @@ def test_the_record_keeps_bad_input_as_received_and_every_state(deployed):
     assert record.closed_cleanly
     raw = [m.payload for m in record.raw([key])]
     assert raw[-300:] == repeat(corpus, 300)
+    robot = list(PARTS["right_arm"])  # the robot's own states, not the injected ones
     states = [m.message for m in record.messages([keys.state(ROBOT, "right_arm")])]
+    states = [s for s in states if s.names == robot]
     assert len(states) > 100 and seq_gaps(states) == 0
