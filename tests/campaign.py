@@ -161,6 +161,9 @@ class Reach:
     def part_info(self, part: str, timeout: float = 5.0) -> dict[str, Any]:
         return self.bus.call(keys.part_rpc(ROBOT, part), encode_request("info"), timeout)
 
+    def world_info(self) -> dict[str, Any]:
+        return self.bus.call(keys.world_rpc(ROBOT), encode_request("info"), 5.0)
+
     def swing(self) -> None:
         """Move the object back and forth (again: a restarted robot server starts it still)."""
         points = [SWING_POINTS[i % 2] for i in range(200)]
@@ -468,4 +471,83 @@ def kill_supervisor_episode(reach: Reach) -> Outcome:
     outcome.check(not left, f"orphans: {sorted(left)}")
     for path in sorted(reach.d.run_dir.glob("record*.mcap")):
         outcome.check(any(True for _ in Recording(path).raw()), f"{path.name} unreadable")
+    return outcome
+
+
+# --- overload ----------------------------------------------------------------------------------
+
+
+def _percentiles(values: list[float] | np.ndarray, prefix: str) -> dict[str, float]:
+    v = np.asarray(values, dtype=float) * 1e3
+    if v.size == 0:
+        return {f"{prefix}_n": 0}
+    return {
+        f"{prefix}_p50_ms": float(np.median(v)),
+        f"{prefix}_p99_ms": float(np.percentile(v, 99)),
+        f"{prefix}_max_ms": float(v.max()),
+    }
+
+
+def traffic_figures(reach: Reach, wall_from: float, wall_to: float) -> dict[str, float]:
+    """How the robot's traffic flowed between two wall times: states (seq gaps, wall
+    inter-arrival at the test), the arm's commands as the robot obeyed them and both
+    controllers' beliefs (rates per second and intervals, in sim time)."""
+    arrived = reach.watch.since(keys.state(ROBOT, "right_arm"), wall_from)
+    states = [(w, s) for w, s in arrived if w < wall_to]
+    out: dict[str, float] = {"states": len(states)}
+    if len(states) < 2:
+        return out
+    seqs = [s.seq for _, s in states]
+    out["state_seq_gaps"] = (seqs[-1] - seqs[0] + 1) - len(set(seqs))
+    out |= _percentiles(np.diff([w for w, _ in states]), "state_arrival")
+    t0, t1 = states[0][1].t, states[-1][1].t
+    series = {"command": [t for t, s in reach.obeyed("right_arm") if s == "arm_ai"]}
+    for name in ("arm_ai", "head"):
+        series[f"{name}_cycle"] = [b.t for _, b in reach.watch.since(keys.belief(name), wall_from)]
+    for name, times in series.items():
+        inside = [t for t in times if t0 <= t <= t1]
+        out[f"{name}_hz"] = len(inside) / (t1 - t0)
+        out |= _percentiles(np.diff(inside), name)
+    return out
+
+
+def overload_episode(reach: Reach, mb_per_s: float, seconds: float) -> Outcome:
+    """Flood the bus with 1 MiB messages (half bulk-QoS, half blocking) while the robot
+    reaches, with the test's own session subscribed to the flood (so that its link carries the
+    flood and the robot's states, as the recorder's does). Figures before and during."""
+    import json
+    import subprocess
+    import sys
+
+    outcome = Outcome(f"flood {mb_per_s:g} MB/s × {seconds:g} s")
+    received = [0]
+
+    def count(_sample: Any) -> None:
+        received[0] += 1
+
+    sub = reach.bus.subscribe_raw("flood/**", count)
+    dropped = reach.world_info()["dropped_messages"]
+    quiet = time.monotonic()
+    time.sleep(seconds)
+    start = time.monotonic()
+    flooder = subprocess.run(
+        [sys.executable, "-m", "tests.flooder", "--connect", reach.d.endpoint,
+         "--mb-per-s", str(mb_per_s), "--seconds", str(seconds)],
+        capture_output=True, text=True, timeout=seconds + 60, cwd=Path(__file__).parent.parent,
+    )  # fmt: skip
+    end = time.monotonic()
+    sub.undeclare()
+    if flooder.returncode != 0:
+        raise AssertionError(f"flooder failed: {flooder.stderr[-2000:]}")
+    sent = json.loads(flooder.stdout.splitlines()[-1])
+    base = traffic_figures(reach, quiet, start)
+    loaded = traffic_figures(reach, start + 0.5, end)
+    outcome.figures |= {f"quiet_{k}": v for k, v in base.items()}
+    outcome.figures |= {f"flood_{k}": v for k, v in loaded.items()}
+    outcome.figures["flood_sent_mb_s"] = sent["mb_per_s"]
+    outcome.figures["robot_outbox_dropped"] = reach.world_info()["dropped_messages"] - dropped
+    outcome.figures["load_average"] = os.getloadavg()[0]
+    outcome.figures["flood_received_share"] = received[0] / max(sent["sent"], 1)
+    outcome.check(loaded.get("state_seq_gaps", 1) == 0, "states lost during the flood")
+    outcome.check(received[0] > 0, "the flood never reached the test's session")
     return outcome

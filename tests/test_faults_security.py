@@ -112,6 +112,30 @@ def dangerous_requests() -> dict[str, list[bytes]]:
     return out
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="every authenticated user may publish on the open keys (controllers/**, vision/**,"
+    " the robot's states): a fake Target, object observation or encoder state steers a"
+    " controller, which then moves the robot. Fix: per-key publisher users in"
+    " deploy/security.py (the sim's user alone on its data keys, vision on vision/**, each"
+    " controller and the experiment runner on its own controllers/<name>/*).",
+)
+def test_an_unprivileged_user_cannot_steer_the_arm_through_the_open_keys(secured):
+    d, buses = secured
+    beliefs: list[Belief] = []
+    d.bus().subscribe(keys.belief("arm_ai"), Belief, lambda _k, m: beliefs.append(m))
+    viewer = session(d.endpoint, "viewer", "view-pw")
+    buses.append(viewer)
+    fake = [-0.25, 0.20, 0.05]
+    for i in range(10):
+        viewer.publish(keys.target("arm_ai"), Target(0.0, i, "3d", fake))
+        time.sleep(0.05)
+    time.sleep(2.0)
+    latest = wait_until("a belief of the arm controller", lambda: beliefs and beliefs[-1], 10)
+    steered = latest.attractor is not None and latest.attractor == pytest.approx(fake)
+    assert not steered, "the intruder's target drives the arm"
+
+
 def test_an_intruder_without_permission_moves_nothing_records_nothing_and_is_logged(secured):
     d, buses = secured
     operator = d.bus()
@@ -175,37 +199,6 @@ def test_an_intruder_without_permission_moves_nothing_records_nothing_and_is_log
     assert record.closed_cleanly
     marked = [m.key for m in record.raw() if MARK.encode() in m.payload]
     assert marked == []
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="every authenticated user may publish on the open keys (controllers/**, vision/**,"
-    " the robot's states): a fake Target, object observation or encoder state steers a"
-    " controller, which then moves the robot. Fix: per-key publisher users in"
-    " deploy/security.py (the sim's user alone on its data keys, vision on vision/**, each"
-    " controller and the experiment runner on its own controllers/<name>/*).",
-)
-def test_an_unprivileged_user_cannot_steer_the_arm_through_the_open_keys(tmp_path):
-    (tmp_path / "users.txt").write_text("".join(f"{u}:{p}\n" for u, p in USERS.items()))
-    d = Deployed(tmp_path, DEPLOYMENT, "steer", login={"user": "op", "password": "op-pw"})
-    viewer = None
-    try:
-        d.wait_up(180)
-        beliefs: list[Belief] = []
-        d.bus().subscribe(keys.belief("arm_ai"), Belief, lambda _k, m: beliefs.append(m))
-        viewer = session(d.endpoint, "viewer", "view-pw")
-        fake = [-0.25, 0.20, 0.05]
-        for i in range(10):
-            viewer.publish(keys.target("arm_ai"), Target(0.0, i, "3d", fake))
-            time.sleep(0.05)
-        time.sleep(2.0)
-        latest = wait_until("a belief of the arm controller", lambda: beliefs and beliefs[-1], 10)
-        steered = latest.attractor is not None and latest.attractor == pytest.approx(fake)
-        assert not steered, "the intruder's target drives the arm"
-    finally:
-        if viewer is not None:
-            viewer.close()
-        d.close()
 
 
 def test_the_markers_are_in_the_payloads_the_intruder_sent():
