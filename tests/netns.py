@@ -1,4 +1,5 @@
-"""A network namespace linked to the test's by a veth pair: another "machine" on a cable.
+"""A network namespace linked to the test's by a veth pair: another "machine" on a cable;
+the robot server on it (:class:`SplitStack`) and the cable pulled (:func:`pulled_cable_episode`).
 
     with Netns.create("robot") as ns:     # 10.200.<k>.1 here, 10.200.<k>.2 in the namespace
         ns.run([...])                     # a process inside it
@@ -11,10 +12,23 @@ Needs root (``ip netns add``); :func:`unavailable` says why not when it cannot w
 from __future__ import annotations
 
 import os
+import signal
+import socket
 import subprocess
+import sys
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
+
+from protocols import keys
+from protocols.bus import Bus, BusOptions
+from protocols.rpc import encode_request
+from tests.campaign import ROBOT, STILL, SWING, SWING_POINTS, WATCHDOG_SETTLE, Outcome, Watch
+from tests.faults import wait_until
+from tests.processes import ROOT, free_port
 
 
 def _ip(*args: str) -> None:
@@ -93,3 +107,130 @@ class Netns:
         """Remove the namespace (its veth end, and with it the pair, goes too)."""
         subprocess.run(["ip", "link", "del", self.host_if], capture_output=True)
         subprocess.run(["ip", "netns", "del", self.name], capture_output=True)
+
+
+class SplitStack:
+    """The robot server inside a :class:`Netns`, the router (listening on the link and on
+    loopback), vision and both controllers here; ``bus`` is the test's session (loopback).
+    Every process is plain (no supervisor), with the deployments' 1 s lease."""
+
+    LEASE = ("--zenoh-config", "transport/link/tx/lease=1000")
+
+    def __init__(self, log_dir: Path) -> None:
+        self.ns = Netns.create("robot")
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.bus: Bus | None = None
+        try:
+            remote, local = free_port(), free_port()
+            self._start("router", ["router", "--listen", f"tcp/{self.ns.host}:{remote}",
+                                   "--listen", f"tcp/127.0.0.1:{local}"], log_dir)  # fmt: skip
+            wait_until("the router", lambda: _listening("127.0.0.1", local), 20)
+            sim = ["sim", "--connect", f"tcp/{self.ns.host}:{remote}", *self.LEASE]
+            self._start("sim", sim, log_dir, inside=True)
+            here = ["--connect", f"tcp/127.0.0.1:{local}", *self.LEASE]
+            self._start("vision", ["vision", *here], log_dir)
+            self._start("head", ["head", *here], log_dir)
+            self._start("arm_ai", ["arm", "--name", "arm_ai", *here], log_dir)
+            self.bus = Bus(BusOptions(connect=[f"tcp/127.0.0.1:{local}"]))
+            wanted = {"sim", "vision", "head", "arm_ai"}
+            wait_until("every component", lambda: wanted <= set(self.bus.alive_components()), 120)
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self, name: str, args: list[str], log_dir: Path, inside: bool = False) -> None:
+        argv = [sys.executable, "-m", "deploy.cli", *args]
+        log = log_dir / f"{name}.log"
+        if inside:
+            self.procs[name] = self.ns.run(argv, log, ROOT)
+            return
+        out = log.open("wb")
+        self.procs[name] = subprocess.Popen(
+            argv, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+        )
+
+    def exited(self) -> dict[str, int]:
+        """The processes that ended, with their exit codes."""
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def close(self) -> None:
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+        for proc in reversed(self.procs.values()):
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGTERM)
+        for proc in self.procs.values():
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        self.ns.delete()
+
+
+def _listening(host: str, port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex((host, port)) == 0
+
+
+def pulled_cable_episode(split: SplitStack, cut: float) -> Outcome:
+    """Pull the robot's cable for ``cut`` s while the arm moves, plug it back: no command is
+    obeyed meanwhile, the watchdog stops the arm, the robot's session expires and comes back
+    by itself, states and beliefs resume, no process ends."""
+    assert split.bus is not None
+    bus = split.bus
+    outcome = Outcome(f"cable pulled {cut:g} s")
+    watch = Watch(bus)
+    tokens: list[tuple[float, str]] = []
+    token_sub = bus.session.liveliness().declare_subscriber(
+        keys.alive("sim"), lambda sample: tokens.append((time.monotonic(), str(sample.kind)))
+    )
+    points = [SWING_POINTS[i % 2] for i in range(100)]
+    request = encode_request("set_object", waypoints=points, times=[SWING * i for i in range(100)])
+    bus.call(keys.world_rpc(ROBOT), request, 5.0)
+    arm_key, belief_key = keys.state(ROBOT, "right_arm"), keys.belief("arm_ai")
+
+    def moving() -> bool:
+        recent = watch.since(arm_key, time.monotonic() - 1.0)
+        return any(np.max(np.abs(s.velocity)) > 3 * STILL for _, s in recent)
+
+    wait_until("the arm to move", moving, 90, 0.2)
+    arm_rpc = keys.part_rpc(ROBOT, "right_arm")
+    info = bus.call(arm_rpc, encode_request("info", log=0), 5.0)
+    pulled = time.monotonic()
+    split.ns.cut()
+    time.sleep(cut)
+    split.ns.restore()
+    restored = time.monotonic()
+    state = wait_until("states again", lambda: watch.first_after(arm_key, restored), 60)
+    belief = wait_until("beliefs again", lambda: watch.first_after(belief_key, state[0]), 30)
+    wait_until("the robot server live again", lambda: "sim" in bus.alive_components(), 30)
+    outcome.recovery_s = state[0] - restored
+    outcome.figures["beliefs_resumed_s"] = belief[0] - restored
+    lost = next((w for w, kind in tokens if kind.endswith("DELETE")), None)
+    outcome.figures["session_expired_after_s"] = lost - pulled if lost else float("nan")
+    kinds = [kind.rsplit(".", 1)[-1] for _, kind in tokens]
+    outcome.check(kinds == ["DELETE", "PUT"], f"the robot's token went {kinds}")
+    outcome.check(not split.exited(), f"processes ended: {split.exited()}")
+    # The robot's side (sim time may run slower than wall time on a loaded machine: the cut is
+    # bracketed by the states' times).
+    time.sleep(0.5)
+    after = bus.call(arm_rpc, encode_request("info"), 5.0)
+    before_cut = watch.last_before(arm_key, pulled)[1]
+    outcome.figures["sim_time_across_cut_s"] = state[1].t - before_cut.t
+    during = [t for t, s in after["obeyed_log"] if before_cut.t + 0.1 < t < state[1].t]
+    outcome.check(not during, f"{len(during)} commands obeyed while the cable was out")
+    outcome.check(after["watchdog_stops"] > info["watchdog_stops"], "no watchdog stop")
+    # Where the arm stood when the controller took over again: the robot's last state before
+    # the first command obeyed after the cut (the first states through are ones it queued
+    # while the cable was out, up to a lease old).
+    resumed = min(t for t, s in after["obeyed_log"] if t > before_cut.t + 0.1)
+    stood = max((s for _, s in watch.since(arm_key, pulled) if s.t < resumed), key=lambda s: s.t)
+    outcome.figures["stale_first_state_s"] = stood.t - state[1].t
+    moved = float(np.max(np.abs(np.subtract(stood.position, before_cut.position))))
+    outcome.figures["moved_while_cut_deg"] = np.degrees(moved)
+    limit = info["velocity_limit"][0] * WATCHDOG_SETTLE
+    outcome.check(moved <= limit, f"the arm moved {np.degrees(moved):.2f}° while cut off")
+    token_sub.undeclare()
+    return outcome

@@ -22,25 +22,32 @@ import re
 import threading
 import time
 
-import msgpack
 import numpy as np
 import pytest
 
 from components.records.reader import Recording
-from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys
 from protocols.joints import PARTS
 from protocols.messages import (
     Belief,
-    EyeDetection,
-    Image,
     JointCommand,
     JointState,
     Observation,
-    Target,
     Touch,
 )
 from protocols.rpc import encode_request
+from tests.corpus import (
+    CONTROLLER_KEYS,
+    PART_REQUESTS,
+    SUPERVISOR_REQUESTS,
+    WORLD_REQUESTS,
+    bad_requests,
+    command_corpus,
+    image_corpus,
+    observation_corpus,
+    state_corpus,
+    target_corpus,
+)
 from tests.deployed import Deployed
 from tests.faults import (
     GARBAGE,
@@ -88,103 +95,6 @@ name = "recorder"
 command = "record"
 args = ["-o", "{run_dir}/record.mcap"]
 """
-#: What each controller reads (they have no rpc: their counts are in their logs).
-CONTROLLER_KEYS = {
-    "head": [keys.state(ROBOT, "head"), keys.state(ROBOT, "torso"), keys.VISION_OBJECT],
-    "arm_ai": [
-        keys.state(ROBOT, "torso"),
-        keys.state(ROBOT, "right_arm"),
-        keys.VISION_HAND,
-        keys.VISION_OBJECT,
-        keys.target("arm_ai"),
-        keys.skin(ROBOT, "right_hand"),
-    ],
-}
-
-SIM_K = ICUB_SIM_CAMERA.matrix.ravel().tolist()
-
-
-def command_corpus(part: str) -> list[tuple[str, bytes]]:
-    example = JointCommand(0.0, 0, "fuzz", "velocity", [PARTS[part][0]], [0.0])
-    unknown = JointCommand(0.0, 0, "fuzz", "velocity", ["nose"], [0.1])
-    other_arm = "right_arm" if part != "right_arm" else "torso"
-    wrong_part = JointCommand(0.0, 0, "fuzz", "velocity", [PARTS[other_arm][0]], [0.1])
-    if PARTS[other_arm][0] in PARTS[part]:  # both arms share joint names
-        wrong_part = unknown
-    return malformed(
-        example, [("unknown joint", unknown.encode()), ("other part", wrong_part.encode())]
-    )
-
-
-def image_corpus() -> list[tuple[str, bytes]]:
-    def image(K: list[float], D: list[float] | None = None) -> bytes:
-        return Image(0.0, 0, "left", 4, 2, "rgb8", bytes(24), K, D).encode()
-
-    skewed = [*SIM_K[:1], 3.0, *SIM_K[2:]]
-    extra = [
-        ("skewed K", image(skewed)),
-        ("zero focal length", image([0.0, 0, 160, 0, 0.0, 120, 0, 0, 1])),
-        ("3 distortion coefficients", image(SIM_K, [0.1, 0.2, 0.3])),
-    ]
-    return malformed(Image.decode(image(SIM_K)), extra)
-
-
-def state_corpus(part: str) -> list[tuple[str, bytes]]:
-    example = JointState(0.0, 0, [PARTS[part][0]], [0.0], [0.0])
-    other = "shoulder_pitch" if part in ("head", "torso") else "neck_pitch"
-    unknown = JointState(0.0, 0, [other], [0.0], [0.0])
-    return malformed(example, [("joint of another part", unknown.encode())])
-
-
-def observation_corpus() -> list[tuple[str, bytes]]:
-    seen = EyeDetection(True, 160.0, 120.0, 8.0, False)
-    return malformed(Observation(0.0, 0, seen, EyeDetection(False), [-0.3, 0.1, 0.1]))
-
-
-def target_corpus() -> list[tuple[str, bytes]]:
-    pixel = Target(0.0, 0, "2d", [160.0, 120.0])  # the arm controller works in 3-D
-    return malformed(Target(0.0, 0, "3d", [-0.3, 0.1, 0.1]), [("2d target", pixel.encode())])
-
-
-def bad_requests(extra: list[dict]) -> list[bytes]:
-    generic = [p for _, p in GARBAGE] + [
-        msgpack.packb({"no_op": 1}),
-        msgpack.packb({"op": 7}),
-        msgpack.packb({"op": ""}),
-        encode_request("no_such_op"),
-    ]
-    return generic + [msgpack.packb(r) for r in extra]
-
-
-PART_REQUESTS = [
-    {"op": "set_active_source"},
-    {"op": "set_active_source", "source": 5},
-    {"op": "info", "log": "all"},
-    {"op": "info", "log": True},
-]
-WORLD_REQUESTS = [
-    {"op": "set_object"},
-    {"op": "set_object", "position": [0.1, float("nan"), 0.2]},
-    {"op": "set_object", "position": [0.1, 0.2]},
-    {"op": "set_object", "waypoints": "here", "times": [0.0]},
-    {"op": "set_object", "waypoints": [[0, 0, 0], [1, 1]], "times": [0.0, 1.0]},
-    {"op": "set_object", "waypoints": [[0, 0, 0], [0, 0, 1]], "times": [1.0, 0.0]},
-    {"op": "set_object", "waypoints": [[0, 0, 0], [0, 0, 1]], "times": [0.0]},
-    {"op": "set_object", "waypoints": [], "times": []},
-    {"op": "set_marker_offset", "arm": "middle", "offset": [0, 0, 0]},
-    {"op": "set_marker_offset", "arm": "right", "offset": [0, 0, float("inf")]},
-    {"op": "reset", "pose": "home"},
-    {"op": "reset", "pose": {"right_arm/nose": 0.1}},
-    {"op": "reset", "pose": {"right_arm/elbow": float("nan")}},
-    {"op": "reset", "pose": {"right_arm/elbow": "bent"}},
-]
-SUPERVISOR_REQUESTS = [
-    {"op": "start"},
-    {"op": "stop", "name": "nobody"},
-    {"op": "restart", "name": 3},
-    {"op": "swap", "part": "tail", "kind": "ik"},
-    {"op": "swap"},
-]
 
 
 def record_states(bus, part: str) -> tuple[list[tuple[float, JointState]], object]:
