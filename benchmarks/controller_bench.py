@@ -1,0 +1,268 @@
+"""Controller figures: compute time per cycle, IK solve time, reaching on the simulated robot.
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/controller_bench.py [--cycles 1500] [--live]
+        [--discrepancy none|small|real-robot] [--seed 1]
+
+1. In-process, no bus: the time of one ``update()`` of the active inference arm (3-D with the
+   authors' −I, 3-D with the exact ∂f/∂μ, 2-D) and head, over a closed-loop reach on the
+   numpy plant (median and p99, ms), and the IK solve time for each vertex of the paper's
+   prism from the seed's pose.
+2. ``--live``: router + ``aicub sim`` + ``aicub vision`` (+ ``aicub head`` in 3-D) + ``aicub
+   arm`` as processes. Each controller reaches a handful of targets in turn: 3-D points with
+   active inference and with IK (``--duration`` 6 s), and left-eye pixels with active
+   inference in 2-D (torso and head still, as in the paper's 2-D runs). Printed per target:
+   the sim time to reach (stereo-seen hand within 5 mm, or left-eye pixel within 5 px), and
+   the final error as the eyes see it and as ground truth has it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import signal
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from components.active_inference import params  # noqa: E402
+from components.arm.active_inference import ActiveInferenceArm, model_joint_limits  # noqa: E402
+from components.arm.plant import KinematicPlant, run_closed_loop  # noqa: E402
+from components.head.controller import ActiveInferenceHead  # noqa: E402
+from components.ik.solver import IkSolver  # noqa: E402
+from kinematics import nominal_model  # noqa: E402
+from kinematics.camera import ICUB_SIM_CAMERA  # noqa: E402
+from protocols import keys  # noqa: E402
+from protocols.messages import Observation, Target, WorldTruth  # noqa: E402
+from robot_sim.poses import SEED_START_POSE_DEG, radians  # noqa: E402
+from tests.processes import Stack  # noqa: E402
+
+SEED = radians(SEED_START_POSE_DEG)
+NOMINAL = nominal_model()
+PRISM = [np.array(v) for v in itertools.product([-0.325, -0.400], [0.0, 0.10], [0.05, 0.20])]
+#: Live 3-D targets (four prism vertices) and the object the head looks at meanwhile.
+TARGETS_3D = [PRISM[0], PRISM[3], PRISM[5], PRISM[6]]
+OBJECT = (-0.45, 0.05, 0.125)
+#: Live 2-D targets: left-eye pixels of reachable points at the seed's head pose.
+POINTS_2D = [(-0.30, 0.15, 0.05), (-0.35, 0.12, 0.10), (-0.28, 0.10, 0.0), (-0.33, 0.06, 0.02)]
+
+
+class Timed:
+    """A controller whose ``update`` wall time is recorded."""
+
+    def __init__(self, controller) -> None:
+        self.inner = controller
+        self.parts, self.period = controller.parts, controller.period
+        self.seconds: list[float] = []
+
+    def reset(self, t, encoders) -> None:
+        self.inner.reset(t, encoders)
+
+    def update(self, inputs):
+        start = time.perf_counter()
+        out = self.inner.update(inputs)
+        self.seconds.append(time.perf_counter() - start)
+        return out
+
+
+def cycle_times(cycles: int) -> None:
+    duration = cycles * 0.02
+    limits = model_joint_limits(NOMINAL)
+    print(f"update() per control cycle over a {duration:.0f} s closed-loop reach (ms):")
+    cases = {
+        "arm 3-D (−I)": ([], "3d"),
+        "arm 3-D (exact ∂f/∂μ)": (["exact_attractor_gradient=true"], "3d"),
+        "arm 2-D (−I)": (['space="2d"'], "2d"),
+    }
+    goal = PRISM[3]
+    for label, (overrides, space) in cases.items():
+        ctl = Timed(ActiveInferenceArm("bench", "right", params.load("arm", overrides=overrides)))
+        position = goal if space == "3d" else NOMINAL.pixel("left", ICUB_SIM_CAMERA, SEED, goal)
+        target = Target(t=0.0, seq=1, space=space, position=[float(x) for x in position])
+        plant = KinematicPlant(NOMINAL, dict(SEED), limits, field_of_view=False)
+        run_closed_loop(ctl, plant, duration, target=target, vision_delay=0.06)
+        print_times(label, ctl.seconds)
+    head = Timed(ActiveInferenceHead("bench", params.load("head")))
+    plant = KinematicPlant(NOMINAL, dict(SEED), limits)
+    run_closed_loop(head, plant, duration, object_point=(-0.35, 0.0, 0.15), vision_delay=0.06)
+    print_times("head", head.seconds)
+
+
+def print_times(label: str, seconds: list[float]) -> None:
+    ms = 1000.0 * np.array(seconds)
+    print(
+        f"  {label:<24} median {np.median(ms):6.3f}  p99 {np.percentile(ms, 99):6.3f}"
+        f"  max {ms.max():6.2f}  ({ms.size} cycles)"
+    )
+
+
+def ik_times() -> None:
+    limits = params.load("arm").step_limits(model_joint_limits(NOMINAL))
+    joints = params.load("arm").joint_ids("right")
+    solver = IkSolver("right", joints, limits.mu_min, limits.mu_max)
+    solver.solve(PRISM[0], SEED)  # warm-up (imports, caches)
+    print("IK solve per target from the seed's pose (SLSQP, 4 joints):")
+    seconds, residuals = [], []
+    for vertex in PRISM:
+        solution = solver.solve(vertex, SEED)
+        seconds.append(solution.solve_time)
+        residuals.append(solution.residual)
+        print(
+            f"  {np.round(vertex, 3)}  {1000 * solution.solve_time:6.1f} ms  residual "
+            f"{1e6 * solution.residual:7.2f} µm  starts {solution.starts}"
+        )
+    ms = 1000 * np.array(seconds)
+    print(
+        f"  median {np.median(ms):.1f} ms, max {ms.max():.1f} ms; "
+        f"residual max {1e6 * max(residuals):.2f} µm"
+    )
+
+
+# --- live ------------------------------------------------------------------------------------
+
+
+class Seen:
+    """The latest hand observation and ground truth, and every hand observation's error."""
+
+    def __init__(self, bus) -> None:
+        self.lock = threading.Lock()
+        self.hand: list[Observation] = []
+        self.truth: WorldTruth | None = None
+        bus.subscribe(keys.VISION_HAND, Observation, self._hand)
+        bus.subscribe(keys.world_truth("icubSim"), WorldTruth, self._truth)
+
+    def _hand(self, _k, message) -> None:
+        with self.lock:
+            self.hand.append(message)
+
+    def _truth(self, _k, message) -> None:
+        with self.lock:
+            self.truth = message
+
+    def now(self) -> float:
+        with self.lock:
+            return 0.0 if self.truth is None else self.truth.t
+
+
+def seen_error(observation: Observation, target: np.ndarray, space: str) -> float | None:
+    if space == "3d":
+        return None if observation.xyz is None else float(np.linalg.norm(observation.xyz - target))
+    if not observation.left.visible:
+        return None
+    return float(np.hypot(observation.left.u - target[0], observation.left.v - target[1]))
+
+
+def reach(stack, bus, seen: Seen, space: str, targets, limit_s: float, settle_s: float):
+    """Each target in turn: (target, time to reach or None, final seen error, final true error
+    (m, 3-D only))."""
+    reached_within = 0.005 if space == "3d" else 5.0
+    rows = []
+    for k, position in enumerate(targets):
+        start = seen.now()
+        bus.publish(
+            keys.target("arm"),
+            Target(t=start, seq=k + 1, space=space, position=[float(x) for x in position]),
+        )
+        reached = None
+        deadline = time.monotonic() + 10 * limit_s
+        while seen.now() < start + limit_s and time.monotonic() < deadline:
+            time.sleep(0.1)
+            with seen.lock:
+                errors = [(o.t, seen_error(o, position, space)) for o in seen.hand if o.t > start]
+            hits = [t for t, e in errors if e is not None and e < reached_within]
+            if hits and reached is None:
+                reached = hits[0] - start
+            if reached is not None and seen.now() > start + reached + settle_s:
+                break
+        with seen.lock:
+            tail = [seen_error(o, position, space) for o in seen.hand if o.t > seen.now() - 1.0]
+            truth = seen.truth
+        tail = [e for e in tail if e is not None]
+        final_seen = float(np.median(tail)) if tail else None
+        final_true = (
+            float(np.linalg.norm(np.array(truth.hand_right) - position)) if space == "3d" else None
+        )
+        rows.append((position, reached, final_seen, final_true))
+    return rows
+
+
+def live(discrepancy: str, seed: int) -> None:
+    sim = ["sim", "--discrepancy", discrepancy, "--seed", str(seed), "--object", *map(str, OBJECT)]
+    targets_2d = [NOMINAL.pixel("left", ICUB_SIM_CAMERA, SEED, p) for p in POINTS_2D]
+    runs = [
+        (
+            "active inference 3-D",
+            ["--controller", "active-inference", "--attractor", "target"],
+            "3d",
+            TARGETS_3D,
+            True,
+        ),
+        (
+            "IK 3-D (6 s moves)",
+            ["--controller", "ik", "--attractor", "target", "--duration", "6"],
+            "3d",
+            TARGETS_3D,
+            True,
+        ),
+        (
+            "active inference 2-D",
+            ["--controller", "active-inference", "--attractor", "target", "--space", "2d"],
+            "2d",
+            targets_2d,
+            False,
+        ),
+    ]
+    print(f"\nlive, discrepancy {discrepancy!r} (seed {seed}); reach = seen within 5 mm / 5 px")
+    for label, arm_args, space, targets, with_head in runs:
+        with tempfile.TemporaryDirectory() as tmp:
+            stack = Stack(Path(tmp))
+            try:
+                stack.start("sim", sim)
+                stack.wait_alive("sim")
+                stack.start("vision", ["vision"])
+                if with_head:
+                    stack.start("head", ["head"])
+                stack.start("arm", ["arm", "--name", "arm", *arm_args])
+                for name in ("vision", "arm", *(["head"] if with_head else [])):
+                    stack.wait_alive(name, timeout=90.0)
+                bus = stack.bus()
+                seen = Seen(bus)
+                time.sleep(3.0)  # the head finds the object; discovery settles
+                rows = reach(stack, bus, seen, space, targets, limit_s=20.0, settle_s=3.0)
+            finally:
+                stack.close()
+        print(f"  {label}:")
+        unit, scale = ("mm", 1000.0) if space == "3d" else ("px", 1.0)
+        for position, reached, final_seen, final_true in rows:
+            when = "not reached" if reached is None else f"reached in {reached:5.2f} s"
+            seen_text = "unseen" if final_seen is None else f"{scale * final_seen:6.2f} {unit}"
+            true_text = "" if final_true is None else f", true {1000 * final_true:6.2f} mm"
+            print(f"    {np.round(position, 3)!s:<28} {when}; final seen {seen_text}{true_text}")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cycles", type=int, default=1500)
+    parser.add_argument("--live", action="store_true", help="also reach on the simulated robot")
+    parser.add_argument("--discrepancy", default="none")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args()
+    # SIGTERM (e.g. from `timeout`) unwinds like Ctrl-C, so the live stacks are stopped.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))
+    cycle_times(args.cycles)
+    ik_times()
+    if args.live:
+        live(args.discrepancy, args.seed)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
