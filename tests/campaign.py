@@ -29,7 +29,7 @@ import numpy as np
 from components.records.reader import Recording
 from protocols import keys
 from protocols.bus import Bus
-from protocols.messages import Belief, JointState, Observation
+from protocols.messages import Belief, JointCommand, JointState, Observation, Touch
 from protocols.rpc import RpcError, encode_request
 from tests.deployed import Deployed, running
 from tests.faults import process_tree, wait_until
@@ -40,9 +40,9 @@ ARM_PARTS = ("torso", "right_arm")
 HEAD_PARTS = ("head",)
 #: After the last obeyed command: the board's watchdog (0.1 s) plus the servo settling.
 WATCHDOG_SETTLE = 0.1 + 0.15
-#: A joint "stands still" below this speed (rad/s): a stopped arm that the moving object
-#: brushes shows up to 0.35 deg/s; the controllers drive it at up to 10 deg/s.
-STILL = 0.02
+#: A joint "stands still" below this speed (rad/s, 2 deg/s): a stopped arm leaning on the
+#: moving object shows up to 1.7 deg/s; the controllers drive it at 5 to 10 deg/s.
+STILL = 0.035
 #: How far a controller's first belief about a restarted robot may be from its encoders: one
 #: update step (T = 20 ms) of the belief's dynamics after the reset (0° seen, against ~18° for
 #: the belief it held about the robot that died).
@@ -123,6 +123,8 @@ class Watch:
         bus.subscribe(f"{ROBOT}/*/state", JointState, self._add)
         bus.subscribe("controllers/*/belief", Belief, self._add)
         bus.subscribe("vision/*", Observation, self._add)
+        bus.subscribe(f"{ROBOT}/skin/*", Touch, self._add)
+        bus.subscribe(f"{ROBOT}/*/command", JointCommand, self._add)
 
     def _add(self, key: str, message: Any) -> None:
         with self._lock:
@@ -242,38 +244,85 @@ def command_gap(log: list[tuple[float, str]], source: str, after_t: float) -> tu
     return float(times[i]), float(times[i + 1])
 
 
+#: A state this close (s of sim time) to a palm contact may show the object pushing the arm.
+CONTACT_MARGIN = 0.1
+
+
 def stood_still(
     watch: Watch, parts: tuple[str, ...], wall: float, t_from: float, t_to: float
 ) -> tuple[float, int]:
     """(largest |joint velocity| in rad/s, number of states) of ``parts`` in sim [t_from,
-    t_to), among the states that arrived after ``wall`` (a restarted robot's clock repeats)."""
+    t_to), among the states that arrived after ``wall`` (a restarted robot's clock repeats).
+
+    States near a palm contact are left out: the moving object brushing the stopped arm moves
+    its joints (up to 16 deg/s seen) although nothing commands them."""
+    contacts = np.array(
+        [
+            m.t
+            for hand in ("right_hand", "left_hand")
+            for _, m in watch.since(keys.skin(ROBOT, hand), wall)
+            if m.contact
+        ]
+    )
     fastest, n = 0.0, 0
     for part in parts:
         for _, s in watch.since(keys.state(ROBOT, part), wall):
-            if t_from <= s.t < t_to:
+            touching = contacts.size and np.min(np.abs(contacts - s.t)) < CONTACT_MARGIN
+            if t_from <= s.t < t_to and not touching:
                 fastest = max(fastest, float(np.max(np.abs(s.velocity))))
                 n += 1
     return fastest, n
+
+
+def displacement(
+    watch: Watch, parts: tuple[str, ...], wall: float, t_from: float, t_to: float
+) -> float | None:
+    """Largest joint displacement (rad) of ``parts`` between their last states before sim
+    times ``t_from`` and ``t_to`` (states arrived after ``wall``), None if either is missing."""
+    moved = 0.0
+    for part in parts:
+        states = [s for _, s in watch.since(keys.state(ROBOT, part), wall)]
+        start = [s for s in states if s.t <= t_from]
+        end = [s for s in states if s.t < t_to]
+        if not start or not end or end[-1].t <= start[-1].t:
+            return None
+        q0 = max(start, key=lambda s: s.t).position
+        q1 = max(end, key=lambda s: s.t).position
+        moved = max(moved, float(np.max(np.abs(np.subtract(q1, q0)))))
+    return moved
 
 
 def watchdog_stopped(
     reach: Reach, outcome: Outcome, parts: tuple[str, ...], source: str, wall: float, stops: int
 ) -> None:
     """The parts stood still from the watchdog's stop to the next obeyed command of
-    ``source``, after a fault at ``wall``; ``stops``: the part's watchdog count before it."""
+    ``source``, after a fault at ``wall``; ``stops``: the parts' watchdog counts (summed)
+    before it."""
     t_fault = reach.watch.last_before(keys.state(ROBOT, parts[-1]), wall)[1].t
     last, resumed = command_gap(reach.obeyed(parts[-1]), source, t_fault - 1.0)
     fastest, n = stood_still(reach.watch, parts, wall - 2.0, last + WATCHDOG_SETTLE, resumed)
     before, _ = stood_still(reach.watch, parts, wall - 2.0, last - 0.5, last)
     outcome.figures["commands_gap_s"] = resumed - last
     outcome.figures["moving_before_deg_s"] = np.degrees(before)
-    outcome.figures["still_max_deg_s"] = np.degrees(fastest)
-    outcome.check(n > 0, "no state seen while nothing commanded the robot")
-    outcome.check(fastest < STILL, f"moved at {fastest:.4f} rad/s with no command (watchdog?)")
-    stopped = reach.part_info(parts[-1])["watchdog_stops"] - stops
+    outcome.figures["still_states"] = n
+    # Without a router the robot's states queue up (then drop) in its outbox: the window may
+    # hold none, but the robot's position across it tells as much.
+    moved = displacement(reach.watch, parts, wall - 2.0, last + WATCHDOG_SETTLE, resumed)
+    if moved is not None:
+        outcome.figures["moved_uncommanded_deg"] = np.degrees(moved)
+        outcome.check(moved < STILL * (resumed - last), f"moved {moved:.3f} rad uncommanded")
+    outcome.check(n > 0 or moved is not None, "no state seen while nothing commanded the robot")
+    if n:
+        outcome.figures["still_max_deg_s"] = np.degrees(fastest)
+        outcome.check(fastest < STILL, f"moved at {fastest:.4f} rad/s with no command")
+    stopped = sum(reach.part_info(p)["watchdog_stops"] for p in parts) - stops
     outcome.figures["watchdog_stops"] = stopped
-    # A part commanded to stand still (velocity 0) when the commands stopped has nothing to stop.
-    outcome.check(stopped >= 1 or before < STILL, "the watchdog did not stop the moving part")
+    # A part whose last command was "stand still" (velocity 0: the palm touches the object,
+    # the target is reached) has nothing for the watchdog to stop.
+    last_commands = [reach.watch.last_before(keys.command(ROBOT, p), wall) for p in parts]
+    moving = any(c and c[1].source == source and any(c[1].values) for c in last_commands)
+    outcome.figures["last_command_moving"] = float(moving)
+    outcome.check(stopped >= 1 or not moving, "the watchdog did not stop the commanded motion")
 
 
 def sim_now(reach: Reach) -> float:
@@ -290,7 +339,7 @@ def kill_controller_episode(reach: Reach, name: str, sig: signal.Signals) -> Out
     parts = ARM_PARTS if name.startswith("arm") else HEAD_PARTS
     outcome = Outcome(f"{sig.name} {name}")
     old = reach.unit(name)
-    stops = reach.part_info(parts[-1])["watchdog_stops"]
+    stops = sum(reach.part_info(p)["watchdog_stops"] for p in parts)
     wall = time.monotonic()
     os.kill(old["pid"], sig)
     new = reach.replaced(name, old["pid"])
@@ -417,7 +466,7 @@ def kill_router_episode(reach: Reach) -> Outcome:
     outcome = Outcome("SIGKILL router")
     restarts = {u["name"]: u["restarts"] for u in reach.d.status()["units"]}
     old = reach.unit("router")
-    stops = reach.part_info("right_arm")["watchdog_stops"]
+    stops = sum(reach.part_info(p)["watchdog_stops"] for p in ARM_PARTS)
     wall = time.monotonic()
     os.kill(old["pid"], signal.SIGKILL)
     state_key = keys.state(ROBOT, "right_arm")
