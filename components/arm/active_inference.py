@@ -139,17 +139,20 @@ class ActiveInferenceArm:
     def _encoders(self, encoders: Mapping[str, float]) -> np.ndarray:
         return np.array([encoders.get(j, 0.0) for j in self.joints])
 
-    def _feature(self, observation: Observation) -> np.ndarray | None:
-        """The observation in the model's visual space, or None if not seen there."""
+    def _feature(self, observation: Observation, whole: bool) -> np.ndarray | None:
+        """The observation in the model's visual space, or None if not seen there (or, with
+        ``whole``, not seen whole: a clipped blob's centroid is biased)."""
         if self.params.space == "3d":
             return None if observation.xyz is None else np.array(observation.xyz)
         left = observation.left
-        return np.array([left.u, left.v]) if left.visible else None
+        if not left.visible or (whole and left.clipped):
+            return None
+        return np.array([left.u, left.v])
 
     def seen_hand(self, inputs: Inputs) -> np.ndarray | None:
         """s_v: the fresh hand observation carried to the tick's time, or None."""
         hand = fresh(inputs.hand, inputs.t, self.params.max_observation_age)
-        s_v = None if hand is None else self._feature(hand)
+        s_v = None if hand is None else self._feature(hand, whole=True)
         if s_v is None or inputs.history is None:
             return s_v
         then = inputs.history.at(hand.t)
@@ -165,5 +168,5 @@ class ActiveInferenceArm:
         )
         if use_target:
             return None if inputs.target is None else np.array(inputs.target.position)
-        seen = None if inputs.object is None else self._feature(inputs.object)
+        seen = None if inputs.object is None else self._feature(inputs.object, whole=False)
         return self.rho if seen is None else seen

@@ -71,7 +71,12 @@ def commands_by_part(
 
 
 class ControlLoop:
-    """Runs ``controller`` as the component ``name`` on ``bus``."""
+    """Runs ``controller`` as the component ``name`` on ``bus``.
+
+    ``hand_key`` and ``object_key`` are the observation keys it feeds as ``Inputs.hand`` and
+    ``Inputs.object``, ``target_space`` the space of the targets it accepts on its target key,
+    ``touch_hand`` the skin it feeds as ``Inputs.touch`` (each None: not listened to).
+    """
 
     def __init__(
         self,
@@ -79,19 +84,17 @@ class ControlLoop:
         controller: Controller,
         name: str,
         hand_key: str | None = None,
-        obj: bool = False,
+        object_key: str | None = None,
         target_space: str | None = None,
         touch_hand: str | None = None,
-        object_key: str = keys.VISION_OBJECT,
     ) -> None:
         self.bus = bus
-        self.object_key = object_key
         self.controller = controller
         self.name = name
+        self.hand_key = hand_key
+        self.object_key = object_key
         self.target_space = target_space
         self.touch_hand = touch_hand
-        self.hand_key = hand_key
-        self._subscribe_object = obj
         self._cond = threading.Condition()
         self._states: dict[str, JointState] = {}
         self._hand: Observation | None = None
@@ -117,7 +120,7 @@ class ControlLoop:
             )
         if self.hand_key is not None:
             self.bus.subscribe(self.hand_key, Observation, lambda _k, m: self._store("_hand", m))
-        if self._subscribe_object:
+        if self.object_key is not None:
             self.bus.subscribe(
                 self.object_key, Observation, lambda _k, m: self._store("_object", m)
             )
@@ -154,7 +157,6 @@ class ControlLoop:
                     state.t,
                 )
                 self._states.clear()
-                self._history.clear()
                 # Observations and contacts of the previous run describe another robot state.
                 self._hand = self._object = self._touch = None
             self._states[part] = state
@@ -163,10 +165,8 @@ class ControlLoop:
     # --- the loop ----------------------------------------------------------------------------
 
     def run(self, stop: threading.Event) -> None:
-        """Step until ``stop`` is set (call :meth:`subscribe` first)."""
-        stop_ready = getattr(stop, "ready", None)
-        if stop_ready is not None:
-            stop_ready()
+        """Step until ``stop`` is set (call :meth:`subscribe` first). The controller runs in
+        this thread; the bus callbacks only store messages."""
         last_progress = time.monotonic()
         warned = False
         while not stop.is_set():
@@ -192,8 +192,8 @@ class ControlLoop:
             return None
         t = min(self._states[p].t for p in self.controller.parts)
         encoders, velocities = self._encoders()
-        if not self._history.times or t > self._history.times[-1]:
-            self._history.append(t, encoders)
+        if not self._history.times or t != self._history.times[-1]:
+            self._history.append(t, encoders)  # a time going back clears it: a restart
         last = self._last_tick
         if last is None or t < last - 1e-9:
             if last is not None:

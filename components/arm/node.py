@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             controller,
             name,
             hand_key=HAND_KEYS[args.arm],
-            obj=True,
+            object_key=keys.VISION_OBJECT,
             target_space=params.space,
             touch_hand=f"{args.arm}_hand" if args.controller == "active-inference" else None,
         )

@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     options = BusOptions.from_args(args)
 
     def serve(bus, stop) -> None:
-        loop = ControlLoop(bus, controller, args.name, obj=True, object_key=TRACKED[args.track])
+        loop = ControlLoop(bus, controller, args.name, object_key=TRACKED[args.track])
         loop.subscribe()
         log.info("head controller, joints %s", ", ".join(controller.joints))
         loop.run(stop)
