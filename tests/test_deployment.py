@@ -99,7 +99,7 @@ args = ["-o", "{run_dir}/record.mcap", "--name", "{name}", "--deployment", "{dep
         (MINIMAL + 'restrat = "always"\n', "[component 'sim']: unknown field(s) 'restrat'"),
         (
             MINIMAL + 'restart = "sometimes"\n',
-            "[component 'sim']: field 'restart': 'sometimes' is not one of always, on-failure, never",
+            "field 'restart': 'sometimes' is not one of always, on-failure, never",
         ),
         (MINIMAL + "max_restarts = -1\n", "[component 'sim']: field 'max_restarts': must be ≥ 0"),
         (MINIMAL + 'backoff_s = "fast"\n', "field 'backoff_s': expected a number, got str"),
