@@ -55,6 +55,8 @@ LIMIT_TOLERANCE = 0.012
 #: The object goes back and forth between these points (m, root frame) every SWING s.
 SWING_POINTS = ([-0.30, 0.04, 0.10], [-0.28, 0.14, 0.16])
 SWING = 3.0
+#: The recorder's --flush-interval in the deployment below (s).
+FLUSH_INTERVAL = 0.5
 
 DEPLOYMENT = """
 name = "faults"
@@ -92,7 +94,7 @@ controller = "active-inference"
 [[component]]
 name = "recorder"
 command = "record"
-args = ["-o", "{run_dir}/record.mcap", "--flush-interval", "0.5"]
+args = ["-o", "{run_dir}/record.mcap", "--flush-interval", "0.5"]  # FLUSH_INTERVAL
 """
 
 
@@ -248,6 +250,24 @@ def command_gap(log: list[tuple[float, str]], source: str, after_t: float) -> tu
 CONTACT_MARGIN = 0.1
 
 
+def contact_times(watch: Watch, wall: float) -> np.ndarray:
+    """Sim times of the palm contacts reported after ``wall`` (either hand)."""
+    return np.array(
+        [
+            m.t
+            for hand in ("right_hand", "left_hand")
+            for _, m in watch.since(keys.skin(ROBOT, hand), wall)
+            if m.contact
+        ]
+    )
+
+
+def touched(watch: Watch, wall: float, t_from: float, t_to: float) -> bool:
+    """Whether a palm touched the object in sim [t_from − margin, t_to + margin]."""
+    contacts = contact_times(watch, wall)
+    return bool(np.any((contacts > t_from - CONTACT_MARGIN) & (contacts < t_to + CONTACT_MARGIN)))
+
+
 def stood_still(
     watch: Watch, parts: tuple[str, ...], wall: float, t_from: float, t_to: float
 ) -> tuple[float, int]:
@@ -256,14 +276,7 @@ def stood_still(
 
     States near a palm contact are left out: the moving object brushing the stopped arm moves
     its joints (up to 16 deg/s seen) although nothing commands them."""
-    contacts = np.array(
-        [
-            m.t
-            for hand in ("right_hand", "left_hand")
-            for _, m in watch.since(keys.skin(ROBOT, hand), wall)
-            if m.contact
-        ]
-    )
+    contacts = contact_times(watch, wall)
     fastest, n = 0.0, 0
     for part in parts:
         for _, s in watch.since(keys.state(ROBOT, part), wall):
@@ -308,14 +321,19 @@ def watchdog_stopped(
     # Without a router the robot's states queue up (then drop) in its outbox: the window may
     # hold none, but the robot's position across it tells as much.
     moved = displacement(reach.watch, parts, wall - 2.0, last + WATCHDOG_SETTLE, resumed)
-    if moved is not None:
+    pushed = touched(reach.watch, wall - 2.0, last, resumed)
+    outcome.figures["object_touched"] = float(pushed)
+    if moved is not None and not pushed:
         outcome.figures["moved_uncommanded_deg"] = np.degrees(moved)
         outcome.check(moved < STILL * (resumed - last), f"moved {moved:.3f} rad uncommanded")
-    outcome.check(n > 0 or moved is not None, "no state seen while nothing commanded the robot")
     if n:
         outcome.figures["still_max_deg_s"] = np.degrees(fastest)
         outcome.check(fastest < STILL, f"moved at {fastest:.4f} rad/s with no command")
     stopped = sum(reach.part_info(p)["watchdog_stops"] for p in parts) - stops
+    outcome.check(
+        n > 0 or moved is not None or stopped > 0,
+        "nothing seen of the robot while nothing commanded it",
+    )
     outcome.figures["watchdog_stops"] = stopped
     # A part whose last command was "stand still" (velocity 0: the palm touches the object,
     # the target is reached) has nothing for the watchdog to stop.
@@ -399,7 +417,9 @@ def kill_robot_episode(reach: Reach, sig: signal.Signals = signal.SIGKILL) -> Ou
     os.kill(old["pid"], sig)
     reach.replaced("sim", old["pid"])
     state_key = keys.state(ROBOT, "right_arm")
-    before_restart = old_belief.t  # the new robot's clock starts again from 0
+    # The new robot's clock starts again from 0; the old one's last states, queued in its
+    # outbox, may still arrive with times a little before the belief's.
+    before_restart = old_belief.t - 1.0
 
     def new_robot(m: Any) -> bool:
         return m.t < before_restart
@@ -429,27 +449,34 @@ def kill_robot_episode(reach: Reach, sig: signal.Signals = signal.SIGKILL) -> Ou
 
 
 def kill_recorder_episode(reach: Reach) -> Outcome:
-    """SIGKILL the recorder: its file stays readable and lacks at most about a second; the
+    """SIGKILL the recorder: its file stays readable and lacks what was not flushed yet (the
+    flush interval, plus whatever the writer had fallen behind on a loaded machine); the
     restarted recorder writes the rest of the run to a new file next to it."""
     outcome = Outcome("SIGKILL recorder")
     old = reach.unit("recorder")
-    record = reach.d.run_dir / "record.mcap"
+    first_look = wait_until("the recorder's status", lambda: _recorder_status(reach), 10)
+    time.sleep(1.0)
+    last_look = wait_until("the recorder's status", lambda: _recorder_status(reach), 10)
+    record = Path(last_look["files"][-1])
     before = record.stat().st_size
     wall, epoch = time.monotonic(), time.time()
     os.kill(old["pid"], signal.SIGKILL)
+    rate = (last_look["received"] - first_look["received"]) / 1.0  # messages/s, roughly
+    backlog = (last_look["received"] - last_look["written"]) / max(rate, 1.0)
+    outcome.figures["writer_backlog_s"] = backlog
     reach.replaced("recorder", old["pid"])
     status = wait_until("the new recorder's status", lambda: _recorder_status(reach), 30)
     outcome.recovery_s = time.monotonic() - wall
     files = [Path(f) for f in status["files"]]
     outcome.check(record not in files, f"the restarted recorder writes {record} again")
     outcome.check(record.stat().st_size >= before, "the killed recorder's file shrank")
-    kept = Recording(record)
-    last = max(m.log_time for m in kept.raw())
-    outcome.figures["lost_s"] = epoch - last / 1e9
-    outcome.check(epoch - last / 1e9 < 1.5, f"lost {epoch - last / 1e9:.2f} s of record")
+    last = max(m.log_time for m in Recording(record).raw()) / 1e9
+    outcome.figures["lost_s"] = epoch - last
+    allowed = FLUSH_INTERVAL + backlog + 1.0
+    outcome.check(epoch - last < allowed, f"lost {epoch - last:.2f} s of record (> {allowed:.2f})")
     time.sleep(1.0)
-    first = min(m.log_time for m in Recording(files[0]).raw())
-    outcome.figures["not_recorded_s"] = first / 1e9 - last / 1e9
+    first = min(m.log_time for m in Recording(files[0]).raw()) / 1e9
+    outcome.figures["not_recorded_s"] = first - last
     return outcome
 
 
@@ -497,7 +524,8 @@ def kill_router_episode(reach: Reach) -> Outcome:
     moved = np.max(np.abs(np.subtract(first[1].position, before[1].position)))
     outcome.figures["moved_while_cut_deg"] = np.degrees(moved)
     limit = reach.limits["right_arm"]["velocity_limit"][0] * WATCHDOG_SETTLE
-    outcome.check(moved <= limit, f"moved {np.degrees(moved):.2f}° while cut off")
+    if not touched(reach.watch, wall - 2.0, before[1].t, first[1].t):
+        outcome.check(moved <= limit, f"moved {np.degrees(moved):.2f}° while cut off")
     time.sleep(0.5)
     watchdog_stopped(reach, outcome, ARM_PARTS, "arm_ai", wall, stops)
     reach.within_limits(outcome)
