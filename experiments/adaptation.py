@@ -49,7 +49,7 @@ from experiments.common import (
     table,
     write_results,
 )
-from experiments.driving import fresh_start, hold
+from experiments.driving import finish, fresh_start, hold
 from experiments.figures import Line, Panel, panels
 from experiments.measures import stats
 from experiments.records import detail, load_runs, marks, run_settings
@@ -173,7 +173,7 @@ def drive(stack: RunningStack, opts: AdaptationOptions, progress: Progress, seed
             f"{name}: seen error {fmt(None if before is None else 100 * before)} cm before the "
             f"marker moved, {fmt(None if after is None else 100 * after)} cm at the end"
         )
-    stack.event(NAME, watcher.t, "end")
+    finish(stack, watcher, NAME)
 
 
 # --- results from the record -------------------------------------------------------------------

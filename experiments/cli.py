@@ -16,6 +16,7 @@ EXPERIMENTS: dict[str, str] = {
     "poc2d": "experiments.poc2d",
     "noise": "experiments.noise",
     "adaptation": "experiments.adaptation",
+    "moving": "experiments.moving",
 }
 
 

@@ -27,15 +27,21 @@ def fresh_start(
     controllers: Sequence[str],
     pose: Mapping[str, float] | None = None,
     settle_s: float = 0.3,
+    on_reset: Callable[[float], None] | None = None,
 ) -> float:
     """Stop ``controllers``, reset the world (to ``pose``, joint id → rad, else the start
-    pose), start them again and let ``settle_s`` sim seconds pass; returns the sim time."""
+    pose), start them again in order and let ``settle_s`` sim seconds pass; returns the sim
+    time. ``on_reset(t)`` runs between the reset and the first start (the supervisor starts
+    one controller at a time, so a controller started early may move before the last one is
+    up: a record tells each one's start by its first Belief)."""
     for name in controllers:
         stack.supervisor("stop", name=name)
     if pose:
         stack.world("reset", pose=dict(pose))
     else:
         stack.world("reset")
+    if on_reset is not None:
+        on_reset(watcher.wait_sim(watcher.t + 0.01))
     for name in controllers:
         stack.supervisor("start", name=name)
     return watcher.wait_sim(watcher.t + settle_s)
@@ -67,3 +73,12 @@ def seen_pixel_error(latest: Latest, target: np.ndarray) -> float | None:
     if hand is None or not hand.left.visible:
         return None
     return float(np.hypot(hand.left.u - target[0], hand.left.v - target[1]))
+
+
+def finish(
+    stack: RunningStack, watcher: Watcher, experiment: str, linger_s: float = 0.5, **fields
+) -> None:
+    """Mark the run's end, then let ``linger_s`` sim seconds pass so that the recorder has the
+    last marks before the deployment stops (closing the bus at once can lose them)."""
+    stack.event(experiment, watcher.t, "end", **fields)
+    watcher.wait_sim(watcher.t + linger_s)

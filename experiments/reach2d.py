@@ -49,7 +49,7 @@ from experiments.common import (
     table,
     write_results,
 )
-from experiments.driving import fresh_start, hold, seen_pixel_error
+from experiments.driving import finish, fresh_start, hold, seen_pixel_error
 from experiments.figures import averaged_paths_2d
 from experiments.measures import average_path, jitter, stats, swings
 from experiments.records import load_runs, new_experiment_dir, run_settings
@@ -201,7 +201,7 @@ def drive(
                 f"{repeat + 1}/{opts.trials}: {'reached' if reached else 'not reached'} "
                 f"after {took:.1f} s, seen error {fmt(error, 1)} px"
             )
-    stack.event(experiment, watcher.t, "end", condition=condition.name)
+    finish(stack, watcher, experiment, condition=condition.name)
 
 
 # --- results from the records ------------------------------------------------------------------

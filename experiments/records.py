@@ -18,18 +18,37 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from components.analysis.series import Run, load_run
+from components.records.reader import Recording
+from protocols.messages import Touch
 
 
-def load_runs(paths: str | Path | Sequence[str | Path]) -> list[Run]:
-    """One :class:`Run` per folder of ``paths`` (files in one folder are one rotated run),
-    in the order the folders first appear."""
+def run_files(paths: str | Path | Sequence[str | Path]) -> list[list[Path]]:
+    """The files of ``paths`` grouped by folder (one run each), folders in first-seen order."""
     if isinstance(paths, (str, Path)):
         paths = [paths]
     groups: dict[Path, list[Path]] = {}
     for path in map(Path, paths):
         groups.setdefault(path.resolve().parent, []).append(path)
-    return [load_run(sorted(files)) for files in groups.values()]
+    return [sorted(files) for files in groups.values()]
+
+
+def load_runs(paths: str | Path | Sequence[str | Path]) -> list[Run]:
+    """One :class:`Run` per folder of ``paths`` (files in one folder are one rotated run)."""
+    return [load_run(files) for files in run_files(paths)]
+
+
+def touches(files: Sequence[Path], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """(t, contact) of the Touch messages on ``key`` (a palm's skin) in one run's files."""
+    t, contact = [], []
+    for path in files:
+        for m in Recording(path).messages([key]):
+            if isinstance(m.message, Touch):
+                t.append(m.message.t)
+                contact.append(m.message.contact)
+    return np.asarray(t, dtype=float), np.asarray(contact, dtype=bool)
 
 
 def run_settings(run: Run, experiment: str) -> dict[str, Any]:
