@@ -61,7 +61,7 @@ from protocols.bus import Bus
 from protocols.codec import ProtocolError
 from protocols.component import setup_logging
 from protocols.joints import PARTS
-from protocols.messages import Belief, JointCommand
+from protocols.messages import Belief
 from protocols.rpc import (
     Request,
     RpcError,
@@ -79,6 +79,8 @@ TOKEN_LOSS_GRACE_S = 0.5
 RECONNECT_GRACE_S = 15.0
 #: How long the supervisor retries claiming a part whose robot server is not answering yet.
 CLAIM_RETRY_S = 10.0
+#: How long a swap waits for the new controller's first command on every part.
+HANDOVER_TIMEOUT_S = 3.0
 
 
 def rpc_key(deployment: str) -> str:
@@ -499,47 +501,34 @@ class Supervisor:
             log.info("%s is the active source of %s", name, part)
 
     def _hand_over(self, parts: list[str], old: Unit | None, new: Unit) -> list[str]:
-        """Make ``new`` the active source of ``parts`` right after a command of the old one.
-
-        Why then: the old controller has just been obeyed for this period, and the new one's
-        next command is less than a period away. The requests go out together so that every
-        part switches within a few ms of sim time. If a part refuses, the parts already
-        switched are given back to the old controller and RpcError says why.
+        """Make ``new`` the active source of ``parts`` with the robot's handover: the old
+        controller stays obeyed until the new one's first command, which switches the part
+        (``set_active_source`` with ``handover``), so no period goes without an obeyed
+        command and no period obeys both. Waits until every part has switched. If a part
+        refuses, or the new controller never commands it, the parts are given back to the
+        old controller and RpcError says why.
         """
-        assert self.bus is not None
-        if old is not None and old.state == "running":
-            commanded = threading.Event()
-
-            def on_command(_key: str, command: JointCommand) -> None:
-                if command.source == old.name:
-                    commanded.set()
-
-            subs = [
-                self.bus.subscribe(keys.command(self.d.robot, p), JointCommand, on_command)
-                for p in parts
-            ]
-            commanded.wait(timeout=1.0)  # none within a second: it is not commanding anyway
-            errors = self._set_active_sources(parts, new.name)
-            for sub in subs:
-                sub.undeclare()
-        else:
-            errors = self._set_active_sources(parts, new.name)
+        errors = self._set_active_sources(parts, new.name, handover=True)
+        if all(e is None for e in errors.values()):
+            errors = self._wait_switched(parts, new.name, timeout=HANDOVER_TIMEOUT_S)
         switched = [p for p in parts if errors[p] is None]
         for p in switched:
             self.in_charge[p] = new.name
         refused = {p: e for p, e in errors.items() if e is not None}
         if refused:
-            for p in switched:  # put the old one back where it was already replaced
+            for p in parts:  # the old one back in charge, and no handover left pending
                 self._restore(p, old)
             self._stop(new)
             detail = "; ".join(f"{p}: {e}" for p, e in refused.items())
             raise RpcError(f"{self._kept(old)}: set_active_source failed: {detail}")
         return switched
 
-    def _set_active_sources(self, parts: list[str], source: str) -> dict[str, str | None]:
+    def _set_active_sources(
+        self, parts: list[str], source: str, handover: bool = False
+    ) -> dict[str, str | None]:
         """Send ``set_active_source`` to every part at once; part → error (None: done)."""
         assert self.bus is not None
-        payload = encode_request("set_active_source", source=source)
+        payload = encode_request("set_active_source", source=source, handover=handover)
         pending = {
             p: self.bus.session.get(keys.part_rpc(self.d.robot, p), payload=payload, timeout=2.0)
             for p in parts
@@ -557,6 +546,29 @@ class Supervisor:
                     errors[p] = str(exc)
                 break
         return errors
+
+    def _wait_switched(
+        self, parts: list[str], source: str, timeout: float
+    ) -> dict[str, str | None]:
+        """Poll the parts until ``source`` is active on each; part → error (None: switched)."""
+        deadline = time.monotonic() + timeout
+        waiting = set(parts)
+        while waiting and time.monotonic() < deadline:
+            for p in sorted(waiting):
+                try:
+                    info = self.bus.call(
+                        keys.part_rpc(self.d.robot, p), encode_request("info", log=0), timeout=1.0
+                    )
+                except RpcError:
+                    continue
+                if info.get("active_source") == source:
+                    waiting.discard(p)
+            if waiting:
+                time.sleep(0.01)
+        return {
+            p: f"{source} sent no command to {p} within {timeout:.0f} s" if p in waiting else None
+            for p in parts
+        }
 
     def _set_active_source(self, part: str, source: str, timeout: float = 2.0) -> dict[str, Any]:
         assert self.bus is not None

@@ -14,6 +14,11 @@ Per joint, in sim time t (s) with control step dt (s), the reference r moves at 
 whose ``source`` equals it are. Obeyed and ignored commands are counted per source, and a
 bounded log keeps (sim t, source) of the obeyed ones so that a test can tell, cycle by cycle,
 whom the robot obeyed.
+
+**Handover** (a controller swap): ``set_active_source(new, handover=True)`` keeps the current
+source in charge until ``new``'s first command arrives; that command is obeyed and makes
+``new`` the active source. So the part never goes a period without an obeyed command, and
+never obeys two sources in one period, whatever the delays of the rpc and of the processes.
 """
 
 from __future__ import annotations
@@ -67,6 +72,7 @@ class PartController:
         self.target = np.zeros(n)
         self.speed = np.full(n, limits.default_ref_speed)
         self.active_source: str | None = None
+        self.pending_source: str | None = None
         self.obeyed: Counter[str] = Counter()
         self.ignored: Counter[str] = Counter()
         self.obeyed_log: deque[tuple[float, str]] = deque(maxlen=OBEYED_LOG_SIZE)
@@ -96,14 +102,21 @@ class PartController:
         self.speed[:] = min(speed, self.limits.ref_speed)
         self.active = True
 
-    def set_active_source(self, source: str | None) -> None:
-        self.active_source = source or None
+    def set_active_source(self, source: str | None, handover: bool = False) -> None:
+        """Obey only ``source`` (None or "": anyone); with ``handover``, from its first
+        command on (see the module docstring)."""
+        if handover and source and self.active_source is not None:
+            self.pending_source = source
+        else:
+            self.active_source, self.pending_source = source or None, None
 
     def command(self, t: float, cmd: JointCommand) -> bool:
         """Apply a command received at sim time ``t``; returns whether it was obeyed.
 
         The command must already be valid for this part (``JointCommand.check_part``).
         """
+        if self.pending_source is not None and cmd.source == self.pending_source:
+            self.active_source, self.pending_source = self.pending_source, None
         if self.active_source is not None and cmd.source != self.active_source:
             self.ignored[cmd.source] += 1
             return False
@@ -171,6 +184,7 @@ class PartController:
             "modes": ["velocity" if v else "position" for v in self.velocity_mode],
             "reference": self.reference.tolist(),
             "active_source": self.active_source,
+            "pending_source": self.pending_source,
             "watchdog": self.watchdog,
             "watchdog_stops": self.watchdog_stops,
             "clamped": self.clamped,

@@ -189,10 +189,17 @@ class SimServer:
                 if source is not None and not isinstance(source, str):
                     raise ProtocolError("set_active_source.source: expected a string or null")
 
+                handover = request.args.get("handover", False)
+                if not isinstance(handover, bool):
+                    raise ProtocolError("set_active_source.handover: expected true or false")
+
                 def set_source() -> dict[str, Any]:
-                    board.set_active_source(source)
+                    board.set_active_source(source, handover)
                     log.info("%s: active source %s", part, board.active_source or "(anyone)")
-                    return {"active_source": board.active_source}
+                    return {
+                        "active_source": board.active_source,
+                        "pending_source": board.pending_source,
+                    }
 
                 return self._in_physics(set_source)
             if request.op == "home":

@@ -114,6 +114,30 @@ def test_active_source_obeys_only_that_source_and_logs_whom_it_obeyed():
     assert b.info(log_entries=1)["obeyed_log"] == [[0.03, "ik"]]
 
 
+def test_handover_keeps_the_old_source_until_the_new_one_commands():
+    b = board()
+    b.set_active_source("aic")
+    b.set_active_source("ik", handover=True)
+    assert b.info()["pending_source"] == "ik"
+    assert b.command(0.00, cmd(source="aic"))  # still in charge: no gap
+    assert b.command(0.01, cmd(source="ik"))  # the new one's first command switches
+    assert not b.command(0.02, cmd(source="aic"))  # never both
+    assert b.command(0.03, cmd(source="ik"))
+    info = b.info()
+    assert info["active_source"] == "ik" and info["pending_source"] is None
+    assert info["obeyed_log"] == [[0.0, "aic"], [0.01, "ik"], [0.03, "ik"]]
+    # with nobody in charge there is nothing to hand over: the source is set at once
+    fresh = board()
+    fresh.set_active_source("ik", handover=True)
+    assert fresh.info()["active_source"] == "ik"
+    assert not fresh.command(0.0, cmd(source="aic"))
+    # a plain set clears a pending handover
+    b.set_active_source("aic", handover=True)
+    b.set_active_source("ik")
+    assert b.info()["pending_source"] is None
+    assert not b.command(0.04, cmd(source="aic"))
+
+
 def test_object_path_interpolates_in_sim_time():
     path = ObjectPath.moving([[0, 0, 0], [1, 0, 0], [1, 2, 0]], [0.0, 1.0, 3.0], start=10.0)
     np.testing.assert_allclose(path.position(9.0), (0, 0, 0))
