@@ -42,6 +42,8 @@ from experiments.watch import Watcher, seen_error
 NAME = "prism"
 CONTROLLERS = ("active-inference", "ik")
 REACHED_M = 0.005
+#: Where the ball waits during the prism (root frame, m): left of the body, below the table.
+PARKED_OBJECT = (-0.25, -0.30, -0.15)
 #: The paper's vertex list, true vertices (the authors' shipped list had a typo).
 DEFAULT_PRISM = (-0.325, -0.400, 0.0, 0.10, 0.05, 0.20)
 
@@ -116,7 +118,8 @@ def read_vertices(path: Path) -> list[list[float]]:
 def components(opts: PrismOptions, seed: int) -> list[ComponentSpec]:
     arm = ["--arm", "right", "--name", "{name}", *overrides(opts.arm_overrides)]
     return [
-        sim_component(opts, seed),
+        # The ball is not the attractor here (the vertices are): park it out of the arm's way.
+        sim_component(opts, seed, ["--object", *map(str, PARKED_OBJECT)]),
         ComponentSpec("vision", "vision"),
         ComponentSpec(
             "head",
