@@ -40,9 +40,9 @@ ARM_PARTS = ("torso", "right_arm")
 HEAD_PARTS = ("head",)
 #: After the last obeyed command: the board's watchdog (0.1 s) plus the servo settling.
 WATCHDOG_SETTLE = 0.1 + 0.15
-#: A joint "stands still" below this speed (rad/s, 2 deg/s): a stopped arm leaning on the
-#: moving object shows up to 1.7 deg/s; the controllers drive it at 5 to 10 deg/s.
-STILL = 0.035
+#: A joint "stands still" below this speed (rad/s, 2.9 deg/s): a stopped arm leaning on the
+#: moving object shows up to 2 deg/s; the controllers drive it at 5 to 10 deg/s.
+STILL = 0.05
 #: How far a controller's first belief about a restarted robot may be from its encoders: one
 #: update step (T = 20 ms) of the belief's dynamics after the reset (0° seen, against ~18° for
 #: the belief it held about the robot that died).
@@ -52,8 +52,11 @@ FIRST_STEP = np.radians(2.0)
 LOADED_GAP = 0.5
 #: How far a joint may pass its limit: the servo's overshoot at the speed limit (0.5°).
 LIMIT_TOLERANCE = 0.012
-#: The object goes back and forth between these points (m, root frame) every SWING s.
-SWING_POINTS = ([-0.30, 0.04, 0.10], [-0.28, 0.14, 0.16])
+#: The object goes back and forth between these points (m, root frame) every SWING s: in
+#: view, a little beyond the hand's reach, so that the arm keeps following it (moving >2°/s
+#: 83% of the time) and seldom touches it (13%; 56% at reach, where a touch stops the action
+#: and the swinging object pushes the arm).
+SWING_POINTS = ([-0.40, 0.02, 0.12], [-0.40, 0.16, 0.12])
 SWING = 3.0
 #: The recorder's --flush-interval in the deployment below (s).
 FLUSH_INTERVAL = 0.5
@@ -269,14 +272,19 @@ def touched(watch: Watch, wall: float, t_from: float, t_to: float) -> bool:
 
 
 def stood_still(
-    watch: Watch, parts: tuple[str, ...], wall: float, t_from: float, t_to: float
+    watch: Watch,
+    parts: tuple[str, ...],
+    wall: float,
+    t_from: float,
+    t_to: float,
+    contacts_too: bool = False,
 ) -> tuple[float, int]:
     """(largest |joint velocity| in rad/s, number of states) of ``parts`` in sim [t_from,
     t_to), among the states that arrived after ``wall`` (a restarted robot's clock repeats).
 
-    States near a palm contact are left out: the moving object brushing the stopped arm moves
-    its joints (up to 16 deg/s seen) although nothing commands them."""
-    contacts = contact_times(watch, wall)
+    States near a palm contact are left out unless ``contacts_too``: the moving object brushing
+    the stopped arm moves its joints (up to 16 deg/s seen) although nothing commands them."""
+    contacts = contact_times(watch, wall) if not contacts_too else np.array([])
     fastest, n = 0.0, 0
     for part in parts:
         for _, s in watch.since(keys.state(ROBOT, part), wall):
@@ -314,7 +322,7 @@ def watchdog_stopped(
     t_fault = reach.watch.last_before(keys.state(ROBOT, parts[-1]), wall)[1].t
     last, resumed = command_gap(reach.obeyed(parts[-1]), source, t_fault - 1.0)
     fastest, n = stood_still(reach.watch, parts, wall - 2.0, last + WATCHDOG_SETTLE, resumed)
-    before, _ = stood_still(reach.watch, parts, wall - 2.0, last - 0.5, last)
+    before, _ = stood_still(reach.watch, parts, wall - 2.0, last - 0.5, last, contacts_too=True)
     outcome.figures["commands_gap_s"] = resumed - last
     outcome.figures["moving_before_deg_s"] = np.degrees(before)
     outcome.figures["still_states"] = n
@@ -330,17 +338,17 @@ def watchdog_stopped(
         outcome.figures["still_max_deg_s"] = np.degrees(fastest)
         outcome.check(fastest < STILL, f"moved at {fastest:.4f} rad/s with no command")
     stopped = sum(reach.part_info(p)["watchdog_stops"] for p in parts) - stops
-    outcome.check(
-        n > 0 or moved is not None or stopped > 0,
-        "nothing seen of the robot while nothing commanded it",
-    )
-    outcome.figures["watchdog_stops"] = stopped
-    # A part whose last command was "stand still" (velocity 0: the palm touches the object,
-    # the target is reached) has nothing for the watchdog to stop.
     last_commands = [reach.watch.last_before(keys.command(ROBOT, p), wall) for p in parts]
     moving = any(c and c[1].source == source and any(c[1].values) for c in last_commands)
     outcome.figures["last_command_moving"] = float(moving)
+    # A part whose last command was "stand still" (velocity 0: the palm touches the object,
+    # the target is reached) has nothing for the watchdog to stop.
     outcome.check(stopped >= 1 or not moving, "the watchdog did not stop the commanded motion")
+    outcome.check(
+        n > 0 or moved is not None or stopped > 0 or not moving,
+        "nothing seen of the robot while nothing commanded it",
+    )
+    outcome.figures["watchdog_stops"] = stopped
 
 
 def sim_now(reach: Reach) -> float:

@@ -26,7 +26,16 @@ import numpy as np
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.rpc import encode_request
-from tests.campaign import ROBOT, STILL, SWING, SWING_POINTS, WATCHDOG_SETTLE, Outcome, Watch
+from tests.campaign import (
+    ROBOT,
+    STILL,
+    SWING,
+    SWING_POINTS,
+    WATCHDOG_SETTLE,
+    Outcome,
+    Watch,
+    touched,
+)
 from tests.faults import wait_until
 from tests.processes import ROOT, free_port
 
@@ -221,7 +230,11 @@ def pulled_cable_episode(split: SplitStack, cut: float) -> Outcome:
     outcome.figures["sim_time_across_cut_s"] = state[1].t - before_cut.t
     during = [t for t, s in after["obeyed_log"] if before_cut.t + 0.1 < t < state[1].t]
     outcome.check(not during, f"{len(during)} commands obeyed while the cable was out")
-    outcome.check(after["watchdog_stops"] > info["watchdog_stops"], "no watchdog stop")
+    last = watch.last_before(keys.command(ROBOT, "right_arm"), pulled)
+    moving = last is not None and any(last[1].values)  # else there was nothing to stop
+    outcome.check(
+        after["watchdog_stops"] > info["watchdog_stops"] or not moving, "no watchdog stop"
+    )
     # Where the arm stood when the controller took over again: the robot's last state before
     # the first command obeyed after the cut (the first states through are ones it queued
     # while the cable was out, up to a lease old).
@@ -231,6 +244,7 @@ def pulled_cable_episode(split: SplitStack, cut: float) -> Outcome:
     moved = float(np.max(np.abs(np.subtract(stood.position, before_cut.position))))
     outcome.figures["moved_while_cut_deg"] = np.degrees(moved)
     limit = info["velocity_limit"][0] * WATCHDOG_SETTLE
-    outcome.check(moved <= limit, f"the arm moved {np.degrees(moved):.2f}° while cut off")
+    if not touched(watch, pulled - 2.0, before_cut.t, stood.t):  # the object pushes the arm
+        outcome.check(moved <= limit, f"the arm moved {np.degrees(moved):.2f}° while cut off")
     token_sub.undeclare()
     return outcome
