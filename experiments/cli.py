@@ -59,7 +59,9 @@ def main_demo(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     module = _module("prism")
-    opts = module.PrismOptions.parse(["--out", str(args.out), "--seed", str(args.seed)])
+    opts = module.PrismOptions.parse(
+        ["--out", str(args.out), "--seed", str(args.seed), "--trial-timeout", "10", "--settle", "1"]
+    )
     (results,) = module.run(opts)
     record = Path(results["record"])
     print(f"\nprism experiment, seed {results['seed']}, discrepancy {results['discrepancy']}")
