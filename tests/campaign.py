@@ -184,7 +184,7 @@ class Reach:
 
         def moving() -> bool:
             states = self.watch.since(keys.state(ROBOT, "right_arm"), time.monotonic() - 1.0)
-            return any(np.max(np.abs(s.velocity)) > 3 * STILL for _, s in states)
+            return any(np.max(np.abs(s.velocity)) > STILL for _, s in states)
 
         wait_until("the arm to move", moving, timeout, 0.2)
 

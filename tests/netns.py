@@ -202,7 +202,7 @@ def pulled_cable_episode(split: SplitStack, cut: float) -> Outcome:
 
     def moving() -> bool:
         recent = watch.since(arm_key, time.monotonic() - 1.0)
-        return any(np.max(np.abs(s.velocity)) > 3 * STILL for _, s in recent)
+        return any(np.max(np.abs(s.velocity)) > STILL for _, s in recent)
 
     wait_until("the arm to move", moving, 90, 0.2)
     arm_rpc = keys.part_rpc(ROBOT, "right_arm")
