@@ -15,6 +15,7 @@ import numpy as np
 from kinematics.camera import PinholeCamera, project, projection_jacobian
 from kinematics.chain import Chain, ChainPose
 from kinematics.dh import DHLink
+from protocols.joints import PARTS
 
 Arm = Literal["right", "left"]
 Eye = Literal["right", "left"]
@@ -27,15 +28,7 @@ RIGHT_MARKER_OFFSET = (0.00521, -0.02584, -0.03356)
 LEFT_MARKER_OFFSET = (0.00521, -0.02584, 0.03356)
 
 _PI2 = np.pi / 2
-_ARM_JOINTS = (
-    "shoulder_pitch",
-    "shoulder_roll",
-    "shoulder_yaw",
-    "elbow",
-    "wrist_prosup",
-    "wrist_pitch",
-    "wrist_yaw",
-)
+_ARM_JOINTS = PARTS["right_arm"]  # the same names on both arms
 
 
 def _link(
