@@ -10,12 +10,18 @@ the belief catches up.
 
 from __future__ import annotations
 
+import logging
+import time
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
 from experiments.stack import RunningStack
 from experiments.watch import Latest, Watcher
+from protocols import keys
+from protocols.rpc import RpcError
+
+log = logging.getLogger("aicub.experiments")
 
 #: Sim seconds between two repeats of a held target (the controllers keep the last one).
 TARGET_REPEAT_S = 0.5
@@ -76,9 +82,26 @@ def seen_pixel_error(latest: Latest, target: np.ndarray) -> float | None:
 
 
 def finish(
-    stack: RunningStack, watcher: Watcher, experiment: str, linger_s: float = 0.5, **fields
-) -> None:
-    """Mark the run's end, then let ``linger_s`` sim seconds pass so that the recorder has the
-    last marks before the deployment stops (closing the bus at once can lose them)."""
+    stack: RunningStack,
+    watcher: Watcher,
+    experiment: str,
+    wall_timeout: float = 30.0,
+    **fields,
+) -> bool:
+    """Mark the run's end, then wait until the recorder has written every mark this stack
+    published (its ``status`` counts per key): on a loaded machine the recorder runs a second
+    or more behind, and what it has not received when the deployment stops is lost. Returns
+    whether it caught up within ``wall_timeout`` s."""
     stack.event(experiment, watcher.t, "end", **fields)
-    watcher.wait_sim(watcher.t + linger_s)
+    key = keys.experiment_events(experiment)
+    deadline = time.monotonic() + wall_timeout
+    while time.monotonic() < deadline:
+        try:
+            counts = stack.recorder_status()["counts"]
+        except RpcError:
+            counts = {}
+        if counts.get(key, 0) >= stack.published.get(key, 0):
+            return True
+        time.sleep(0.2)
+    log.warning("the recorder did not write every %s mark within %.0f s", key, wall_timeout)
+    return False

@@ -22,6 +22,7 @@ from typing import Any
 
 import tomli_w
 
+from components.recorder.process import status_key
 from deploy.control import request
 from protocols import keys
 from protocols.bus import Bus, BusOptions
@@ -127,6 +128,8 @@ class RunningStack:
         )
         self.bus: Bus | None = None
         self._seq = 0
+        #: Messages this stack published, per key (to check that the recorder has them all).
+        self.published: dict[str, int] = {}
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -203,6 +206,10 @@ class RunningStack:
             keys.part_rpc(keys.DEFAULT_ROBOT, part), encode_request(op, **args), timeout=5.0
         )
 
+    def recorder_status(self, name: str = "recorder") -> dict[str, Any]:
+        """The recorder's ``status``: files, messages received and written, counts per key."""
+        return self._bus().call(status_key(name), encode_request("status"), timeout=5.0)
+
     def supervisor(self, op: str, **args: Any) -> dict[str, Any]:
         answers = request(self._bus(), op, self.name, timeout=60.0, **args)
         if not answers:
@@ -213,6 +220,7 @@ class RunningStack:
 
     def publish(self, key: str, message: Message) -> None:
         self._bus().publish(key, message)
+        self.published[key] = self.published.get(key, 0) + 1
 
     def target(
         self,

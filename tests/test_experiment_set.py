@@ -1,0 +1,89 @@
+"""Experiments 1, 2, 3 and 5 end to end, each cut to one short trial, through ``aicub
+experiment``: the real deployment under the supervisor, the robot, vision, controllers and the
+recorder; results from the records, checked against what the simulator itself says (the
+encoder noise it was asked for, the size of the marker move) and recomputed by
+``aicub metrics``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from components.analysis.series import load_run
+from experiments import adaptation, moving, noise, poc2d
+from tests.processes import ROOT
+
+pytestmark = pytest.mark.slow
+
+REACH = ["--trials", "1", "--targets", "145,110", "--timeout", "12", "--hold", "0.5"]
+
+
+def experiment(out, *args: str) -> dict:
+    done = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "experiment", *args, "--out", str(out), "--quiet"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    (results,) = out.glob("*/results.json")
+    return json.loads(results.read_text())
+
+
+def test_experiments_end_to_end(tmp_path):
+    # 1: one reach with both sensors, the torso locked
+    results = experiment(tmp_path / "poc2d", "poc2d", "--modalities", "both", *REACH)
+    both = results["conditions"]["both"]
+    assert (both["trials"], both["reached"]) == (1, 1)
+    assert both["final_error_px"]["mean"] < poc2d.reach2d.REACHED_PX
+    (record,) = results["records"]
+    run = load_run(record)
+    torso = run.joints["torso"].position
+    assert np.ptp(torso, axis=0).max() < np.radians(0.5)  # locked
+    assert poc2d.summarize([record])["conditions"] == results["conditions"]
+    done = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "metrics", record],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0 and "1/1 (100 %)" in done.stdout, done.stdout + done.stderr
+
+    # 2: the same under 10° of encoder noise: the record's encoders carry that noise
+    results = experiment(tmp_path / "noise", "noise", "--noise-deg", "10", *REACH)
+    (condition,) = results["conditions"].values()
+    assert condition["trials"] == 1
+    (record,) = results["records"]
+    torso = load_run(record).joints["torso"].position  # still joints: the spread is the noise
+    assert np.degrees(torso.std(axis=0)) == pytest.approx([10.0] * 3, rel=0.2)
+    assert noise.summarize([record])["conditions"] == results["conditions"]
+
+    # 3: the marker moved 4 cm to the left on the hand: the arm moves the other way
+    results = experiment(
+        tmp_path / "adaptation",
+        "adaptation",
+        "--displacements",
+        "left",
+        "--baseline",
+        "2.5",
+        "--adapt",
+        "5",
+    )
+    (left,) = results["displacements"]
+    assert left["displacement_norm_cm"] == pytest.approx(4.0, abs=0.1)
+    assert left["angle_deg"] > 120.0 and left["compensation"] > 0.3
+    assert adaptation.summarize(results["record"])["displacements"] == results["displacements"]
+
+    # 5: the object moves, the head tracks it, the hand starts out of view and comes into it
+    results = experiment(tmp_path / "moving", "moving", "--spaces", "3d", "--duration", "8")
+    run = results["runs"]["3d"]
+    assert run["head"]["seen_fraction"] > 0.8
+    arm = run["arms"]["right"]
+    assert arm["seen_at_start"] is False and arm["enters_view_s"] is not None
+    assert moving.summarize(results["records"])["runs"] == results["runs"]
