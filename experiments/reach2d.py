@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from components.analysis.series import Run
 from experiments import metrics
 from experiments.common import (
     Options,
@@ -52,7 +53,7 @@ from experiments.common import (
 from experiments.driving import finish, fresh_start, hold, seen_pixel_error
 from experiments.figures import averaged_paths_2d
 from experiments.measures import average_path, jitter, stats, swings
-from experiments.records import load_runs, new_experiment_dir, run_settings
+from experiments.records import detail, load_runs, new_experiment_dir, run_settings
 from experiments.stack import ComponentSpec, RunningStack
 from experiments.watch import Watcher
 
@@ -207,8 +208,11 @@ def drive(
 # --- results from the records ------------------------------------------------------------------
 
 
-def trial_figures(run, trial: metrics.Trial) -> dict[str, Any]:
-    """The per-trial figures of the module docstring, and the seen path since the start."""
+def trial_figures(
+    run: Run, trial: metrics.Trial
+) -> tuple[dict[str, Any], tuple[np.ndarray, np.ndarray]]:
+    """The per-trial figures of the module docstring, and the seen path (t since the trial
+    start, (N, 2) px)."""
     trace = metrics.error_trace(run, trial)
     m = metrics.reach_metrics(trace, trial, REACHED_PX)
     t = trace.t - trial.t_start
@@ -220,9 +224,9 @@ def trial_figures(run, trial: metrics.Trial) -> dict[str, Any]:
         length = metrics.reach_metrics(to_reach, until, REACHED_PX)["path_length"]
         seen = to_reach.seen_path[np.all(np.isfinite(to_reach.seen_path), axis=1)]
         straight = float(np.linalg.norm(seen[-1] - seen[0]))
-    return {
+    figures = {
         "target": trial.target.tolist(),
-        "target_index": json.loads(trial.detail or "{}").get("target_index"),
+        "target_index": detail(trial).get("target_index"),
         "reached": m["reached"],
         "time_s": m["time_s"],
         "path_length_px": length,
@@ -231,8 +235,8 @@ def trial_figures(run, trial: metrics.Trial) -> dict[str, Any]:
         "jitter_px": jitter(trace.t, path),
         "final_error_px": m["error"],
         "duration_s": m["duration_s"],
-        "_path": (t, path),
     }
+    return figures, (t, path)
 
 
 def summarize_conditions(
@@ -241,6 +245,7 @@ def summarize_conditions(
     """(results, paths): results per condition (in record order), and each condition's seen
     paths grouped by target index, for the averaged paths figure."""
     conditions: dict[str, list[dict[str, Any]]] = {}
+    trial_paths: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     runs_settings = []
     targets: list[list[float]] = []
     for run in load_runs(records):
@@ -248,16 +253,18 @@ def summarize_conditions(
         for trial in metrics.trials(run):
             if trial.experiment != experiment:
                 continue
-            conditions.setdefault(trial.condition, []).append(trial_figures(run, trial))
+            figures, path = trial_figures(run, trial)
+            conditions.setdefault(trial.condition, []).append(figures)
+            trial_paths.setdefault(trial.condition, []).append(path)
             if trial.target.tolist() not in targets:
                 targets.append(trial.target.tolist())
     out: dict[str, Any] = {}
     paths: dict[str, list[list[tuple[np.ndarray, np.ndarray]]]] = {}
     for name, rows in conditions.items():
-        by_target: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in targets]
-        for row in rows:
-            by_target[targets.index(row["target"])].append(row.pop("_path"))
-        paths[name] = by_target
+        paths[name] = [
+            [p for r, p in zip(rows, trial_paths[name], strict=True) if r["target"] == target]
+            for target in targets
+        ]
         reached = [r for r in rows if r["reached"]]
         out[name] = {
             "trials": len(rows),
