@@ -172,7 +172,7 @@ def reach(stack, bus, seen: Seen, space: str, targets, limit_s: float, settle_s:
             Target(t=start, seq=k + 1, space=space, position=[float(x) for x in position]),
         )
         reached = None
-        deadline = time.monotonic() + 10 * limit_s
+        deadline = time.monotonic() + 5 * limit_s
         while seen.now() < start + limit_s and time.monotonic() < deadline:
             time.sleep(0.1)
             with seen.lock:
@@ -182,8 +182,9 @@ def reach(stack, bus, seen: Seen, space: str, targets, limit_s: float, settle_s:
                 reached = hits[0] - start
             if reached is not None and seen.now() > start + reached + settle_s:
                 break
+        last_second = seen.now() - 1.0
         with seen.lock:
-            tail = [seen_error(o, position, space) for o in seen.hand if o.t > seen.now() - 1.0]
+            tail = [seen_error(o, position, space) for o in seen.hand if o.t > last_second]
             truth = seen.truth
         tail = [e for e in tail if e is not None]
         final_seen = float(np.median(tail)) if tail else None
