@@ -90,7 +90,9 @@ class AdaptationOptions(Options):
 
     @classmethod
     def parse(cls, argv: list[str] | None) -> AdaptationOptions:
-        parser = argparse.ArgumentParser(prog=f"aicub experiment {NAME}", description=__doc__)
+        parser = argparse.ArgumentParser(
+            prog=f"aicub experiment {NAME}", description=__doc__.split("\n\n")[0]
+        )
         Options.add_arguments(parser, discrepancy="none")
         parser.add_argument(
             "--target",

@@ -117,7 +117,9 @@ class MovingOptions(Options):
 
     @classmethod
     def parse(cls, argv: list[str] | None) -> MovingOptions:
-        parser = argparse.ArgumentParser(prog=f"aicub experiment {NAME}", description=__doc__)
+        parser = argparse.ArgumentParser(
+            prog=f"aicub experiment {NAME}", description=__doc__.split("\n\n")[0]
+        )
         Options.add_arguments(parser, discrepancy="none")
         parser.add_argument(
             "--spaces", default="3d,2d", help="3d (right arm + torso), 2d (both arms), or both"

@@ -35,7 +35,9 @@ class NoiseOptions(reach2d.Reach2dOptions):
 
     @classmethod
     def parse(cls, argv: list[str] | None) -> NoiseOptions:
-        parser = argparse.ArgumentParser(prog=f"aicub experiment {NAME}", description=__doc__)
+        parser = argparse.ArgumentParser(
+            prog=f"aicub experiment {NAME}", description=__doc__.split("\n\n")[0]
+        )
         Options.add_arguments(parser, discrepancy="real-robot")
         reach2d.Reach2dOptions.add_reach_arguments(parser)
         parser.add_argument(
