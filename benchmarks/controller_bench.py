@@ -48,9 +48,10 @@ from tests.processes import Stack  # noqa: E402
 SEED = radians(SEED_START_POSE_DEG)
 NOMINAL = nominal_model()
 PRISM = [np.array(v) for v in itertools.product([-0.325, -0.400], [0.0, 0.10], [0.05, 0.20])]
-#: Live 3-D targets (four prism vertices) and the object the head looks at meanwhile.
+#: Live 3-D targets (four prism vertices) and the object the head looks at meanwhile, beyond
+#: the prism's far face: a hand that brushes it on the way stops there (touch stops the action).
 TARGETS_3D = [PRISM[0], PRISM[3], PRISM[5], PRISM[6]]
-OBJECT = (-0.45, 0.05, 0.125)
+OBJECT = (-0.52, 0.05, 0.125)
 #: Live 2-D targets: left-eye pixels of reachable points at the seed's head pose.
 POINTS_2D = [(-0.30, 0.15, 0.05), (-0.35, 0.12, 0.10), (-0.28, 0.10, 0.0), (-0.33, 0.06, 0.02)]
 
@@ -195,11 +196,12 @@ def reach(stack, bus, seen: Seen, space: str, targets, limit_s: float, settle_s:
     return rows
 
 
-def live(discrepancy: str, seed: int) -> None:
+def live(discrepancy: str, seed: int, only: set[str]) -> None:
     sim = ["sim", "--discrepancy", discrepancy, "--seed", str(seed), "--object", *map(str, OBJECT)]
     targets_2d = [NOMINAL.pixel("left", ICUB_SIM_CAMERA, SEED, p) for p in POINTS_2D]
     runs = [
         (
+            "ai3d",
             "active inference 3-D",
             ["--controller", "active-inference", "--attractor", "target"],
             "3d",
@@ -207,6 +209,7 @@ def live(discrepancy: str, seed: int) -> None:
             True,
         ),
         (
+            "ik3d",
             "IK 3-D (6 s moves)",
             ["--controller", "ik", "--attractor", "target", "--duration", "6"],
             "3d",
@@ -214,6 +217,7 @@ def live(discrepancy: str, seed: int) -> None:
             True,
         ),
         (
+            "ai2d",
             "active inference 2-D",
             ["--controller", "active-inference", "--attractor", "target", "--space", "2d"],
             "2d",
@@ -222,7 +226,9 @@ def live(discrepancy: str, seed: int) -> None:
         ),
     ]
     print(f"\nlive, discrepancy {discrepancy!r} (seed {seed}); reach = seen within 5 mm / 5 px")
-    for label, arm_args, space, targets, with_head in runs:
+    for key, label, arm_args, space, targets, with_head in runs:
+        if key not in only:
+            continue
         with tempfile.TemporaryDirectory() as tmp:
             stack = Stack(Path(tmp))
             try:
@@ -255,13 +261,16 @@ def main() -> int:
     parser.add_argument("--live", action="store_true", help="also reach on the simulated robot")
     parser.add_argument("--discrepancy", default="none")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--only", default="ai3d,ik3d,ai2d", help="live runs to do (default ai3d,ik3d,ai2d)"
+    )
     args = parser.parse_args()
     # SIGTERM (e.g. from `timeout`) unwinds like Ctrl-C, so the live stacks are stopped.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))
     cycle_times(args.cycles)
     ik_times()
     if args.live:
-        live(args.discrepancy, args.seed)
+        live(args.discrepancy, args.seed, set(args.only.split(",")))
     return 0
 
 

@@ -161,16 +161,25 @@ def test_delayed_hand_observation_is_carried_to_the_tick():
     np.testing.assert_allclose(ctl.seen_hand(inputs), robot.hand("right"), atol=1e-12)
 
 
-def test_touch_stops_the_action():
+def test_touching_the_object_stops_the_action():
     robot = plant()
     far = marker_at(REACHABLE_POSES_DEG[0])
     trace = run_closed_loop(
-        controller(), robot, 6.0, target=target(far), touch=lambda plant: plant.t > 3.0
+        controller(), robot, 6.0, object_point=far, touch=lambda plant: plant.t > 3.0
     )
     moving = trace.outputs[round(2.9 / 0.02)].command.values
     stopped = [o.command.values for o in trace.outputs if o.belief.t > 3.0]
     assert np.abs(moving).max() > D(1.0)
     assert all(np.all(v == 0.0) for v in stopped)
+
+
+def test_touching_the_object_on_the_way_to_a_target_point_does_not_stop_the_arm():
+    robot = plant()
+    goal = marker_at(REACHABLE_POSES_DEG[0])
+    run_closed_loop(
+        controller(), robot, 20.0, target=target(goal), touch=lambda plant: 3.0 < plant.t < 4.0
+    )
+    assert np.linalg.norm(robot.hand("right") - goal) < 1e-3
 
 
 def test_reset_puts_the_belief_at_rest_on_the_encoders():

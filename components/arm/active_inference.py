@@ -13,7 +13,9 @@ velocity command of the belief's joints.
   s_v ← s_v + g_v(q_now) − g_v(q_image), so the visual error does not lag the arm.
 - ρ keeps its last value while the object is unseen; a Target message, once received, takes
   over from vision (``attractor="auto"``), or only one source is used.
-- Palm contact stops the action (a = 0) while it lasts, as touch did in the paper.
+- Palm contact stops the action (a = 0) while it lasts, when the attractor is the object
+  (as touch did in the paper: the hand got what it reached for). Reaching for a target
+  point, touching the object is a collision on the way and does not stop the arm.
 """
 
 from __future__ import annotations
@@ -113,7 +115,7 @@ class ActiveInferenceArm:
         energy = free_energy(state, sensation, prediction, self.variances)
         errs = errors(state, sensation, prediction)
         new = euler_step(state, grads, dt, self.params.mu_dot_gain, self.gains, self.limits)
-        if inputs.touch:
+        if inputs.touch and not self._target_is_attractor(inputs):
             new = State(new.mu, new.mu_dot, np.zeros_like(new.action))
         self.state = new
         belief = Belief(
@@ -162,11 +164,13 @@ class ActiveInferenceArm:
         then_g, _ = self.model.hand(self._encoders(then), then)
         return s_v + now_g - then_g
 
-    def _attractor(self, inputs: Inputs) -> np.ndarray | None:
-        use_target = self.attractor_source == "target" or (
+    def _target_is_attractor(self, inputs: Inputs) -> bool:
+        return self.attractor_source == "target" or (
             self.attractor_source == "auto" and inputs.target is not None
         )
-        if use_target:
+
+    def _attractor(self, inputs: Inputs) -> np.ndarray | None:
+        if self._target_is_attractor(inputs):
             return None if inputs.target is None else np.array(inputs.target.position)
         seen = None if inputs.object is None else self._feature(inputs.object, whole=False)
         return self.rho if seen is None else seen
