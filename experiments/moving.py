@@ -381,6 +381,10 @@ def summarize(record: Path | list[Path]) -> dict[str, Any]:
     return out
 
 
+def _with_unit(value: float | None, unit: str) -> str:
+    return "—" if value is None else f"{value:.1f} {unit}"
+
+
 def report(results: dict[str, Any]) -> str:
     head = [
         "space",
@@ -410,11 +414,11 @@ def report(results: dict[str, Any]) -> str:
                     f"{100 * h['seen_fraction']:.0f} %",
                     fmt(a["enters_view_s"], 1)
                     + (" (in view at start)" if a["seen_at_start"] else ""),
-                    f"{fmt(a[f'min_error_{unit}'], 1)} {unit}",
-                    f"{fmt(a[f'final_error_{unit}'], 1)} {unit}",
+                    _with_unit(a[f"min_error_{unit}"], unit),
+                    _with_unit(a[f"final_error_{unit}"], unit),
                     fmt(a["final_true_distance_cm"], 1),
                     fmt(touch["first_contact_s"], 1),
-                    f"{fmt(a[f'error_at_touch_{unit}'], 1)} {unit}",
+                    _with_unit(a[f"error_at_touch_{unit}"], unit),
                     "—" if stopped is None else f"{100 * stopped:.0f} %",
                 ]
             )
