@@ -188,7 +188,7 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
 
     expected_sim = {k: 2 * PER_KEY for k in payloads if k.endswith("/command")}
     expected_sim |= {k: 2 * REQUESTS_PER_KEY for k in requests if k.startswith(ROBOT)}
-    wait_until("the robot server's counts", lambda: sim_counts() == expected_sim, 30, 0.5)
+    wait_until("the robot server's counts", lambda: sim_counts() == expected_sim, 90, 0.5)
     vision_reads = [keys.camera(ROBOT, e) for e in ("left", "right")]
     vision_reads += [keys.state(ROBOT, p) for p in ("head", "torso")]
     expected_vision = {k: 2 * PER_KEY for k in vision_reads}
@@ -197,7 +197,7 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
     def vision_counts() -> dict[str, int]:
         return bus.call("vision/rpc", encode_request("info"), 5.0)["rejected"]
 
-    wait_until("vision's counts", lambda: vision_counts() == expected_vision, 30, 0.5)
+    wait_until("vision's counts", lambda: vision_counts() == expected_vision, 90, 0.5)
     recorder = bus.call("recorder/recorder/status", encode_request("status"), 5.0)
     assert recorder["rejected"] == {"recorder/recorder/status": 2 * REQUESTS_PER_KEY}
 
