@@ -97,3 +97,15 @@ def test_the_processes_refuse_bad_parameters_before_touching_the_bus(argv, messa
     )
     assert done.returncode == 2
     assert message in done.stderr
+
+
+def test_a_belief_joint_without_soft_limits_takes_the_dh_table_limits():
+    from components.arm.active_inference import model_joint_limits
+    from kinematics import nominal_model
+
+    arm = params.load("arm", None, ['joints=["shoulder_pitch", "elbow"]'])
+    limits = arm.step_limits(model_joint_limits(nominal_model()))
+    np.testing.assert_allclose(np.degrees(limits.mu_min), [-95.5, 15.0])
+    np.testing.assert_allclose(np.degrees(limits.mu_max), [5.0, 100.0])
+    with pytest.raises(params.ParamsError, match="shoulder_pitch"):
+        arm.step_limits({})

@@ -89,8 +89,14 @@ class CommonParams:
 
     def step_limits(self, default_limits: Mapping[str, tuple[float, float]]) -> StepLimits:
         """Belief limits (rad; ``limits_deg`` or else ``default_limits`` in rad) and saturations."""
+        # default_limits may be keyed by joint id ("right_arm/elbow"); a belief joint is a
+        # bare name, and both arms' tables carry the same limits for a name.
+        by_name = {k.rpartition("/")[2]: v for k, v in reversed(list(default_limits.items()))}
+        missing = [j for j in self.joints if j not in self.limits_deg and j not in by_name]
+        if missing:
+            raise ParamsError(f"limits_deg: no limits known for {missing}")
         bounds = [
-            np.radians(self.limits_deg[j]) if j in self.limits_deg else default_limits[j]
+            np.radians(self.limits_deg[j]) if j in self.limits_deg else by_name[j]
             for j in self.joints
         ]
         lo, hi = (np.array(b, dtype=float) for b in zip(*bounds, strict=True))
