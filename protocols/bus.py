@@ -16,6 +16,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -112,6 +113,12 @@ class BusOptions:
         for path, value in self.extra.items():
             conf.insert_json5(path, json.dumps(value))
         return conf
+
+
+def _outcome(answer: dict[str, Any] | BaseException) -> dict[str, Any]:
+    if isinstance(answer, BaseException):
+        raise answer
+    return answer
 
 
 class Rejections:
@@ -244,23 +251,41 @@ class Bus:
 
     # --- rpc -------------------------------------------------------------------------------
 
-    def serve(self, key: str, handler: Callable[[Request], dict[str, Any]]) -> zenoh.Queryable:
+    def serve(
+        self, key: str, handler: Callable[[Request], dict[str, Any] | Future[dict[str, Any]]]
+    ) -> zenoh.Queryable:
         """Answer requests on ``key``: the handler's dict becomes an ``ok`` reply; a
-        ProtocolError or RpcError it raises becomes ``ok: false`` with the message."""
+        ProtocolError or RpcError it raises becomes ``ok: false`` with the message. A handler
+        whose work runs elsewhere (the robot server's physics thread) returns a Future: the
+        reply goes out when it completes, so zenoh's receive task never waits for it."""
 
-        def on_query(query: zenoh.Query) -> None:
+        def respond(query: zenoh.Query, outcome: Callable[[], dict[str, Any]]) -> None:
             k = str(query.key_expr)
-            payload = query.payload.to_bytes() if query.payload is not None else b""
             try:
-                request = decode_request(payload)
-                reply = encode_reply(True, **handler(request))
+                reply = encode_reply(True, **outcome())
             except (ProtocolError, RpcError) as exc:
                 self.rejections.reject(k, str(exc))
                 reply = encode_reply(False, error=str(exc))
             except Exception as exc:
                 log.exception("rpc handler for %s failed", k)
                 reply = encode_reply(False, error=f"internal error: {exc}")
-            query.reply(query.key_expr, reply)
+            # zenoh sends the querier its "final" only when the query is dropped; left to
+            # Python, an exception's traceback cycle keeps it until the cyclic GC, and the
+            # caller (consolidating replies until the final) waits seconds or times out.
+            with query:
+                query.reply(query.key_expr, reply)
+
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            answer: dict[str, Any] | Future[dict[str, Any]] | BaseException
+            try:
+                answer = handler(decode_request(payload))
+            except Exception as exc:
+                answer = exc
+            if isinstance(answer, Future):
+                answer.add_done_callback(lambda done: respond(query, done.result))
+            else:
+                respond(query, lambda: _outcome(answer))
 
         queryable = self.session.declare_queryable(key, on_query)
         self._declared.append(queryable)

@@ -45,7 +45,6 @@ log = logging.getLogger("aicub.sim")
 
 STATE_EVERY = 10  # physics steps per state/truth/skin message: 100 Hz at 1 ms
 IMAGE_RATE = 30.0  # Hz of sim time
-RPC_TIMEOUT = 2.0  # s of wall time an rpc waits for the physics thread
 
 
 class Pacer:
@@ -150,8 +149,9 @@ class SimServer:
 
         return enqueue
 
-    def _in_physics(self, fn: Callable[[], dict[str, Any] | None]) -> dict[str, Any]:
-        """Run ``fn`` in the physics thread between two steps; its reply fields and ``t``."""
+    def _in_physics(self, fn: Callable[[], dict[str, Any] | None]) -> Future[dict[str, Any]]:
+        """Run ``fn`` in the physics thread between two steps; a future of its reply fields
+        and ``t`` (the bus replies when it completes, without holding zenoh's thread)."""
         future: Future[dict[str, Any]] = Future()
 
         def run() -> None:
@@ -161,13 +161,13 @@ class SimServer:
                 future.set_exception(exc)
 
         self._inbox.put(run)
-        return future.result(timeout=RPC_TIMEOUT)
+        return future
 
-    def _part_rpc(self, part: str) -> Callable[[Request], dict[str, Any]]:
+    def _part_rpc(self, part: str) -> Callable[[Request], Future[dict[str, Any]]]:
         board = self.sim.controllers[part]
         prefix = f"{self.robot}/{part}/"
 
-        def handle(request: Request) -> dict[str, Any]:
+        def handle(request: Request) -> Future[dict[str, Any]]:
             if request.op == "info":
                 entries = request.optional("log")
                 if entries is not None and (
@@ -210,7 +210,7 @@ class SimServer:
 
         return handle
 
-    def _world_rpc(self, request: Request) -> dict[str, Any]:
+    def _world_rpc(self, request: Request) -> Future[dict[str, Any]]:
         sim = self.sim
         op = request.op
         if op == "set_object":

@@ -248,3 +248,20 @@ def wait_until(what: str, done: Callable[[], Any], timeout: float, every: float 
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
         time.sleep(every)
+
+
+def wait_for_counts(
+    what: str, counts: Callable[[], dict[str, int]], expected: dict[str, int], timeout: float
+) -> None:
+    """Poll ``counts()`` until it equals ``expected``; on timeout the AssertionError names
+    each key whose count differs (got, expected)."""
+    deadline = time.monotonic() + timeout
+    while (got := counts()) != expected:
+        if time.monotonic() > deadline:
+            wrong = {
+                k: (got.get(k, 0), expected.get(k, 0))
+                for k in sorted(got.keys() | expected.keys())
+                if got.get(k, 0) != expected.get(k, 0)
+            }
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}: {wrong}")
+        time.sleep(0.5)

@@ -57,6 +57,7 @@ from tests.faults import (
     malformed,
     repeat,
     rss_mib,
+    wait_for_counts,
     wait_until,
 )
 
@@ -111,9 +112,7 @@ def seq_gaps(states: list[JointState]) -> int:
     return (seqs[-1] - seqs[0] + 1) - len(set(seqs)) if seqs else 0
 
 
-@pytest.fixture(scope="module")
-def deployed(tmp_path_factory):
-    """One deployment for the module (start-up costs ~10 s); the record test closes it."""
+def deployment(tmp_path_factory):
     d = Deployed(tmp_path_factory.mktemp("badinput"), DEPLOYMENT, "badinput")
     try:
         d.wait_up(180)
@@ -122,8 +121,16 @@ def deployed(tmp_path_factory):
         d.close()
 
 
-def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_nothing(deployed):
-    d = deployed
+#: The flood test counts every rejection since start-up, so it (and a rerun of it) gets a
+#: deployment of its own; the other tests share one (start-up costs ~10 s).
+fresh_deployment = pytest.fixture(scope="function")(deployment)
+deployed = pytest.fixture(scope="module")(deployment)
+
+
+def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_nothing(
+    fresh_deployment,
+):
+    d = fresh_deployment
     bus = d.bus()
     start = d.status()
     pids = {u["name"]: u["pid"] for u in start["units"]}
@@ -188,7 +195,7 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
 
     expected_sim = {k: 2 * PER_KEY for k in payloads if k.endswith("/command")}
     expected_sim |= {k: 2 * REQUESTS_PER_KEY for k in requests if k.startswith(ROBOT)}
-    wait_until("the robot server's counts", lambda: sim_counts() == expected_sim, 90, 0.5)
+    wait_for_counts("the robot server's counts", sim_counts, expected_sim, 90)
     vision_reads = [keys.camera(ROBOT, e) for e in ("left", "right")]
     vision_reads += [keys.state(ROBOT, p) for p in ("head", "torso")]
     expected_vision = {k: 2 * PER_KEY for k in vision_reads}
@@ -197,7 +204,7 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
     def vision_counts() -> dict[str, int]:
         return bus.call("vision/rpc", encode_request("info"), 5.0)["rejected"]
 
-    wait_until("vision's counts", lambda: vision_counts() == expected_vision, 90, 0.5)
+    wait_for_counts("vision's counts", vision_counts, expected_vision, 90)
     recorder = bus.call("recorder/recorder/status", encode_request("status"), 5.0)
     assert recorder["rejected"] == {"recorder/recorder/status": 2 * REQUESTS_PER_KEY}
 
@@ -245,9 +252,11 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
         assert all(n > 0 for n in made.values()), made
 
     # Memory stays bounded: a second flood grows no process by more than a few MiB, except
-    # the recorder by what its receive queue (bounded, --queue-mb) held at its peak.
+    # the recorder by what its receive queue (bounded, --queue-mb) held at its peak: payload
+    # bytes, counted by the queue, and about as much again in per-message Python objects
+    # (most of the flood is messages of a few hundred bytes).
     for name in pids:
-        allowed = RSS_GROWTH_MIB + (peaks[1] if name == "recorder" else 0.0)
+        allowed = RSS_GROWTH_MIB + (2 * peaks[1] if name == "recorder" else 0.0)
         assert rss[1][name] - rss[0][name] < allowed, (name, rss)
 
 
