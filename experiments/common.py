@@ -24,6 +24,8 @@ class Options:
     seed: int = 0
     discrepancy: str = "none"
     encoder_noise_deg: float = 0.0
+    #: The encoders the noise is on (parts or joint ids); None: the experiment's choice.
+    encoder_noise_on: list[str] | None = None
     out: Path = DEFAULT_OUT
     repeat: int = 1
     rtf: str = "1.0"
@@ -45,6 +47,13 @@ class Options:
             type=float,
             default=0.0,
             help="σ of the encoders' Gaussian noise (deg)",
+        )
+        parser.add_argument(
+            "--encoder-noise-on",
+            nargs="+",
+            metavar="PART|PART/JOINT",
+            help="the encoders the noise is on (default: the belief's joints in the 2-D"
+            " experiments, every joint in the others)",
         )
         parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
         parser.add_argument(
@@ -80,6 +89,7 @@ class Options:
             seed=args.seed,
             discrepancy=args.discrepancy,
             encoder_noise_deg=args.encoder_noise_deg,
+            encoder_noise_on=args.encoder_noise_on,
             out=args.out,
             repeat=args.repeat,
             rtf=args.rtf,
@@ -90,6 +100,11 @@ class Options:
 
 
 def sim_component(options: Options, seed: int, extra: Sequence[str] = ()) -> ComponentSpec:
+    noise_on = (
+        []
+        if options.encoder_noise_on is None
+        else ["--encoder-noise-on", *options.encoder_noise_on]
+    )
     return ComponentSpec(
         "sim",
         "sim",
@@ -102,6 +117,7 @@ def sim_component(options: Options, seed: int, extra: Sequence[str] = ()) -> Com
             str(seed),
             "--encoder-noise-deg",
             str(options.encoder_noise_deg),
+            *noise_on,
             *extra,
         ],
     )

@@ -135,9 +135,17 @@ def parse_targets(text: str) -> list[list[float]]:
     return out
 
 
+def noisy_encoders(opts: Reach2dOptions) -> list[str]:
+    """The encoders with noise: as given, else the paper's s_p (the belief's joints)."""
+    if opts.encoder_noise_on is not None:
+        return opts.encoder_noise_on
+    return [f"right_arm/{j}" for j in BELIEF_JOINTS]
+
+
 def components(opts: Reach2dOptions, seed: int, condition: Condition) -> list[ComponentSpec]:
     noise = condition.encoder_noise_deg
     sim_opts = opts if noise is None else dataclasses.replace(opts, encoder_noise_deg=noise)
+    sim_opts = dataclasses.replace(sim_opts, encoder_noise_on=noisy_encoders(opts))
     joints = ", ".join(f'"{j}"' for j in BELIEF_JOINTS)
     flags = [f"joints=[{joints}]", *condition.arm_overrides, *opts.arm_overrides]
     arm = ["--arm", "right", "--name", "{name}", "--space", "2d", "--attractor", "target"]
@@ -362,6 +370,7 @@ def run(
                 "encoder_noise_deg": opts.encoder_noise_deg
                 if condition.encoder_noise_deg is None
                 else condition.encoder_noise_deg,
+                "encoder_noise_on": noisy_encoders(opts),
                 "arm_overrides": [*condition.arm_overrides, *opts.arm_overrides],
                 "belief_joints": list(BELIEF_JOINTS),
             }

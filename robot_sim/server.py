@@ -34,11 +34,11 @@ from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.codec import Message, ProtocolError
 from protocols.component import run_component
-from protocols.joints import PARTS
+from protocols.joints import ALL_JOINT_IDS, PARTS
 from protocols.messages import JointCommand
 from protocols.rpc import Request, as_vector
 from robot_sim import discrepancy, mjcf, poses
-from robot_sim.simulation import DEFAULT_OBJECT_POSITION, SimConfig, Simulation
+from robot_sim.simulation import DEFAULT_OBJECT_POSITION, SimConfig, Simulation, noisy_joints
 from robot_sim.world import ObjectPath
 
 log = logging.getLogger("aicub.sim")
@@ -259,6 +259,7 @@ class SimServer:
         return {
             "discrepancy": sim.config.discrepancy.describe(),
             "encoder_noise_deg": math.degrees(sim.config.encoder_noise),
+            "encoder_noise_on": sim.config.encoder_noise_on,
             "camera": {"width": cam.width, "height": cam.height, "K": cam.matrix.ravel().tolist()},
             "marker_offset": {arm: list(v) for arm, v in sim.world.markers.items()},
             "marker_radius": mjcf.MARKER_RADIUS,
@@ -339,6 +340,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--encoder-noise-deg", type=float, default=0.0, help="σ of encoder noise (deg)"
     )
+    parser.add_argument(
+        "--encoder-noise-on",
+        nargs="+",
+        metavar="PART|PART/JOINT",
+        help="the encoders the noise is on (default: every joint)",
+    )
     parser.add_argument("--camera-size", default="320x240", choices=sorted(mjcf.CAMERA_SIZES))
     parser.add_argument(
         "--velocity-limit-deg", type=float, default=10.0, help="velocity command clamp (deg/s)"
@@ -386,6 +393,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[SimConfig, float | None]
         value = getattr(args, name)
         if not (math.isfinite(value) and value >= 0):
             raise ValueError(f"--{name.replace('_', '-')} {value}: must be ≥ 0")
+    noise_on = None if args.encoder_noise_on is None else tuple(args.encoder_noise_on)
+    noisy_joints(ALL_JOINT_IDS, noise_on)
     try:
         ObjectPath.static(args.object)
     except ProtocolError as exc:
@@ -396,6 +405,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[SimConfig, float | None]
         camera=mjcf.CameraSpec.named(args.camera_size),
         discrepancy=discrepancy.load(args.discrepancy, args.seed),
         encoder_noise=math.radians(args.encoder_noise_deg),
+        encoder_noise_on=noise_on,
         noise_seed=args.seed or 0,
         velocity_limit=math.radians(args.velocity_limit_deg),
         ref_speed_limit=math.radians(args.ref_speed_limit_deg),

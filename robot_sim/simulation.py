@@ -12,7 +12,7 @@ contact force between a hand's geoms and the object.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import mujoco
@@ -39,12 +39,31 @@ class SimConfig:
     camera: mjcf.CameraSpec = field(default_factory=mjcf.CameraSpec)
     discrepancy: Discrepancy = field(default_factory=Discrepancy)
     encoder_noise: float = 0.0  # rad, σ of the Gaussian noise on published positions
+    #: Parts ("right_arm") or joint ids ("right_arm/elbow") whose encoders get the noise;
+    #: None: every joint.
+    encoder_noise_on: tuple[str, ...] | None = None
     noise_seed: int = 0
     velocity_limit: float = math.radians(10.0)  # rad/s, velocity-mode clamp
     ref_speed_limit: float = math.radians(100.0)  # rad/s, position-mode speed clamp
     default_ref_speed: float = math.radians(10.0)  # rad/s, position mode without ref_speed
     start_pose: Mapping[str, float] = field(default_factory=lambda: radians(SEED_START_POSE_DEG))
     object_position: tuple[float, float, float] = DEFAULT_OBJECT_POSITION
+
+
+def noisy_joints(motor_ids: Sequence[str], selection: tuple[str, ...] | None) -> np.ndarray:
+    """1.0 for each motor joint (``motor_ids`` order) whose encoder gets the noise, else 0.0.
+
+    ``selection`` names parts or joint ids; None selects every joint. ValueError names an
+    unknown entry."""
+    if selection is None:
+        return np.ones(len(motor_ids))
+    for item in selection:
+        if item not in PARTS and item not in motor_ids:
+            raise ValueError(
+                f"encoder noise on {item!r}: not a part ({', '.join(PARTS)}) or a joint id"
+                " such as 'right_arm/elbow'"
+            )
+    return np.array([float(j in selection or j.split("/")[0] in selection) for j in motor_ids])
 
 
 class Simulation:
@@ -60,6 +79,7 @@ class Simulation:
         self.camera = self.config.camera.pinhole
         self._lead = mjcf.servo_lead(self.model)[self.layout.actuator_of_hinge]
         self._noise = np.random.default_rng(self.config.noise_seed)
+        self._noisy = noisy_joints(self.layout.motor_ids, self.config.encoder_noise_on)
         self._renderer: mujoco.Renderer | None = None
         self._ids = _ElementIds(self.model)
         self.world = World(np.array(self.config.object_position), self.body.marker_offset)
@@ -158,7 +178,8 @@ class Simulation:
         position = self.layout.positions(self.data)
         velocity = self.layout.velocities(self.data)
         if self.config.encoder_noise > 0.0:
-            position = position + self._noise.normal(0.0, self.config.encoder_noise, len(position))
+            noise = self._noise.normal(0.0, self.config.encoder_noise, len(position))
+            position = position + noise * self._noisy
         t = self.t
         out = {}
         for part, names in PARTS.items():

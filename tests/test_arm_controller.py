@@ -9,7 +9,7 @@ import pytest
 
 from components.active_inference import params
 from components.arm.active_inference import ActiveInferenceArm, model_joint_limits
-from components.arm.controller import EncoderHistory, Inputs
+from components.arm.controller import Inputs
 from components.arm.plant import KinematicPlant, run_closed_loop
 from kinematics import RIGHT_MARKER_OFFSET, nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
@@ -147,18 +147,49 @@ def test_visual_term_drops_out_when_the_hand_is_unseen_or_stale():
     assert out.belief.error_visual is None and out.belief.hand_seen is None
 
 
+def carried_and_true_hand(trace, plant_start: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Each tick's carried s_v (the belief's ``hand_seen``) and the true hand at that tick."""
+    before = [NOMINAL.marker_position("right", plant_start), *trace.hand[:-1]]
+    ticks = [k for k, o in enumerate(trace.outputs) if o.belief.hand_seen is not None]
+    seen = np.array([trace.outputs[k].belief.hand_seen for k in ticks])
+    return seen, np.array([before[k] for k in ticks])
+
+
 def test_delayed_hand_observation_is_carried_to_the_tick():
-    """s_v from an image 60 ms old equals the hand now when the arm moved in between."""
-    ctl = controller()
+    """s_v from images 60 ms old follows the hand now while the arm moves at up to 10 deg/s
+    (uncarried, it would lag by the hand's travel in 60 ms, a few mm)."""
     robot = plant()
-    history = EncoderHistory()
-    history.append(0.0, robot.q)
-    old = robot.observe(robot.hand("right"), t=0.0)
-    robot.q["right_arm/elbow"] += D(0.3)
-    robot.q["torso/torso_yaw"] -= D(0.3)
-    history.append(0.06, robot.q)
-    inputs = Inputs(t=0.06, encoders=dict(robot.q), hand=old, history=history)
-    np.testing.assert_allclose(ctl.seen_hand(inputs), robot.hand("right"), atol=1e-12)
+    start = dict(robot.q)
+    goal = marker_at(REACHABLE_POSES_DEG[0])
+    trace = run_closed_loop(controller(), robot, 3.0, target=target(goal), vision_delay=0.06)
+    seen, true = carried_and_true_hand(trace, start)
+    lag = [np.linalg.norm(a - b) for a, b in zip(true[3:], true[:-3], strict=True)]
+    assert max(lag) > 1.5e-3  # the arm moved: 60 ms of lag would show
+    assert np.abs(seen - true).max() < 2e-4
+
+
+def test_the_carried_hand_is_not_swamped_by_encoder_noise():
+    """With 10° of encoder noise on the belief's joints, s_v carried by the belief's motion
+    stays within a few mm of the true hand; carried by the difference of two noisy encoder
+    readings (computed here from the same run), it would be off by centimetres."""
+    robot = plant()
+    start = dict(robot.q)
+    goal = marker_at(REACHABLE_POSES_DEG[0])
+    noise = {j: D(10.0) for j in controller().joints}
+    trace = run_closed_loop(
+        controller(), robot, 3.0, target=target(goal), vision_delay=0.06, encoder_noise=noise
+    )
+    seen, true = carried_and_true_hand(trace, start)
+    rms = np.sqrt(np.mean(np.sum((seen - true) ** 2, axis=1)))
+    ctl = controller()
+    q_now = trace.outputs[-1].belief.encoders
+    q_then = trace.outputs[-4].belief.encoders
+    others = dict(start)
+    now = NOMINAL.marker_position("right", others | dict(zip(ctl.joints, q_now, strict=True)))
+    then = NOMINAL.marker_position("right", others | dict(zip(ctl.joints, q_then, strict=True)))
+    differenced = np.linalg.norm(now - then)  # what encoder differencing adds to s_v
+    print(f"carried s_v RMS error {rms * 1e3:.2f} mm; differencing adds {differenced * 1e3:.0f} mm")
+    assert rms < 5e-3 and differenced > 2e-2, (rms, differenced)
 
 
 def test_touching_the_object_stops_the_action():

@@ -71,6 +71,7 @@ def test_pose_file_joint_overrides_and_options(tmp_path):
         (["--joint", "right_arm/elbow=wide"], "not a number"),
         (["--discrepancy", "wobbly"], "preset"),
         (["--encoder-noise-deg", "-2"], "must be ≥ 0"),
+        (["--encoder-noise-on", "tail"], "encoder noise on 'tail': not a part"),
         (["--object", "0", "0", "300"], "--object: waypoints"),
     ],
 )

@@ -252,3 +252,24 @@ def test_palm_touch_reports_the_object_pressing_the_hand(sim):
     assert right.contact and right.force > 0.1
     assert not left.contact and left.force == 0.0
     sim.reset()
+
+
+def test_encoder_noise_goes_only_on_the_chosen_encoders():
+    """Noise on one part and one joint of another: every other encoder reads the truth."""
+    chosen = ("right_arm", "torso/torso_yaw")
+    noisy = Simulation(SimConfig(encoder_noise=math.radians(5.0), encoder_noise_on=chosen))
+    clean = Simulation(SimConfig())
+    moved = {}
+    for part, state in noisy.joint_states(0).items():
+        truth = clean.joint_states(0)[part]
+        for name, got, want in zip(state.names, state.position, truth.position, strict=True):
+            moved[f"{part}/{name}"] = abs(got - want) > 1e-9
+    expected = {j: j.startswith("right_arm/") or j == "torso/torso_yaw" for j in moved}
+    assert moved == expected
+    noisy.close()
+    clean.close()
+
+
+def test_encoder_noise_on_an_unknown_joint_is_refused_by_name():
+    with pytest.raises(ValueError, match="'right_arm/knee': not a part"):
+        Simulation(SimConfig(encoder_noise=0.1, encoder_noise_on=("right_arm/knee",)))

@@ -9,8 +9,13 @@ velocity command of the belief's joints.
 - The visual term drops out while the hand is unseen or its observation is older than
   ``max_observation_age``; the arm then runs on encoders and the forward model.
 - A hand observation is from its image's time, up to a few frames ago: it is carried to
-  the tick by the forward model's motion between the two encoder readings,
-  s_v ← s_v + g_v(q_now) − g_v(q_image), so the visual error does not lag the arm.
+  the tick by the forward model's motion under the actions commanded since then (an
+  efference copy), s_v ← s_v + g_v(μ) − g_v(μ − Δ), Δ = ∫ a dt from the image's time, the
+  joints outside the belief at their encoders now and then. The visual error is then the
+  image's against the belief rewound by that motion, and does not lag the arm. Neither the
+  encoders (differencing two noisy readings adds their noise twice: at σ = 10° it swamped
+  the hand) nor the belief's own past (which moves ahead of the arm, and delayed feedback on
+  it oscillates) would do.
 - ρ keeps its last value while the object is unseen; a Target message, once received, takes
   over from vision (``attractor="auto"``), or only one source is used.
 - Palm contact stops the action (a = 0) while it lasts, when the attractor is the object
@@ -35,7 +40,7 @@ from components.active_inference.free_energy import (
     gradients,
 )
 from components.active_inference.params import ArmParams
-from components.arm.controller import Command, Inputs, Output, as_list, fresh
+from components.arm.controller import Command, EncoderHistory, Inputs, Output, as_list, fresh
 from kinematics import ICubModel, nominal_model
 from protocols.messages import Belief, Observation
 
@@ -87,6 +92,9 @@ class ActiveInferenceArm:
         self.state: State | None = None
         self.rho: np.ndarray | None = None
         self._last_t = 0.0
+        #: Δ's integral: the commanded displacement ∫ a dt of the belief's joints, by sim time.
+        self._commanded = EncoderHistory()
+        self._displacement = np.zeros(len(self.joints))
 
     def reset(self, t: float, encoders: Mapping[str, float]) -> None:
         """Belief at rest at the encoders (clipped into the belief limits), no attractor."""
@@ -94,6 +102,8 @@ class ActiveInferenceArm:
         self.state = State.at(np.clip(s_p, self.limits.mu_min, self.limits.mu_max))
         self.rho = None
         self._last_t = t
+        self._commanded.clear()
+        self._displacement = np.zeros(len(self.joints))
 
     def update(self, inputs: Inputs) -> Output:
         if self.state is None:
@@ -103,6 +113,8 @@ class ActiveInferenceArm:
             dt = self.period
         self._last_t = inputs.t
         state = self.state
+        self._displacement = self._displacement + state.action * dt
+        self._commanded.append(inputs.t, dict(zip(self.joints, self._displacement, strict=True)))
         s_p = self._encoders(inputs.encoders)
         s_v = self.seen_hand(inputs) if self.params.use_vision else None
         self.rho = self._attractor(inputs)
@@ -158,10 +170,12 @@ class ActiveInferenceArm:
         if s_v is None or inputs.history is None:
             return s_v
         then = inputs.history.at(hand.t)
-        if then is None:
+        commanded_then = self._commanded.at(hand.t)
+        if then is None or commanded_then is None or self.state is None:
             return s_v
-        now_g, _ = self.model.hand(self._encoders(inputs.encoders), inputs.encoders)
-        then_g, _ = self.model.hand(self._encoders(then), then)
+        moved = self._displacement - self._encoders(commanded_then)
+        now_g, _ = self.model.hand(self.state.mu, inputs.encoders)
+        then_g, _ = self.model.hand(self.state.mu - moved, then)
         return s_v + now_g - then_g
 
     def _target_is_attractor(self, inputs: Inputs) -> bool:

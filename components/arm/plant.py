@@ -97,13 +97,19 @@ def run_closed_loop(
     vision_delay: float = 0.0,
     touch: Callable[[KinematicPlant], bool] = lambda plant: False,
     other: Command | None = None,
+    encoder_noise: Mapping[str, float] | None = None,
+    seed: int = 0,
 ) -> Trace:
     """Run ``controller`` on ``plant`` for ``duration`` s of plant time, one step per period.
 
     Vision reports the hand (and the object at ``object_point``) as seen ``vision_delay`` s
     ago, rounded to whole periods, as a camera pipeline would. ``other`` is a command of some
     other controller held throughout (e.g. the torso turning under the head).
+    ``encoder_noise``: joint id → σ (rad) of Gaussian noise on the encoders the controller
+    reads (drawn with ``seed``); vision sees the true body.
     """
+    rng = np.random.default_rng(seed)
+    noise = dict(encoder_noise or {})
     period = controller.period
     history = EncoderHistory()
     seen: list[tuple[Observation, Observation | None]] = []
@@ -111,14 +117,17 @@ def run_closed_loop(
     controller.reset(plant.t, dict(plant.q))
     trace = Trace()
     for _ in range(round(duration / period)):
-        history.append(plant.t, plant.q)
+        encoders = {
+            j: v + rng.normal(0.0, noise[j]) if j in noise else v for j, v in plant.q.items()
+        }
+        history.append(plant.t, encoders)
         if vision:
             obj = None if object_point is None else plant.observe(object_point)
             seen.append((plant.observe(plant.hand(arm)), obj))
         hand, obj = seen[max(0, len(seen) - 1 - lag)] if seen else (None, None)
         inputs = Inputs(
             t=plant.t,
-            encoders=dict(plant.q),
+            encoders=encoders,
             velocities=dict(plant.velocity),
             hand=hand,
             object=obj,
