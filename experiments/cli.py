@@ -44,6 +44,8 @@ def main_experiment(argv: list[str] | None = None) -> int:
     for r in results:
         print(f"\n{module.NAME}, seed {r['seed']} (record {r['record']})")
         print(module.report(r))
+    if len(results) > 1 and hasattr(module, "report_seeds"):
+        print(f"\n{module.NAME}, " + module.report_seeds(results))
     return 0
 
 
@@ -68,7 +70,7 @@ def main_demo(argv: list[str] | None = None) -> int:
     print(module.report(results))
     print(f"\nrecord:  {record} ({record.stat().st_size / 1e6:.1f} MB)")
     print(f"results: {record.parent / 'results.json'}")
-    print(f"figures: aicub plot {record} -o {record.parent / 'figures'}")
+    print(f"figures: {record.parent / 'figures'} ({len(results['figures'])} PNG files)")
     return 0
 
 

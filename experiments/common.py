@@ -162,6 +162,13 @@ def fmt(value: float | None, digits: int = 2) -> str:
     return "—" if value is None else f"{value:.{digits}f}"
 
 
+def fmt_mean_sd(mean: float | None, sd: float | None, digits: int = 2) -> str:
+    """'mean ± sd' ('—' without a mean)."""
+    if mean is None:
+        return "—"
+    return f"{mean:.{digits}f} ± {(sd or 0.0):.{digits}f}"
+
+
 def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     """A plain-text table with aligned columns."""
     widths = [max(len(str(x)) for x in col) for col in zip(header, *rows, strict=True)]

@@ -24,18 +24,21 @@ from typing import Any
 
 import numpy as np
 
+from components.analysis.plots import plot_run
 from components.analysis.series import load_run
 from experiments import metrics
 from experiments.common import (
     Options,
     Progress,
     fmt,
+    fmt_mean_sd,
     overrides,
     recorder_component,
     sim_component,
     table,
     write_results,
 )
+from experiments.driving import finish
 from experiments.stack import ComponentSpec, RunningStack
 from experiments.watch import Watcher, seen_error
 
@@ -204,7 +207,7 @@ def drive(stack: RunningStack, opts: PrismOptions, progress: Progress) -> None:
                 f"seen error {fmt(None if reached is None else 100 * reached)} cm "
                 f"after {watcher.t - t0:.1f} s"
             )
-        stack.event(NAME, watcher.t, "end", condition=controller)
+        finish(stack, watcher, NAME, condition=controller)
 
 
 def summarize(
@@ -271,6 +274,38 @@ def report(results: dict[str, Any]) -> str:
     return table(head, rows) + "\n" + paper
 
 
+def _over_seeds(values: list[float | None], digits: int = 2) -> str:
+    return fmt_mean_sd(*metrics.mean_sd(values), digits)
+
+
+def report_seeds(runs: list[dict[str, Any]]) -> str:
+    """Mean ± sd over the runs (seeds) of each controller's figures."""
+    rows = []
+    for controller in CONTROLLERS:
+        per_seed = [r[controller] for r in runs if r.get(controller)]
+        if not per_seed:
+            continue
+        times = [
+            float(np.mean([v["time_s"] for v in r["vertices"] if v["time_s"] is not None]))
+            for r in per_seed
+            if any(v["time_s"] is not None for v in r["vertices"])
+        ]
+        rows.append(
+            [
+                controller,
+                _over_seeds([r["mean_error_cm"] for r in per_seed]),
+                _over_seeds([r["min_error_cm"] for r in per_seed]),
+                _over_seeds([r["mean_true_error_cm"] for r in per_seed]),
+                f"{sum(r['reached'] for r in per_seed)}/"
+                f"{sum(len(r['vertices']) for r in per_seed)}",
+                _over_seeds(times, 1),
+            ]
+        )
+    seeds = ", ".join(str(r["seed"]) for r in runs)
+    head = ["controller", "mean error cm", "min error cm", "mean true error cm", "reached"]
+    return f"over seeds {seeds} (mean ± sd)\n" + table([*head, "mean time s"], rows)
+
+
 def run(opts: PrismOptions) -> list[dict[str, Any]]:
     """Run the experiment ``opts.repeat`` times; returns each run's results."""
     all_results = []
@@ -283,6 +318,8 @@ def run(opts: PrismOptions) -> list[dict[str, Any]]:
             drive(stack, opts, progress)
         results = summarize(stack.record, seed, opts.discrepancy)
         results["record"] = str(stack.record)
+        written = plot_run(load_run(stack.record), stack.run_dir / "figures")
+        results["figures"] = [str(f.path) for f in written]
         write_results(stack.run_dir / "results.json", results)
         all_results.append(results)
         progress(f"results in {stack.run_dir / 'results.json'}")

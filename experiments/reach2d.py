@@ -44,6 +44,7 @@ from experiments.common import (
     Options,
     Progress,
     fmt,
+    fmt_mean_sd,
     overrides,
     recorder_component,
     sim_component,
@@ -319,9 +320,7 @@ def paths_figure(
 
 
 def _mean_sd(s: dict[str, Any], digits: int = 1) -> str:
-    if s["mean"] is None:
-        return "—"
-    return f"{s['mean']:.{digits}f} ± {s['sd']:.{digits}f}"
+    return fmt_mean_sd(s["mean"], s["sd"], digits)
 
 
 def report(results: dict[str, Any], paper: str) -> str:

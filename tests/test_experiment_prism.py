@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import itertools
 import json
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -28,6 +30,25 @@ def test_read_vertices_names_the_bad_line(tmp_path):
     path.write_text("-0.3 0.0 0.1\n-0.3 oops 0.1\n")
     with pytest.raises(SystemExit, match=r"v.txt:2"):
         prism.read_vertices(path)
+
+
+def test_the_seeds_table_is_mean_and_sample_sd_over_the_runs():
+    def run(seed: int, mean: float, times: list[float]) -> dict:
+        vertices = [{"time_s": t, "reached": True} for t in times]
+        result = {"mean_error_cm": mean, "min_error_cm": mean / 2, "mean_true_error_cm": 1.0}
+        return {"seed": seed, "active-inference": result | {"reached": 2, "vertices": vertices}}
+
+    text = prism.report_seeds([run(0, 0.4, [2.0, 4.0]), run(1, 0.6, [4.0, 6.0])])
+    assert "over seeds 0, 1" in text
+    (row,) = [line for line in text.splitlines() if line.startswith("active-inference")]
+    # means 0.5, 0.25, 1.0 and 4.0 s; sample sd of (0.4, 0.6) is 0.1414, of (3, 5) s is 1.41
+    assert re.split(r"\s{2,}", row.strip())[1:] == [
+        "0.50 ± 0.14",
+        "0.25 ± 0.07",
+        "1.00 ± 0.00",
+        "4/4",
+        "4.0 ± 1.4",
+    ]
 
 
 @pytest.mark.slow
@@ -61,6 +82,9 @@ def test_prism_run_reaches_with_active_inference_then_ik(tmp_path):
     assert "active-inference" in done.stdout and "ik" in done.stdout
     (results_file,) = out.glob("*/results.json")
     results = json.loads(results_file.read_text())
+    figures = {Path(f).name for f in results["figures"]}
+    assert {"paths_arm_ai.png", "paths_arm_ik.png", "target_error.png"} <= figures, figures
+    assert all(Path(f).stat().st_size > 10_000 for f in results["figures"])
     assert results["seed"] == 0 and results["discrepancy"] == "real-robot"
     ai, ik = results["active-inference"], results["ik"]
     assert len(ai["vertices"]) == len(ik["vertices"]) == 2
