@@ -20,6 +20,7 @@ A deployment is a TOML file (``deploy/reach.toml`` is the reference)::
     users_file = "users.txt"       # zenoh usrpwd dictionary, ``user:password`` lines
     tls = { certificate = "...", private_key = "...", root_ca = "...", mtls = false }
     access_control = { command_publishers = ["arm"], operators = ["operator"] }
+    # optional: open_keys = ["scratch/**"], publishers = { "replay/**" = ["replay"] }
 
     [defaults]                     # any component field below, for every component
     restart = "on-failure"
@@ -182,18 +183,16 @@ class AccessControl:
 
     ``command_publishers``: components whose users may put on ``<robot>/*/command``.
     ``operators``: users who may query the robot's rpc and the supervisor (the supervisor's
-    own user always may). ``open_keys``: where every authenticated user may put and query.
+    own user always may) and publish targets and experiment marks. Every other key is put-able
+    only by the users of the components that publish it (derived from their commands), plus
+    ``publishers`` (key expression → more users, e.g. a replayer's) and ``open_keys`` (every
+    authenticated user; none by default).
     """
 
     command_publishers: tuple[str, ...]
     operators: tuple[str, ...] = ()
-    open_keys: tuple[str, ...] = (
-        "vision/**",
-        "controllers/**",
-        "experiments/**",
-        "replay/**",
-        "recorder/**",
-    )
+    open_keys: tuple[str, ...] = ()
+    publishers: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -438,12 +437,20 @@ def _security(t: _Table, directory: Path) -> Security:
         acl = AccessControl(
             command_publishers=tuple(acl_table.strings("command_publishers")),
             operators=tuple(acl_table.strings("operators", default=[])),
-            open_keys=tuple(acl_table.strings("open_keys", default=list(AccessControl.open_keys))),
+            open_keys=tuple(acl_table.strings("open_keys", default=[])),
+            publishers=_publishers(acl_table.table("publishers")),
         )
         acl_table.finish()
         if users_file is None:
             acl_table.fail("", "access control matches zenoh users: it needs users_file")
     return Security(users_file, passwords, tls, acl)
+
+
+def _publishers(t: _Table) -> dict[str, tuple[str, ...]]:
+    """``[security.access_control.publishers]``: key expression → users who may put on it."""
+    out = {key: tuple(t.strings(key)) for key in t.data}
+    t.finish()
+    return out
 
 
 def _check_security(d: Deployment) -> None:
@@ -466,6 +473,19 @@ def _check_security(d: Deployment) -> None:
                 raise DeploymentError(
                     f"{where} [access_control]: command_publishers: {name!r} is not a component"
                 )
+        granted = [("open_keys", key) for key in acl.open_keys]
+        granted += [(f"publishers {key!r}", key) for key in acl.publishers]
+        for field_name, key in granted:
+            problem = _granted_key_problem(key, d.robot)
+            if problem:
+                raise DeploymentError(f"{where} [access_control]: {field_name}: {problem}")
+        for key, users in acl.publishers.items():
+            for user in users:
+                if user not in d.security.passwords:
+                    raise DeploymentError(
+                        f"{where} [access_control]: publishers {key!r}: user {user!r} is not in "
+                        f"users_file {d.security.users_file}"
+                    )
     if d.security.tls is not None:
         plain = [e for e in d.router.listen if not e.startswith(("tls/", "quic/"))]
         if plain:
@@ -473,6 +493,24 @@ def _check_security(d: Deployment) -> None:
                 f"{d.path} [router]: listen: {plain} is not a tls/ endpoint but [security] tls "
                 "is set (the router would also accept unencrypted links)"
             )
+
+
+def _granted_key_problem(key: str, robot: str) -> str | None:
+    """Why ``key`` cannot be granted to publishers beyond the derived ones (None: it can).
+
+    A key that intersects ``<robot>/*/command`` would let its users move the robot without
+    being command publishers.
+    """
+    import zenoh  # here, so that reading a deployment without access control does not load it
+
+    try:
+        expr = zenoh.KeyExpr(key)
+    except zenoh.ZError as exc:
+        reason = str(exc).split(" at /")[0]  # zenoh appends its source file
+        return f"{key!r} is not a zenoh key expression ({reason})"
+    if expr.intersects(zenoh.KeyExpr(keys.command(robot, "*"))):
+        return f"{key!r} includes command keys: name the component in command_publishers"
+    return None
 
 
 def read_users_file(path: Path) -> dict[str, str]:

@@ -12,13 +12,24 @@ Access control (zenoh ``access_control``, enforced by the router on what it rece
 default is *deny*, and explicit *allow* rules grant
 
 - to every authenticated user: declaring subscribers, queryables, liveliness tokens and
-  replies anywhere; put, delete and query on the robot's data keys (states, cameras, world
-  truth, skin) and on ``open_keys``;
+  replies anywhere; queries on the robot's data keys and the components' services
+  (``vision/rpc``, ``recorder/<name>/status``, ``replay/<name>/control``: ``SERVICE_KEYS``);
+  put, delete and query on ``open_keys`` (none by default);
+- to each publishing component's user: put and delete on what that component publishes
+  (``component_publications``: the robot server on the robot's data keys, vision on
+  ``vision/**``, each controller on its own ``controllers/<name>/**``), nowhere else;
+- to the operators (the supervisor's user included): put on ``controllers/*/target`` and
+  ``experiments/**`` (the experiment runner's targets and marks), query ``<robot>/**`` and
+  ``supervisor/**``;
 - to the command publishers' users: put on ``<robot>/*/command``, and query ``<robot>/**``
   (the part and world rpc: ``set_active_source``, ``home``, ``reset`` move the robot or
   choose who moves it);
-- to operators (the supervisor's user included): query ``<robot>/**`` and ``supervisor/**``;
+- to the users named in ``publishers``: put and delete on the key expressions they are named
+  for (e.g. a replayer's recorded robot keys, or its ``--remap`` prefix);
 - everything the router forwards to a client (egress) is allowed: the check is at ingress.
+
+So a logged-in user without a role cannot publish a fake encoder state, camera image, object
+observation, belief or target: the router drops it before any subscriber sees it.
 
 Why deny by default: zenoh applies a rule only to messages whose key is *included* in the
 rule's key expression, so a deny rule on ``icubSim/*/command`` does not stop a put on the
@@ -31,7 +42,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from deploy.deployment import Deployment
+from deploy.deployment import Component, Deployment
 from protocols.bus import BusOptions
 
 #: Zenoh ACL message kinds.
@@ -46,9 +57,54 @@ DECLARATIONS = [
 ALL_MESSAGES = [*DECLARATIONS, "put", "delete", "query"]
 
 
+#: Queryables every user may ask: vision's ``info``, the recorders' ``status``, replay control.
+SERVICE_KEYS = ["vision/**", "controllers/**", "experiments/**", "replay/**", "recorder/**"]
+#: Where operators publish: targets of any controller, experiment marks.
+OPERATOR_KEYS = ["controllers/*/target", "experiments/**"]
+
+
 def robot_data_keys(robot: str) -> list[str]:
-    """What the robot server publishes: open to read and to publish (e.g. by a replayer)."""
+    """What the robot server publishes: states, cameras, world truth, skin."""
     return [f"{robot}/*/state", f"{robot}/cam/*", f"{robot}/world/truth", f"{robot}/skin/*"]
+
+
+def component_publications(robot: str, component: Component) -> list[str]:
+    """The key expressions a component publishes on, by its command (commands apart)."""
+    if component.command == "sim":
+        return robot_data_keys(robot)
+    if component.command == "vision":
+        return ["vision/**"]
+    if component.command in ("arm", "head"):
+        # Its belief; its own target too (the component name is its --name: the supervisor
+        # waits for the liveliness token aicub/alive/<name>).
+        return [f"controllers/{component.name}/**"]
+    return []  # the recorder puts nothing; a replayer is named in `publishers`
+
+
+def operators(d: Deployment) -> list[str]:
+    acl = d.security.access_control
+    assert acl is not None
+    return sorted({d.supervisor.user, *acl.operators})
+
+
+def publications(d: Deployment) -> dict[str, list[str]]:
+    """User → the key expressions it may put and delete on, besides commands and open keys."""
+    acl = d.security.access_control
+    assert acl is not None
+    grants: dict[str, list[str]] = {}
+
+    def grant(user: str, key_exprs: list[str]) -> None:
+        mine = grants.setdefault(user, [])
+        mine += [k for k in key_exprs if k not in mine]
+
+    for component in d.components:
+        grant(d.user_of(component) or component.name, component_publications(d.robot, component))
+    for user in operators(d):
+        grant(user, OPERATOR_KEYS)
+    for key_expr, users in acl.publishers.items():
+        for user in users:
+            grant(user, [key_expr])
+    return {user: key_exprs for user, key_exprs in sorted(grants.items()) if key_exprs}
 
 
 def access_control(d: Deployment) -> dict[str, Any]:
@@ -56,25 +112,38 @@ def access_control(d: Deployment) -> dict[str, Any]:
     acl = d.security.access_control
     assert acl is not None
     command_users = sorted({d.user_of(d.component(n)) or n for n in acl.command_publishers})
-    operators = sorted({d.supervisor.user, *acl.operators})
+    open_query = [*robot_data_keys(d.robot), *SERVICE_KEYS, *acl.open_keys]
     rules = [
         _rule("forward", ALL_MESSAGES, ["**"], "egress"),
         _rule("declare", DECLARATIONS, ["**"]),
-        _rule("open", ["put", "delete", "query"], [*robot_data_keys(d.robot), *acl.open_keys]),
+        _rule("open", ["query"], open_query),
         _rule("command", ["put", "delete"], [f"{d.robot}/*/command"]),
         _rule("robot_rpc", ["query"], [f"{d.robot}/**"]),
         _rule("supervise", ["query"], ["supervisor/**"]),
     ]
-    subjects = [
+    subjects: list[dict[str, Any]] = [
         {"id": "everyone"},
         {"id": "command_publishers", "usernames": command_users},
-        {"id": "operators", "usernames": operators},
+        {"id": "operators", "usernames": operators(d)},
     ]
     policies = [
         {"id": "everyone", "rules": ["forward", "declare", "open"], "subjects": ["everyone"]},
         {"id": "commands", "rules": ["command", "robot_rpc"], "subjects": ["command_publishers"]},
         {"id": "operators", "rules": ["robot_rpc", "supervise"], "subjects": ["operators"]},
     ]
+    if acl.open_keys:  # zenoh refuses a rule without key expressions
+        rules.append(_rule("open_publish", ["put", "delete"], list(acl.open_keys)))
+        policies[0]["rules"].append("open_publish")
+    for user, key_exprs in publications(d).items():
+        rules.append(_rule(f"publish:{user}", ["put", "delete"], key_exprs))
+        subjects.append({"id": f"publisher:{user}", "usernames": [user]})
+        policies.append(
+            {
+                "id": f"publish:{user}",
+                "rules": [f"publish:{user}"],
+                "subjects": [f"publisher:{user}"],
+            }
+        )
     return {
         "enabled": True,
         "default_permission": "deny",

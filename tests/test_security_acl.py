@@ -1,0 +1,277 @@
+"""Per-key publishers: who may put where under access control, on a real router.
+
+The rules come from the deployment (deploy/security.py); the router is ``aicub router`` with
+the supervisor's arguments, and every user of the deployment (and one without a role) puts
+on every key family. What arrives at a subscriber is compared with a table written out by
+hand here, not computed from the rules. The router's log names each denied key and user,
+rate-limited.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from deploy import deployment, security
+from deploy.deployment import DeploymentError
+from deploy.router import DenialLog, denial
+from protocols.bus import Bus, BusOptions
+from tests.processes import ROOT, free_port
+
+USERS = ("supervisor", "sim", "vision", "arm", "head", "recorder", "replay", "op", "viewer")
+DEPLOYMENT = """
+name = "acl"
+[security]
+users_file = "users.txt"
+access_control = { command_publishers = ["arm", "head"], operators = ["op"], %s }
+[[component]]
+name = "sim"
+command = "sim"
+[[component]]
+name = "vision"
+command = "vision"
+[[component]]
+name = "arm"
+command = "arm"
+controls = ["torso", "right_arm"]
+[[component]]
+name = "head"
+command = "head"
+controls = ["head"]
+[[component]]
+name = "recorder"
+command = "record"
+[[component]]
+name = "replay"
+command = "replay"
+args = ["old.mcap", "--remap", "icubSim=replay/icubSim"]
+"""
+GRANTS = 'open_keys = ["scratch/**"], publishers = { "replay/icubSim/**" = ["replay"] }'
+
+#: Keys (and wildcards) everyone tries → the users whose put on it reaches a subscriber.
+EXPECTED: dict[str, set[str]] = {
+    "icubSim/right_arm/state": {"sim"},
+    "icubSim/cam/left": {"sim"},
+    "icubSim/world/truth": {"sim"},
+    "icubSim/skin/right_hand": {"sim"},
+    "icubSim/right_arm/command": {"arm", "head"},
+    "vision/object": {"vision"},
+    "vision/debug/cam/left": {"vision"},
+    "vision/*": {"vision"},
+    "controllers/arm/belief": {"arm"},
+    "controllers/arm/target": {"arm", "op", "supervisor"},
+    "controllers/head/belief": {"head"},
+    "controllers/head/target": {"head", "op", "supervisor"},
+    "experiments/reach/events": {"op", "supervisor"},
+    "replay/icubSim/right_arm/state": {"replay"},
+    "scratch/note": set(USERS),
+    "recorder/recorder/status": set(),
+    "controllers/**": set(),
+    "icubSim/**": set(),
+    "**": set(),
+}
+
+
+def load(tmp_path: Path, grants: str = GRANTS) -> deployment.Deployment:
+    (tmp_path / "users.txt").write_text("".join(f"{u}:{u}-pw\n" for u in USERS))
+    path = tmp_path / "acl.toml"
+    path.write_text(DEPLOYMENT % grants)
+    return deployment.load(path)
+
+
+def test_each_component_user_publishes_only_what_its_component_does(tmp_path):
+    d = load(tmp_path)
+    data = ["icubSim/*/state", "icubSim/cam/*", "icubSim/world/truth", "icubSim/skin/*"]
+    targets = ["controllers/*/target", "experiments/**"]
+    assert security.publications(d) == {
+        "arm": ["controllers/arm/**"],
+        "head": ["controllers/head/**"],
+        "op": targets,
+        "replay": ["replay/icubSim/**"],
+        "sim": data,
+        "supervisor": targets,
+        "vision": ["vision/**"],
+    }
+    acl = security.access_control(d)
+    rules = {r["id"]: r for r in acl["rules"]}
+    # Everyone still queries the services and the data keys, and puts on the open keys only.
+    assert rules["open"]["messages"] == ["query"]
+    assert rules["open_publish"]["key_exprs"] == ["scratch/**"]
+    assert acl["default_permission"] == "deny"
+    # Without open keys there is no open publish rule (zenoh refuses a rule without keys).
+    plain = security.access_control(load(tmp_path, "open_keys = []"))
+    assert "open_publish" not in {r["id"] for r in plain["rules"]}
+
+
+@pytest.mark.parametrize(
+    ("grants", "problem"),
+    [
+        ('publishers = { "icubSim/**" = ["replay"] }', "'icubSim/**' includes command keys"),
+        ('publishers = { "*/right_arm/*" = ["op"] }', "includes command keys"),
+        ('open_keys = ["**"]', "open_keys: '**' includes command keys"),
+        ('publishers = { "a//b" = ["op"] }', "'a//b' is not a zenoh key expression (Invalid"),
+        ('publishers = { "x/**" = ["nobody"] }', "user 'nobody' is not in users_file"),
+        ('publishers = { "x/**" = "op" }', "expected a list of strings"),
+    ],
+)
+def test_granted_keys_and_users_are_checked(tmp_path, grants, problem):
+    with pytest.raises(DeploymentError, match=re.escape(problem)):
+        load(tmp_path, grants)
+
+
+DENIED_LINE = (
+    "2026-12-15T02:29:59.529070Z TRACE rx-0 ThreadId(08) "
+    "zenoh::net::routing::interceptor::access_control: 8c82 on "
+    "Interface(lo)+Username(viewer)+Transport(Tcp)+8c82 is unauthorized to Put (ingress) on "
+    "icubSim/right_arm/command\n"
+)
+
+
+def test_denial_lines_name_key_user_and_message_and_are_counted(caplog):
+    assert denial(DENIED_LINE) == ("icubSim/right_arm/command", "viewer", "Put (ingress)")
+    assert denial(DENIED_LINE.replace("Username(viewer)+", "")) == (
+        "icubSim/right_arm/command",
+        "?",
+        "Put (ingress)",
+    )
+    assert denial(DENIED_LINE.replace("unauthorized", "authorized")) is None
+    log = DenialLog(interval=60.0, max_keys=2)
+    for key in ("a", "b", "c", "d", "a"):
+        assert log.line(DENIED_LINE.replace("icubSim/right_arm/command", key))
+    assert not log.line("2026 DEBUG zenoh_transport: accepted a link\n")
+    # Two keys counted apart, then the user's other keys together: memory stays bounded.
+    assert log.rejections.snapshot() == {
+        "a from user 'viewer'": 2,
+        "b from user 'viewer'": 1,
+        "(other keys) from user 'viewer'": 2,
+    }
+    logged = [r.getMessage() for r in caplog.records]
+    assert logged[0] == (
+        "rejected message on a from user 'viewer': access control denies Put (ingress)"
+    )
+    assert len(logged) == 3  # once per label within the interval
+
+
+def wait_listening(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        assert proc.poll() is None, "the router exited"
+        time.sleep(0.05)
+    raise TimeoutError("router did not listen")
+
+
+@pytest.fixture
+def router(tmp_path):
+    """``aicub router`` with the deployment's zenoh settings, as the supervisor starts it."""
+    d = load(tmp_path)
+    port = free_port()
+    argv = [sys.executable, "-m", "deploy.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"]
+    for path, value in security.router_config(d).items():
+        argv += ["--zenoh-config", f"{path}={json.dumps(value)}"]
+    log_path = tmp_path / "router.log"
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(argv, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    buses: list[Bus] = []
+    try:
+        wait_listening(port, proc)
+        yield f"tcp/127.0.0.1:{port}", buses, proc, log_path
+    finally:
+        for bus in buses:
+            bus.close()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(20)
+
+
+def login(endpoint: str, user: str) -> Bus:
+    options = BusOptions(connect=[endpoint], user=user, password=f"{user}-pw")
+    options.extra |= {"connect/timeout_ms": 3000, "connect/exit_on_failure": True}
+    return Bus(options)
+
+
+@pytest.mark.slow
+def test_each_key_family_reaches_subscribers_only_from_its_publishers(router):
+    endpoint, buses, proc, log_path = router
+    received: list[tuple[str, str]] = []
+    watcher = login(endpoint, "recorder")  # a user without any publication of its own
+    buses.append(watcher)
+    watcher.session.declare_subscriber(
+        "**", lambda s: received.append((str(s.key_expr), s.payload.to_bytes().decode()))
+    )
+    sessions = {user: login(endpoint, user) for user in USERS}
+    buses += sessions.values()
+    time.sleep(0.5)  # the subscription reaches the router
+    for user, bus in sessions.items():
+        for key in EXPECTED:
+            bus.session.put(key, user)
+    # A service's queryable still answers every user (the recorder's status here).
+    watcher.session.declare_queryable(
+        "recorder/recorder/status", lambda q: q.reply(q.key_expr, b"ok")
+    )
+    time.sleep(0.3)
+    answers = [r.ok for r in sessions["viewer"].session.get("recorder/recorder/status", timeout=3)]
+    assert [a.payload.to_bytes() for a in answers if a is not None] == [b"ok"]
+
+    expected = {(key, user) for key, users in EXPECTED.items() for user in users}
+    deadline = time.monotonic() + 10.0
+    while set(received) != expected and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(0.5)  # anything that should not arrive has had its chance
+    got = set(received)
+    assert got - expected == set(), "puts that should have been dropped"
+    assert expected - got == set(), "puts of legitimate publishers that were dropped"
+    tried = len(USERS) * len(EXPECTED)
+    print(f"{tried} puts: {len(expected)} delivered, {tried - len(expected)} dropped")
+
+    # The router's log names each denied key and user; allowed messages leave no line.
+    text = log_path.read_text(errors="replace")
+    for key, user in [
+        ("icubSim/right_arm/command", "viewer"),
+        ("**", "sim"),
+        ("vision/object", "op"),
+    ]:
+        line = f"rejected message on {key} from user {user!r}: access control denies Put (ingress)"
+        assert line in text, line
+    assert " is authorized to " not in text
+    assert "Username(viewer)" not in text  # no raw zenoh trace line either
+
+    # Rate-limited: a burst logs one line, the next report counts the rest.
+    viewer = sessions["viewer"]
+    burst = 300
+    for _ in range(burst):
+        viewer.session.put("vision/hand", b"fake")
+    time.sleep(1.5)
+    viewer.session.put("vision/hand", b"fake")
+    label = "rejected message on vision/hand from user 'viewer'"
+
+    def reported() -> tuple[int, int]:
+        lines = [ln for ln in log_path.read_text(errors="replace").splitlines() if label in ln]
+        more = sum(int(m) for ln in lines for m in re.findall(r"\+(\d+) more since", ln))
+        return len(lines), more
+
+    deadline = time.monotonic() + 10.0
+    while sum(reported()) < burst + 1 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    lines, more = reported()
+    print(f"{burst + 1} denied puts on one key: {lines} log lines, {more} folded into them")
+    assert lines + more == burst + 1
+    assert lines <= 3
+
+    # The router still stops cleanly (the log pipe is closed and drained).
+    for bus in buses:
+        bus.close()
+    buses.clear()
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(20) == 0
+    assert "listening on" in log_path.read_text()
