@@ -31,14 +31,8 @@ from typing import Literal
 import numpy as np
 
 from components.active_inference.arm_model import ArmModel
-from components.active_inference.free_energy import (
-    Sensation,
-    State,
-    errors,
-    euler_step,
-    free_energy,
-    gradients,
-)
+from components.active_inference.descent import Descent
+from components.active_inference.free_energy import Sensation, State
 from components.active_inference.params import ArmParams
 from components.arm.controller import Command, EncoderHistory, Inputs, Output, as_list, fresh
 from kinematics import ICubModel, nominal_model
@@ -87,32 +81,30 @@ class ActiveInferenceArm:
             body,
             params.camera(),
         )
-        self.variances = params.variances()
-        self.gains = params.gains()
-        self.state: State | None = None
+        self.descent = Descent(
+            params.period, params.variances(), params.mu_dot_gain, params.gains(), self.limits
+        )
         self.rho: np.ndarray | None = None
-        self._last_t = 0.0
         #: Δ's integral: the commanded displacement ∫ a dt of the belief's joints, by sim time.
         self._commanded = EncoderHistory()
         self._displacement = np.zeros(len(self.joints))
 
+    @property
+    def state(self) -> State | None:
+        return self.descent.state
+
     def reset(self, t: float, encoders: Mapping[str, float]) -> None:
         """Belief at rest at the encoders (clipped into the belief limits), no attractor."""
-        s_p = self._encoders(encoders)
-        self.state = State.at(np.clip(s_p, self.limits.mu_min, self.limits.mu_max))
+        self.descent.reset(t, self._encoders(encoders))
         self.rho = None
-        self._last_t = t
         self._commanded.clear()
         self._displacement = np.zeros(len(self.joints))
 
     def update(self, inputs: Inputs) -> Output:
-        if self.state is None:
+        if self.descent.state is None:
             self.reset(inputs.t, inputs.encoders)
-        dt = inputs.t - self._last_t
-        if not 0.0 < dt <= 5.0 * self.period:
-            dt = self.period
-        self._last_t = inputs.t
-        state = self.state
+        dt = self.descent.tick(inputs.t)
+        state = self.descent.state
         self._displacement = self._displacement + state.action * dt
         self._commanded.append(inputs.t, dict(zip(self.joints, self._displacement, strict=True)))
         s_p = self._encoders(inputs.encoders)
@@ -123,13 +115,10 @@ class ActiveInferenceArm:
         )
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p if self.params.use_encoders else None, s_v, s_p_dot)
-        grads = gradients(state, sensation, prediction, self.variances, self.period)
-        energy = free_energy(state, sensation, prediction, self.variances)
-        errs = errors(state, sensation, prediction)
-        new = euler_step(state, grads, dt, self.params.mu_dot_gain, self.gains, self.limits)
+        step = self.descent.step(sensation, prediction, dt)
+        new, energy, errs = step.state, step.free_energy, step.errors
         if inputs.touch and not self._target_is_attractor(inputs):
-            new = State(new.mu, new.mu_dot, np.zeros_like(new.action))
-        self.state = new
+            new = self.descent.state = State(new.mu, new.mu_dot, np.zeros_like(new.action))
         belief = Belief(
             t=inputs.t,
             seq=0,

@@ -18,14 +18,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from components.active_inference.free_energy import (
-    Sensation,
-    State,
-    errors,
-    euler_step,
-    free_energy,
-    gradients,
-)
+from components.active_inference.descent import Descent
+from components.active_inference.free_energy import Sensation, State
 from components.active_inference.head_model import HeadModel
 from components.active_inference.params import HeadParams
 from components.arm.active_inference import model_joint_limits
@@ -53,24 +47,23 @@ class ActiveInferenceHead:
             body,
             params.camera(),
         )
-        self.variances = params.variances()
-        self.gains = params.gains()
-        self.state: State | None = None
-        self._last_t = 0.0
+        self.descent = Descent(
+            params.period, params.variances(), params.mu_dot_gain, params.gains(), self.limits
+        )
+
+    @property
+    def state(self) -> State | None:
+        return self.descent.state
 
     def reset(self, t: float, encoders: Mapping[str, float]) -> None:
-        s_p = self._encoders(encoders)
-        self.state = State.at(np.clip(s_p, self.limits.mu_min, self.limits.mu_max))
-        self._last_t = t
+        """Belief at rest at the encoders (clipped into the belief limits)."""
+        self.descent.reset(t, self._encoders(encoders))
 
     def update(self, inputs: Inputs) -> Output:
-        if self.state is None:
+        if self.descent.state is None:
             self.reset(inputs.t, inputs.encoders)
-        dt = inputs.t - self._last_t
-        if not 0.0 < dt <= 5.0 * self.period:
-            dt = self.period
-        self._last_t = inputs.t
-        state = self.state
+        dt = self.descent.tick(inputs.t)
+        state = self.descent.state
         s_p = self._encoders(inputs.encoders)
         point, seen_pixel = self.object_point(inputs)
         prediction = self.model.predict(
@@ -82,11 +75,8 @@ class ActiveInferenceHead:
         )
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p, None, s_p_dot)
-        grads = gradients(state, sensation, prediction, self.variances, self.period)
-        energy = free_energy(state, sensation, prediction, self.variances)
-        errs = errors(state, sensation, prediction)
-        new = euler_step(state, grads, dt, self.params.mu_dot_gain, self.gains, self.limits)
-        self.state = new
+        step = self.descent.step(sensation, prediction, dt)
+        new, energy, errs = step.state, step.free_energy, step.errors
         predicted = None
         if point is not None:
             predicted, _ = self.model.object_pixel(state.mu, inputs.encoders, point)

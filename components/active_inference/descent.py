@@ -1,0 +1,81 @@
+"""One controller's descent on the free energy, ticked by simulation time.
+
+What the arm and the head controllers share: the internal state (μ, μ′, a), set at rest on
+the encoders by :meth:`Descent.reset`, and per tick the Euler step size dt (s of sim time
+since the previous tick; one period T when that is not in (0, 5T], e.g. after a pause or a
+robot restart) and one step of :func:`.free_energy.euler_step` on the gradients of F for the
+tick's sensation and prediction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from components.active_inference.free_energy import (
+    Errors,
+    Prediction,
+    Sensation,
+    State,
+    StepLimits,
+    Variances,
+    errors,
+    euler_step,
+    free_energy,
+    gradients,
+)
+
+#: Longest gap between ticks (in periods) still integrated as it is.
+MAX_GAP_PERIODS = 5.0
+
+
+@dataclass(frozen=True)
+class Step:
+    """One tick's outcome: the new state, F at the tick's state, and its prediction errors."""
+
+    state: State
+    free_energy: float
+    errors: Errors
+
+
+class Descent:
+    """The state (μ, μ′, a) and its Euler steps; ``state`` is None until the first reset."""
+
+    def __init__(
+        self,
+        period: float,
+        variances: Variances,
+        mu_dot_gain: float,
+        action_gain: np.ndarray,
+        limits: StepLimits,
+    ) -> None:
+        self.period = period
+        self.variances = variances
+        self.mu_dot_gain = mu_dot_gain
+        self.action_gain = action_gain
+        self.limits = limits
+        self.state: State | None = None
+        self._last_t = 0.0
+
+    def reset(self, t: float, encoders: np.ndarray) -> None:
+        """Belief at rest at the encoders (rad), clipped into the belief limits."""
+        self.state = State.at(np.clip(encoders, self.limits.mu_min, self.limits.mu_max))
+        self._last_t = t
+
+    def tick(self, t: float) -> float:
+        """The step size dt (s) of the tick at sim time ``t``."""
+        dt = t - self._last_t
+        self._last_t = t
+        return dt if 0.0 < dt <= MAX_GAP_PERIODS * self.period else self.period
+
+    def step(self, sensation: Sensation, prediction: Prediction, dt: float) -> Step:
+        """One Euler step from the current state (which becomes the returned one)."""
+        state = self.state
+        if state is None:
+            raise RuntimeError("Descent.step before reset")
+        grads = gradients(state, sensation, prediction, self.variances, self.period)
+        new = euler_step(state, grads, dt, self.mu_dot_gain, self.action_gain, self.limits)
+        self.state = new
+        energy = free_energy(state, sensation, prediction, self.variances)
+        return Step(new, energy, errors(state, sensation, prediction))
