@@ -28,7 +28,6 @@ does not fully reach ρ, but the motion is still opposite.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 from dataclasses import dataclass, field
@@ -90,10 +89,7 @@ class AdaptationOptions(Options):
 
     @classmethod
     def parse(cls, argv: list[str] | None) -> AdaptationOptions:
-        parser = argparse.ArgumentParser(
-            prog=f"aicub experiment {NAME}", description=__doc__.split("\n\n")[0]
-        )
-        Options.add_arguments(parser, discrepancy="none")
+        parser = Options.parser(NAME, __doc__, discrepancy="none")
         parser.add_argument(
             "--target",
             default=",".join(f"{x:g}" for x in DEFAULT_TARGET),

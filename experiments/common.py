@@ -34,6 +34,16 @@ class Options:
     quiet: bool = False
 
     @staticmethod
+    def parser(name: str, doc: str, discrepancy: str) -> argparse.ArgumentParser:
+        """``aicub experiment NAME``'s parser with the common options; its description is
+        the first paragraph of the experiment module's ``doc``."""
+        parser = argparse.ArgumentParser(
+            prog=f"aicub experiment {name}", description=doc.split("\n\n")[0]
+        )
+        Options.add_arguments(parser, discrepancy)
+        return parser
+
+    @staticmethod
     def add_arguments(parser: argparse.ArgumentParser, discrepancy: str) -> None:
         parser.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
         parser.add_argument(

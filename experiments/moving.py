@@ -37,7 +37,6 @@ model until the hand is seen, then with vision; touch stops the motion.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 from dataclasses import dataclass, field
@@ -117,10 +116,7 @@ class MovingOptions(Options):
 
     @classmethod
     def parse(cls, argv: list[str] | None) -> MovingOptions:
-        parser = argparse.ArgumentParser(
-            prog=f"aicub experiment {NAME}", description=__doc__.split("\n\n")[0]
-        )
-        Options.add_arguments(parser, discrepancy="none")
+        parser = Options.parser(NAME, __doc__, discrepancy="none")
         parser.add_argument(
             "--spaces", default="3d,2d", help="3d (right arm + torso), 2d (both arms), or both"
         )

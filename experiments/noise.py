@@ -12,7 +12,6 @@ The paper: σ = 0° and 10° nearly equal (0° slightly faster), 40° oscillates
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,10 +34,7 @@ class NoiseOptions(reach2d.Reach2dOptions):
 
     @classmethod
     def parse(cls, argv: list[str] | None) -> NoiseOptions:
-        parser = argparse.ArgumentParser(
-            prog=f"aicub experiment {NAME}", description=__doc__.split("\n\n")[0]
-        )
-        Options.add_arguments(parser, discrepancy="real-robot")
+        parser = Options.parser(NAME, __doc__, discrepancy="real-robot")
         reach2d.Reach2dOptions.add_reach_arguments(parser)
         parser.add_argument(
             "--noise-deg",

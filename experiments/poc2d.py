@@ -16,7 +16,6 @@ some, both reach all by the shortest path.
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,10 +41,7 @@ class Poc2dOptions(reach2d.Reach2dOptions):
 
     @classmethod
     def parse(cls, argv: list[str] | None) -> Poc2dOptions:
-        parser = argparse.ArgumentParser(
-            prog=f"aicub experiment {NAME}", description=__doc__.split("\n\n")[0]
-        )
-        Options.add_arguments(parser, discrepancy="real-robot")
+        parser = Options.parser(NAME, __doc__, discrepancy="real-robot")
         reach2d.Reach2dOptions.add_reach_arguments(parser)
         parser.add_argument(
             "--modalities",

@@ -16,7 +16,6 @@ and ``vertices`` (``target``, ``error_cm`` seen RMS over the settled last second
 
 from __future__ import annotations
 
-import argparse
 import itertools
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,8 +66,7 @@ class PrismOptions(Options):
 
     @classmethod
     def parse(cls, argv: list[str] | None) -> PrismOptions:
-        parser = argparse.ArgumentParser(prog="aicub experiment prism", description=__doc__)
-        Options.add_arguments(parser, discrepancy="real-robot")
+        parser = Options.parser(NAME, __doc__, discrepancy="real-robot")
         group = parser.add_mutually_exclusive_group()
         group.add_argument("--prism", help="X0,X1,Y0,Y1,Z0,Z1 (m), root frame")
         group.add_argument("--vertices", type=Path, help="file of targets, one 'x y z' a line")
