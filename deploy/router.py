@@ -29,58 +29,88 @@ from protocols.component import install_stop_signals, setup_logging
 
 #: zenoh's log filter: errors, plus connections accepted and logins refused.
 ZENOH_LOG = "error,zenoh_transport::unicast::establishment::accept=debug"
-#: zenoh's access-control decisions (trace: each message checked, allowed or denied).
-ACL_LOG = "zenoh::net::routing::interceptor::access_control=trace"
-#: A decision line: "<zid> on Interface(lo)+Username(viewer)+… is unauthorized to Put
-#: (ingress) on icubSim/right_arm/command".
-DENIAL = re.compile(r" on (?P<subject>\S+) is unauthorized to (?P<message>.+?) on (?P<key>\S+)$")
+#: zenoh's access-control decisions and drops (trace: a line for each message checked).
+ACL_LOG = "zenoh::net::routing::interceptor=trace"
+#: A zenoh log line (NO_COLOR): time, level, thread, target, text.
+LOG_LINE = re.compile(
+    r"^\S+\s+(?P<level>[A-Z]+)\s+(?P<thread>.*?ThreadId\(\d+\))\s+(?P<target>[\w:]+): (?P<text>.*)$"
+)
+#: A decision, per subject ("<zid> on Interface(lo)+Username(u)+… is unauthorized to Put
+#: (ingress) on <key>") or cached for the client's declared key ("Using cached result: <zid>
+#: is unauthorized to …"). A subject's "unauthorized" is not the verdict: another subject of
+#: the same user may allow the message. Only "Msg intercepted!" right after it, on the same
+#: thread, says that the message was dropped.
+DECISION = re.compile(
+    r"^(?:Using cached result: )?(?P<zid>[0-9a-f]+)(?: on (?P<subject>\S+))? is "
+    r"(?P<verdict>authorized|unauthorized) to (?P<message>.+?) on (?P<key>\S+)$"
+)
 USERNAME = re.compile(r"Username\((?P<user>[^)]*)\)")
-ALLOWED = b" is authorized to "
+INTERCEPTOR = "zenoh::net::routing::interceptor"
+DROPPED = "Msg intercepted!"
 #: Distinct (key, user) pairs with their own count; beyond, a user's denials are counted
 #: together (an intruder putting on ever new keys must not grow the router's memory).
 MAX_DENIED_KEYS = 1000
+#: Client ids remembered with their user name (the oldest are forgotten first).
+MAX_CLIENTS = 4096
 #: Bytes zenoh may write ahead of the reader before it blocks (≈ 4000 lines).
 PIPE_BYTES = 1 << 20
 
 
-def denial(line: str) -> tuple[str, str, str] | None:
-    """(key, user, message kind) of an access-control denial line, or None.
-
-    The user is ``?`` for a client that logged in without a user name.
-    """
-    found = DENIAL.search(line.rstrip())
-    if found is None:
-        return None
-    user = USERNAME.search(found["subject"])
-    return found["key"], user["user"] if user else "?", found["message"]
-
-
 class DenialLog:
-    """Counts and logs access-control denials, rate-limited per key and user (``Rejections``)."""
+    """Reads zenoh's access-control trace and logs each dropped message, rate-limited per key
+    and user (``Rejections``: once a second, then ``+N more since last report``).
+
+    A dropped message is the last decision line of its thread before "Msg intercepted!"; its
+    user is in that line (per-subject decision) or was learnt from an earlier line naming the
+    same client id (a cached decision names only the id).
+    """
 
     def __init__(self, interval: float = 1.0, max_keys: int = MAX_DENIED_KEYS) -> None:
         self.rejections = Rejections(interval)
         self.max_keys = max_keys
+        self._users: dict[str, str] = {}  # client zid → user name
+        self._last: dict[str, re.Match[str] | None] = {}  # thread → its last decision
 
     def line(self, text: str) -> bool:
-        """Take one line of zenoh's log; True if it was a denial (counted and maybe logged)."""
-        found = denial(text)
-        if found is None:
+        """Take one line of zenoh's log; True if it was access-control trace (consumed)."""
+        found = LOG_LINE.match(text.rstrip())
+        if (
+            found is None
+            or found["level"] != "TRACE"
+            or not found["target"].startswith(INTERCEPTOR)
+        ):
             return False
-        key, user, message = found
-        label = f"{key} from user {user!r}"
+        thread, body = found["thread"], found["text"]
+        if body == DROPPED:
+            decision = self._last.pop(thread, None)
+            if decision is not None and decision["verdict"] == "unauthorized":
+                self._dropped(decision)
+            return True
+        decision = DECISION.match(body)
+        self._last[thread] = decision
+        if decision is not None and decision["subject"]:
+            user = USERNAME.search(decision["subject"])
+            if user is not None and decision["zid"] not in self._users:
+                if len(self._users) >= MAX_CLIENTS:
+                    del self._users[next(iter(self._users))]
+                self._users[decision["zid"]] = user["user"]
+        return True
+
+    def _dropped(self, decision: re.Match[str]) -> None:
+        user = self._users.get(decision["zid"])
+        who = f"user {user!r}" if user is not None else f"client {decision['zid']}"
+        label = f"{decision['key']} from {who}"
         counts = self.rejections.counts
         if label not in counts and len(counts) >= self.max_keys:
-            label = f"(other keys) from user {user!r}"
-        self.rejections.reject(label, f"access control denies {message}")
-        return True
+            label = f"(other keys) from {who}"
+        self.rejections.reject(label, f"access control denies {decision['message']}")
 
 
 def filter_zenoh_log(denials: DenialLog) -> Callable[[], None]:
     """Route zenoh's log (fd 1) through ``denials``; returns the function that undoes it.
 
-    Allowed-message lines are dropped, denials go to ``denials``, every other line is copied
-    to the original standard output. Undoing restores fd 1 and waits for the last lines.
+    Access-control trace goes to ``denials``, every other line is copied to the original
+    standard output. Undoing restores fd 1 and waits for the last lines.
     """
     original = os.dup(1)
     sink = os.dup(1)
@@ -93,8 +123,6 @@ def filter_zenoh_log(denials: DenialLog) -> Callable[[], None]:
     def copy() -> None:
         with open(read_end, "rb") as pipe, open(sink, "wb", buffering=0) as out:
             for line in pipe:
-                if ALLOWED in line:
-                    continue
                 if not denials.line(line.decode(errors="replace")):
                     out.write(line)
 

@@ -22,7 +22,7 @@ import pytest
 
 from deploy import deployment, security
 from deploy.deployment import DeploymentError
-from deploy.router import DenialLog, denial
+from deploy.router import DenialLog
 from protocols.bus import Bus, BusOptions
 from tests.processes import ROOT, free_port
 
@@ -127,37 +127,91 @@ def test_granted_keys_and_users_are_checked(tmp_path, grants, problem):
         load(tmp_path, grants)
 
 
-DENIED_LINE = (
-    "2026-12-15T02:29:59.529070Z TRACE rx-0 ThreadId(08) "
-    "zenoh::net::routing::interceptor::access_control: 8c82 on "
-    "Interface(lo)+Username(viewer)+Transport(Tcp)+8c82 is unauthorized to Put (ingress) on "
-    "icubSim/right_arm/command\n"
-)
+ZID = "3f3ce6787cac5828780b6b27f9f7a32"  #: a client id as zenoh prints it
 
 
-def test_denial_lines_name_key_user_and_message_and_are_counted(caplog):
-    assert denial(DENIED_LINE) == ("icubSim/right_arm/command", "viewer", "Put (ingress)")
-    assert denial(DENIED_LINE.replace("Username(viewer)+", "")) == (
-        "icubSim/right_arm/command",
-        "?",
-        "Put (ingress)",
+def acl_line(text: str, thread: str = "rx-0 ThreadId(08)") -> str:
+    """A line of zenoh's access-control trace as the router reads it (NO_COLOR)."""
+    return f"2026-12-15T02:37:08.051161Z TRACE {thread} {text}\n"
+
+
+def subject_decision(verdict: str, message: str, key: str, user: str = "viewer") -> str:
+    subject = f"Interface(lo)+Username({user})+Transport(Tcp)+{ZID}"
+    return acl_line(
+        f"zenoh::net::routing::interceptor::access_control: {ZID} on {subject} is {verdict} "
+        f"to {message} on {key}"
     )
-    assert denial(DENIED_LINE.replace("unauthorized", "authorized")) is None
-    log = DenialLog(interval=60.0, max_keys=2)
-    for key in ("a", "b", "c", "d", "a"):
-        assert log.line(DENIED_LINE.replace("icubSim/right_arm/command", key))
-    assert not log.line("2026 DEBUG zenoh_transport: accepted a link\n")
-    # Two keys counted apart, then the user's other keys together: memory stays bounded.
+
+
+def cached_decision(verdict: str, key: str, zid: str = ZID) -> str:
+    return acl_line(
+        "zenoh::net::routing::interceptor::access_control: Using cached result: "
+        f"{zid} is {verdict} to Put (ingress) on {key}"
+    )
+
+
+def dropped(thread: str = "rx-0 ThreadId(08)") -> str:
+    return acl_line("zenoh::net::routing::interceptor: Msg intercepted!", thread)
+
+
+def test_the_router_logs_the_dropped_messages_of_zenohs_trace_only(caplog):
+    """zenoh's trace has a line per subject of the user, per message (some say unauthorized
+    for a message another subject allows) and per key cached; a drop is "Msg intercepted!"."""
+    log = DenialLog(interval=60.0, max_keys=3)
+    lines = [
+        # A key cached at its declaration: per-subject lines of every message kind, no drop.
+        acl_line(
+            "zenoh::net::routing::interceptor::access_control: ACL (ingress): caching "
+            "permissions for `vision/object` ..."
+        ),
+        subject_decision("unauthorized", "Query (ingress)", "vision/object"),
+        subject_decision("unauthorized", "Put (ingress)", "vision/object"),
+        # Allowed by the user's second subject: not a denial.
+        subject_decision("unauthorized", "Put (ingress)", "vision/hand"),
+        subject_decision("authorized", "Put (ingress)", "vision/hand"),
+        # Dropped: cached, and per subject (a wildcard put).
+        cached_decision("unauthorized", "vision/object"),
+        dropped(),
+        subject_decision("unauthorized", "Put (ingress)", "**"),
+        subject_decision("unauthorized", "Put (ingress)", "**"),
+        dropped(),
+        # A client never seen with a user name is named by its id.
+        cached_decision("unauthorized", "icubSim/right_arm/command", zid="abc123"),
+        dropped(),
+    ]
+    assert all(log.line(line) for line in lines)
+    for other in (
+        "2026-12-15T02:35:18.561504Z DEBUG ThreadId(01) zenoh::net::routing::interceptor"
+        "::access_control: Access control is enabled\n",
+        "2026-12-15T02:35:30.692770Z DEBUG acc-0 ThreadId(05) zenoh_transport::unicast::"
+        "establishment::accept: UsrPwd extension - Recv OpenSyn. Invalid password.\n",
+        "2026-12-15 02:35:19,063 router INFO aicub.router: listening\n",
+    ):
+        assert not log.line(other)  # passed through to the log unchanged
     assert log.rejections.snapshot() == {
-        "a from user 'viewer'": 2,
-        "b from user 'viewer'": 1,
-        "(other keys) from user 'viewer'": 2,
+        "vision/object from user 'viewer'": 1,
+        "** from user 'viewer'": 1,
+        "icubSim/right_arm/command from client abc123": 1,
     }
     logged = [r.getMessage() for r in caplog.records]
     assert logged[0] == (
-        "rejected message on a from user 'viewer': access control denies Put (ingress)"
+        "rejected message on vision/object from user 'viewer': access control denies Put (ingress)"
     )
-    assert len(logged) == 3  # once per label within the interval
+    # Another thread's decision in between does not change which message a drop belongs to.
+    log = DenialLog(interval=60.0, max_keys=2)
+    log.line(subject_decision("unauthorized", "Put (ingress)", "vision/hand"))
+    log.line(subject_decision("authorized", "Put (egress)", "vision/hand").replace("rx-0", "rx-1"))
+    log.line(dropped())
+    assert log.rejections.snapshot() == {"vision/hand from user 'viewer'": 1}
+    # Beyond max_keys distinct labels, the user's other keys are counted together.
+    for key in ("a", "b", "c", "a"):
+        log.line(cached_decision("unauthorized", key))
+        log.line(dropped())
+    assert log.rejections.snapshot() == {
+        "vision/hand from user 'viewer'": 1,
+        "a from user 'viewer'": 2,
+        "(other keys) from user 'viewer'": 2,
+    }
 
 
 def wait_listening(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> None:
@@ -243,6 +297,8 @@ def test_each_key_family_reaches_subscribers_only_from_its_publishers(router):
     ]:
         line = f"rejected message on {key} from user {user!r}: access control denies Put (ingress)"
         assert line in text, line
+    for key, user in expected:  # what got through is not reported as dropped
+        assert f"rejected message on {key} from user {user!r}" not in text, (key, user)
     assert " is authorized to " not in text
     assert "Username(viewer)" not in text  # no raw zenoh trace line either
 
