@@ -197,6 +197,10 @@ def test_security_users_passwords_and_access_control(tmp_path):
         "everyone": None,
         "command_publishers": ["arm"],
         "operators": ["op", "supervisor"],
+        "publisher:arm": ["arm"],
+        "publisher:op": ["op"],
+        "publisher:sim": ["sim"],
+        "publisher:supervisor": ["supervisor"],
     }
     rules = {r["id"]: r for r in acl["rules"]}
     assert rules["command"]["key_exprs"] == ["icubSim/*/command"]
