@@ -77,6 +77,17 @@ def test_controller_reaches_the_target_in_the_set_duration(vertex):
     np.testing.assert_allclose(commands[-1].values, trace.outputs[-1].belief.mu)
 
 
+def test_a_targets_own_duration_sets_the_move_time():
+    """The prism experiment matches each IK move to active inference's time to reach."""
+    vertex = PRISM[0]
+    robot = plant()
+    target = Target(t=0.0, seq=1, space="3d", position=list(vertex), duration=2.0)
+    trace = run_closed_loop(ik(duration=6.0), robot, 4.0, target=target)
+    errors = np.array([np.linalg.norm(h - vertex) for h in trace.hand])
+    arrival = trace.t[int(np.argmax(errors < 2e-3))]
+    assert 1.6 < arrival < 2.4, arrival
+
+
 def test_open_loop_keeps_the_model_error():
     """With a moved marker the IK arm arrives where the model says, off by the model error."""
     vertex = PRISM[0]

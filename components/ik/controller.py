@@ -3,12 +3,13 @@
 As the paper used iKin: for each new 3-D target it solves the joint angles on the nominal
 model from the current encoders (:mod:`components.ik.solver`), then moves there in position
 mode with each joint's reference speed set so that every joint arrives after ``duration``
-seconds, |q* − q₀| / duration (at least ``min_speed``). Vision is not used to correct: the
-model's error shows as the distance between where the model puts the hand and where the
-eyes see it. The command is re-sent every period, so the robot always has a fresh command
-from its active source. A target that moves less than ``retarget`` (m) from the one solved
-for is the same target (the stereo object jitters by a millimetre or so). Before the first
-target the arm holds the pose it was reset at.
+seconds, |q* − q₀| / duration (at least ``min_speed``); a Target message's own ``duration``
+takes precedence (the prism experiment matches each move to active inference's time).
+Vision is not used to correct: the model's error shows as the distance between where the
+model puts the hand and where the eyes see it. The command is re-sent every period, so the
+robot always has a fresh command from its active source. A target that moves less than
+``retarget`` (m) from the one solved for is the same target (the stereo object jitters by a
+millimetre or so). Before the first target the arm holds the pose it was reset at.
 
 The Belief message, as for the active inference controller (so that records, plots and a
 controller swap treat both alike): ``mu`` is the joint set-point q* (rad), ``mu_dot`` and
@@ -81,7 +82,8 @@ class InverseKinematicsArm:
         if target is not None and (
             self.target is None or np.linalg.norm(target - self.target) > self.retarget
         ):
-            self._plan(target, inputs.encoders, q)
+            given = inputs.target.duration if inputs.target is not None else None
+            self._plan(target, inputs.encoders, q, given or self.duration)
         moving = np.abs(self.goal - q) > ARRIVED
         velocity = np.where(moving, np.sign(self.goal - q) * self.speed, 0.0)
         predicted, _ = self.solver.marker(q, inputs.encoders)
@@ -108,11 +110,13 @@ class InverseKinematicsArm:
         command = Command("position", self.joints, self.goal.copy(), self.speed.copy())
         return Output(command, belief)
 
-    def _plan(self, target: np.ndarray, encoders: Mapping[str, float], q: np.ndarray) -> None:
+    def _plan(
+        self, target: np.ndarray, encoders: Mapping[str, float], q: np.ndarray, duration: float
+    ) -> None:
         self.solution = self.solver.solve(target, encoders)
         self.target = target
         self.goal = self.solution.q
-        self.speed = np.maximum(np.abs(self.goal - q) / self.duration, self.min_speed)
+        self.speed = np.maximum(np.abs(self.goal - q) / duration, self.min_speed)
 
     def _encoders(self, encoders: Mapping[str, float]) -> np.ndarray:
         return np.array([encoders.get(j, 0.0) for j in self.joints])
