@@ -13,7 +13,8 @@ A test-side session stamps every message it receives with ``time.monotonic()``
 
 - **real-time factor**: sim seconds of the world truth's ``t`` per wall second;
 - **dropped images**: gaps in each camera's ``seq`` at the test side, images the recorder
-  received against those rendered, image pairs vision observed, the server's own drops;
+  wrote against those rendered and its own drops, image pairs vision observed, the server's
+  own drops;
 - **controller cycles** per sim second, from their Belief messages (target 50);
 - **latency**, per observation of the hand: render → left, right image received →
   observation received → the first control tick after it (its torso and arm states received)
@@ -495,16 +496,16 @@ def report(r: Run) -> None:
         eye: delta(counts_a, counts_b, keys.camera(ROBOT, eye)) for eye in ("left", "right")
     }
     observed = len({key_of(t) for _, t, _ in got.hand if in_window(t, window)})
-    vision = {k: delta(a.vision, b.vision, k) for k in ("dropped_busy", "stale_images")}
-    vision["unmatched_images"] = delta(a.vision, b.vision, "unmatched_images")
+    counters = ("dropped_busy", "stale_images", "unmatched_images")
+    vision = {k: delta(a.vision, b.vision, k) for k in counters}
     print(
         f"images: {frames} rendered per eye; the test side missed "
         + ", ".join(f"{eye} {n} (longest gap {g})" for eye, (n, g) in missing.items())
-        + f"; recorder got left {recorded['left']}, right "
-        f"{recorded['right']}; vision observed {observed} pairs (dropped while busy "
-        f"{vision['dropped_busy']}, stale {vision['stale_images']}, unmatched "
-        f"{vision['unmatched_images']}); server outbox drops "
-        f"{a.world['dropped_messages'] - b.world['dropped_messages']}"
+        + f"; recorder wrote left {recorded['left']}, right {recorded['right']} (it lags; "
+        f"its queue dropped {delta(a.recorder, b.recorder, 'dropped')} messages); vision "
+        f"observed {observed} pairs (dropped while busy {vision['dropped_busy']}, stale "
+        f"{vision['stale_images']}, unmatched {vision['unmatched_images']}); server outbox "
+        f"drops {a.world['dropped_messages'] - b.world['dropped_messages']}"
     )
     rates = {
         name: sum(in_window(t, window) for t in ts) / span_t for name, ts in got.beliefs.items()
