@@ -511,7 +511,7 @@ def report(r: Run) -> None:
         name: sum(in_window(t, window) for t in ts) / span_t for name, ts in got.beliefs.items()
     }
     print(
-        "controller cycles per sim second (target 50): "
+        f"controller cycles per sim second (target {CONTROL_RATE:.0f}): "
         + ", ".join(f"{name} {rate:.1f}" for name, rate in rates.items())
     )
     cpu = {n: (a.cpu[n] - b.cpu.get(n, a.cpu[n])) / span_w for n in a.cpu}
