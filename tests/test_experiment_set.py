@@ -56,13 +56,18 @@ def test_experiments_end_to_end(tmp_path):
     )
     assert done.returncode == 0 and "1/1 (100 %)" in done.stdout, done.stdout + done.stderr
 
-    # 2: the same under 10° of encoder noise: the record's encoders carry that noise
+    # 2: the same under 10° of encoder noise on the belief's encoders (s_p), and only there:
+    # consecutive readings 10 ms apart differ by σ√2 (the arm moves 0.1° in 10 ms at most)
     results = experiment(tmp_path / "noise", "noise", "--noise-deg", "10", *REACH)
     (condition,) = results["conditions"].values()
     assert condition["trials"] == 1
     (record,) = results["records"]
-    torso = load_run(record).joints["torso"].position  # still joints: the spread is the noise
-    assert np.degrees(torso.std(axis=0)) == pytest.approx([10.0] * 3, rel=0.2)
+    joints = load_run(record).joints
+    arm = np.degrees(np.diff(joints["right_arm"].position, axis=0).std(axis=0))
+    noisy = [1, 2, 3]  # shoulder_roll, shoulder_yaw, elbow
+    assert arm[noisy] == pytest.approx([10.0 * np.sqrt(2)] * 3, rel=0.2)
+    assert np.delete(arm, noisy).max() < 0.1
+    assert np.degrees(joints["torso"].position.std(axis=0)).max() < 0.1
     assert noise.summarize([record])["conditions"] == results["conditions"]
 
     # 3: the marker moved 4 cm to the left on the hand: the arm moves the other way
