@@ -16,6 +16,7 @@ import pytest
 from protocols import keys
 from protocols.messages import Belief, Observation, Target, Touch, WorldTruth
 from protocols.rpc import encode_request
+from tests.faults import wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -94,6 +95,11 @@ def object_offsets(watch: Watch) -> list[tuple[float, float]]:
 
 def test_reaches_a_point_with_the_stereo_seen_hand_while_the_head_tracks_the_object(stack):
     bus, watch = bring_up(stack, arm_args=["--attractor", "target"])  # still until the target
+
+    def centred_once() -> bool:
+        return any(d < 15.0 for _, d in object_offsets(watch))
+
+    wait_until("the head to centre the object", centred_once, 60.0)  # before the arm moves
     start = watch.sim_time()
     target = Target(t=start, seq=1, space="3d", position=POINT.tolist())
     while not any(b.attractor == target.position for b in watch.get(keys.belief("arm"))):
