@@ -228,7 +228,7 @@ def head_tracking(run: Run, t0: float, t1: float) -> tuple[dict[str, Any], np.nd
         return {"seen_fraction": 0.0}, np.empty(0), np.empty(0)
     inside = (obs.t >= t0) & (obs.t <= t1)
     camera = run.cameras.get("left", ICUB_SIM_CAMERA)
-    error = centring_error(obs, camera)[inside]
+    error = centring_error(obs.left, camera)[inside]
     seen = error[np.isfinite(error)]
     figures = {
         "seen_fraction": float(len(seen) / len(error)) if len(error) else 0.0,

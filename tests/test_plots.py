@@ -101,7 +101,7 @@ def test_target_errors_are_distances_to_the_attractor(record):
     np.testing.assert_allclose(pixel_errors["seen"], seen_px, rtol=1e-9)
     obj = run.observations[keys.VISION_OBJECT]
     u, v = MODEL.pixel("left", ICUB_SIM_CAMERA, reach.q(0.0), OBJECT)
-    assert centring_error(obj, ICUB_SIM_CAMERA)[0] == pytest.approx(np.hypot(u - 160, v - 120))
+    assert centring_error(obj.left, ICUB_SIM_CAMERA)[0] == pytest.approx(np.hypot(u - 160, v - 120))
 
 
 def test_aicub_plot_writes_every_figure_with_its_description(record, tmp_path, capsys):

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from components.analysis.series import BeliefSeries, ObservationSeries, TruthSeries
+from components.analysis.series import BeliefSeries, TruthSeries
 from kinematics import PinholeCamera
 
 
@@ -44,8 +44,7 @@ def target_errors(belief: BeliefSeries, truth: TruthSeries | None = None) -> dic
     return errors
 
 
-def centring_error(observation: ObservationSeries, camera: PinholeCamera) -> np.ndarray:
-    """(N,) distance (px) of the left-eye detection from the principal point; NaN unseen."""
-    return distance(
-        observation.left[:, :2], np.broadcast_to(camera.centre, (len(observation.t), 2))
-    )
+def centring_error(pixels: np.ndarray, camera: PinholeCamera) -> np.ndarray:
+    """(N,) distance (px) of left-eye pixels (N, ≥2: u, v first) from the principal point;
+    NaN where unseen."""
+    return distance(pixels[:, :2], np.broadcast_to(camera.centre, (len(pixels), 2)))

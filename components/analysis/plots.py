@@ -37,7 +37,6 @@ from matplotlib.figure import Figure
 from components.analysis.errors import centring_error, target_errors
 from components.analysis.series import BeliefSeries, Run, load_run
 from kinematics.camera import ICUB_SIM_CAMERA
-from protocols import keys
 
 TIME_LABEL = "simulation time (s)"
 #: The paper's "reached" thresholds: a 0.5 cm sphere (3-D, experiment 4), a 5 px disk (2-D).
@@ -252,14 +251,18 @@ def target_error_figure(run: Run) -> Figure:
 
 
 def _head_error(ax: Axes, belief: BeliefSeries, run: Run) -> None:
-    observation = run.observations.get(keys.VISION_OBJECT)
+    """The tracked target (the object, or a hand with ``--track``) as the head saw it: its
+    beliefs carry the target's left-eye pixel."""
     camera = run.cameras.get("left", ICUB_SIM_CAMERA)
-    ax.set_title(f"{belief.controller}: object to image centre (left eye)", fontsize="medium")
+    ax.set_title(
+        f"{belief.controller}: tracked target to image centre (left eye)", fontsize="medium"
+    )
     ax.set_ylabel("error (px)")
-    if observation is None or not np.isfinite(observation.left).any():
-        _nothing(ax, "no object observations recorded")
+    if not np.isfinite(belief.hand_seen).any():
+        _nothing(ax, "the head saw no target")
         return
-    ax.plot(observation.t, centring_error(observation, camera), color="tab:cyan", label="object")
+    error = centring_error(belief.hand_seen, camera)
+    ax.plot(belief.t, error, color="tab:cyan", label="tracked target")
     ax.legend(fontsize="x-small")
 
 
