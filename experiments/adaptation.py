@@ -28,7 +28,6 @@ does not fully reach ρ, but the motion is still opposite.
 
 from __future__ import annotations
 
-import itertools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +40,7 @@ from experiments import metrics
 from experiments.common import (
     Options,
     Progress,
+    deployment_per_seed,
     fmt,
     overrides,
     recorder_component,
@@ -348,13 +348,13 @@ def figure(record: Path | list[Path], path: Path, title: str) -> Path:
 
 def run(opts: AdaptationOptions) -> list[dict[str, Any]]:
     all_results = []
-    for seed in itertools.islice(itertools.count(opts.seed), opts.repeat):
-        run_id = f"{NAME}-seed{seed}"
-        progress = Progress(run_id, opts.quiet)
-        progress(f"starting the deployment (discrepancy {opts.discrepancy}, seed {seed})")
-        with RunningStack(NAME, components(opts, seed), opts.out, run_id) as stack:
-            progress(f"all components live; record {stack.record}")
-            drive(stack, opts, progress, seed)
+    runs = deployment_per_seed(
+        NAME,
+        opts,
+        lambda seed: components(opts, seed),
+        lambda stack, seed, progress: drive(stack, opts, progress, seed),
+    )
+    for seed, stack, progress in runs:
         results = summarize(stack.record)
         fig = figure(stack.record, stack.run_dir / "adaptation.png", f"Experiment 3, seed {seed}")
         results.update(seed=seed, record=str(stack.record), figures=[str(fig)])

@@ -6,12 +6,12 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from experiments.stack import ComponentSpec
+from experiments.stack import ComponentSpec, RunningStack
 
 #: Where runs go unless ``--out`` says otherwise.
 DEFAULT_OUT = Path("runs/experiments")
@@ -32,6 +32,10 @@ class Options:
     arm_overrides: list[str] = field(default_factory=list)
     head_overrides: list[str] = field(default_factory=list)
     quiet: bool = False
+
+    def seeds(self) -> range:
+        """The runs' seeds: ``seed``, ``seed`` + 1, …, ``repeat`` of them."""
+        return range(self.seed, self.seed + self.repeat)
 
     @staticmethod
     def parser(name: str, doc: str, discrepancy: str) -> argparse.ArgumentParser:
@@ -107,6 +111,25 @@ class Options:
             head_overrides=args.head_overrides,
             quiet=args.quiet,
         )
+
+
+def deployment_per_seed(
+    name: str,
+    options: Options,
+    components: Callable[[int], list[ComponentSpec]],
+    drive: Callable[[RunningStack, int, Progress], None],
+) -> Iterator[tuple[int, RunningStack, Progress]]:
+    """For each seed: run ``components(seed)`` as one deployment in ``<out>/<name>-seed<N>``,
+    ``drive`` it, stop it; then yield (seed, the stopped stack, its progress printer), its
+    record complete."""
+    for seed in options.seeds():
+        run_id = f"{name}-seed{seed}"
+        progress = Progress(run_id, options.quiet)
+        progress(f"starting the deployment (discrepancy {options.discrepancy}, seed {seed})")
+        with RunningStack(name, components(seed), options.out, run_id) as stack:
+            progress(f"all components live; record {stack.record}")
+            drive(stack, seed, progress)
+        yield seed, stack, progress
 
 
 def sim_component(options: Options, seed: int, extra: Sequence[str] = ()) -> ComponentSpec:

@@ -37,7 +37,6 @@ model until the hand is seen, then with vision; touch stops the motion.
 
 from __future__ import annotations
 
-import itertools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -477,7 +476,7 @@ def figure(files: list[Path], path: Path, title: str) -> Path:
 
 def run(opts: MovingOptions) -> list[dict[str, Any]]:
     all_results = []
-    for seed in itertools.islice(itertools.count(opts.seed), opts.repeat):
+    for seed in opts.seeds():
         folder = new_experiment_dir(opts.out, f"{NAME}-seed{seed}")
         records, figures = [], []
         for space in opts.spaces:

@@ -16,7 +16,6 @@ and ``vertices`` (``target``, ``error_cm`` seen RMS over the settled last second
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from experiments import metrics
 from experiments.common import (
     Options,
     Progress,
+    deployment_per_seed,
     fmt,
     fmt_mean_sd,
     overrides,
@@ -307,13 +307,13 @@ def report_seeds(runs: list[dict[str, Any]]) -> str:
 def run(opts: PrismOptions) -> list[dict[str, Any]]:
     """Run the experiment ``opts.repeat`` times; returns each run's results."""
     all_results = []
-    for seed in itertools.islice(itertools.count(opts.seed), opts.repeat):
-        run_id = f"{NAME}-seed{seed}"
-        progress = Progress(run_id, opts.quiet)
-        progress(f"starting the deployment (discrepancy {opts.discrepancy}, seed {seed})")
-        with RunningStack(NAME, components(opts, seed), opts.out, run_id) as stack:
-            progress(f"all components live; record {stack.record}")
-            drive(stack, opts, progress)
+    runs = deployment_per_seed(
+        NAME,
+        opts,
+        lambda seed: components(opts, seed),
+        lambda stack, _seed, progress: drive(stack, opts, progress),
+    )
+    for seed, stack, progress in runs:
         results = summarize(stack.record, seed, opts.discrepancy)
         results["record"] = str(stack.record)
         written = plot_run(load_run(stack.record), stack.run_dir / "figures")

@@ -358,7 +358,7 @@ def run(
 ) -> list[dict[str, Any]]:
     """Each seed: one deployment per condition, then the results and figure of all."""
     all_results = []
-    for seed in itertools.islice(itertools.count(opts.seed), opts.repeat):
+    for seed in opts.seeds():
         folder = new_experiment_dir(opts.out, f"{experiment}-seed{seed}")
         records = []
         for condition in conditions:
