@@ -115,12 +115,6 @@ class BusOptions:
         return conf
 
 
-def _outcome(answer: dict[str, Any] | BaseException) -> dict[str, Any]:
-    if isinstance(answer, BaseException):
-        raise answer
-    return answer
-
-
 class Rejections:
     """Counts bad input per key and logs it at most once per ``interval`` seconds per key."""
 
@@ -259,10 +253,16 @@ class Bus:
         whose work runs elsewhere (the robot server's physics thread) returns a Future: the
         reply goes out when it completes, so zenoh's receive task never waits for it."""
 
-        def respond(query: zenoh.Query, outcome: Callable[[], dict[str, Any]]) -> None:
+        def respond(
+            query: zenoh.Query, outcome: Callable[[], dict[str, Any] | Future[dict[str, Any]]]
+        ) -> None:
             k = str(query.key_expr)
             try:
-                reply = encode_reply(True, **outcome())
+                answer = outcome()
+                if isinstance(answer, Future):
+                    answer.add_done_callback(lambda done: respond(query, done.result))
+                    return
+                reply = encode_reply(True, **answer)
             except (ProtocolError, RpcError) as exc:
                 self.rejections.reject(k, str(exc))
                 reply = encode_reply(False, error=str(exc))
@@ -277,15 +277,7 @@ class Bus:
 
         def on_query(query: zenoh.Query) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            answer: dict[str, Any] | Future[dict[str, Any]] | BaseException
-            try:
-                answer = handler(decode_request(payload))
-            except Exception as exc:
-                answer = exc
-            if isinstance(answer, Future):
-                answer.add_done_callback(lambda done: respond(query, done.result))
-            else:
-                respond(query, lambda: _outcome(answer))
+            respond(query, lambda: handler(decode_request(payload)))
 
         queryable = self.session.declare_queryable(key, on_query)
         self._declared.append(queryable)
