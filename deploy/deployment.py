@@ -503,12 +503,10 @@ def _granted_key_problem(key: str, robot: str) -> str | None:
     """
     import zenoh  # here, so that reading a deployment without access control does not load it
 
-    try:
-        expr = zenoh.KeyExpr(key)
-    except zenoh.ZError as exc:
-        reason = str(exc).split(" at /")[0]  # zenoh appends its source file
-        return f"{key!r} is not a zenoh key expression ({reason})"
-    if expr.intersects(zenoh.KeyExpr(keys.command(robot, "*"))):
+    problem = keys.key_expression_problem(key)
+    if problem is not None:
+        return problem
+    if zenoh.KeyExpr(key).intersects(zenoh.KeyExpr(keys.command(robot, "*"))):
         return f"{key!r} includes command keys: name the component in command_publishers"
     return None
 

@@ -14,6 +14,22 @@ from __future__ import annotations
 
 DEFAULT_ROBOT = "icubSim"
 
+
+def key_expression_problem(text: str) -> str | None:
+    """Why ``text`` is not a zenoh key expression (None: it is one).
+
+    For command-line and configuration checks, before a session is opened on it: zenoh's own
+    parser decides, and its message loses the source location it appends.
+    """
+    import zenoh  # here, so that building key strings does not load zenoh
+
+    try:
+        zenoh.KeyExpr(text)
+    except zenoh.ZError as exc:
+        return f"{text!r} is not a zenoh key expression ({str(exc).split(' at /')[0]})"
+    return None
+
+
 VISION_HAND = "vision/hand"  # the right hand's marker: the seed model's s_v
 VISION_HAND_LEFT = "vision/hand_left"
 VISION_OBJECT = "vision/object"
