@@ -7,10 +7,11 @@
    authors' −I, 3-D with the exact ∂f/∂μ, 2-D) and head, over a closed-loop reach on the
    numpy plant (median and p99, ms), and the IK solve time for each vertex of the paper's
    prism from the seed's pose.
-2. ``--live``: router + ``aicub sim`` + ``aicub vision`` (+ ``aicub head`` in 3-D) + ``aicub
-   arm`` as processes. Each controller reaches a handful of targets in turn: 3-D points with
-   active inference and with IK (``--duration`` 6 s), and left-eye pixels with active
-   inference in 2-D (torso and head still, as in the paper's 2-D runs). Printed per target:
+2. ``--live``: router + ``aicub sim`` + ``aicub vision`` (+ ``aicub head --track hand`` in
+   3-D) + ``aicub arm`` as processes. Each controller reaches a handful of targets in turn:
+   3-D points with active inference and with IK (``--duration`` 6 s), and left-eye pixels
+   with active inference in 2-D (torso and head still, as in the paper's 2-D runs). Printed
+   per target:
    the sim time to reach (stereo-seen hand within 5 mm, or left-eye pixel within 5 px), and
    the final error as the eyes see it and as ground truth has it.
 """
@@ -48,8 +49,9 @@ from tests.processes import Stack  # noqa: E402
 SEED = radians(SEED_START_POSE_DEG)
 NOMINAL = nominal_model()
 PRISM = [np.array(v) for v in itertools.product([-0.325, -0.400], [0.0, 0.10], [0.05, 0.20])]
-#: Live 3-D targets (four prism vertices) and the object the head looks at meanwhile, beyond
-#: the prism's far face: a hand that brushes it on the way stops there (touch stops the action).
+#: Live 3-D targets (four prism vertices; the head tracks the hand, as in the paper's prism
+#: runs, so the marker stays in view at the low near vertex) and the object, parked beyond the
+#: prism's far face: a hand that brushes it on the way stops there (touch stops the action).
 TARGETS_3D = [PRISM[0], PRISM[3], PRISM[5], PRISM[6]]
 OBJECT = (-0.52, 0.05, 0.125)
 #: Live 2-D targets: left-eye pixels of reachable points at the seed's head pose.
@@ -236,13 +238,13 @@ def live(discrepancy: str, seed: int, only: set[str]) -> None:
                 stack.wait_alive("sim")
                 stack.start("vision", ["vision"])
                 if with_head:
-                    stack.start("head", ["head"])
+                    stack.start("head", ["head", "--track", "hand"])
                 stack.start("arm", ["arm", "--name", "arm", *arm_args])
                 for name in ("vision", "arm", *(["head"] if with_head else [])):
                     stack.wait_alive(name, timeout=90.0)
                 bus = stack.bus()
                 seen = Seen(bus)
-                time.sleep(3.0)  # the head finds the object; discovery settles
+                time.sleep(3.0)  # the head centres the hand; discovery settles
                 rows = reach(stack, bus, seen, space, targets, limit_s=20.0, settle_s=3.0)
             finally:
                 stack.close()
