@@ -11,9 +11,8 @@
    3-D) + ``aicub arm`` as processes. Each controller reaches a handful of targets in turn:
    3-D points with active inference and with IK (``--duration`` 6 s), and left-eye pixels
    with active inference in 2-D (torso and head still, as in the paper's 2-D runs). Printed
-   per target:
-   the sim time to reach (stereo-seen hand within 5 mm, or left-eye pixel within 5 px), and
-   the final error as the eyes see it and as ground truth has it.
+   per target: the sim time to reach (stereo-seen hand within 5 mm, or left-eye pixel within
+   5 px), and the final error as the eyes see it and as ground truth has it.
 """
 
 from __future__ import annotations
