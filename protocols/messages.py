@@ -177,8 +177,10 @@ class Belief(Message):
 
     ``mu``, ``mu_dot``, ``action``, ``encoders``: rad, rad/s, rad/s, rad per joint.
     ``error_*`` are the prediction errors: proprioceptive s_p − μ (rad), visual s_v − g_v(μ)
-    (m or px), dynamics μ′ − f (rad/s). ``hand_predicted`` is g_v(μ), ``hand_seen`` s_v,
-    ``attractor`` ρ₁… (m or px), all in ``space``.
+    (m or px), dynamics μ′ − f (rad/s), velocity s_p′ − μ′ (rad/s); each None while its term
+    is off (``error_proprio`` always a list in records before it could be None).
+    ``hand_predicted`` is g_v(μ), ``hand_seen`` s_v, ``attractor`` ρ₁… (m or px), all in
+    ``space``. ``free_energy`` is F of the errors: the sum of ½|e|²/Σ over the present terms.
     """
 
     t: float = field(metadata={"unit": "s"})
@@ -191,15 +193,25 @@ class Belief(Message):
     action: list[float]
     encoders: list[float]
     free_energy: float
-    error_proprio: list[float]
+    error_proprio: list[float] | None
     error_dynamics: list[float]
     error_visual: list[float] | None = None
     hand_predicted: list[float] | None = None
     hand_seen: list[float] | None = None
     attractor: list[float] | None = None
+    error_velocity: list[float] | None = None
 
     def _check(self) -> None:
-        _same_length(self, "joints", "mu", "mu_dot", "action", "encoders", "error_proprio")
+        _same_length(
+            self,
+            "joints",
+            "mu",
+            "mu_dot",
+            "action",
+            "encoders",
+            "error_proprio",
+            "error_velocity",
+        )
 
 
 @dataclass(frozen=True)

@@ -396,7 +396,7 @@ def _belief_series(key: str, beliefs: list[Belief]) -> BeliefSeries:
         action=np.array([b.action for b in beliefs]),
         encoders=np.array([b.encoders for b in beliefs]),
         free_energy=np.array([b.free_energy for b in beliefs]),
-        error_proprio=np.array([b.error_proprio for b in beliefs]),
+        error_proprio=optional("error_proprio", len(first.joints)),
         error_dynamics=np.array([b.error_dynamics for b in beliefs]),
         error_visual=optional("error_visual", visual),
         hand_predicted=optional("hand_predicted", visual),

@@ -130,12 +130,13 @@ class ActiveInferenceArm:
             action=as_list(new.action),
             encoders=as_list(s_p),
             free_energy=energy,
-            error_proprio=as_list(s_p - state.mu),
+            error_proprio=as_list(errs.proprio),
             error_dynamics=as_list(errs.dynamics),
             error_visual=as_list(errs.visual),
             hand_predicted=as_list(prediction.g_v),
             hand_seen=as_list(s_v),
             attractor=as_list(self.rho),
+            error_velocity=as_list(errs.velocity),
         )
         return Output(Command("velocity", self.joints, new.action.copy()), belief)
 

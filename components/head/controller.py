@@ -96,6 +96,7 @@ class ActiveInferenceHead:
             hand_predicted=as_list(predicted),
             hand_seen=as_list(seen_pixel),
             attractor=as_list(self.model.camera.centre),
+            error_velocity=as_list(errs.velocity),
         )
         return Output(Command("velocity", self.joints, new.action.copy()), belief)
 
