@@ -18,7 +18,7 @@ import zenoh
 from deploy import security
 from deploy.deployment import DeploymentError, load, resolve
 from deploy.supervisor import RPC_ALL, rpc_key
-from protocols.bus import Bus, BusOptions
+from protocols.bus import Bus, BusOptions, RouterUnreachableError, connect_within
 from protocols.rpc import RpcError, decode_reply, encode_request
 
 #: Seconds to wait for the answer: starting a component waits until it is live.
@@ -60,12 +60,10 @@ def _options(args: argparse.Namespace) -> BusOptions:
 
 def connect(options: BusOptions, timeout_s: float = 5.0) -> Bus:
     """A session to the router, or SystemExit saying that it cannot be reached."""
-    options.extra |= {"connect/timeout_ms": int(1000 * timeout_s), "connect/exit_on_failure": True}
     try:
-        return Bus(options)
-    except zenoh.ZError as exc:
-        where = ", ".join(options.connect)
-        raise SystemExit(f"aicub: cannot reach the router at {where} ({exc})") from None
+        return connect_within(options, timeout_s)
+    except RouterUnreachableError as exc:
+        raise SystemExit(f"aicub: {exc}") from None
 
 
 def request(

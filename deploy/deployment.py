@@ -65,6 +65,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from protocols import keys
+from protocols.bus import endpoint_problem
 from protocols.joints import PARTS
 
 RestartMode = Literal["always", "on-failure", "never"]
@@ -613,8 +614,9 @@ class _Table:
     def endpoints(self, key: str, default: Any = _REQUIRED) -> list[str]:
         value = self.strings(key, default)
         for item in value:
-            if not re.match(r"^[a-z0-9]+/.+:\d+$", item):
-                self.fail(key, f"{item!r} is not a zenoh endpoint like tcp/127.0.0.1:7447")
+            problem = endpoint_problem(item)
+            if problem is not None:
+                self.fail(key, problem)
         return value
 
     def string_map(self, key: str) -> dict[str, str]:

@@ -24,7 +24,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from protocols.bus import DEFAULT_ENDPOINT, BusOptions, Rejections
+from protocols.bus import DEFAULT_ENDPOINT, BusOptions, Rejections, endpoint_argument, zenoh_reason
 from protocols.component import install_stop_signals, setup_logging
 
 #: zenoh's log filter: errors, plus connections accepted and logins refused.
@@ -138,10 +138,14 @@ def filter_zenoh_log(denials: DenialLog) -> Callable[[], None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="aicub router", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="aicub router",
+        description="Run the zenoh router every aicub component connects to as a client.",
+    )
     parser.add_argument(
         "--listen",
         action="append",
+        type=endpoint_argument,
         metavar="ENDPOINT",
         help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})",
     )
@@ -175,7 +179,13 @@ def main(argv: list[str] | None = None) -> int:
     listen = args.listen or [DEFAULT_ENDPOINT]
     stop = threading.Event()
     install_stop_signals(stop)
-    session = zenoh.open(options.zenoh_config(mode="router", listen=listen))
+    try:
+        session = zenoh.open(options.zenoh_config(mode="router", listen=listen))
+    except zenoh.ZError as exc:  # e.g. "Address already in use"
+        log.error("cannot listen on --listen %s: %s", ", ".join(listen), zenoh_reason(exc))
+        if restore is not None:
+            restore()
+        return 1
     log.info("router %s listening on %s", session.info.zid(), ", ".join(listen))
     try:
         stop.wait()

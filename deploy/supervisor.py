@@ -57,7 +57,7 @@ from deploy.deployment import (
 )
 from deploy.processes import Child, Console, describe_exit, stop_all
 from protocols import keys
-from protocols.bus import Bus
+from protocols.bus import Bus, RouterUnreachableError, connect_within, endpoint_argument
 from protocols.codec import ProtocolError
 from protocols.component import setup_logging
 from protocols.joints import PARTS
@@ -236,11 +236,10 @@ class Supervisor:
             self.d.router.client_endpoints(),
         )
         # Fail (rather than wait forever) if the router refuses the supervisor's login.
-        options.extra |= {"connect/timeout_ms": 10000, "connect/exit_on_failure": True}
         try:
-            self.bus = Bus(options)
-        except zenoh.ZError as exc:
-            raise StartError(f"the supervisor cannot reach the router: {exc}") from None
+            self.bus = connect_within(options, timeout_s=10.0)
+        except RouterUnreachableError as exc:
+            raise StartError(f"the supervisor {exc}") from None
         session = self.bus.session
         self._declared.append(
             session.liveliness().declare_subscriber(keys.ALIVE_ALL, self._on_token, history=True)
@@ -503,8 +502,9 @@ class Supervisor:
     def _hand_over(self, parts: list[str], old: Unit | None, new: Unit) -> list[str]:
         """Make ``new`` the active source of ``parts`` with the robot's handover: the old
         controller stays obeyed until the new one's first command, which switches the part
-        (``set_active_source`` with ``handover``), so no period goes without an obeyed
-        command and no period obeys both. Waits until every part has switched. If a part
+        (``set_active_source`` with ``handover``), so the handover adds no gap beyond the
+        old controller's own command interval and no period obeys both. Waits until every
+        part has switched. If a part
         refuses, or the new controller never commands it, the parts are given back to the
         old controller and RpcError says why.
         """
@@ -769,6 +769,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--listen",
         action="append",
+        type=endpoint_argument,
         metavar="ENDPOINT",
         help="router endpoint instead of the file's (repeatable)",
     )

@@ -11,16 +11,18 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from protocols import keys
-from protocols.bus import Bus, BusOptions
+from protocols.bus import Bus, BusOptions, RouterUnreachableError, connect_within
 from protocols.codec import Message, ProtocolError, unpack
 from protocols.messages import MESSAGE_TYPES, Image
 
@@ -36,6 +38,8 @@ _KEY_TYPES = (
     ("/target", "Target"),
 )
 _MAX_LIST = 12  # items of a list printed before eliding
+#: Seconds a tool waits for the router before it gives up (a component waits forever).
+CONNECT_TIMEOUT_S = 5.0
 
 
 def decode_any(key: str, payload: bytes) -> Message | Any:
@@ -113,13 +117,56 @@ def _bus_parser(prog: str, description: str) -> argparse.ArgumentParser:
     return parser
 
 
+def _seconds(zero_means: str | None = None) -> Callable[[str], float]:
+    """An argparse ``type``: a finite number of seconds > 0 (or 0, when it means something)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+        if not math.isfinite(value) or value < 0 or (value == 0 and zero_means is None):
+            rule = "≥ 0 (0: " + zero_means + ")" if zero_means else "> 0"
+            raise argparse.ArgumentTypeError(f"{text!r}: seconds must be finite and {rule}")
+        return value
+
+    return parse
+
+
+def _key_argument(text: str) -> str:
+    problem = keys.key_expression_problem(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return text
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be ≥ 0")
+    return value
+
+
+def _connect(prog: str, args: argparse.Namespace) -> Bus:
+    """The tool's bus, or exit 1 saying that the router cannot be reached."""
+    try:
+        return connect_within(BusOptions.from_args(args), CONNECT_TIMEOUT_S)
+    except RouterUnreachableError as exc:
+        raise SystemExit(f"{prog}: {exc}") from None
+
+
 def main_topics(argv: list[str] | None = None) -> int:
     parser = _bus_parser("aicub topics", "List live keys with their rates.")
-    parser.add_argument("--duration", type=float, default=3.0, help="seconds to listen")
-    parser.add_argument("--key", default="**", help="key expression to list (default **)")
+    parser.add_argument("--duration", type=_seconds(), default=3.0, help="seconds to listen")
+    parser.add_argument(
+        "--key", type=_key_argument, default="**", help="key expression to list (default **)"
+    )
     args = parser.parse_args(argv)
     stats = KeyStats()
-    with Bus(BusOptions.from_args(args)) as bus:
+    with _connect(parser.prog, args) as bus:
 
         def on_sample(sample: zenoh.Sample) -> None:
             stats.add(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
@@ -153,9 +200,13 @@ def _type_name(key: str, payload: bytes) -> str:
 
 def main_echo(argv: list[str] | None = None) -> int:
     parser = _bus_parser("aicub echo", "Print decoded messages on a key (like yarp read).")
-    parser.add_argument("key", help="key expression, e.g. icubSim/right_arm/state")
-    parser.add_argument("--count", type=int, default=0, help="stop after N messages (0: never)")
-    parser.add_argument("--timeout", type=float, default=0.0, help="give up after S seconds")
+    parser.add_argument(
+        "key", type=_key_argument, help="key expression, e.g. icubSim/right_arm/state"
+    )
+    parser.add_argument("--count", type=_count, default=0, help="stop after N messages (0: never)")
+    parser.add_argument(
+        "--timeout", type=_seconds(zero_means="never"), default=0.0, help="give up after S s"
+    )
     args = parser.parse_args(argv)
     done = threading.Event()
     printed = 0
@@ -176,7 +227,7 @@ def main_echo(argv: list[str] | None = None) -> int:
             if args.count and printed >= args.count:
                 done.set()
 
-    with Bus(BusOptions.from_args(args)) as bus:
+    with _connect(parser.prog, args) as bus:
         bus.subscribe_raw(args.key, on_sample)
         try:
             finished = done.wait(args.timeout or None)
@@ -193,9 +244,12 @@ def main_echo(argv: list[str] | None = None) -> int:
 
 def main_snapshot(argv: list[str] | None = None) -> int:
     parser = _bus_parser("aicub snapshot", "Save both eyes' current images as PNG.")
-    parser.add_argument("-o", "--output", default=".", help="directory (default: here)")
-    parser.add_argument("--timeout", type=float, default=5.0, help="seconds to wait")
+    parser.add_argument("-o", "--output", type=Path, default=Path("."), help="directory")
+    parser.add_argument("--timeout", type=_seconds(), default=5.0, help="seconds to wait")
     args = parser.parse_args(argv)
+    out: Path = args.output
+    if out.exists() and not out.is_dir():
+        parser.error(f"argument -o/--output: {str(out)!r} exists and is not a directory")
     import cv2  # only this tool needs OpenCV
 
     images: dict[str, dict[int, Image]] = {"left": {}, "right": {}}
@@ -214,15 +268,18 @@ def main_snapshot(argv: list[str] | None = None) -> int:
 
         return store
 
-    with Bus(BusOptions.from_args(args)) as bus:
+    with _connect(parser.prog, args) as bus:
         for eye in images:
             bus.subscribe(keys.camera(bus.robot, eye), Image, on_image(eye))
         ok = ready.wait(args.timeout)
     if not ok:
         print(f"aicub snapshot: no image pair within {args.timeout:g} s", file=sys.stderr)
         return 1
-    out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"aicub snapshot: -o/--output: cannot create {str(out)!r} ({exc})", file=sys.stderr)
+        return 1
     for eye, image in zip(("left", "right"), pair[0], strict=True):
         path = out / f"{eye}.png"
         if not cv2.imwrite(str(path), cv2.cvtColor(image.array(), cv2.COLOR_RGB2BGR)):

@@ -13,11 +13,12 @@ import argparse
 import contextlib
 import json
 import logging
+import re
 import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, TypeVar
 
 import zenoh
@@ -32,6 +33,38 @@ TX_QUEUE_BATCHES = {"real_time": 8, "interactive_high": 16, "data": 16}
 
 log = logging.getLogger("aicub.bus")
 M = TypeVar("M", bound=Message)
+
+#: ``<protocol>/<address>:<port>``, e.g. tcp/127.0.0.1:7447, tls/robot.lan:7447, tcp/[::1]:7447.
+_ENDPOINT = re.compile(r"^[a-z0-9]+/.+:(?P<port>\d+)$")
+
+
+def endpoint_problem(text: str) -> str | None:
+    """Why ``text`` is not a zenoh endpoint ``<protocol>/<address>:<port>`` (None: it is one).
+
+    For command-line and configuration checks, before a session is opened on it (zenoh itself
+    accepts almost any ``<protocol>/<anything>`` and fails only when it connects).
+    """
+    found = _ENDPOINT.match(text)
+    if found is None or int(found["port"]) > 65535:
+        return f"{text!r} is not a zenoh endpoint like {DEFAULT_ENDPOINT}"
+    return None
+
+
+def endpoint_argument(text: str) -> str:
+    """An argparse ``type`` for endpoint options: the endpoint, or the reason it is not one."""
+    problem = endpoint_problem(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return text
+
+
+def zenoh_reason(exc: zenoh.ZError) -> str:
+    """zenoh's message without the Rust source location it appends."""
+    return str(exc).split(" at /")[0]
+
+
+class RouterUnreachableError(ConnectionError):
+    """No router accepted the session in time; the message names the endpoints and why."""
 
 
 @dataclass
@@ -51,6 +84,7 @@ class BusOptions:
         parser.add_argument(
             "--connect",
             action="append",
+            type=endpoint_argument,
             metavar="ENDPOINT",
             help=f"zenoh router endpoint (repeatable; default {DEFAULT_ENDPOINT})",
         )
@@ -77,6 +111,10 @@ class BusOptions:
                 extra[path] = json.loads(value)
             except json.JSONDecodeError as exc:
                 raise SystemExit(f"--zenoh-config {item!r}: value is not JSON ({exc})") from None
+            try:  # zenoh's own check of the path and the value's type, on a scratch config
+                zenoh.Config().insert_json5(path, json.dumps(extra[path]))
+            except zenoh.ZError as exc:
+                raise SystemExit(f"--zenoh-config {item!r}: {zenoh_reason(exc)}") from None
         return cls(
             connect=args.connect or [DEFAULT_ENDPOINT],
             robot=args.robot,
@@ -305,3 +343,21 @@ class Bus:
             if reply.ok is not None:
                 names.append(str(reply.ok.key_expr).removeprefix(prefix))
         return sorted(names)
+
+
+def connect_within(options: BusOptions, timeout_s: float) -> Bus:
+    """A bus on the router, or RouterUnreachableError once ``timeout_s`` passed without one.
+
+    For tools and the supervisor, which have nothing to do without a router; a component
+    (``Bus(options)``) waits for its router forever instead.
+    """
+    give_up = {"connect/timeout_ms": round(1000 * timeout_s), "connect/exit_on_failure": True}
+    config = replace(options, extra=options.extra | give_up).zenoh_config()
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        where = ", ".join(options.connect)
+        raise RouterUnreachableError(
+            f"cannot reach the router at {where} ({zenoh_reason(exc)})"
+        ) from None
+    return Bus(options, session)

@@ -73,6 +73,9 @@ class Lifecycle(threading.Event):
 def run_component(name: str, options: BusOptions, serve: Callable[[Bus, Lifecycle], None]) -> int:
     """Open the bus, announce ``name``, run ``serve`` until stopped; returns an exit code."""
     log = setup_logging(name)
+    # A component waits for its router as long as it takes (its supervisor decides when to
+    # give up): say what it is waiting for.
+    log.info("connecting to the router at %s", ", ".join(options.connect))
     bus = Bus(options)
 
     def announce() -> None:
