@@ -93,6 +93,24 @@ def object_offsets(watch: Watch) -> list[tuple[float, float]]:
     ]
 
 
+def left_eye_visibility(watch: Watch, since: float) -> tuple[float, float]:
+    """(fraction of the object's observations from ``since`` on that the left eye saw, the
+    longest time, s of sim time, from an observation that did not see it to the next that
+    did, or to the last one)."""
+    observations = [o for o in watch.get(keys.VISION_OBJECT) if o.t >= since]
+    assert observations, "no object observations"
+    fraction = sum(o.left.visible for o in observations) / len(observations)
+    longest, lost = 0.0, None
+    for o in observations:
+        if not o.left.visible and lost is None:
+            lost = o.t
+        elif o.left.visible and lost is not None:
+            longest, lost = max(longest, o.t - lost), None
+    if lost is not None:
+        longest = max(longest, observations[-1].t - lost)
+    return fraction, longest
+
+
 def test_reaches_a_point_with_the_stereo_seen_hand_while_the_head_tracks_the_object(stack):
     bus, watch = bring_up(stack, arm_args=["--attractor", "target"])  # still until the target
 
@@ -132,9 +150,13 @@ def test_reaches_a_point_with_the_stereo_seen_hand_while_the_head_tracks_the_obj
     centred = next(t for t, d in offsets if d < 15.0)
     during = [d for t, d in offsets if t >= start]
     assert centred < start and max(during) < 15.0
+    # ... and in view: the offsets above are of the images that saw it.
+    seen, longest_unseen = left_eye_visibility(watch, start)
+    assert seen >= 0.95 and longest_unseen <= 0.3
     print(
         f"object within 15 px of the centre {centred - head_start:.2f} s after the head "
-        f"started; at most {max(during):.1f} px off while the arm reached"
+        f"started; at most {max(during):.1f} px off while the arm reached; seen by the left "
+        f"eye in {100 * seen:.1f} % of the images, longest unseen {longest_unseen:.2f} s"
     )
     # The beliefs are at the encoders once the arm is there.
     belief = watch.get(keys.belief("arm"))[-1]
@@ -145,7 +167,24 @@ def test_reaches_a_point_with_the_stereo_seen_hand_while_the_head_tracks_the_obj
         assert {source for _, source in info["obeyed_log"][-10:]} == {"arm"}
 
 
+def seen_gaps(watch: Watch, since: float, until: float) -> list[float]:
+    """‖hand − object‖ (m), both stereo-seen in one image pair, for images in [since, until]."""
+    objects = {o.t: o.xyz for o in watch.get(keys.VISION_OBJECT) if o.xyz is not None}
+    return [
+        float(np.linalg.norm(np.array(h.xyz) - np.array(objects[h.t])))
+        for h in watch.get(keys.VISION_HAND)
+        if since <= h.t <= until and h.xyz is not None and h.t in objects
+    ]
+
+
 def test_reaches_the_object_until_the_palm_touches_it_then_resyncs_after_a_robot_restart(stack):
+    """The issue's "hand within 0.5 cm of the object", for an object that is a solid ball.
+
+    The marker (r 12 mm) and the ball (r 25 mm) collide, so their centres never come closer
+    than TOUCH_DISTANCE (37 mm): 0.5 cm to the point itself is checked against a free target
+    point (the test above), and here as 0.5 cm beyond contact, by what the eyes see: the
+    median stereo-seen hand-to-object distance over the second after the first palm contact.
+    """
     _, watch = bring_up(stack)
     start = watch.sim_time()
     deadline = time.monotonic() + 120.0
@@ -154,6 +193,9 @@ def test_reaches_the_object_until_the_palm_touches_it_then_resyncs_after_a_robot
         time.sleep(0.2)
     touched = next(m.t for m in watch.get(keys.skin(ROBOT, "right_hand")) if m.contact)
     watch.wait_sim(touched + 2.0, 30.0)
+    seen = seen_gaps(watch, touched, touched + 1.0)
+    assert len(seen) > 10, f"{len(seen)} stereo sightings of hand and object after the touch"
+    assert np.median(seen) < TOUCH_DISTANCE + 0.005
     truth = watch.get(keys.world_truth(ROBOT))[-1]
     gap = np.linalg.norm(np.array(truth.hand_right) - np.array(truth.object))
     assert gap < TOUCH_DISTANCE + 0.005
@@ -167,8 +209,10 @@ def test_reaches_the_object_until_the_palm_touches_it_then_resyncs_after_a_robot
             stopped.append(belief)
     assert len(stopped) > 50 and all(not any(b.action) for b in stopped)
     print(
-        f"\ntouched the object {touched - start:.2f} s of sim time after start; marker "
-        f"centre {1000 * gap:.1f} mm from the object's (touching at {1000 * TOUCH_DISTANCE:.0f})"
+        f"\ntouched the object {touched - start:.2f} s of sim time after start; stereo-seen "
+        f"hand {1000 * np.median(seen):.1f} mm from the stereo-seen object (median over the "
+        f"next second), true marker centre {1000 * gap:.1f} mm from the object's (touching "
+        f"at {1000 * TOUCH_DISTANCE:.0f})"
     )
 
     # A robot restart: sim time starts again from 0; the belief restarts at the encoders.
