@@ -229,3 +229,85 @@ def test_reaches_the_object_until_the_palm_touches_it_then_resyncs_after_a_robot
     # The first update after the restart started from the encoders (s_p − μ = 0 before it).
     np.testing.assert_allclose(fresh[0].error_proprio, 0.0, atol=1e-9)
     assert fresh[0].t < 0.1
+
+
+#: Both arms in front, in both eyes' views (deg over the seed's pose; the head looks ahead).
+TWO_ARMS_POSE_DEG = {
+    "torso/torso_yaw": 0.0,
+    "head/neck_yaw": 0.0,
+    "right_arm/shoulder_yaw": 30.0,
+    "right_arm/elbow": 70.0,
+    "left_arm/shoulder_pitch": -25.0,
+    "left_arm/shoulder_roll": 22.14,
+    "left_arm/shoulder_yaw": 30.0,
+    "left_arm/elbow": 70.0,
+    "left_arm/wrist_prosup": 45.0,
+}
+#: Where each hand goes (root frame, m): about 3 cm out and forward of where it starts.
+TWO_ARMS_TARGETS = {"right": np.array([-0.30, 0.08, 0.08]), "left": np.array([-0.30, -0.08, 0.08])}
+#: The left arm's belief leaves out the torso (the right arm's), as experiments/moving.py does.
+LEFT_BELIEF = 'joints=["shoulder_pitch", "shoulder_roll", "shoulder_yaw", "elbow"]'
+
+
+def test_the_left_arm_reaches_as_a_second_instance_beside_the_right(stack):
+    """Two arm controllers at once: the right one with the torso, the left one without."""
+    pose = [f"--joint={jid}={deg}" for jid, deg in TWO_ARMS_POSE_DEG.items()]
+    stack.start("sim", ["sim", *pose, "--object", "-0.5", "0.0", "0.4"])  # the object aside
+    stack.wait_alive("sim")
+    bus = stack.bus()
+    watch = Watch()
+    hands = {"right": keys.VISION_HAND, "left": keys.VISION_HAND_LEFT}
+    for arm in hands:
+        watch.listen(bus, keys.belief(f"arm_{arm}"), Belief)
+        watch.listen(bus, hands[arm], Observation)
+    watch.listen(bus, keys.world_truth(ROBOT), WorldTruth)
+    stack.start("vision", ["vision"])
+    stack.start("arm_right", ["arm", "--name", "arm_right", "--attractor", "target"])
+    left = ["arm", "--arm", "left", "--name", "arm_left", "--attractor", "target"]
+    stack.start("arm_left", [*left, "--set", LEFT_BELIEF])
+    for name in ("vision", "arm_right", "arm_left"):
+        stack.wait_alive(name, timeout=90.0)
+    watch.wait_sim(watch.sim_time() + 0.2, 30.0)
+    start = watch.sim_time()
+    for arm, point in TWO_ARMS_TARGETS.items():
+        hand = [o for o in watch.get(hands[arm]) if o.xyz is not None]
+        assert hand, f"the {arm} hand is not seen in stereo at the start"
+        assert np.linalg.norm(np.array(hand[-1].xyz) - point) > 0.02  # a real move
+        target = Target(t=start, seq=1, space="3d", position=point.tolist())
+        while not any(b.attractor == target.position for b in watch.get(keys.belief(f"arm_{arm}"))):
+            bus.publish(keys.target(f"arm_{arm}"), target)
+            time.sleep(0.2)
+            assert watch.sim_time() < start + 10.0, f"the {arm} arm never took its target"
+
+    def errors(arm: str) -> list[tuple[float, float]]:
+        point = TWO_ARMS_TARGETS[arm]
+        return [
+            (o.t, float(np.linalg.norm(np.array(o.xyz) - point)))
+            for o in watch.get(hands[arm])
+            if o.xyz is not None and o.t >= start
+        ]
+
+    def settled(arm: str) -> bool:
+        now = watch.sim_time()
+        recent = [e for t, e in errors(arm) if t > now - 0.5]
+        return len(recent) > 5 and np.median(recent) < 0.005
+
+    deadline = time.monotonic() + 60.0
+    while not all(settled(arm) for arm in hands):
+        assert watch.sim_time() < start + 15.0, {
+            arm: round(1000 * min(e for _, e in errors(arm)), 2) for arm in hands
+        }
+        assert time.monotonic() < deadline, "sim time too slow"
+        time.sleep(0.2)
+    reached = {arm: next(t for t, e in errors(arm) if e < 0.005) - start for arm in hands}
+    print(
+        "\nstereo-seen hands within 5 mm of their targets after "
+        + ", ".join(f"{arm} {t:.2f} s" for arm, t in reached.items())
+        + " of sim time"
+    )
+    # Each controller commanded its own joints only: the torso obeyed the right arm alone.
+    info = bus.call(keys.part_rpc(ROBOT, "torso"), encode_request("info"), timeout=5.0)
+    assert {source for _, source in info["obeyed_log"]} == {"arm_right"}
+    info = bus.call(keys.part_rpc(ROBOT, "left_arm"), encode_request("info"), timeout=5.0)
+    assert {source for _, source in info["obeyed_log"]} == {"arm_left"}
+    assert watch.get(keys.belief("arm_left"))[-1].joints[0] == "left_arm/shoulder_pitch"

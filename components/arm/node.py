@@ -12,6 +12,11 @@ sends velocities and stops on palm contact (``<robot>/skin/<arm>_hand``); the IK
 sends position moves. Parameters: ``components/active_inference/defaults.toml``, a file
 (``--params``) and ``--set KEY=VALUE`` overrides; the IK controller takes its joints' limits
 from the same ``limits_deg`` table, so that both controllers work in the same box.
+
+Both arms at once are two instances, and the default belief has torso_yaw in it: two default
+instances would both command torso_yaw, each undoing the other. Leave the torso out of the
+second one's belief, e.g. ``aicub arm --arm left --set 'joints=["shoulder_pitch",
+"shoulder_roll", "shoulder_yaw", "elbow"]'`` (as experiments/moving.py does).
 """
 
 from __future__ import annotations
@@ -41,7 +46,14 @@ HAND_KEYS = {"right": keys.VISION_HAND, "left": keys.VISION_HAND_LEFT}
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="aicub arm", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--arm", choices=("right", "left"), default="right")
+    parser.add_argument(
+        "--arm",
+        choices=("right", "left"),
+        default="right",
+        help="the arm (default right); the default joints include torso_yaw, so a second "
+        "instance for the other arm must leave it out (--set joints=[...]), or two "
+        "controllers command the torso",
+    )
     parser.add_argument("--controller", choices=CONTROLLERS, default="active-inference")
     parser.add_argument(
         "--name", help="component and source name (default <arm>_arm_ai or <arm>_arm_ik)"
