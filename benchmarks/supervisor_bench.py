@@ -20,12 +20,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from deploy import control
 from deploy.cli import COMMANDS
 from deploy.deployment import DeploymentError, load, resolve
-from tests.deployed import Deployed, handover, part_info
+from tests.deployed import NORMAL_WINDOW_S, Deployed, Handover, handover, part_info
 
 CONTROL_PERIOD = 0.020  # s of sim time
 SWAPPED_PARTS = ("torso", "right_arm")
@@ -95,7 +97,7 @@ def main() -> int:
     print(f"deployment {args.file} {note}".rstrip())
 
     startups, restarts, hangs = [], {}, []
-    swaps: list[tuple[str, float, float, float, int]] = []
+    swaps: list[tuple[str, float, Handover]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeats):
             d = Deployed(Path(tmp), text, f"bench{i}")
@@ -134,8 +136,8 @@ def main() -> int:
                                 continue
                             time.sleep(1.0)
                             for p in SWAPPED_PARTS:
-                                gap, jitter, late = handover(before[p], part_info(d, p), old, new)
-                                swaps.append((f"{p} {old} → {new}", took, gap, jitter, late))
+                                h = handover(before[p], part_info(d, p), old, new)
+                                swaps.append((f"{p} {old} → {new}", took, h))
             finally:
                 d.close()
 
@@ -144,17 +146,25 @@ def main() -> int:
     for name, values in restarts.items():
         print(f"  {name:<10} {summary(values)}")
     print(f"hung (SIGSTOP) {victim} replaced after: {summary(hangs)} (lease 1 s)")
-    for label, took, gap, jitter, late in swaps:
+    for label, took, h in swaps:
+        normal = np.array(h.intervals or [np.nan]) / CONTROL_PERIOD
         print(
-            f"swap {label}: {took:.2f} s; {1000 * gap:.0f} ms = {gap / CONTROL_PERIOD:.2f} "
-            f"control periods between obeyed commands (one controller's own intervals in the "
-            f"second before: up to {1000 * jitter:.0f} ms); old obeyed after new: {late}"
+            f"swap {label}: {took:.2f} s; gap {1000 * h.gap:.0f} ms = "
+            f"{h.gap / CONTROL_PERIOD:.2f} periods between obeyed commands; the old "
+            f"controller's own intervals in the {NORMAL_WINDOW_S:g} s before: median "
+            f"{np.median(normal):.2f}, max {normal.max():.2f} periods; old obeyed after new: "
+            f"{h.late_old}"
         )
     if swaps:
-        gaps = [s[2] / CONTROL_PERIOD for s in swaps]
+        gaps = np.array([h.gap for _, _, h in swaps]) / CONTROL_PERIOD
+        normal = np.concatenate([[np.nan], *(h.intervals for _, _, h in swaps)]) / CONTROL_PERIOD
+        within = sum(h.gap <= h.bound(CONTROL_PERIOD) for _, _, h in swaps)
         print(
-            f"swap gap: median {statistics.median(gaps):.2f}, max {max(gaps):.2f} periods "
-            f"over {len(gaps)} handovers"
+            f"swap gap: median {np.median(gaps):.2f}, max {gaps.max():.2f} periods over "
+            f"{len(gaps)} handovers; the controllers' normal command intervals: median "
+            f"{np.nanmedian(normal):.2f}, max {np.nanmax(normal):.2f} periods; gap within the old "
+            f"controller's largest normal interval (at least a period) + a period: "
+            f"{within}/{len(gaps)}"
         )
     if not swaps:
         print("swap: not measured (the deployment has no arm_ai/arm_ik controllers yet)")

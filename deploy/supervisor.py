@@ -504,9 +504,8 @@ class Supervisor:
         controller stays obeyed until the new one's first command, which switches the part
         (``set_active_source`` with ``handover``), so the handover adds no gap beyond the
         old controller's own command interval and no period obeys both. Waits until every
-        part has switched. If a part
-        refuses, or the new controller never commands it, the parts are given back to the
-        old controller and RpcError says why.
+        part has switched. If a part refuses, or the new controller never commands it, the
+        parts are given back to the old controller and RpcError says why.
         """
         errors = self._set_active_sources(parts, new.name, handover=True)
         if all(e is None for e in errors.values()):

@@ -17,8 +17,9 @@ whom the robot obeyed.
 
 **Handover** (a controller swap): ``set_active_source(new, handover=True)`` keeps the current
 source in charge until ``new``'s first command arrives; that command is obeyed and makes
-``new`` the active source. So the part never goes a period without an obeyed command, and
-never obeys two sources in one period, whatever the delays of the rpc and of the processes.
+``new`` the active source. So the handover adds no gap beyond the old controller's own
+command interval, and the part never obeys two sources in one period, whatever the delays of
+the rpc and of the processes.
 """
 
 from __future__ import annotations

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import math
 import os
 import signal
 import subprocess
@@ -15,6 +14,7 @@ try:
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -154,24 +154,44 @@ class Deployed:
         return left
 
 
-def handover(before: dict, after: dict, old: str, new: str) -> tuple[float, float, int]:
-    """How one part changed hands, from the robot's log of obeyed commands (arrival sim time,
-    source) since ``before`` (the part's info then).
+#: The seconds before a switch whose command intervals count as the old controller's normal ones.
+NORMAL_WINDOW_S = 10.0
 
-    Returns (the sim time between the last command obeyed from the old controller and the
-    first from the new one; the longest interval between the old one's obeyed commands in
-    the second before, i.e. the robot's ordinary command jitter, NaN if it was not commanding;
-    old commands obeyed after the new one's first).
-    """
+
+@dataclass(frozen=True)
+class Handover:
+    """How one part changed hands, from the robot's log of obeyed commands (arrival sim time,
+    source). Times are sim seconds."""
+
+    switch: float  #: the new controller's first obeyed command
+    gap: float  #: from the old controller's last obeyed command to ``switch``
+    #: The old controller's intervals between obeyed commands in the ``NORMAL_WINDOW_S`` before
+    #: the switch: its ordinary command jitter (empty if it was not commanding).
+    intervals: list[float]
+    late_old: int  #: old commands obeyed after the new one's first
+
+    def bound(self, period: float) -> float:
+        """The most the design lets ``gap`` be: the old controller stays obeyed until the new
+        one's first command, so the gap is within the old one's own command interval (at most
+        its largest normal one, and at least a period) plus the new one's period."""
+        return max([period, *self.intervals]) + period
+
+
+def handover(before: dict, after: dict, old: str, new: str) -> Handover:
+    """The handover of one part between two part infos (``before`` taken before the swap)."""
     since = before["obeyed_log"][-1][0]
     log = [e for e in after["obeyed_log"] if e[1] in (old, new) and e[0] >= since]
     first_new = next(i for i, (_, source) in enumerate(log) if source == new)
     late_old = sum(1 for _, source in log[first_new:] if source == old)
     switch = log[first_new][0]
-    steady = [e[0] for e in after["obeyed_log"] if e[1] == old and switch - 1.0 <= e[0] < switch]
-    jitter = max((b - a for a, b in itertools.pairwise(steady)), default=math.nan)
+    steady = [
+        t
+        for t, source in after["obeyed_log"]
+        if source == old and switch - NORMAL_WINDOW_S <= t < switch
+    ]
+    intervals = [b - a for a, b in itertools.pairwise(steady)]
     previous = log[first_new - 1][0] if first_new else since
-    return switch - previous, jitter, late_old
+    return Handover(switch, switch - previous, intervals, late_old)
 
 
 def part_info(d: Deployed, part: str) -> dict:
