@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from components.active_inference import params
 from components.active_inference.arm_model import ArmModel
 from components.active_inference.free_energy import (
     Prediction,
@@ -17,6 +18,7 @@ from components.active_inference.free_energy import (
     resolved_pull,
 )
 from components.active_inference.head_model import HeadModel
+from components.arm.active_inference import ActiveInferenceArm
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
 
@@ -57,54 +59,98 @@ def seed_mu():
     return np.array([SEED_POSE[j] for j in ARM_JOINTS])
 
 
+def assert_gradients_are_central_differences(predict, state, sensation, variances, jac=None):
+    """∂F/∂μ, ∂F/∂μ′, ∂F/∂a of :func:`gradients` against central differences of F as written.
+
+    ``predict(μ, exact)`` is the model's Prediction at μ; ``jac`` the visual Jacobian ∂g_v/∂μ
+    (None without a visual term). F needs f only (exact=False skips ∂f/∂μ); the analytic
+    ∂F/∂μ takes the exact ∂f/∂μ.
+    """
+    mu, mu_dot = state.mu, state.mu_dot
+
+    def energy_of_mu(m):
+        return free_energy(State(m, mu_dot, state.action), sensation, predict(m, False), variances)
+
+    def energy_of_mu_dot(md):
+        return free_energy(State(mu, md, state.action), sensation, predict(mu, False), variances)
+
+    def energy_of_action(a):
+        # The sensory consequences of holding a for one period: s_p + aT, s_v + J a T, and
+        # the encoders' velocity is a itself.
+        moved = Sensation(
+            None if sensation.s_p is None else sensation.s_p + a * T,
+            None if sensation.s_v is None else sensation.s_v + jac @ a * T,
+            None if sensation.s_p_dot is None else sensation.s_p_dot + a,
+        )
+        return free_energy(state, moved, predict(mu, False), variances)
+
+    grads = gradients(state, sensation, predict(mu, True), variances, T)
+    np.testing.assert_allclose(grads.mu, numeric_gradient(energy_of_mu, mu), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        grads.mu_dot, numeric_gradient(energy_of_mu_dot, mu_dot), rtol=1e-6, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        grads.action, numeric_gradient(energy_of_action, np.zeros(mu.size)), rtol=1e-6, atol=1e-8
+    )
+
+
+def random_arm_case(rng, model, mu, space):
+    """A state near ``mu``, a sensation and a target ρ near the predicted hand."""
+    scale = 1.0 if space == "3d" else 500.0  # px per m, roughly
+    n = mu.size
+    state = State(mu, rng.normal(0, 0.05, n), rng.normal(0, 0.05, n))
+    g, jac = model.hand(mu, SEED_POSE)
+    rho = g + rng.normal(0, 0.05, model.visual_size) * scale
+    sensation = Sensation(
+        mu + rng.normal(0, 0.05, n),
+        g + rng.normal(0, 0.01, g.size) * scale,
+        s_p_dot=rng.normal(0, 0.05, n),
+    )
+    return state, sensation, rho, jac
+
+
 @pytest.mark.parametrize("space", ["3d", "2d"])
 def test_arm_gradients_equal_central_differences_of_free_energy(space):
     """∂F/∂μ, ∂F/∂μ′, ∂F/∂a as implemented equal the numerical gradients of F as written."""
     rng = np.random.default_rng(7 if space == "3d" else 8)
     model = ArmModel("right", ARM_JOINTS, space, attractor_gain=1.5)
-    scale = 1.0 if space == "3d" else 500.0  # px per m, roughly
+    scale = 1.0 if space == "3d" else 500.0
     variances = Variances(0.1, 0.005 * scale**2, 0.1, velocity=2.0)
     for _ in range(5):
         mu = seed_mu() + rng.uniform(-0.15, 0.15, 4)
-        state = State(mu, rng.normal(0, 0.05, 4), rng.normal(0, 0.05, 4))
-        g, jac = model.hand(mu, SEED_POSE)
-        rho = g + rng.normal(0, 0.05, model.visual_size) * scale
-        sensation = Sensation(
-            mu + rng.normal(0, 0.05, 4),
-            g + rng.normal(0, 0.01, g.size) * scale,
-            s_p_dot=rng.normal(0, 0.05, 4),
+        state, sensation, rho, jac = random_arm_case(rng, model, mu, space)
+        assert_gradients_are_central_differences(
+            lambda m, exact, rho=rho: model.predict(m, SEED_POSE, rho, exact),
+            state,
+            sensation,
+            variances,
+            jac,
         )
 
-        def energy_of_mu(m, state=state, sensation=sensation, rho=rho):
-            prediction = model.predict(m, SEED_POSE, rho, exact_attractor_gradient=False)
-            return free_energy(
-                State(m, state.mu_dot, state.action), sensation, prediction, variances
-            )
 
-        def energy_of_mu_dot(md, state=state, sensation=sensation, rho=rho):
-            prediction = model.predict(state.mu, SEED_POSE, rho, False)
-            return free_energy(State(state.mu, md, state.action), sensation, prediction, variances)
-
-        def energy_of_action(a, state=state, sensation=sensation, rho=rho, jac=jac):
-            # The sensory consequences of holding a for one period: s_p + aT, s_v + J a T,
-            # and the encoders' velocity is a itself.
-            moved = Sensation(
-                sensation.s_p + a * T, sensation.s_v + jac @ a * T, sensation.s_p_dot + a
-            )
-            prediction = model.predict(state.mu, SEED_POSE, rho, False)
-            return free_energy(state, moved, prediction, variances)
-
-        prediction = model.predict(mu, SEED_POSE, rho, exact_attractor_gradient=True)
-        grads = gradients(state, sensation, prediction, variances, T)
-        np.testing.assert_allclose(
-            grads.mu, numeric_gradient(energy_of_mu, mu), rtol=1e-5, atol=1e-5
+@pytest.mark.parametrize("space", ["3d", "2d"])
+def test_production_arm_model_gradients_equal_central_differences(space):
+    """The controller's own model (belief limits, f scaled to the speed limit) and variances:
+    the speed scaling is active in most cases, and the gradients still descend F."""
+    arm = ActiveInferenceArm("arm", "right", params.load("arm", overrides=[f'space="{space}"']))
+    model, variances = arm.model, arm.params.variances()
+    assert model.limits is not None and model.speed_limit is not None
+    rng = np.random.default_rng(9 if space == "3d" else 10)
+    scaled = 0
+    for _ in range(8):
+        mu = seed_mu() + rng.uniform(-0.15, 0.15, 4)
+        mu = np.clip(mu, arm.limits.mu_min + 0.01, arm.limits.mu_max - 0.01)
+        state, sensation, rho, jac = random_arm_case(rng, model, mu, space)
+        f = model.predict(mu, SEED_POSE, rho, False).f
+        scaled += bool(np.max(np.abs(f)) >= model.speed_limit - 1e-12)
+        assert_gradients_are_central_differences(
+            lambda m, exact, rho=rho: model.predict(m, SEED_POSE, rho, exact),
+            state,
+            sensation,
+            variances,
+            jac,
         )
-        np.testing.assert_allclose(
-            grads.mu_dot, numeric_gradient(energy_of_mu_dot, state.mu_dot), rtol=1e-6, atol=1e-6
-        )
-        np.testing.assert_allclose(
-            grads.action, numeric_gradient(energy_of_action, np.zeros(4)), rtol=1e-6, atol=1e-8
-        )
+    assert scaled >= 4
 
 
 def test_minus_identity_replaces_the_attractor_jacobian():
@@ -178,22 +224,17 @@ def head_mu():
 def test_head_gradients_equal_central_differences_of_free_energy():
     rng = np.random.default_rng(3)
     model = HeadModel(HEAD_JOINTS, attractor_gain=2.0)
-    variances = Variances(0.1, 1.0, 0.5)
+    variances = Variances(0.1, 1.0, 0.5, velocity=2.0)
     point = nominal_model().marker_position("right", SEED_POSE) + np.array([0.02, -0.03, 0.05])
     for _ in range(5):
         mu = head_mu() + rng.uniform(-0.1, 0.1, 3)
         state = State(mu, rng.normal(0, 0.05, 3), rng.normal(0, 0.05, 3))
-        sensation = Sensation(mu + rng.normal(0, 0.05, 3))
-
-        def energy_of_mu(m, state=state, sensation=sensation):
-            prediction = model.predict(m, SEED_POSE, point, False)
-            return free_energy(
-                State(m, state.mu_dot, state.action), sensation, prediction, variances
-            )
-
-        grads = gradients(state, sensation, model.predict(mu, SEED_POSE, point, True), variances, T)
-        np.testing.assert_allclose(
-            grads.mu, numeric_gradient(energy_of_mu, mu), rtol=1e-5, atol=1e-5
+        sensation = Sensation(mu + rng.normal(0, 0.05, 3), s_p_dot=rng.normal(0, 0.05, 3))
+        assert_gradients_are_central_differences(
+            lambda m, exact: model.predict(m, SEED_POSE, point, exact),
+            state,
+            sensation,
+            variances,
         )
 
 
