@@ -51,6 +51,11 @@ def test_file_then_overrides_win(tmp_path):
         ('joints=["elbow", "wrist_roll"]', "no gain for joint 'wrist_roll'"),
         ("limits_deg.elbow=[50, 10]", "arm.limits_deg.elbow: min 50.0 is not below max 10.0"),
         ("camera_size=[320]", "arm.camera_size: expected 2 values"),
+        ("camera_size=[0, 240]", r"arm.camera_size: width and height must be positive"),
+        ("camera_size=[320, -240]", r"arm.camera_size: width and height must be positive"),
+        ("camera_fovy_deg=200", r"arm.camera_fovy_deg: must be in \(0, 180\) deg, got 200"),
+        ("camera_fovy_deg=180", r"arm.camera_fovy_deg: must be in \(0, 180\)"),
+        ("camera_fovy_deg=0", r"arm.camera_fovy_deg: must be in \(0, 180\)"),
         ("sigma_p", "expected KEY=VALUE"),
     ],
 )

@@ -2,7 +2,8 @@
 
 A parameter file has an ``[arm]`` and a ``[head]`` table (see ``defaults.toml`` for every key,
 its unit and why it has its value). Loading is strict: an unknown key, a value of the wrong
-type, a non-positive variance or period, or a joint without limits raises
+type, a non-positive variance or period, a camera of non-positive size or with a vertical
+field of view outside (0, 180)°, or a joint without limits raises
 :class:`ParamsError` naming the file (or ``--set``) and the key.
 """
 
@@ -67,11 +68,19 @@ class CommonParams:
             "mu_dot_limit_deg",
             "action_limit_deg",
             "max_observation_age",
-            "camera_fovy_deg",
         )
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ParamsError(f"{where}.{name}: must be positive, got {getattr(self, name)}")
+        if not 0 < self.camera_fovy_deg < 180:
+            raise ParamsError(
+                f"{where}.camera_fovy_deg: must be in (0, 180) deg, got {self.camera_fovy_deg}"
+            )
+        if not all(size > 0 for size in self.camera_size):
+            raise ParamsError(
+                f"{where}.camera_size: width and height must be positive, got "
+                f"{list(self.camera_size)}"
+            )
         if not self.joints or len(set(self.joints)) != len(self.joints):
             raise ParamsError(f"{where}.joints: must be a non-empty list without repeats")
         for joint in self.joints:
