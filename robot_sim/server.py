@@ -51,19 +51,29 @@ class Pacer:
     """Keeps sim time at ``rtf`` × wall time; ``rtf=None`` runs free.
 
     When the simulation falls more than ``max_lag`` (s of wall time) behind, it does not race
-    to catch up (that would burst messages); the schedule restarts from now.
+    to catch up (that would burst messages); the schedule restarts from now. ``clock`` (s) and
+    ``sleep`` are the wall clock's, replaceable for tests.
     """
 
-    def __init__(self, rtf: float | None, max_lag: float = 0.1) -> None:
+    def __init__(
+        self,
+        rtf: float | None,
+        max_lag: float = 0.1,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         self.rtf = rtf
         self.max_lag = max_lag
+        self._clock = clock
+        self._sleep = sleep
         self.resets = 0
         self._anchor: tuple[float, float] | None = None
         self._window: tuple[float, float] | None = None
         self.achieved: float | None = None
 
     def wait(self, sim_t: float) -> None:
-        now = time.monotonic()
+        """Return when wall time has caught up with sim time ``sim_t`` (s)."""
+        now = self._clock()
         self._measure(now, sim_t)
         if self.rtf is None:
             return
@@ -72,7 +82,7 @@ class Pacer:
         wall0, sim0 = self._anchor
         due = wall0 + (sim_t - sim0) / self.rtf
         if due - now >= 0.001:
-            time.sleep(due - now)
+            self._sleep(due - now)
         elif now - due > self.max_lag:
             self._anchor = (now, sim_t)
             self.resets += 1

@@ -32,17 +32,20 @@ MARKER_HSV = ((15, 101, 144), (34, 231, 255))
 
 
 class Collector:
-    """Keeps every message received on some keys."""
+    """Keeps every message received on some keys, with its wall-clock arrival time."""
 
     def __init__(self, bus: Bus) -> None:
         self.bus = bus
         self.messages: dict[str, list[Message]] = defaultdict(list)
+        self.arrivals: dict[str, list[float]] = defaultdict(list)  # time.monotonic(), s
         self._lock = threading.Lock()
 
     def listen(self, key: str, message_type: type[Message]) -> None:
         def keep(k: str, msg: Message) -> None:
+            now = time.monotonic()
             with self._lock:
                 self.messages[k].append(msg)
+                self.arrivals[k].append(now)
 
         self.bus.subscribe(key, message_type, keep)
 
@@ -50,9 +53,16 @@ class Collector:
         with self._lock:
             return list(self.messages[key])
 
+    def timed(self, key: str, after: float) -> list[tuple[float, Message]]:
+        """(arrival time, message) of the messages on ``key`` with sim time t > ``after``."""
+        with self._lock:
+            pairs = zip(self.arrivals[key], self.messages[key], strict=True)
+            return [(arrival, m) for arrival, m in pairs if m.t > after]
+
     def clear(self) -> None:
         with self._lock:
             self.messages.clear()
+            self.arrivals.clear()
 
     def first(self, key: str, accept, timeout: float = 20.0) -> Message:
         """The first message on ``key`` for which ``accept(message)`` holds."""
@@ -122,26 +132,27 @@ def send_for(bus: Bus, part: str, cmd: JointCommand, seconds: float, period: flo
 class Robot:
     """A running router + ``aicub sim`` and a client listening to everything it publishes."""
 
-    def __init__(self, stack: Stack, *args: str) -> None:
+    def __init__(self, stack: Stack, *args: str, prefix: str = ROBOT) -> None:
         self.stack = stack
-        stack.start("sim", ["sim", *args])
+        self.prefix = prefix
+        stack.start("sim", ["sim", *args, *(["--robot", prefix] if prefix != ROBOT else [])])
         stack.wait_alive("sim")
         self.bus = stack.bus()
         self.seen = Collector(self.bus)
         for part in PARTS:
-            self.seen.listen(keys.state(ROBOT, part), JointState)
+            self.seen.listen(keys.state(prefix, part), JointState)
         for eye in ("left", "right"):
-            self.seen.listen(keys.camera(ROBOT, eye), Image)
-        self.seen.listen(keys.world_truth(ROBOT), WorldTruth)
+            self.seen.listen(keys.camera(prefix, eye), Image)
+        self.seen.listen(keys.world_truth(prefix), WorldTruth)
         for hand in ("right_hand", "left_hand"):
-            self.seen.listen(keys.skin(ROBOT, hand), Touch)
-        self.seen.wait(keys.state(ROBOT, "right_arm"))
+            self.seen.listen(keys.skin(prefix, hand), Touch)
+        self.seen.wait(keys.state(prefix, "right_arm"))
 
     def world(self, op: str, **args) -> dict:
-        return rpc(self.bus, keys.world_rpc(ROBOT), op, **args)
+        return rpc(self.bus, keys.world_rpc(self.prefix), op, **args)
 
     def part(self, part: str, op: str, **args) -> dict:
-        return rpc(self.bus, keys.part_rpc(ROBOT, part), op, **args)
+        return rpc(self.bus, keys.part_rpc(self.prefix, part), op, **args)
 
     def reset(self, pose: dict[str, float] | None = None) -> float:
         """Reset the world (and forget what was received); returns the sim time of the reset."""
@@ -155,7 +166,7 @@ class Robot:
         """Complete sets of part states after sim time ``after``, by seq."""
         by_seq: dict[int, dict[str, JointState]] = defaultdict(dict)
         for part in PARTS:
-            for s in self.seen.get(keys.state(ROBOT, part)):
+            for s in self.seen.get(keys.state(self.prefix, part)):
                 if s.t > after:
                     by_seq[s.seq][part] = s
         return {seq: parts for seq, parts in by_seq.items() if len(parts) == len(PARTS)}
@@ -166,8 +177,8 @@ class Robot:
     def states_until(self, part: str, t: float) -> list[JointState]:
         """All states of ``part`` received so far, once one with sim time past ``t`` arrived
         (waiting in sim time keeps the tests right on a loaded machine, whatever the rtf)."""
-        self.seen.wait(keys.state(ROBOT, part), after=t, timeout=60.0)
-        return self.seen.get(keys.state(ROBOT, part))
+        self.seen.wait(keys.state(self.prefix, part), after=t, timeout=60.0)
+        return self.seen.get(keys.state(self.prefix, part))
 
 
 @pytest.fixture(scope="module")
@@ -179,19 +190,35 @@ def robot(tmp_path_factory):
         stack.close()
 
 
-def test_rates_are_100_hz_for_states_and_30_hz_for_images_in_sim_time(robot):
+def rate(times: np.ndarray) -> float:
+    """Messages per second over the span of ``times`` (s)."""
+    return (len(times) - 1) / (times[-1] - times[0])
+
+
+def test_rates_are_100_hz_for_states_and_30_hz_for_images_in_sim_and_wall_time(robot):
+    """States, truth and touch at 100 Hz and images at 30 Hz (±15%, as the issue asks), both
+    in the messages' own sim time ``t`` and in wall-clock arrival time at this client; and the
+    server's own achieved real-time factor (its ``info``, over windows of ≥ 2 s) is 1 ± 0.15.
+    A server that keeps sim-time rates but runs at 0.3× real time fails the last two. (At a
+    load average of 4 on 2 cores the arrival rates were within 1% and the factor 0.99.)"""
     t0 = robot.reset()
-    robot.seen.wait(keys.camera(ROBOT, "right"), n=60, after=t0)
+    robot.seen.wait(keys.camera(ROBOT, "right"), n=90, after=t0, timeout=60.0)
     rate_keys = [keys.state(ROBOT, p) for p in PARTS]
     rate_keys += [keys.world_truth(ROBOT), keys.skin(ROBOT, "right_hand")]
-    for key in rate_keys:
-        ts = np.array([m.t for m in robot.seen.get(key) if m.t > t0])
-        assert len(ts) > 150, key
-        assert (len(ts) - 1) / (ts[-1] - ts[0]) == pytest.approx(100.0, rel=0.15), key
+    expected = {key: 100.0 for key in rate_keys}
+    expected |= {keys.camera(ROBOT, eye): 30.0 for eye in ("left", "right")}
+    for key, hz in expected.items():
+        arrivals, messages = zip(*robot.seen.timed(key, after=t0), strict=True)
+        assert len(messages) > 2.5 * hz, key
+        assert rate(np.array([m.t for m in messages])) == pytest.approx(hz, rel=0.15), key
+        assert rate(np.array(arrivals)) == pytest.approx(hz, rel=0.15), key
+    deadline = time.monotonic() + 20.0
+    while (achieved := robot.world("info")["rtf_achieved"]) is None:
+        assert time.monotonic() < deadline, "the server measured no real-time factor"
+        time.sleep(0.5)
+    assert achieved == pytest.approx(1.0, abs=0.15)
     for eye in ("left", "right"):
         images = [m for m in robot.seen.get(keys.camera(ROBOT, eye)) if m.t > t0]
-        ts = np.array([m.t for m in images])
-        assert (len(ts) - 1) / (ts[-1] - ts[0]) == pytest.approx(30.0, rel=0.15), eye
         for image in images:
             assert (image.width, image.height, image.encoding) == (320, 240, "rgb8")
             assert len(image.data) == 320 * 240 * 3
@@ -446,13 +473,15 @@ def test_discrepancy_moves_the_true_marker_by_the_configured_amount(stack):
         assert np.linalg.norm(configured) > 0.005  # a body error that IK would feel
 
 
-def test_encoder_noise_and_the_large_camera(stack):
-    robot = Robot(stack, "--encoder-noise-deg", "2", "--camera-size", "640x480", "--seed", "1")
-    t0 = robot.reset()
-    image = robot.seen.wait(keys.camera(ROBOT, "left"), after=t0)[0]
+def test_encoder_noise_the_large_camera_and_another_robot_prefix(stack):
+    robot = Robot(
+        stack, "--encoder-noise-deg", "2", "--camera-size", "640x480", "--seed", "1", prefix="X"
+    )
+    t0 = robot.reset()  # the rpc answers on X/world/rpc
+    image = robot.seen.wait(keys.camera("X", "left"), after=t0)[0]
     assert (image.width, image.height, len(image.data)) == (640, 480, 640 * 480 * 3)
     assert image.K[0] == pytest.approx(514.681, abs=1e-3) and image.K[2] == 320.0
-    states = robot.seen.wait(keys.state(ROBOT, "right_arm"), n=200, after=t0)
+    states = robot.seen.wait("X/right_arm/state", n=200, after=t0)
     elbow = joint(states, "elbow")[:, 1]
     assert np.degrees(np.std(elbow)) == pytest.approx(2.0, rel=0.2)
     assert np.degrees(np.mean(elbow)) == pytest.approx(55.48, abs=0.5)
