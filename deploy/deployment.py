@@ -77,6 +77,17 @@ RESERVED_NAMES = ("router", "supervisor")
 _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 #: Subcommands that are the supervisor's own clients, not components.
 NOT_COMPONENTS = ("up", "down", "ps", "start", "stop", "restart", "swap")
+#: The liveliness token ``aicub/alive/<token>`` each component command announces: a fixed
+#: name, or None for the commands that announce their ``--name`` (the supervisor passes the
+#: component's name). Other subcommands announce nothing: the supervisor would never see them.
+COMPONENT_TOKENS: dict[str, str | None] = {
+    "sim": "sim",
+    "vision": "vision",
+    "arm": None,
+    "head": None,
+    "record": None,
+    "replay": None,
+}
 
 
 class DeploymentError(ValueError):
@@ -136,9 +147,13 @@ class Component:
     user: str | None = None
 
     def argv(self, run_dir: Path, deployment_dir: Path) -> list[str]:
-        """The subcommand and its arguments with the placeholders filled in."""
+        """The subcommand and its arguments with the placeholders filled in, and ``--name``
+        for a command that announces its ``--name`` (so that its token is the component's)."""
         values = {"name": self.name, "run_dir": str(run_dir), "deployment_dir": str(deployment_dir)}
-        return [self.command, *(arg.format(**values) for arg in self.args)]
+        args = [arg.format(**values) for arg in self.args]
+        if COMPONENT_TOKENS.get(self.command, "") is None and _name_option(args) is None:
+            args += ["--name", self.name]
+        return [self.command, *args]
 
 
 @dataclass(frozen=True)
@@ -376,6 +391,7 @@ def _component(
     args = t.strings("args", default=[])
     for i, arg in enumerate(args):
         _check_placeholders(t, f"args[{i}]", arg)
+    _check_token(t, name, command, args)
     depends_on = t.strings("depends_on", default=[])
     for dep in depends_on:
         if dep not in earlier:
@@ -401,6 +417,41 @@ def _component(
         user=user,
         **fields,
     )
+
+
+def _name_option(args: list[str]) -> str | None:
+    """The value of ``--name`` (or ``--name=``) in ``args``, None when there is none."""
+    for i, arg in enumerate(args):
+        if arg == "--name":
+            return args[i + 1] if i + 1 < len(args) else ""
+        if arg.startswith("--name="):
+            return arg.removeprefix("--name=")
+    return None
+
+
+def _check_token(t: _Table, name: str, command: str, args: list[str]) -> None:
+    """The component must announce ``aicub/alive/<name>``, or the supervisor waits for a
+    token that never comes."""
+    if command not in COMPONENT_TOKENS:
+        t.fail(
+            "command",
+            f"{command!r} announces no liveliness token, so it cannot be a component "
+            f"(component commands: {', '.join(COMPONENT_TOKENS)})",
+        )
+    fixed = COMPONENT_TOKENS[command]
+    if fixed is not None and fixed != name:
+        t.fail(
+            "name",
+            f"`aicub {command}` announces itself as {fixed!r} (aicub/alive/{fixed}): "
+            f"name the component {fixed!r}",
+        )
+    given = _name_option(args)
+    if given is not None and given.replace("{name}", name) != name:
+        t.fail(
+            "args",
+            f"--name {given!r} would announce aicub/alive/{given}, not the component's name "
+            f"{name!r} (leave --name out: the supervisor passes the component's name)",
+        )
 
 
 def _check_placeholders(t: _Table, key: str, text: str) -> None:

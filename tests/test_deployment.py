@@ -120,7 +120,7 @@ args = ["-o", "{run_dir}/record.mcap", "--name", "{name}", "--deployment", "{dep
         ('[[component]]\nname = "router"\ncommand = "sim"\n', "'router' is reserved"),
         ('[[component]]\nname = "a/b"\ncommand = "sim"\n', "field 'name': 'a/b': use letters"),
         (
-            '[[component]]\nname = "v"\ncommand = "vision"\ndepends_on = ["sim"]\n' + MINIMAL,
+            '[[component]]\nname = "vision"\ncommand = "vision"\ndepends_on = ["sim"]\n' + MINIMAL,
             "field 'depends_on': 'sim' is not a component listed before this one",
         ),
         ("[router]\nlisten = []\n" + MINIMAL, "[router]: field 'listen': needs at least one"),
@@ -137,6 +137,59 @@ def test_errors_name_the_file_the_table_and_the_field(text, expected):
     message = error_of(text)
     assert message.startswith("/deploy/x.toml")
     assert expected in message
+
+
+@pytest.mark.parametrize(
+    ("component", "expected"),
+    [
+        (
+            'name = "eyes"\ncommand = "vision"',
+            "[component 'eyes']: field 'name': `aicub vision` announces itself as 'vision' "
+            "(aicub/alive/vision): name the component 'vision'",
+        ),
+        (
+            'name = "arm_ai"\ncommand = "arm"\nargs = ["--name", "right_arm_ai"]',
+            "[component 'arm_ai']: field 'args': --name 'right_arm_ai' would announce "
+            "aicub/alive/right_arm_ai, not the component's name 'arm_ai'",
+        ),
+        (
+            'name = "rec"\ncommand = "record"\nargs = ["--name=recorder"]',
+            "field 'args': --name 'recorder' would announce aicub/alive/recorder",
+        ),
+        (
+            'name = "echo"\ncommand = "echo"',
+            "[component 'echo']: field 'command': 'echo' announces no liveliness token, so it "
+            "cannot be a component",
+        ),
+    ],
+)
+def test_a_component_must_announce_its_own_name(component, expected):
+    """Else the supervisor would wait start_timeout_s for a token that never comes."""
+    with pytest.raises(DeploymentError) as exc:
+        parse(tomllib.loads(f"[[component]]\n{component}\n"), Path("/x.toml"), COMMANDS | {"echo"})
+    assert expected in str(exc.value)
+
+
+def test_the_supervisor_passes_the_component_name_to_commands_that_take_one():
+    d = parsed(
+        """
+[[component]]
+name = "arm_ai"
+command = "arm"
+args = ["--arm", "right"]
+[[component]]
+name = "head"
+command = "head"
+args = ["--name", "{name}"]
+[[component]]
+name = "vision"
+command = "vision"
+"""
+    )
+    arm, head, vision = (c.argv(Path("/runs/1"), d.directory) for c in d.components)
+    assert arm == ["arm", "--arm", "right", "--name", "arm_ai"]
+    assert head == ["head", "--name", "head"]  # given: not twice
+    assert vision == ["vision"]  # announces "vision" whatever it is told
 
 
 def test_not_toml_and_missing_file(tmp_path):

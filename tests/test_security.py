@@ -32,7 +32,7 @@ name = "sim"
 command = "sim"
 [[component]]
 name = "arm"          # a standby: the test logs in with its user to command the robot
-command = "vision"
+command = "arm"
 autostart = false
 """
 

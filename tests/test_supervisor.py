@@ -13,7 +13,7 @@ import pytest
 
 from deploy import control
 from tests.deployed import Deployed, running
-from tests.processes import ROOT
+from tests.processes import ROOT, free_port
 
 pytestmark = pytest.mark.slow
 
@@ -139,7 +139,7 @@ def test_crash_loop_is_marked_failed_after_its_restart_budget(deploy):
     crashing = """
 [[component]]
 name = "broken"
-command = "vision"
+command = "head"
 args = ["--no-such-option"]
 required = false
 max_restarts = 2
@@ -162,7 +162,7 @@ def test_required_component_that_cannot_start_stops_the_deployment(deploy):
     crashing = """
 [[component]]
 name = "broken"
-command = "vision"
+command = "head"
 args = ["--no-such-option"]
 max_restarts = 1
 """
@@ -173,6 +173,25 @@ max_restarts = 1
     assert "unrecognized arguments: --no-such-option" in out
     pids = {int(w) for w in _started_pids(out)}
     assert pids and d.wait_gone(pids, timeout=5) == set()
+
+
+def test_required_component_that_never_goes_live_stops_the_deployment(deploy):
+    silent = f"""
+[[component]]
+name = "vision"
+command = "vision"
+connect = ["tcp/127.0.0.1:{free_port()}"]   # no router there: it waits, never announcing
+start_timeout_s = 3
+max_restarts = 0
+"""
+    d = deploy(FAST_RESTARTS + silent)
+    assert d.proc.wait(60) == 1
+    out = d.log()
+    assert "deployment test did not start: vision did not come up" in out
+    assert "not live within 3 s" in out
+    pids = {int(w) for w in _started_pids(out)}
+    assert len(pids) == 2  # the router and vision
+    assert d.wait_gone(pids | {d.proc.pid}, timeout=5) == set()
 
 
 def _started_pids(out: str) -> list[str]:
