@@ -214,3 +214,26 @@ def test_bad_files_get_a_clear_error(tmp_path, capsys):
     junk.write_bytes(b"not an mcap file at all")
     assert plots.main([str(junk), "-o", str(tmp_path)]) == 1
     assert "not an MCAP file" in capsys.readouterr().err
+
+
+def test_a_record_without_3d_data_plots_through_the_cli(tmp_path, capsys):
+    """Torso states only, and a closed record without messages: no 3-D data for the scene
+    (its empty 3-D panel says so), every figure still written, exit status 0."""
+    states = tmp_path / "states.mcap"
+    writer = RecordWriter(states)
+    for n, (t, key, message) in enumerate(Reach(duration=0.2).messages()):
+        if key == keys.state("icubSim", "torso"):
+            writer.write(key, T0 + round(t * 1e9) + n, message.encode())
+    writer.close()
+    empty = tmp_path / "empty.mcap"
+    RecordWriter(empty).close()
+    for record in (states, empty):
+        out = tmp_path / record.stem
+        assert plots.main([str(record), "-o", str(out)]) == 0, capsys.readouterr().err
+        assert {p.name for p in out.iterdir()} == {
+            "free_energy.png",
+            "target_error.png",
+            "encoders.png",
+            "scene.png",
+        }
+        assert pixels(out / "scene.png")[..., :3].std() > 0.05

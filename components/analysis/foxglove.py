@@ -35,7 +35,6 @@ import argparse
 import base64
 import json
 import logging
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import version
@@ -48,6 +47,7 @@ from mcap.writer import CompressionType, Writer
 from scipy.spatial.transform import Rotation
 
 from components.analysis.foxglove_schemas import SCHEMAS
+from components.records import failure
 from components.records.layout import decode_payload
 from components.records.reader import RawMessage, Recording
 from kinematics import ICubModel, nominal_model
@@ -298,6 +298,9 @@ class FoxgloveWriter:
             log.warning("%s at %d: undecodable payload left out: %s", raw.key, raw.log_time, exc)
             self._leave_out(f"{raw.key}: undecodable payload")
             return
+        if not message.t >= 0:  # MCAP and Foxglove times are unsigned
+            self._leave_out(f"{raw.key}: negative sim time")
+            return
         self.add(raw.key, message)
 
     def add(self, key: str, message: Message) -> None:
@@ -390,9 +393,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("choose the format: --foxglove (the only one so far)")
     try:
         summary = export_foxglove(args.files, args.output)
-    except (OSError, ValueError) as exc:
-        print(f"aicub export: {exc}", file=sys.stderr)
-        return 1
+    except Exception as exc:  # any record: a one-line reason, never a traceback
+        return failure.report("aicub export", exc)
     width = max((len(t) for t in summary.topics), default=5)
     print(f"{args.output}:")
     for topic, (schema, count) in sorted(summary.topics.items()):

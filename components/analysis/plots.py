@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import math
 import re
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
@@ -36,6 +35,7 @@ from matplotlib.figure import Figure
 
 from components.analysis.errors import centring_error, target_errors
 from components.analysis.series import BeliefSeries, Run, load_run
+from components.records import failure
 from kinematics.camera import ICUB_SIM_CAMERA
 
 TIME_LABEL = "simulation time (s)"
@@ -75,7 +75,9 @@ def _short(joint: str) -> str:
 
 
 def _nothing(ax: Axes, text: str) -> None:
-    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="grey")
+    """A grey note in the middle of an empty panel (3-D axes place 2-D text with text2D)."""
+    place = ax.text2D if hasattr(ax, "text2D") else ax.text
+    place(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="grey")
 
 
 # --- figures ---------------------------------------------------------------------------------
@@ -148,7 +150,7 @@ def belief_figure(belief: BeliefSeries) -> Figure:
     """μ against s_p, one panel per belief joint (deg)."""
     n = len(belief.joints)
     cols = 2 if n > 1 else 1
-    rows = math.ceil(n / cols)
+    rows = max(math.ceil(n / cols), 1)
     fig = Figure(figsize=(5 * cols, 2.4 * rows + 0.6), layout="tight")
     axes = fig.subplots(rows, cols, sharex=True, squeeze=False).ravel()
     for j, joint in enumerate(belief.joints):
@@ -164,9 +166,12 @@ def belief_figure(belief: BeliefSeries) -> Figure:
         ax.set_title(_short(joint), fontsize="medium")
         ax.set_ylabel("angle (deg)")
         ax.set_xlabel(TIME_LABEL)
-    for ax in axes[n:]:
+    for ax in axes[max(n, 1) :]:
         ax.set_visible(False)
-    axes[0].legend(fontsize="small")
+    if n:
+        axes[0].legend(fontsize="small")
+    else:
+        _nothing(axes[0], "the belief has no joints")
     fig.suptitle(f"{belief.controller}: belief and encoders")
     return fig
 
@@ -181,7 +186,8 @@ def prediction_errors_figure(belief: BeliefSeries) -> Figure:
         ax_d.plot(belief.t, np.degrees(belief.error_dynamics[:, j]), label=_short(joint))
     ax_p.set_ylabel(r"$s_p - \mu$ (deg)")
     ax_p.set_title("proprioceptive prediction error")
-    ax_p.legend(fontsize="x-small", ncol=2)
+    if belief.joints:
+        ax_p.legend(fontsize="x-small", ncol=2)
     axis_names = ("x", "y", "z") if belief.visual_size == 3 else ("u", "v")
     if np.isfinite(belief.error_visual).any():
         for k, name in enumerate(axis_names):
@@ -389,9 +395,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         run = load_run(args.files)
         written = plot_run(run, args.output, args.dpi)
-    except (OSError, ValueError) as exc:
-        print(f"aicub plot: {exc}", file=sys.stderr)
-        return 1
+    except Exception as exc:  # any record: a one-line reason, never a traceback
+        return failure.report("aicub plot", exc)
     span = run.span
     if span is not None:
         print(f"run: {span[0]:.3f} … {span[1]:.3f} s of simulation time")

@@ -25,6 +25,7 @@ import numpy as np
 
 from components.analysis.overlay import draw, legend, marks_at
 from components.analysis.series import Run, images, load_run
+from components.records import failure
 from kinematics import ICubModel, PinholeCamera, nominal_model
 from protocols.messages import Image
 
@@ -136,9 +137,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--fps must be positive and --scale at least 1")
     try:
         video = write_video(args.files, args.output, args.both, args.fps, args.scale)
-    except (OSError, ValueError) as exc:
-        print(f"aicub video: {exc}", file=sys.stderr)
-        return 1
+    except Exception as exc:  # any record: a one-line reason, never a traceback
+        return failure.report("aicub video", exc)
     if video.fallback:
         print(f"aicub video: {video.fallback}; wrote {video.path} (MJPG) instead", file=sys.stderr)
     width, height = video.size

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from components.records import failure
 from components.records.reader import Recording
 
 
@@ -107,8 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         info = describe(Recording(args.file))
-    except (OSError, ValueError) as exc:
-        print(f"aicub info: {exc}", file=sys.stderr)
-        return 1
+    except Exception as exc:  # any record: a one-line reason, never a traceback
+        return failure.report("aicub info", exc)
     print(json.dumps(asdict(info), indent=2) if args.json else format_info(info))
     return 0

@@ -40,6 +40,10 @@ from protocols.codec import ProtocolError
 log = logging.getLogger("aicub.records")
 
 
+class DamagedRecordError(ValueError):
+    """A cleanly closed record whose content does not decode (bit rot, an edited file)."""
+
+
 class RawMessage(NamedTuple):
     """One recorded message as it crossed the bus (for replay)."""
 
@@ -105,6 +109,8 @@ class Recording:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        if self.path.is_dir():
+            raise IsADirectoryError(f"{self.path}: is a directory, not an MCAP record")
         if not self.path.is_file():
             raise FileNotFoundError(f"{self.path}: no such file")
         self.size = self.path.stat().st_size
@@ -134,7 +140,7 @@ class Recording:
         log-time order for the recorder's files)."""
         wanted = KeyFilter(keys)
         if self.summary is not None:
-            with open(self.path, "rb") as f:
+            with open(self.path, "rb") as f, self._damage("its chunks"):
                 topics = [c.topic for c in self.summary.channels.values() if wanted(c.topic)]
                 for schema, channel, message in make_reader(f).iter_messages(
                     topics=topics, starting_at=start, ending_before=end
@@ -221,8 +227,20 @@ class Recording:
     def metadata(self) -> dict[str, dict[str, str]]:
         if self.summary is None:
             return self.scan().metadata
-        with open(self.path, "rb") as f:
+        with open(self.path, "rb") as f, self._damage("its metadata"):
             return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+
+    @contextlib.contextmanager
+    def _damage(self, what: str) -> Iterator[None]:
+        """Turns the mcap library's errors on a closed file whose content is damaged (a chunk
+        that fails decompression or its CRC, a bad record) into :class:`DamagedRecordError`."""
+        try:
+            yield
+        except Exception as exc:
+            raise DamagedRecordError(
+                f"{self.path}: {what} do not decode ({type(exc).__name__}: {exc}); the file is "
+                f"damaged: aicub repair --force keeps the records before the damage"
+            ) from exc
 
     def channel_counts(self) -> dict[str, tuple[str, int]]:
         """key → (schema name, message count)."""
@@ -240,13 +258,16 @@ class Recording:
 
 
 def _indexed_summary(path: Path) -> Summary | None:
-    """The summary of a cleanly closed file with a chunk index, else None."""
+    """The summary of a cleanly closed file (statistics, and a chunk index when it has
+    messages), else None."""
     with open(path, "rb") as f:
         try:
             summary = make_reader(f).get_summary()
         except Exception:  # truncated: no footer, bad magic, garbage where the footer should be
             return None
-    if summary is None or not summary.chunk_indexes or summary.statistics is None:
+    if summary is None or summary.statistics is None:
+        return None
+    if summary.statistics.message_count and not summary.chunk_indexes:
         return None
     return summary
 
