@@ -13,7 +13,7 @@ from components.arm.controller import Inputs
 from components.arm.plant import KinematicPlant, run_closed_loop
 from kinematics import RIGHT_MARKER_OFFSET, nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
-from protocols.messages import Target
+from protocols.messages import EyeDetection, Target
 
 D = np.radians
 SEED_POSE = {
@@ -145,6 +145,30 @@ def test_visual_term_drops_out_when_the_hand_is_unseen_or_stale():
     unseen = replace(inputs, t=0.52, hand=replace(hand, t=0.52, xyz=None))
     out = ctl.update(unseen)
     assert out.belief.error_visual is None and out.belief.hand_seen is None
+
+
+def test_an_arm_unseen_at_first_moves_on_the_forward_model_then_reaches_with_vision():
+    """The moving-object run's start: for the first 3 s the eyes do not see the hand, so the
+    visual term is off and the arm runs on encoders and the forward model; then it is seen."""
+    goal = marker_at(REACHABLE_POSES_DEG[0])
+    robot = plant()
+    observe = robot.observe
+    unseen = EyeDetection(False)
+
+    def late_sight(point, t=None):
+        seen = observe(point, t)
+        return seen if robot.t >= 3.0 else replace(seen, left=unseen, right=unseen, xyz=None)
+
+    robot.observe = late_sight
+    trace = run_closed_loop(controller(), robot, 20.0, target=target(goal), vision_delay=0.06)
+    blind = [o.belief for t, o in zip(trace.t, trace.outputs, strict=True) if t < 3.0]
+    assert len(blind) == 150
+    assert all(b.error_visual is None and b.hand_seen is None for b in blind)
+    at_sight = trace.hand[len(blind) - 1]
+    assert np.linalg.norm(at_sight - goal) < 0.5 * np.linalg.norm(trace.hand[0] - goal)
+    later = [o.belief for t, o in zip(trace.t, trace.outputs, strict=True) if t >= 3.1]
+    assert all(b.error_visual is not None for b in later)
+    assert np.linalg.norm(robot.hand("right") - goal) < 1e-3
 
 
 def carried_and_true_hand(trace, plant_start: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
