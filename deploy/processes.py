@@ -3,8 +3,9 @@
 Each child runs in its own session and process group (so a terminal's Ctrl-C reaches only
 the supervisor, which then stops the children in order) and asks the kernel to SIGKILL it
 when its parent dies (``prctl(PR_SET_PDEATHSIG)``), so that nothing outlives a supervisor
-killed with SIGKILL. The death signal follows the *thread* that forked the child: the
-supervisor starts every child from its main thread, which lives as long as it does.
+killed with SIGKILL (a child whose parent died before that call exits at once). The death
+signal follows the *thread* that forked the child: the supervisor starts every child from its
+main thread, which lives as long as it does.
 
 Stopping escalates SIGINT → SIGTERM → SIGKILL on the whole process group.
 """
@@ -24,21 +25,33 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 PR_SET_PDEATHSIG = 1
+#: Exit code of a child whose parent died before the child could tie itself to it.
+EXIT_ORPHANED = 125
 
 
-def _death_signal_setter() -> Callable[[], None] | None:
-    """A preexec function that makes the child get SIGKILL when its parent dies (Linux)."""
+def _resolve_prctl() -> Callable[..., int] | None:
     if not sys.platform.startswith("linux"):
         return None
-    prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved now: the child only calls it
+    return ctypes.CDLL(None, use_errno=True).prctl  # resolved now: a child only calls it
+
+
+_PRCTL = _resolve_prctl()
+
+
+def death_signal_setter(parent: int) -> Callable[[], None] | None:
+    """A preexec function that makes the child get SIGKILL when ``parent`` (the pid that
+    forks it) dies (Linux). A parent that died between the fork and the prctl would leave the
+    child without one: the child then sees another parent pid and exits at once."""
+    prctl = _PRCTL
+    if prctl is None:
+        return None
 
     def set_death_signal() -> None:
         prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        if os.getppid() != parent:
+            os._exit(EXIT_ORPHANED)
 
     return set_death_signal
-
-
-_SET_DEATH_SIGNAL = _death_signal_setter()
 
 
 class Console:
@@ -88,7 +101,7 @@ class Child:
             stderr=subprocess.STDOUT,
             env=dict(env),
             start_new_session=True,
-            preexec_fn=_SET_DEATH_SIGNAL,
+            preexec_fn=death_signal_setter(os.getpid()),
         )
         self.pid = self.popen.pid
         self._finished = False
