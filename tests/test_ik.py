@@ -14,7 +14,7 @@ from components.arm.plant import KinematicPlant, run_closed_loop
 from components.ik.controller import InverseKinematicsArm
 from components.ik.solver import IkSolver
 from kinematics import RIGHT_MARKER_OFFSET, nominal_model
-from protocols.messages import Target
+from protocols.messages import EyeDetection, Observation, Target
 
 D = np.radians
 SEED_POSE = {
@@ -101,19 +101,45 @@ def test_open_loop_keeps_the_model_error():
     assert np.linalg.norm(robot.hand("right") - vertex) > 0.015
 
 
-def test_a_jittering_target_is_not_replanned():
+def test_with_no_target_it_reaches_for_the_seen_object_and_a_target_takes_precedence():
+    seen = PRISM[0]
+    trace = run_closed_loop(ik(), plant(), 6.0, object_point=list(seen))
+    assert np.linalg.norm(trace.hand[-1] - seen) < 2e-3
+    np.testing.assert_allclose(trace.outputs[-1].belief.attractor, seen)
+
+    target = Target(t=0.0, seq=1, space="3d", position=list(PRISM[5]))
+    trace = run_closed_loop(ik(), plant(), 6.0, object_point=list(seen), target=target)
+    assert np.linalg.norm(trace.hand[-1] - PRISM[5]) < 2e-3
+    assert all(o.belief.attractor == target.position for o in trace.outputs)
+
+
+def observed(point) -> Observation:
+    eye = EyeDetection(True, 160.0, 120.0, 5.0)
+    return Observation(t=0.0, seq=1, left=eye, right=eye, xyz=list(point))
+
+
+def test_a_jittering_object_is_not_replanned_but_every_new_target_is():
     ctl = ik()
     robot = plant()
     ctl.reset(0.0, robot.q)
-    first = Target(t=0.0, seq=1, space="3d", position=list(PRISM[1]))
-    ctl.update(Inputs(t=0.0, encoders=dict(robot.q), target=first))
+    ctl.update(Inputs(t=0.0, encoders=dict(robot.q), object=observed(PRISM[1])))
     solved = ctl.solution
-    jitter = Target(t=0.02, seq=2, space="3d", position=list(PRISM[1] + 0.001))
-    ctl.update(Inputs(t=0.02, encoders=dict(robot.q), target=jitter))
+    # The stereo object jitters by a millimetre or so: the same object, not solved again.
+    ctl.update(Inputs(t=0.02, encoders=dict(robot.q), object=observed(PRISM[1] + 0.001)))
     assert ctl.solution is solved
-    far = Target(t=0.04, seq=3, space="3d", position=list(PRISM[2]))
-    ctl.update(Inputs(t=0.04, encoders=dict(robot.q), target=far))
+    ctl.update(Inputs(t=0.04, encoders=dict(robot.q), object=observed(PRISM[2])))
     assert ctl.solution is not solved
+
+    # Targets are meant exactly: one 3 mm from the last is a new one.
+    first = PRISM[1]
+    second = first + np.array([0.0, 0.003, 0.0])
+    for t, point in ((0.06, first), (0.08, first), (0.10, second)):
+        target = Target(t=t, seq=1, space="3d", position=list(point))
+        before = ctl.solution
+        ctl.update(Inputs(t=t, encoders=dict(robot.q), target=target))
+        assert (ctl.solution is before) == (t == 0.08)  # the same target is not solved again
+        q = dict(robot.q) | ctl.solution.as_dict()
+        assert np.linalg.norm(NOMINAL.marker_position("right", q) - point) < 1e-4
 
 
 def test_limits_come_from_the_active_inference_parameters():

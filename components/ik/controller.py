@@ -7,9 +7,12 @@ seconds, |q* − q₀| / duration (at least ``min_speed``); a Target message's o
 takes precedence (the prism experiment matches each move to active inference's time).
 Vision is not used to correct: the model's error shows as the distance between where the
 model puts the hand and where the eyes see it. The command is re-sent every period, so the
-robot always has a fresh command from its active source. A target that moves less than
-``retarget`` (m) from the one solved for is the same target (the stereo object jitters by a
-millimetre or so). Before the first target the arm holds the pose it was reset at.
+robot always has a fresh command from its active source. A Target message is solved again
+as soon as it changes (by more than ``TARGET_CHANGE``, a float round-off); a seen object that
+moves less than ``retarget`` (m) from the one solved for is the same object (the stereo
+estimate jitters by a millimetre or so). The target comes from the controller's target key,
+else from ``vision/object`` (``attractor``: "auto" prefers a Target once one arrived). Before
+the first target the arm holds the pose it was reset at.
 
 The Belief message, as for the active inference controller (so that records, plots and a
 controller swap treat both alike): ``mu`` is the joint set-point q* (rad), ``mu_dot`` and
@@ -35,6 +38,8 @@ from protocols.messages import Belief
 ARRIVED = np.radians(0.1)
 #: Hand observations older than this (s) are not reported.
 MAX_OBSERVATION_AGE = 0.1
+#: A Target that moved more than this (m) is a new one.
+TARGET_CHANGE = 1e-4
 
 
 class InverseKinematicsArm:
@@ -78,9 +83,9 @@ class InverseKinematicsArm:
         if self.goal is None:
             self.reset(inputs.t, inputs.encoders)
         q = self._encoders(inputs.encoders)
-        target = self._target(inputs)
+        target, change = self._target(inputs)
         if target is not None and (
-            self.target is None or np.linalg.norm(target - self.target) > self.retarget
+            self.target is None or np.linalg.norm(target - self.target) > change
         ):
             given = inputs.target.duration if inputs.target is not None else None
             self._plan(target, inputs.encoders, q, given or self.duration)
@@ -121,12 +126,15 @@ class InverseKinematicsArm:
     def _encoders(self, encoders: Mapping[str, float]) -> np.ndarray:
         return np.array([encoders.get(j, 0.0) for j in self.joints])
 
-    def _target(self, inputs: Inputs) -> np.ndarray | None:
+    def _target(self, inputs: Inputs) -> tuple[np.ndarray | None, float]:
+        """The point to reach (None: none yet), and how far (m) it must be from the one solved
+        for to be solved again."""
         use_target = self.attractor_source == "target" or (
             self.attractor_source == "auto" and inputs.target is not None
         )
         if use_target:
-            return None if inputs.target is None else np.array(inputs.target.position)
+            point = None if inputs.target is None else np.array(inputs.target.position)
+            return point, TARGET_CHANGE
         if inputs.object is None or inputs.object.xyz is None:
-            return self.target
-        return np.array(inputs.object.xyz)
+            return None, self.retarget
+        return np.array(inputs.object.xyz), self.retarget
