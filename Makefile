@@ -1,5 +1,6 @@
 # make demo: the full multi-process reaching demo (records an MCAP file, prints its result)
-# make test: the whole test suite, slow multi-process tests included
+# make test: the lint (ruff check, ruff format --check), then the whole test suite, slow
+# multi-process tests included
 VENV ?= .venv
 export MUJOCO_GL ?= egl
 
@@ -11,7 +12,7 @@ setup:
 demo: setup
 	$(VENV)/bin/aicub demo
 
-test: setup
+test: lint
 	$(VENV)/bin/python -m pytest -q
 
 test-fast: setup

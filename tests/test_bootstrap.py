@@ -151,3 +151,14 @@ def test_without_ensurepip_and_root_it_names_the_package(machine):
     assert out.returncode == 1
     assert "python3 -m venv needs ensurepip; install the package(s): python3-venv" in out.stderr
     assert not (machine.venv / "bin").exists()
+
+
+def test_make_test_lints_before_it_tests():
+    """CI runs `make test` (.ci/run): the ruff lint and format check must come first."""
+    plan = subprocess.run(
+        ["make", "-n", "-C", str(ROOT), "test"], capture_output=True, text=True, timeout=60
+    ).stdout.splitlines()
+    pytest_line = next(i for i, line in enumerate(plan) if "-m pytest" in line)
+    lint = [i for i, line in enumerate(plan) if "ruff check ." in line]
+    assert lint and lint[0] < pytest_line
+    assert "ruff format --check ." in plan[lint[0]]
