@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import socket
@@ -142,17 +143,30 @@ name = "broken"
 command = "head"
 args = ["--no-such-option"]
 required = false
-max_restarts = 2
+max_restarts = 3
 """
     d = deploy(FAST_RESTARTS + VISION + crashing)
     status = d.wait_up()
     states = d.states(status)
     assert states == {"router": "running", "vision": "running", "broken": "failed"}
     broken = d.unit("broken")
-    assert broken["restarts"] == 2
+    assert broken["restarts"] == 3
     assert broken["pid"] is None
     assert "unrecognized arguments: --no-such-option" in broken["failure"]
-    assert "gave up after 2 restarts within 60 s" in broken["failure"]
+    assert "gave up after 3 restarts within 60 s" in broken["failure"]
+    # The delay doubles with each restart in the window (backoff_s 0.2, max 1.0), and the
+    # supervisor does wait that long between the death and the next start.
+    events = [
+        (_clock(line), line)
+        for line in d.log().splitlines()
+        if "aicub.supervisor: broken died" in line or "aicub.supervisor: started broken" in line
+    ]
+    delays = [float(line.rsplit("restarting in ", 1)[1].split()[0]) for _, line in events
+              if "died" in line]  # fmt: skip
+    assert delays == [0.2, 0.4, 0.8]
+    waited = [b[0] - a[0] for a, b in itertools.pairwise(events) if "died" in a[1]]
+    assert len(waited) == 3
+    assert all(w >= delay - 0.01 for w, delay in zip(waited, delays, strict=True)), waited
     # The failed component stays failed; the rest keeps running.
     time.sleep(2.0)
     assert d.states(d.status()) == states
@@ -192,6 +206,13 @@ max_restarts = 0
     pids = {int(w) for w in _started_pids(out)}
     assert len(pids) == 2  # the router and vision
     assert d.wait_gone(pids | {d.proc.pid}, timeout=5) == set()
+
+
+def _clock(line: str) -> float:
+    """Seconds since midnight of a log line's ``YYYY-MM-DD HH:MM:SS,mmm`` time stamp."""
+    hms, ms = line.split()[1].split(",")
+    h, m, sec = (int(x) for x in hms.split(":"))
+    return 3600 * h + 60 * m + sec + int(ms) / 1000
 
 
 def _started_pids(out: str) -> list[str]:
