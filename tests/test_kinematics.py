@@ -111,6 +111,41 @@ def numeric_jacobian(fun, q: dict[str, float], joints: list[str], h: float = 1e-
     return np.stack(columns, axis=1)
 
 
+#: px/rad, absolute (not relative to the Jacobian's size, so that it can fail). Entries reach
+#: ~3600 px/rad with the marker 0.1 m from an eye; over 50 random poses, central differences
+#: (h = 1e-6 rad) and the analytic Jacobian differed by at most 4e-7 px/rad.
+PIXEL_JACOBIAN_TOLERANCE = 1e-6
+
+
+@pytest.mark.parametrize(
+    "chain", ["arm right", "arm left", "eye left", "eye right"], ids=lambda name: name
+)
+def test_points_of_every_intermediate_frame_and_their_jacobians(chain):
+    """A point fixed in frame k (k = 0…N, not only the end): its position moves only with the
+    joints of links before k, as ∂p/∂q of ``point_jacobian(frame=k)`` (central differences)."""
+    kind, side = chain.split()
+    chain_model = (MODEL.arms if kind == "arm" else MODEL.eyes)[side]
+    outside = "head/eyes_vergence" if kind == "arm" else "right_arm/elbow"  # not in the chain
+    joints = [*chain_model.joints, outside]
+    local = np.array([0.03, -0.02, 0.05])  # m, off every axis so that each lever is non-zero
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        q = random_pose(rng)
+        pose = chain_model.pose(q)
+        for k in range(len(chain_model.links) + 1):
+            p = pose.point(local, frame=k)
+            expected = pose.frames[k][:3, :3] @ local + pose.frames[k][:3, 3]
+            np.testing.assert_allclose(p, expected, atol=1e-15)
+            jac = pose.point_jacobian(p, joints, frame=k)
+            num = numeric_jacobian(lambda x, k=k: chain_model.pose(x).point(local, k), q, joints)
+            assert np.abs(jac - num).max() <= 1e-6, k
+            moving = {j for link in chain_model.links[:k] for j in link.coupling}
+            for column, j in enumerate(joints):
+                if j not in moving:
+                    assert np.all(jac[:, column] == 0.0) and np.abs(num[:, column]).max() < 1e-9
+        assert np.abs(jac).max() > 0.01  # the last frame's point does move
+
+
 @pytest.mark.parametrize("arm", ["right", "left"])
 def test_marker_jacobian_matches_finite_differences(arm):
     rng = np.random.default_rng(1)
@@ -158,8 +193,7 @@ def test_pixel_jacobian_of_marker_matches_finite_differences(eye):
             return MODEL.pixel(eye, ICUB_SIM_CAMERA, x, MODEL.marker_position("right", x))
 
         num = numeric_jacobian(project_marker, q, joints)
-        scale = max(1.0, np.abs(num).max())
-        assert np.abs(jac - num).max() / scale <= 1e-6
+        assert np.abs(jac - num).max() <= PIXEL_JACOBIAN_TOLERANCE
         checked += 1
 
 
@@ -172,4 +206,4 @@ def test_pixel_jacobian_of_world_point_matches_finite_differences():
         q = {k: v + rng.normal(0, 0.05) for k, v in rad(SEED_POSE).items()}
         _, jac = MODEL.pixel_jacobian("left", ICUB_SIM_CAMERA, q, point, joints)
         num = numeric_jacobian(lambda x: MODEL.pixel("left", ICUB_SIM_CAMERA, x, point), q, joints)
-        assert np.abs(jac - num).max() / np.abs(num).max() <= 1e-6
+        assert np.abs(jac - num).max() <= PIXEL_JACOBIAN_TOLERANCE

@@ -96,6 +96,14 @@ def test_camera_intrinsics_match_the_icub_simulator():
         mjcf.CameraSpec.named("800x600")
 
 
+def test_no_light_casts_shadows():
+    """Shadows cost 2.5× the render time (the headlight never casts any)."""
+    mj = mjcf.build_model(nominal_model())
+    assert mj.nlight >= 1
+    assert not mj.light_castshadow.any()
+    assert mj.vis.quality.shadowsize == 0
+
+
 def test_eye_pans_follow_version_and_vergence():
     body = nominal_model()
     mj = mjcf.build_model(body)
