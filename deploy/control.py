@@ -3,7 +3,8 @@
 Each command sends one request to ``supervisor/<deployment>/rpc`` (every running supervisor
 on the bus unless ``--deployment`` names one) and prints the answer. Bus options as for any
 component (``--connect``, ``--user``, ``--password``, ``--tls-root-ca``), or ``-f FILE`` to
-take the router endpoint, TLS files and (with ``--user``) the password from a deployment.
+take the router endpoint, TLS files and (with ``--user``) the password from a deployment,
+and to address that deployment's supervisor only (unless ``--deployment`` says otherwise).
 """
 
 from __future__ import annotations
@@ -35,17 +36,22 @@ TIMEOUTS = {
 def _parser(prog: str, description: str, op: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=f"aicub {prog}", description=description)
     BusOptions.add_arguments(parser)
-    parser.add_argument("-f", "--file", help="take the bus settings from this deployment file")
-    parser.add_argument("--deployment", help="the supervisor of this deployment (default: all)")
+    parser.add_argument(
+        "-f", "--file", help="take the bus settings and the deployment from this deployment file"
+    )
+    parser.add_argument(
+        "--deployment", help="the supervisor of this deployment (default: -f's, else all)"
+    )
     parser.add_argument(
         "--timeout", type=float, default=TIMEOUTS[op], help=f"s to wait (default {TIMEOUTS[op]:g})"
     )
     return parser
 
 
-def _options(args: argparse.Namespace) -> BusOptions:
+def _options(args: argparse.Namespace) -> tuple[BusOptions, str | None]:
+    """The bus options, and the deployment whose supervisor to ask (None: every one)."""
     if not args.file:
-        return BusOptions.from_args(args)
+        return BusOptions.from_args(args), args.deployment
     try:
         d = load(resolve(args.file))
     except DeploymentError as exc:
@@ -55,7 +61,7 @@ def _options(args: argparse.Namespace) -> BusOptions:
         options.password = args.password
     if args.user and options.password is None:
         raise SystemExit(f"aicub: no password for user {args.user!r} (give --password)")
-    return options
+    return options, args.deployment or d.name
 
 
 def connect(options: BusOptions, timeout_s: float = 5.0) -> Bus:
@@ -97,8 +103,9 @@ def _run(prog: str, description: str, op: str, argv: list[str] | None, **extra: 
         parser.add_argument(name, help=help_text)
     args = parser.parse_args(argv)
     fields = {name: getattr(args, name) for name in extra}
-    with connect(_options(args)) as bus:
-        answers = request(bus, op, args.deployment, args.timeout, **fields)
+    options, deployment = _options(args)
+    with connect(options) as bus:
+        answers = request(bus, op, deployment, args.timeout, **fields)
     if not answers:
         print(f"aicub {prog}: no supervisor answered (is `aicub up` running?)", file=sys.stderr)
         return 1
@@ -205,8 +212,9 @@ def main_down(argv: list[str] | None = None) -> int:
     """Stop the deployment and wait until its supervisor is gone."""
     parser = _parser("down", "stop every process of the running deployment(s)", "down")
     args = parser.parse_args(argv)
-    with connect(_options(args)) as bus:
-        answers = request(bus, "down", args.deployment, args.timeout)
+    options, deployment = _options(args)
+    with connect(options) as bus:
+        answers = request(bus, "down", deployment, args.timeout)
         if not answers:
             print("aicub down: no supervisor answered (is `aicub up` running?)", file=sys.stderr)
             return 1
@@ -215,7 +223,7 @@ def main_down(argv: list[str] | None = None) -> int:
         # The supervisor stops its router last: no answer (or no router) means it is done.
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline:
-            if not request(bus, "status", args.deployment, timeout=1.0):
+            if not request(bus, "status", deployment, timeout=1.0):
                 return 0
             time.sleep(0.2)
     print("aicub down: a supervisor is still answering after 60 s", file=sys.stderr)

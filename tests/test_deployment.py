@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from deploy import security
+from deploy import security, supervisor
 from deploy.deployment import DeploymentError, RestartPolicy, load, parse, shipped
 from protocols.bus import BusOptions
 
@@ -317,3 +317,12 @@ def test_shipped_deployments_are_valid():
         assert {c.controller for c in arms} == {"active-inference", "ik"}
         assert [c.autostart for c in arms].count(True) == 1
         assert {c.name for c in d.components} >= {"sim", "vision", "head", "recorder"}
+
+
+def test_up_with_a_listen_that_is_no_endpoint_says_so(capsys):
+    with pytest.raises(SystemExit) as exc:
+        supervisor.main(["reach", "--listen", "localhost"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --listen: 'localhost' is not a zenoh endpoint like tcp/" in err
+    assert "Traceback" not in err

@@ -92,6 +92,22 @@ def test_up_ps_down_leaves_no_process(deploy):
     assert d.wait_gone(pids, timeout=5) == set()
 
 
+def test_control_clients_given_a_file_address_that_deployment_only(deploy, tmp_path):
+    d = deploy(FAST_RESTARTS + VISION)
+    d.wait_up()
+    other = tmp_path / "other.toml"
+    other.write_text('name = "other"\n' + VISION)
+    for op in (("down",), ("stop", "vision"), ("swap", "right_arm", "ik")):
+        wrong = d.cli(*op, "-f", str(other))
+        assert wrong.returncode == 1
+        assert "no supervisor answered" in wrong.stderr, wrong.stderr
+    assert d.states(d.status()) == {"router": "running", "vision": "running"}
+    down = d.cli("down", "-f", str(d.path))
+    assert down.returncode == 0, down.stderr
+    assert "test: stopping" in down.stdout
+    assert d.proc.wait(30) == 0
+
+
 def test_sigkill_of_a_component_gets_it_restarted(deploy):
     d = deploy(FAST_RESTARTS + SIM + VISION)
     d.wait_up()
