@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from components.active_inference import params
+from components.arm import node
 from components.arm.active_inference import model_joint_limits
 from components.arm.controller import Inputs
 from components.arm.plant import KinematicPlant, run_closed_loop
@@ -147,3 +148,17 @@ def test_limits_come_from_the_active_inference_parameters():
     limits = arm.step_limits(model_joint_limits(NOMINAL))
     np.testing.assert_allclose(limits.mu_min, LOWER)
     np.testing.assert_allclose(limits.mu_max, UPPER)
+
+
+def test_ik_joints_on_the_command_line_are_checked_by_name():
+    def ik_joints(text: str):
+        args = node.build_parser().parse_args(["--controller", "ik", "--ik-joints", text])
+        return node.load_params(args)
+
+    with pytest.raises(params.ParamsError, match=r"--ik-joints: unknown joint\(s\) 'bogus' \("):
+        ik_joints("torso_yaw,bogus")
+    assert ik_joints("torso_yaw, shoulder_pitch,elbow").joint_ids("right") == (
+        "torso/torso_yaw",
+        "right_arm/shoulder_pitch",
+        "right_arm/elbow",
+    )

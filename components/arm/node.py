@@ -22,6 +22,7 @@ second one's belief, e.g. ``aicub arm --arm left --set 'joints=["shoulder_pitch"
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 
 import numpy as np
@@ -36,6 +37,7 @@ from kinematics import nominal_model
 from protocols import keys
 from protocols.bus import BusOptions
 from protocols.component import run_component
+from protocols.joints import PARTS
 
 log = logging.getLogger("aicub.arm")
 
@@ -98,8 +100,15 @@ def load_params(args: argparse.Namespace) -> ArmParams:
     if args.space is not None:
         overrides.append(f'space="{args.space}"')
     if args.controller == "ik" and args.ik_joints:
-        names = ", ".join(f'"{j.strip()}"' for j in args.ik_joints.split(","))
-        overrides.append(f"joints=[{names}]")
+        names = [j.strip() for j in args.ik_joints.split(",")]
+        known = PARTS["torso"] + PARTS[f"{args.arm}_arm"]
+        unknown = [j for j in names if j not in known]
+        if unknown:
+            raise ParamsError(
+                f"--ik-joints: unknown joint(s) {', '.join(map(repr, unknown))} "
+                f"(torso and {args.arm} arm joints: {', '.join(known)})"
+            )
+        overrides.append(f"joints={json.dumps(names)}")  # a TOML array of strings
     params = params_module.load("arm", args.params, overrides)
     params.joint_ids(args.arm)  # names are checked here, before the bus is opened
     return params
