@@ -89,7 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--retarget-mm",
         type=float,
         default=5.0,
-        help="a target that moves less than this is not solved again (default 5)",
+        help="a seen object that moves less than this is not solved again (default 5; "
+        "a Target is, whenever it changes)",
     )
     BusOptions.add_arguments(parser)
     return parser
