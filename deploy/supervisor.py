@@ -796,8 +796,9 @@ def main(argv: list[str] | None = None) -> int:
         log.info("%s: stopping everything", signal.Signals(signum).name)
         supervisor.stopping.set()
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    # SIGHUP: the terminal closed (the children are in their own sessions: it reaches only us).
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, on_signal)
     try:
         return supervisor.up()
     except StartError as exc:

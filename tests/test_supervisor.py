@@ -12,6 +12,7 @@ import time
 
 import pytest
 
+from components.records.reader import Recording
 from deploy import control
 from tests.deployed import Deployed, running
 from tests.processes import ROOT, free_port
@@ -248,6 +249,23 @@ def test_ctrl_c_stops_everything(deploy):
     assert d.proc.wait(30) == 0
     assert d.wait_gone(pids, timeout=5) == set()
     assert "SIGINT: stopping everything" in d.log()
+
+
+def test_sighup_closing_the_terminal_stops_everything_and_the_record_is_closed(deploy):
+    recorder = """
+[[component]]
+name = "recorder"
+command = "record"
+args = ["-o", "{run_dir}/record.mcap"]
+"""
+    d = deploy(FAST_RESTARTS + VISION + recorder)
+    pids = pids_of(d.wait_up())
+    d.close_bus()
+    d.proc.send_signal(signal.SIGHUP)
+    assert d.proc.wait(30) == 0
+    assert d.wait_gone(pids, timeout=5) == set()
+    assert "SIGHUP: stopping everything" in d.log()
+    assert Recording(d.run_dir / "record.mcap").closed_cleanly
 
 
 def test_sigkill_of_the_supervisor_leaves_no_orphan(deploy):
