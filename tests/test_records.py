@@ -9,7 +9,9 @@ import msgpack
 import pytest
 from mcap.reader import make_reader
 
+from components.recorder import process as recorder_process
 from components.recorder.queue import ReceiveQueue
+from components.recorder.recorder import Recorder
 from components.recorder.writer import RecordWriter, RotatingWriter, Rotation, liveliness_payload
 from components.records import info, repair
 from components.records.layout import (
@@ -292,3 +294,34 @@ def test_receive_queue_is_bounded_in_bytes():
     assert [(i.key, i.log_time) for i in items] == [("a", 100), ("c", 102)]
     assert queue.queued_bytes == 0 and queue.put("b", b"x" * 900)
     assert queue.take(timeout=0)[0].key == "b" and queue.take(timeout=0.01) == []
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--keys", "a/x/"], "--keys: 'a/x/' is not a zenoh key expression"),
+        (["--keys", "icubSim/**", "a//b"], "--keys: 'a//b' is not a zenoh key expression"),
+        (["--name", "rec/*"], "--name 'rec/*': 'recorder/rec/*/status' has wildcards"),
+    ],
+)
+def test_record_refuses_bad_keys_before_writing_anything(tmp_path, capsys, argv, message):
+    output = tmp_path / "run.mcap"
+    with pytest.raises(SystemExit) as exit_info:
+        recorder_process.main(["-o", str(output), *argv])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # no stub file left behind
+
+
+def test_a_run_that_fails_still_finishes_its_file(tmp_path, traffic):
+    """The recorder's block closes the file (summary, index) when the session in it raises."""
+    path = tmp_path / "failed.mcap"
+    recorder = Recorder(RotatingWriter(path), flush_interval=0.05)
+    items = list(traffic.messages(0.2))
+    with pytest.raises(ConnectionError), recorder.start():
+        for item in items:
+            recorder.submit(item.key, item.message.encode())
+        raise ConnectionError("the session failed")
+    recording = Recording(path)
+    assert recording.closed_cleanly
+    assert sum(count for _, count in recording.channel_counts().values()) == len(items)

@@ -16,6 +16,7 @@ from components.recorder.writer import RecordWriter, liveliness_payload
 from components.records.layout import LIVELINESS_TOPIC
 from components.records.reader import Recording
 from components.records.synthetic import SystemTraffic
+from components.replay import process as replay_process
 from components.replay.player import Player, Remap
 from components.replay.process import control_key
 from protocols.messages import JointState
@@ -191,9 +192,25 @@ def test_remap_replaces_whole_segments_only():
     assert remap("icubSim/torso/state") == "replayed/icubSim/torso/state"
     assert remap("icubSim2/torso/state") == "icubSim2/torso/state"
     assert remap("vision/hand") == "old/vision/hand"
-    for bad in (["icubSim"], ["=x"], ["x="]):
+    for bad in (["icubSim"], ["=x"], ["x="], ["icubSim=a/*"], ["a//b=c"], ["a=$*"]):
         with pytest.raises(ValueError, match="remap"):
             Remap.parse(bad)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--keys", "a/x/"], "--keys: 'a/x/' is not a zenoh key expression"),
+        (["--remap", "icubSim=replayed/*"], "remap icubSim=replayed/*: 'replayed/*' has wildcards"),
+        (["--remap", "icub//Sim=x"], "remap icub//Sim=x: 'icub//Sim' is not a zenoh key"),
+        (["--name", "r/"], "--name 'r/': 'replay/r//control' is not a zenoh key expression"),
+    ],
+)
+def test_replay_refuses_bad_keys_and_remaps_before_connecting(irregular, capsys, argv, message):
+    with pytest.raises(SystemExit) as exit_info:
+        replay_process.parse_args([str(irregular[0]), *argv])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
 
 
 def test_player_rejects_bad_settings(irregular):

@@ -28,7 +28,7 @@ import zenoh
 from components.recorder.recorder import Recorder
 from components.recorder.writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE, RotatingWriter, Rotation
 from components.records.layout import META_DEPLOYMENT, META_RUN, META_VERSIONS
-from components.records.reader import KeyFilter
+from components.records.reader import KeyFilter, plain_key_problem
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.component import run_component
@@ -86,6 +86,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     for item in args.meta:
         if "=" not in item or not item.partition("=")[0]:
             parser.error(f"--meta {item!r}: expected KEY=VALUE")
+    problem = KeyFilter.problem(args.keys)
+    if problem is not None:
+        parser.error(f"--keys: {problem}")
+    problem = plain_key_problem(status_key(args.name))
+    if problem is not None:
+        parser.error(f"--name {args.name!r}: {problem}")
     return args
 
 
@@ -156,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     except OSError as exc:
         raise SystemExit(f"aicub record: cannot write {output}: {exc.strerror or exc}") from None
-    recorder = Recorder(files, int(args.queue_mb * MIB), args.flush_interval).start()
+    recorder = Recorder(files, int(args.queue_mb * MIB), args.flush_interval)
 
     expressions = args.keys or ["**"]
 
@@ -196,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         for subscriber in subscribers:
             with contextlib.suppress(Exception):
                 subscriber.undeclare()
-        recorder.close()
 
-    return run_component(args.name, options, serve)
+    # The file is finished (summary, index) however the run ends, a failing session included.
+    with recorder.start():
+        return run_component(args.name, options, serve)

@@ -22,7 +22,8 @@ log = logging.getLogger("aicub.recorder")
 
 
 class Recorder:
-    """Owns the queue, the files and the writer thread. Start with :meth:`start`."""
+    """Owns the queue, the files and the writer thread. Start with :meth:`start`; as a
+    context manager (``with recorder.start():``) it is closed on leaving the block."""
 
     def __init__(
         self,
@@ -44,6 +45,13 @@ class Recorder:
     def start(self) -> Recorder:
         self._thread.start()
         return self
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        """Leaving the block closes the files, whether it ended normally or raised."""
+        self.close()
 
     def submit(self, key: str, payload: bytes) -> None:
         """Called from bus callbacks: stamp and enqueue, nothing else."""

@@ -36,6 +36,7 @@ from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 
 from components.records.layout import decode_payload
 from protocols.codec import ProtocolError
+from protocols.keys import key_expression_problem
 
 log = logging.getLogger("aicub.records")
 
@@ -63,8 +64,27 @@ class RecordedMessage(NamedTuple):
     message: Any
 
 
+def plain_key_problem(text: str) -> str | None:
+    """Why ``text`` is no concrete key (a component name's key, a remap prefix): not a key
+    expression, or one with wildcards; None when it is a concrete key."""
+    problem = key_expression_problem(text)
+    if problem is None and ("*" in text or "$" in text):
+        problem = f"{text!r} has wildcards: a concrete key is needed here"
+    return problem
+
+
 class KeyFilter:
     """Which keys a query wants: zenoh key expressions (``icubSim/*/state``, ``vision/**``)."""
+
+    @staticmethod
+    def problem(expressions: Iterable[str] | None) -> str | None:
+        """Why ``expressions`` (a ``--keys`` list) are not all key expressions (None: they
+        are), checked before any session or file is opened on them."""
+        for expression in expressions or ():
+            problem = key_expression_problem(expression)
+            if problem is not None:
+                return problem
+        return None
 
     def __init__(self, expressions: Iterable[str] | None) -> None:
         self.expressions = None if expressions is None else [zenoh.KeyExpr(e) for e in expressions]

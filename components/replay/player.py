@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 from components.records.layout import LIVELINESS_TOPIC
-from components.records.reader import RawMessage, Recording
+from components.records.reader import RawMessage, Recording, plain_key_problem
 
 log = logging.getLogger("aicub.replay")
 
@@ -43,6 +43,10 @@ class Remap:
             old, new = old.strip("/"), new.strip("/")
             if not old or not new:
                 raise ValueError(f"remap {old!r}={new!r}: both prefixes must be non-empty")
+            for prefix in (old, new):
+                problem = plain_key_problem(prefix)
+                if problem is not None:
+                    raise ValueError(f"remap {old}={new}: {problem}")
             self.rules.append((old, new))
         self._cache: dict[str, str] = {}
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import zenoh
 
-from components.records.reader import Recording
+from components.records.reader import KeyFilter, Recording, plain_key_problem
 from components.replay.keyboard import watch_keys
 from components.replay.player import Player, Remap
 from protocols.bus import Bus, BusOptions, qos_for
@@ -71,6 +71,16 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             parser.error(f"--{name} {getattr(args, name)}: must be >= 0")
     if args.duration is not None and not args.duration > 0:
         parser.error(f"--duration {args.duration}: must be > 0")
+    problem = KeyFilter.problem(args.keys)
+    if problem is not None:
+        parser.error(f"--keys: {problem}")
+    problem = plain_key_problem(control_key(args.name))
+    if problem is not None:
+        parser.error(f"--name {args.name!r}: {problem}")
+    try:
+        args.remap = Remap.parse(args.remap)
+    except ValueError as exc:
+        parser.error(str(exc))
     return args
 
 
@@ -131,7 +141,6 @@ def main(argv: list[str] | None = None) -> int:
     options = BusOptions.from_args(args)
     try:
         recording = Recording(args.file)
-        remap = Remap.parse(args.remap)
     except ValueError as exc:
         raise SystemExit(f"aicub replay: {exc}") from None
 
@@ -145,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
             start=args.start,
             duration=args.duration,
             loop=args.loop,
-            remap=remap,
+            remap=args.remap,
             paused=args.paused,
         )
         bus.serve(control_key(args.name), lambda request: handle(player, request))
