@@ -5,7 +5,9 @@ start pose, the encoders are published at 100 Hz, both eyes at 30 Hz (flat grey 
 the simulator's intrinsics), the vision observations are the nominal projections of the hand
 marker and the object (what a perfect vision service would report), an arm controller
 publishes a 3-D Belief at 50 Hz (μ = encoders + a decaying offset, g_v(μ) the nominal marker
-at μ, ρ = the object) and a head controller a joint-space Belief.
+at μ, ρ = the object) and a head controller the Belief that components/head/controller.py
+publishes: space "2d", s_v the object's left-eye pixel, g_v(μ) that pixel at the belief, ρ the
+image centre.
 """
 
 from __future__ import annotations
@@ -59,12 +61,14 @@ class Reach:
     head: bool = True
     pixels: bool = False  # also a 2-D (left-image pixel) arm controller, "reach2d"
     debug_images: bool = False  # also the vision service's annotated (white) images
+    neck_yaw_deg_per_s: float = 0.0  # the head turns: the object moves in the left image
 
     def q(self, t: float) -> dict[str, float]:
         """Joint id → rad at time ``t``."""
         q = radians(SEED_START_POSE_DEG)
         q["right_arm/elbow"] += math.radians(self.elbow_deg_per_s * t)
         q["right_arm/shoulder_roll"] += math.radians(self.shoulder_roll_deg_per_s * t)
+        q["head/neck_yaw"] += math.radians(self.neck_yaw_deg_per_s * t)
         return q
 
     def mu(self, t: float) -> np.ndarray:
@@ -174,15 +178,26 @@ class Reach:
             attractor=[*target, 1.0],
         )
 
+    def head_pixels(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(seen s_v, predicted g_v(μ)): the object's left-eye pixel at the encoders and at
+        the head's belief μ = encoders + 0.01 rad (px)."""
+        q = self.q(t)
+        believed = {**q, **{j: q[j] + 0.01 for j in HEAD_JOINTS}}
+        return (
+            MODEL.pixel("left", ICUB_SIM_CAMERA, q, OBJECT),
+            MODEL.pixel("left", ICUB_SIM_CAMERA, believed, OBJECT),
+        )
+
     def head_belief(self, t: float, seq: int) -> Belief:
         q = self.q(t)
         sp = [q[j] for j in HEAD_JOINTS]
         mu = [x + 0.01 for x in sp]
+        seen, predicted = self.head_pixels(t)
         return Belief(
             t=t,
             seq=seq,
             controller="gaze",
-            space="joint",
+            space="2d",
             joints=list(HEAD_JOINTS),
             mu=mu,
             mu_dot=[0.0] * 3,
@@ -191,6 +206,10 @@ class Reach:
             free_energy=1.0 + t,
             error_proprio=[-0.01] * 3,
             error_dynamics=[0.0] * 3,
+            hand_predicted=list(predicted),
+            hand_seen=list(seen),
+            attractor=[float(c) for c in ICUB_SIM_CAMERA.centre],
+            error_velocity=[0.0] * 3,
         )
 
     def write(self, path: Path, close: bool = True) -> dict[str, int]:

@@ -58,8 +58,10 @@ def test_series_hold_exactly_what_was_recorded(record):
     np.testing.assert_allclose(arm.target, np.tile(OBJECT, (50, 1)))
     np.testing.assert_allclose(arm.attractor[:, 3], 1.0)
     head = run.beliefs["gaze"]
-    assert head.is_head and head.arm is None
-    assert np.isnan(head.hand_predicted).all() and head.hand_predicted.shape == (50, 3)
+    assert head.is_head and head.arm is None and head.space == "2d"
+    np.testing.assert_allclose(head.hand_seen, [reach.head_pixels(t)[0] for t in head.t])
+    np.testing.assert_allclose(head.hand_predicted, [reach.head_pixels(t)[1] for t in head.t])
+    np.testing.assert_allclose(head.target, np.tile(ICUB_SIM_CAMERA.centre, (50, 1)))
     np.testing.assert_allclose(head.free_energy, 1.0 + head.t)
     for part in ("torso", "head", "right_arm", "left_arm"):
         series = run.joints[part]
@@ -102,6 +104,41 @@ def test_target_errors_are_distances_to_the_attractor(record):
     obj = run.observations[keys.VISION_OBJECT]
     u, v = MODEL.pixel("left", ICUB_SIM_CAMERA, reach.q(0.0), OBJECT)
     assert centring_error(obj.left, ICUB_SIM_CAMERA)[0] == pytest.approx(np.hypot(u - 160, v - 120))
+
+
+def head_trace(run) -> tuple[np.ndarray, np.ndarray]:
+    """(t, error) of the head's curve on the target-error figure, as drawn."""
+    figure = plots.target_error_figure(run)
+    ax = next(a for a in figure.axes if a.get_title().startswith("gaze:"))
+    (line,) = [line for line in ax.get_lines() if line.get_label() == "tracked target"]
+    return np.asarray(line.get_xdata()), np.asarray(line.get_ydata())
+
+
+def test_the_head_panel_draws_the_object_pixel_to_the_image_centre(record, tmp_path):
+    """The head's beliefs as components/head/controller.py publishes them (2-D, s_v the
+    object's left-eye pixel, ρ the image centre): its trace is the centring error of s_v."""
+    reach = Reach()
+    run = load_run(record[0])
+    t, error = head_trace(run)
+    expected = [
+        np.hypot(*(reach.head_pixels(s)[0] - (ICUB_SIM_CAMERA.cx, ICUB_SIM_CAMERA.cy))) for s in t
+    ]
+    np.testing.assert_allclose(t, np.arange(50) / 50)
+    np.testing.assert_allclose(error, expected, rtol=1e-12)
+    np.testing.assert_allclose(
+        error, centring_error(run.beliefs["gaze"].hand_seen, ICUB_SIM_CAMERA)
+    )
+    assert np.ptp(error) < 1e-9  # the head is still: the object stays where it is in the image
+
+    turning = Reach(pixels=True, neck_yaw_deg_per_s=10.0)
+    path = tmp_path / "turning.mcap"
+    turning.write(path)
+    t, moved = head_trace(load_run(path))
+    expected = [
+        np.hypot(*(turning.head_pixels(s)[0] - (ICUB_SIM_CAMERA.cx, ICUB_SIM_CAMERA.cy))) for s in t
+    ]
+    np.testing.assert_allclose(moved, expected, rtol=1e-12)
+    assert np.ptp(moved) > 2.0 and abs(moved[-1] - error[-1]) > 2.0  # px
 
 
 def test_aicub_plot_writes_every_figure_with_its_description(record, tmp_path, capsys):

@@ -8,6 +8,7 @@ import pytest
 from components.analysis import foxglove, plots, video
 from components.recorder.writer import RecordWriter
 from components.records import info
+from components.records.reader import Recording
 from protocols import keys
 from protocols.messages import Belief
 from tests.analysis_records import T0, Reach
@@ -34,11 +35,15 @@ TOOLS = {"info": _info, "plot": _plot, "video": _video, "export": _export}
 
 @pytest.fixture(scope="module")
 def damaged(tmp_path_factory):
-    """A cleanly closed record (summary and index intact) with bytes flipped inside its chunk."""
+    """A cleanly closed record (summary and index intact) whose first chunk's compressed data
+    starts with flipped bytes (the zstd frame header: it cannot decompress)."""
     path = tmp_path_factory.mktemp("damaged") / "damaged.mcap"
     Reach(duration=0.3).write(path)
+    chunk = min(Recording(path).summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    # opcode, record length, start and end times, sizes, CRC, "zstd", records length: 53 B
+    data_start = chunk.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + 4 + len("zstd") + 8
     data = bytearray(path.read_bytes())
-    for i in range(len(data) // 3, len(data) // 3 + 64):
+    for i in range(data_start, data_start + 16):
         data[i] ^= 0xFF
     path.write_bytes(bytes(data))
     return path
