@@ -6,7 +6,9 @@ of a SIGSTOPped (hung) component, and the swap gap in control periods.
 Runs ``aicub up`` on a free port with the given deployment (default: the shipped reach.toml;
 when some of its commands do not exist yet, the components that do). Times are wall-clock
 seconds from the supervisor's status, polled every 20 ms; the swap gap is measured on the robot
-server's own log of obeyed commands (sim time).
+server's own log of obeyed commands (sim time), beside the old controller's own intervals
+between obeyed commands in the 10 s before (the gap can be no longer than those plus a period).
+The object moves before each swap, so that the old controller is reaching during it.
 """
 
 from __future__ import annotations
@@ -27,10 +29,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from deploy import control
 from deploy.cli import COMMANDS
 from deploy.deployment import DeploymentError, load, resolve
+from protocols import keys
+from protocols.rpc import encode_request
 from tests.deployed import NORMAL_WINDOW_S, Deployed, Handover, handover, part_info
 
 CONTROL_PERIOD = 0.020  # s of sim time
 SWAPPED_PARTS = ("torso", "right_arm")
+#: Where the object goes before each swap (reachable, in both eyes' view).
+OBJECTS = ([-0.35, 0.0, 0.15], [-0.30, 0.04, 0.10])
 
 
 def available_deployment(spec: str) -> tuple[str, str]:
@@ -119,12 +125,19 @@ def main() -> int:
                 took, _ = wait(d, replaced(victim, old))
                 hangs.append(took)
                 if "arm_ik" in components and "arm_ai" in live:
-                    for _ in range(args.swaps):
+                    for k in range(args.swaps):
                         for kind, old, new in (
                             ("ik", "arm_ai", "arm_ik"),
                             ("active-inference", "arm_ik", "arm_ai"),
                         ):
-                            time.sleep(2.0)  # mid-reach
+                            # The object moves: the old controller is reaching for it while
+                            # the new one starts.
+                            where = OBJECTS[(2 * k + (old == "arm_ik")) % len(OBJECTS)]
+                            d.bus().call(
+                                keys.world_rpc("icubSim"),
+                                encode_request("set_object", position=where),
+                            )
+                            time.sleep(0.5)
                             before = {p: part_info(d, p) for p in SWAPPED_PARTS}
                             t0 = time.monotonic()
                             answer = control.request(
