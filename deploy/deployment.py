@@ -27,7 +27,7 @@ A deployment is a TOML file (``deploy/reach.toml`` is the reference)::
 
     [[component]]                  # started in list order, each waited for before the next
     name = "sim"                   # = its liveliness token aicub/alive/<name>
-    command = "sim"                # an aicub subcommand
+    command = "sim"                # an aicub subcommand that announces it (COMPONENT_TOKENS)
     args = ["--rtf", "1.0"]        # placeholders: {name} {run_dir} {deployment_dir}
     restart = "on-failure"         # always | on-failure | never
     backoff_s = 0.5                # first restart delay, doubled per restart in the window
