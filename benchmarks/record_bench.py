@@ -1,12 +1,14 @@
 """Recorder figures: writer throughput, bytes per second, and the live headroom factor.
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/record_bench.py [--seconds 5] [--scales 1 2 4 6 8]
+        [--records runs/*/record.mcap]
 
-1. Writer alone (no bus): system traffic (4 joint states and the world truth at 100 Hz, two
-   320×240 rgb8 MuJoCo-rendered images at 30 Hz: ~13.9 MB/s of payload) written as fast as
-   it goes, chunks closed every 0.5 s of data; for zstd and lz4: MB/s of payload the writer
-   takes (÷ the system rate = the writer's own headroom) and the file's bytes per second of
-   recorded time.
+1. Writer alone (no bus): the traffic of a reach deployment (components.records.synthetic: 4
+   joint states, the world truth and 2 skins at 100 Hz; two 320×240 rgb8 MuJoCo-rendered
+   images and 3 vision observations at 30 Hz; 3 joint commands and 2 beliefs at 50 Hz: 1100
+   messages, ~14.0 MB of payload per second) written as fast as it goes, chunks closed every
+   0.5 s of data; for zstd and lz4: MB/s of payload the writer takes (÷ the system rate = the
+   writer's own headroom) and the file's bytes per second of recorded time.
 2. Live: router + ``aicub record`` as processes, a publisher in this process sending ``scale``
    × the system rate for ``--seconds`` (congestion control BLOCK, so that only the recorder
    can lose anything). A scale is sustained when the publisher kept its schedule (within
@@ -20,6 +22,8 @@
 5. kill -9: the recorder is killed 3.0, 3.1 … 3.5 s into a 1× run (every phase of the flush
    timer); the loss is the time from the last message found in the file to the kill (by the
    publisher's clock).
+6. With ``--records``: each given record's bytes and messages per second of recorded time (a
+   real deployment's ``runs/<name>/record.mcap``).
 """
 
 from __future__ import annotations
@@ -201,14 +205,34 @@ def kill_loss(traffic: SystemTraffic, seconds: float, tmp: Path) -> float:
     return killed - last
 
 
+def record_rates(paths: list[Path]) -> None:
+    """Bytes and messages per second of recorded (log) time of real records."""
+    for path in paths:
+        recording = Recording(path)
+        span = recording.time_range()
+        if span is None or span[1] <= span[0]:
+            print(f"  {path}: no messages")
+            continue
+        seconds = (span[1] - span[0]) / 1e9
+        counts = recording.channel_counts()
+        messages = sum(count for _, count in counts.values())
+        print(
+            f"  {path}: {recording.size / 1e6:.2f} MB over {seconds:.1f} s ="
+            f" {recording.size / seconds / 1e6:.3f} MB/s, {messages / seconds:.0f} messages/s"
+            f" on {len(counts)} channels"
+        )
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--scales", type=float, nargs="+", default=[1, 2, 4, 8, 12, 16, 24])
+    parser.add_argument("--records", type=Path, nargs="*", default=[], help="real records")
     args = parser.parse_args()
     base = SystemTraffic()
     system_rate = base.bytes_per_second
-    print(f"system rate: {system_rate / 1e6:.2f} MB/s of payload")
+    messages = sum(1 for _ in base.messages(1.0))
+    print(f"system rate: {system_rate / 1e6:.2f} MB/s of payload, {messages} messages/s")
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         print("\n1. writer alone")
@@ -261,6 +285,9 @@ def main() -> int:
         print(
             "  data lost: " + ", ".join(f"{x:.2f}" for x in losses) + f" s (max {max(losses):.2f})"
         )
+    if args.records:
+        print("\n6. real records")
+        record_rates(args.records)
     return 0
 
 

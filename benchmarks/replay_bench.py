@@ -2,8 +2,9 @@
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/replay_bench.py [--seconds 10]
 
-A record of ``--seconds`` of system traffic (4 joint states and the world truth at 100 Hz, two
-320×240 images at 30 Hz) with exact nominal log times is replayed two ways:
+A record of ``--seconds`` of a reach deployment's traffic (:mod:`components.records.synthetic`:
+4 joint states, the world truth and 2 skins at 100 Hz, two 320×240 images and 3 observations at
+30 Hz, 3 commands and 2 beliefs at 50 Hz) with exact nominal log times is replayed two ways:
 
 1. The player alone (no bus): the deviation of each publish call from its due time
    w₀ + (Lᵢ − L₀)/rate, i.e. the scheduler's own error.

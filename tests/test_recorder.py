@@ -129,7 +129,8 @@ def test_record_a_run_and_read_it_back(stack, tmp_path, traffic):
     expected = pub.by_key()
     expected["junk/raw"] = [b"\xc1 not msgpack"]
     total = sum(map(len, expected.values()))
-    assert total == 5 * 150 + 2 * 45 + 1
+    # 1.5 s: states, truth, skins at 100 Hz; images, observations at 30; commands, beliefs at 50
+    assert total == 7 * 150 + 5 * 45 + 5 * 75 + 1
     wait_written(bus, total + 3)  # + liveliness: recorder, probe up, probe down
     assert stack.stop("recorder") == 0  # SIGTERM: summary and index written
 
@@ -164,7 +165,9 @@ def test_record_only_the_given_keys(stack, tmp_path, traffic):
     bus = stack.bus()
     wait_ready(stack, bus)
     pub = Publisher(bus, traffic, duration=0.5).run()
-    expected = {k: v for k, v in pub.by_key().items() if k.endswith("/state")}
+    wanted = ("icubSim/torso/command", "vision/hand", "vision/hand_left", "vision/object")
+    expected = {k: v for k, v in pub.by_key().items() if k.endswith("/state") or k in wanted}
+    assert len(expected) == 4 + len(wanted)
     wait_written(bus, sum(map(len, expected.values())) + 1)
     assert stack.stop("recorder") == 0
     got = recorded_by_key(out)

@@ -84,6 +84,27 @@ def test_key_layout_picks_message_types():
     assert set(expect.values()) - {None} == set(MESSAGE_TYPES.values())
 
 
+def test_synthetic_traffic_has_every_stream_of_a_reach_deployment(traffic):
+    """deploy/reach.toml's streams at their rates, each with the type its key is recorded as."""
+    counts: dict[str, int] = {}
+    for item in traffic.messages(1.0):
+        assert isinstance(item.message, message_type_for(item.key)), item.key
+        counts[item.key] = counts.get(item.key, 0) + 1
+    robot = [f"icubSim/{p}/state" for p in ("torso", "head", "right_arm", "left_arm")]
+    robot += ["icubSim/world/truth", "icubSim/skin/right_hand", "icubSim/skin/left_hand"]
+    assert counts == {
+        **dict.fromkeys(robot, 100),
+        **dict.fromkeys(["icubSim/cam/left", "icubSim/cam/right"], 30),
+        **dict.fromkeys(["vision/hand", "vision/hand_left", "vision/object"], 30),
+        **dict.fromkeys(["icubSim/torso/command", "icubSim/right_arm/command"], 50),
+        **dict.fromkeys(["icubSim/head/command", "controllers/head/belief"], 50),
+        "controllers/arm_ai/belief": 50,
+    }
+    beliefs = {m.key: m.message for m in traffic.messages(0.1) if m.key.endswith("/belief")}
+    assert beliefs["controllers/arm_ai/belief"].space == "3d"
+    assert beliefs["controllers/head/belief"].attractor == [160.0, 120.0]
+
+
 def test_clean_file_reads_back_exactly(tmp_path, traffic):
     path = tmp_path / "run.mcap"
     writer, written = write_run(path, traffic, extra=[("junk/key", b"\xc1 not msgpack")])
@@ -92,6 +113,10 @@ def test_clean_file_reads_back_exactly(tmp_path, traffic):
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.chunk_indexes
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    assert sum(c.compressed_size for c in summary.chunk_indexes) < 0.5 * sum(
+        c.uncompressed_size for c in summary.chunk_indexes
+    )
     for channel in summary.channels.values():
         assert channel.message_encoding == MESSAGE_ENCODING
         expected_type = message_type_for(channel.topic)

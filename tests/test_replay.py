@@ -288,7 +288,8 @@ def test_replay_process_order_count_timing(stack, system_file, rate):
         by_key.setdefault(key, []).append(seq)
     expected: dict[str, list[int]] = {}
     for key, _, seq in written:
-        expected.setdefault(key, []).append(seq)
+        if key.startswith("icubSim/"):
+            expected.setdefault(key, []).append(seq)
     assert by_key == expected  # every message, each key in order
 
     log_of = {(k, s): t for k, t, s in written}

@@ -1,10 +1,21 @@
-"""Bus traffic at the full system rate, made without the robot server (benchmarks and tests).
+"""Bus traffic at the full rate of a reach deployment, made without running it (benchmarks,
+tests).
 
-The robot server publishes every part's JointState and the world truth at 100 Hz and each eye's
-320×240 rgb8 Image at 30 Hz (DESIGN.md). These messages have the real types and sizes, and the
-images are real MuJoCo renders (a lit checker floor, a moving arm with a red marker, a green
-object, seen by two cameras with the iCub simulator's 50° field of view), so that they compress
-as the simulator's images do, not as noise nor as flat colour.
+The streams and rates of ``deploy/reach.toml`` (robot server, vision, head and arm
+controllers), as its records show them:
+
+- robot server (robot_sim/server.py): every part's JointState, the world truth and both palms'
+  Touch at 100 Hz; each eye's 320×240 rgb8 Image at 30 Hz;
+- vision (components/vision/service.py): an Observation of the right hand, the left hand and
+  the object per image pair, 30 Hz each;
+- the arm and head controllers (components/arm/loop.py, period 20 ms): a velocity JointCommand
+  per controlled part (torso and right arm; head) and a Belief, 50 Hz each.
+
+The messages have the real types and about the real sizes (the arm's 3-D belief of 4 joints,
+the head's 2-D belief of 3), and the images are real MuJoCo renders (a lit checker floor, a
+moving arm with a red marker, a green object, seen by two cameras with the iCub simulator's 50°
+field of view), so that they compress as the simulator's images do, not as noise nor as flat
+colour.
 """
 
 from __future__ import annotations
@@ -17,13 +28,39 @@ from typing import NamedTuple
 
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys
-from protocols.joints import PARTS
-from protocols.messages import Image, JointState, Message, WorldTruth
+from protocols.joints import PARTS, split_joint_id
+from protocols.messages import (
+    Belief,
+    EyeDetection,
+    Image,
+    JointCommand,
+    JointState,
+    Message,
+    Observation,
+    Touch,
+    WorldTruth,
+)
 
-STATE_RATE = 100.0  # Hz, every part and the world truth
-IMAGE_RATE = 30.0  # Hz, each eye
+STATE_RATE = 100.0  # Hz: every part, the world truth and the skin
+IMAGE_RATE = 30.0  # Hz: each eye, and each vision observation
+CONTROL_RATE = 50.0  # Hz: each controller's commands and belief (period 20 ms)
 EYES = ("left", "right")
+HANDS = ("right_hand", "left_hand")
+OBSERVED = (keys.VISION_HAND, keys.VISION_HAND_LEFT, keys.VISION_OBJECT)
 WIDTH, HEIGHT = 320, 240
+#: controller name → (belief space, belief joints), as deploy/reach.toml runs them
+CONTROLLERS = {
+    "arm_ai": (
+        "3d",
+        (
+            "torso/torso_yaw",
+            "right_arm/shoulder_roll",
+            "right_arm/shoulder_yaw",
+            "right_arm/elbow",
+        ),
+    ),
+    "head": ("2d", ("head/neck_pitch", "head/neck_yaw", "head/eyes_tilt")),
+}
 
 SCENE = f"""
 <mujoco>
@@ -102,9 +139,16 @@ class SystemTraffic:
 
     def streams(self) -> list[tuple[str, float]]:
         """(key, rate Hz) of every stream."""
-        out = [(keys.state(self.robot, part), STATE_RATE * self.scale) for part in PARTS]
-        out.append((keys.world_truth(self.robot), STATE_RATE * self.scale))
-        out += [(keys.camera(self.robot, eye), IMAGE_RATE * self.scale) for eye in EYES]
+        robot, scale = self.robot, self.scale
+        out = [(keys.state(robot, part), STATE_RATE * scale) for part in PARTS]
+        out.append((keys.world_truth(robot), STATE_RATE * scale))
+        out += [(keys.skin(robot, hand), STATE_RATE * scale) for hand in HANDS]
+        out += [(keys.camera(robot, eye), IMAGE_RATE * scale) for eye in EYES]
+        out += [(key, IMAGE_RATE * scale) for key in OBSERVED]
+        for name, (_, joints) in CONTROLLERS.items():
+            parts = dict.fromkeys(split_joint_id(j)[0] for j in joints)
+            out += [(keys.command(robot, part), CONTROL_RATE * scale) for part in parts]
+            out.append((keys.belief(name), CONTROL_RATE * scale))
         return out
 
     def message(self, key: str, i: int, t: float) -> Message:
@@ -127,6 +171,15 @@ class SystemTraffic:
                 hand_left=[-0.3, -0.15, 0.1],
                 object=[-0.35, 0.0, 0.12],
             )
+        if name[-2] == "skin":
+            force = max(0.0, 2.0 * math.sin(t)) if name[-1] == "right_hand" else 0.0
+            return Touch(t=t, seq=i, force=force, contact=force > 0.0)
+        if name[0] == "vision":
+            return _observation(key, i, t)
+        if name[-1] == "belief":
+            return _belief(name[-2], i, t)
+        if name[-1] == "command":
+            return _command(key, i, t)
         eye = name[-1]
         return Image(
             t=t,
@@ -150,3 +203,60 @@ class SystemTraffic:
             key, rate = streams[n]
             yield Timed(t, key, self.message(key, i, t))
             heapq.heappush(heap, ((i + 1) / rate, n, i + 1))
+
+
+def _wave(t: float, n: int, amplitude: float = 0.3) -> list[float]:
+    return [amplitude * math.sin(t + k) for k in range(n)]
+
+
+def _observation(key: str, i: int, t: float) -> Observation:
+    """A hand or the object seen by both eyes (px, m); the left hand out of view."""
+    if key == keys.VISION_HAND_LEFT:
+        hidden = EyeDetection(visible=False)
+        return Observation(t=t, seq=i, left=hidden, right=hidden)
+    u = 160.0 + 30.0 * math.sin(t)
+    left = EyeDetection(visible=True, u=u, v=130.0, radius=9.0, clipped=False)
+    right = EyeDetection(visible=True, u=u - 50.0, v=130.0, radius=9.0, clipped=False)
+    return Observation(t=t, seq=i, left=left, right=right, xyz=[-0.32, 0.09, 0.05])
+
+
+def _belief(controller: str, i: int, t: float) -> Belief:
+    """The controller's belief with every field its controller fills in."""
+    space, joints = CONTROLLERS[controller]
+    n, visual = len(joints), 3 if space == "3d" else 2
+    hand = [-0.32, 0.09, 0.05] if space == "3d" else [160.0 + 30.0 * math.sin(t), 120.0]
+    return Belief(
+        t=t,
+        seq=i,
+        controller=controller,
+        space=space,
+        joints=list(joints),
+        mu=_wave(t, n),
+        mu_dot=_wave(t, n, 0.05),
+        action=_wave(t, n, 0.05),
+        encoders=_wave(t + 0.01, n),
+        free_energy=1e-3 * (1.0 + math.sin(t)),
+        error_proprio=_wave(t, n, 0.01),
+        error_dynamics=_wave(t, n, 0.001),
+        error_visual=_wave(t, visual, 0.002) if space == "3d" else None,
+        hand_predicted=[x + 0.001 for x in hand],
+        hand_seen=hand,
+        attractor=[-0.3, 0.04, 0.1] if space == "3d" else [160.0, 120.0],
+    )
+
+
+def _command(key: str, i: int, t: float) -> JointCommand:
+    """The velocity command of the part's belief joints, from their controller."""
+    part = key.split("/")[-2]
+    for controller, (_, joints) in CONTROLLERS.items():
+        names = [split_joint_id(j)[1] for j in joints if split_joint_id(j)[0] == part]
+        if names:
+            return JointCommand(
+                t=t,
+                seq=i,
+                source=controller,
+                mode="velocity",
+                names=names,
+                values=_wave(t, len(names), 0.05),
+            )
+    raise KeyError(f"{key}: no controller commands this part")
