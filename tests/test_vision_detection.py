@@ -100,6 +100,20 @@ def test_a_ball_partly_hidden_is_not_whole():
     assert is_whole(hidden, not_a_ball)
 
 
+def test_a_ball_a_tenth_hidden_fills_its_circle_but_its_centroid_is_off():
+    """A link's edge 0.69 r from the centre hides a tenth of the disc: the fill stays above
+    0.75, but the centroid moves ~1 px from the centre of the hull's ellipse (the offset)."""
+    rgb = canvas()
+    disc(rgb, (160.0, 120.0), 12.0, BLUE)
+    whole = detect(to_hsv(rgb), SIM_OBJECT)
+    assert whole.offset < 0.1
+    rgb[:, 168:] = GREY
+    hidden = detect(to_hsv(rgb), SIM_OBJECT)
+    assert hidden.fill > 0.75 and not hidden.clipped
+    assert 0.6 < 160.0 - hidden.u < 1.5  # the centroid's bias
+    assert hidden.offset > 0.5 and not is_whole(hidden, SIM_OBJECT)
+
+
 def test_the_authors_thresholds_lose_the_shaded_side():
     """A marker lit from above, its lower half darker (V ≈ 110): the authors' V ≥ 144 keeps the
     upper half only; the simulator defaults keep the whole disc."""

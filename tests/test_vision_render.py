@@ -87,17 +87,24 @@ def test_both_hands_in_view_each_marker_is_reported_on_its_own_target(renderer):
         assert np.median(e3) <= 3e-3 and e3.max() <= 6e-3, (name, e3)
 
 
-def test_an_object_partly_hidden_behind_the_marker_gives_no_xyz(renderer):
-    """The object 6 cm behind the hand marker on the left eye's ray: the marker hides a
-    third of it, its blobs are not whole (``clipped``), no 3-D point; slid sideways out of
-    the marker's shadow it is whole again and triangulated."""
+def behind_the_marker(renderer: TruthRenderer, sideways: float) -> Scene:
+    """A clear scene with the object moved 6 cm behind the hand marker on the left eye's ray,
+    then ``sideways`` (m) along the eye's x axis."""
     rng = np.random.default_rng(5)
     scene, _ = sample_clear_scene(rng, renderer, MODEL, margin=40.0)
     marker = renderer.truth()["hand"]
     pose = MODEL.camera_pose("left", scene.q)
     ray = (marker - pose[:3, 3]) / np.linalg.norm(marker - pose[:3, 3])
+    return Scene(scene.q, marker + 0.06 * ray + sideways * pose[:3, 0])
+
+
+def test_an_object_partly_hidden_behind_the_marker_gives_no_xyz(renderer):
+    """The object 6 cm behind the hand marker on the left eye's ray: the marker hides a
+    third of it, its blobs are not whole (``clipped``), no 3-D point; slid sideways out of
+    the marker's shadow it is whole again and triangulated."""
     for sideways, hidden in ((0.01, True), (0.045, False)):
-        obj = marker + 0.06 * ray + sideways * pose[:3, 0]
+        scene = behind_the_marker(renderer, sideways)
+        obj = scene.object_position
         renderer.pose(Scene(scene.q, obj))
         fractions = renderer.visible_fraction(renderer.spec.pinhole, scene.q, MODEL)
         assert (min(fractions["object"].values()) < 0.8) == hidden
@@ -111,6 +118,23 @@ def test_an_object_partly_hidden_behind_the_marker_gives_no_xyz(renderer):
             assert np.linalg.norm(np.array(seen.xyz) - truth["object"]) < 3e-3
         hand = observations["hand"]
         assert np.linalg.norm(np.array(hand.xyz) - truth["hand"]) < 3e-3
+
+
+def test_an_object_a_tenth_hidden_behind_the_marker_gives_no_biased_xyz(renderer):
+    """Between the two cases above, the marker hides a tenth of the object in the left eye:
+    the blob still fills its enclosing circle (fill > 0.75), but its centroid is ~1 px off,
+    which put the 3-D point 15 mm off before the silhouette and size checks."""
+    scene = behind_the_marker(renderer, 0.03)
+    renderer.pose(scene)
+    fractions = renderer.visible_fraction(renderer.spec.pinhole, scene.q, MODEL)
+    assert 0.85 <= min(fractions["object"].values()) <= 0.91, fractions
+    observations, truth = observe(renderer, scene)
+    seen = observations["object"]
+    assert seen.left.visible and seen.right.visible
+    if seen.xyz is not None:
+        assert np.linalg.norm(np.array(seen.xyz) - truth["object"]) <= 6e-3
+    hand = observations["hand"]
+    assert np.linalg.norm(np.array(hand.xyz) - truth["hand"]) < 3e-3
 
 
 def u_extent(camera, centre: np.ndarray, radius: float) -> tuple[float, float]:

@@ -1,10 +1,11 @@
-"""The ball-centre correction against silhouettes traced ray by ray (pure)."""
+"""The ball-centre correction and the silhouette area against silhouettes traced ray by ray
+(pure)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from components.vision.sphere import ball_centre_pixel
+from components.vision.sphere import BallView, ball_view, silhouette_area
 from kinematics.camera import ICUB_SIM_CAMERA, project
 
 CAMERA = ICUB_SIM_CAMERA
@@ -32,23 +33,40 @@ def traced_silhouette(centre: np.ndarray, radius: float, n: int = 4000):
     return cu, cv, abs(area)
 
 
-def test_the_centre_projection_is_recovered_from_centroid_and_area():
+def random_balls(n: int):
+    """Balls (camera-frame centre, radius m) across the field of view at 0.2–0.6 m."""
     rng = np.random.default_rng(0)
-    worst_before, worst_after = 0.0, 0.0
-    for _ in range(200):
+    for _ in range(n):
         z = rng.uniform(0.2, 0.6)
         centre = np.array([rng.uniform(-0.4, 0.4) * z, rng.uniform(-0.3, 0.3) * z, z])
-        radius = rng.uniform(0.008, 0.03)
+        yield centre, rng.uniform(0.008, 0.03)
+
+
+def test_the_centre_projection_and_angular_radius_are_recovered_from_centroid_and_area():
+    worst_before, worst_after, worst_sin_alpha = 0.0, 0.0, 0.0
+    for centre, radius in random_balls(200):
         u, v, area = traced_silhouette(centre, radius)
         truth = project(CAMERA, centre)
-        corrected = ball_centre_pixel(CAMERA, u, v, area)
+        ball = ball_view(CAMERA, u, v, area)
         worst_before = max(worst_before, float(np.hypot(u - truth[0], v - truth[1])))
-        worst_after = max(worst_after, float(np.hypot(*(np.array(corrected) - truth))))
+        worst_after = max(worst_after, float(np.hypot(ball.u - truth[0], ball.v - truth[1])))
+        sin_alpha = radius / np.linalg.norm(centre)
+        worst_sin_alpha = max(worst_sin_alpha, abs(ball.sin_alpha / sin_alpha - 1.0))
     assert worst_before > 0.5  # the plain centroid is off by more than half a pixel
     assert worst_after < 1e-3
+    assert worst_sin_alpha < 1e-4
+
+
+def test_the_silhouette_area_is_the_traced_one():
+    for centre, radius in random_balls(50):
+        assert np.isclose(
+            silhouette_area(CAMERA, centre, radius), traced_silhouette(centre, radius)[2], rtol=1e-5
+        )
 
 
 def test_on_the_axis_nothing_moves():
     u, v, area = traced_silhouette(np.array([0.0, 0.0, 0.3]), 0.02)
-    assert np.allclose(ball_centre_pixel(CAMERA, u, v, area), (CAMERA.cx, CAMERA.cy), atol=1e-6)
-    assert ball_centre_pixel(CAMERA, 10.0, 20.0, 0.0) == (10.0, 20.0)
+    ball = ball_view(CAMERA, u, v, area)
+    assert np.allclose((ball.u, ball.v), (CAMERA.cx, CAMERA.cy), atol=1e-6)
+    assert np.isclose(ball.sin_alpha, 0.02 / 0.3, rtol=1e-4)
+    assert ball_view(CAMERA, 10.0, 20.0, 0.0) == BallView(10.0, 20.0, 0.0)

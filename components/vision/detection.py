@@ -5,10 +5,20 @@ of the target's ranges (a union, so that a red target can wrap the hue circle), 
 opening (removes specks) and closing (fills the specular highlight), the external contours,
 the LARGEST one above ``min_area`` (the authors' code kept the last contour found, which is an
 arbitrary blob when there are several: a bug not reproduced here), then the centroid from the
-image moments of the filled contour and the radius of the disc of equal area. The blob's
-*fill*, its area over that of its smallest enclosing circle, tells a whole ball (a disc or a
-mildly stretched ellipse: fill ≥ 0.8 over the simulator sweeps) from one partly hidden by an
-arm link or another target (a quarter hidden: fill ≈ 0.72).
+image moments of the filled contour and the radius of the disc of equal area.
+
+Two figures tell a whole ball (a disc, or the mildly stretched ellipse of a ball seen off the
+axis) from one partly hidden by an arm link or another target. The *fill*, the blob's area
+over that of its smallest enclosing circle, drops when much is hidden (a quarter: fill ≈ 0.72;
+whole balls ≥ 0.8 over the simulator sweeps). The *offset* catches the rest: the distance from
+the centroid to the centre of the ellipse fitted (``cv2.fitEllipse``) to the vertices of the
+blob's convex hull. A cut or a bite into the ball spans a single hull edge, so the vertices
+stay on the visible arc and the ellipse near the whole silhouette, while the centroid moves
+away from the hidden part. Over 1600 simulator poses (3200 blobs per target) whole balls had
+offsets ≤ 0.16 px (the marker; ≤ 0.12 px the object), while 17 of the 18 partly hidden objects
+that passed the fill test had 0.3–2.4 px, and 1–23 mm of 3-D error (a centroid 1 px off in
+one eye is about 10 mm of depth at 0.4 m); the stereo check of the ball's size in
+:mod:`components.vision.observe` catches the last one (0.22 px, 10 mm).
 
 Pixel convention: continuous coordinates with the image's top-left corner at (0, 0), so the
 centre of pixel (row i, column j) is at (u, v) = (j + ½, i + ½). That is the convention in
@@ -69,6 +79,12 @@ class TargetColour:
     ball: bool = True
     #: a ball's blob with a smaller fill (see the module docstring) is taken as partly hidden
     min_fill: float = 0.75
+    #: ... and so is one whose centroid is farther than this (px) from the centre of the
+    #: ellipse through its hull (whole balls ≤ 0.16 px: ``benchmarks/vision_bench.py``)
+    max_offset_px: float = 0.25
+    #: no 3-D point when the two eyes' ball radii differ by more than this, |ln(R_l / R_r)|
+    #: (whole balls ≤ 0.018, see :mod:`components.vision.observe`)
+    max_size_mismatch: float = 0.025
 
 
 #: The authors' thresholds on the real iCub's 320×240 images (their yellow marker, blue ball).
@@ -90,14 +106,16 @@ SIM_OBJECT = TargetColour("object", (HsvRange((90, 100, 40), (110, 255, 255)),))
 @dataclass(frozen=True)
 class Blob:
     """The chosen blob: centroid (px, convention above), radius (px), area (px²), fill (area
-    over the enclosing circle's), and whether it touches the image border (then it is partly
-    outside the image and its centroid biased)."""
+    over the enclosing circle's), offset (px, centroid to the centre of the hull's ellipse), and
+    whether it touches the image border (then it is partly outside the image and its centroid
+    biased)."""
 
     u: float
     v: float
     radius: float
     area: float
     fill: float
+    offset: float
     clipped: bool
 
 
@@ -137,20 +155,36 @@ def largest_blob(mask: np.ndarray, min_area: float) -> Blob | None:
         return None
     height, width = mask.shape
     _, enclosing = cv2.minEnclosingCircle(best)  # through pixel centres: ½ px inside the edge
+    u, v = x + m["m10"] / area + 0.5, y + m["m01"] / area + 0.5
     return Blob(
-        u=x + m["m10"] / area + 0.5,
-        v=y + m["m01"] / area + 0.5,
+        u=u,
+        v=v,
         radius=float(np.sqrt(area / np.pi)),
         area=float(area),
         fill=float(area / (np.pi * (enclosing + 0.5) ** 2)),
+        offset=hull_ellipse_offset(best, u - 0.5, v - 0.5),
         clipped=x == 0 or y == 0 or x + w == width or y + h == height,
     )
 
 
+def hull_ellipse_offset(contour: np.ndarray, u: float, v: float) -> float:
+    """Distance (px) from (u, v) to the centre of the ellipse fitted to the convex hull's
+    vertices of ``contour`` (both in OpenCV's pixel-centre coordinates); 0 when the hull has
+    fewer than the 5 vertices an ellipse needs (a blob of a few pixels: the fill decides)."""
+    hull = cv2.convexHull(contour)
+    if len(hull) < 5:
+        return 0.0
+    (cu, cv), _, _ = cv2.fitEllipse(hull)
+    return float(np.hypot(u - cu, v - cv))
+
+
 def is_whole(blob: Blob, target: TargetColour) -> bool:
     """Whether the blob shows all of the target: not cut by the border, and for a ball not
-    partly hidden (fill ≥ ``min_fill``). Only a whole blob's centroid is unbiased."""
-    return not blob.clipped and (not target.ball or blob.fill >= target.min_fill)
+    partly hidden (fill ≥ ``min_fill``, offset ≤ ``max_offset_px``). Only a whole blob's
+    centroid is unbiased."""
+    if blob.clipped:
+        return False
+    return not target.ball or (blob.fill >= target.min_fill and blob.offset <= target.max_offset_px)
 
 
 def detect(hsv: np.ndarray, target: TargetColour) -> Blob | None:

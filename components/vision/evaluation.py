@@ -224,10 +224,16 @@ class TruthRenderer:
         model: ICubModel,
         names: Sequence[str] = ("hand", "object"),
     ):
-        """Per target of ``names`` and eye: visible pixels of its geom over the pixels of the
-        disc it would cover alone (from its true centre and radius); below ~0.95 something
-        hides it."""
+        """Per target of ``names`` and eye: the fraction of its silhouette not covered by
+        another geom in the segmentation render; below 1 something hides part of it.
+
+        The silhouette is the true one (pixels whose ray passes within the ball's angular
+        radius of its true centre), shrunk by :data:`EDGE_PX` so that the pixels the
+        tessellated render puts on either side of the edge do not count; so 1.0 exactly when
+        no link, hand or other target is in front of it.
+        """
         truth = self.truth()
+        rays = pixel_rays(camera)
         out: dict[str, dict[str, float]] = {name: {} for name in names}
         self.renderer.enable_segmentation_rendering()
         try:
@@ -237,24 +243,41 @@ class TruthRenderer:
                 is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
                 for name in names:
                     gid, radius = self._targets[name]
-                    z = model.to_camera(eye, q, truth[name])[2]
-                    disc = np.pi * (camera.fx * radius / z) ** 2
-                    out[name][eye] = float(np.count_nonzero(is_geom & (seg[..., 0] == gid)) / disc)
+                    centre = model.to_camera(eye, q, truth[name])
+                    distance = np.linalg.norm(centre)
+                    inner = np.arcsin(radius / distance) - EDGE_PX / camera.fx
+                    inside = rays @ (centre / distance) > np.cos(max(inner, 0.0))
+                    covered = inside & is_geom & (seg[..., 0] != gid)
+                    out[name][eye] = 1.0 - np.count_nonzero(covered) / max(
+                        np.count_nonzero(inside), 1
+                    )
         finally:
             self.renderer.disable_segmentation_rendering()
         return out
+
+
+#: How far inside a ball's true edge (px) :meth:`TruthRenderer.visible_fraction` looks.
+EDGE_PX = 1.5
+
+
+def pixel_rays(camera: PinholeCamera) -> np.ndarray:
+    """(height, width, 3) unit rays (camera frame) through the pixel centres (j + ½, i + ½)."""
+    u = (np.arange(camera.width) + 0.5 - camera.cx) / camera.fx
+    v = (np.arange(camera.height) + 0.5 - camera.cy) / camera.fy
+    rays = np.stack(np.broadcast_arrays(u[None, :], v[:, None], 1.0), axis=-1)
+    return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
 
 
 def sample_clear_scene(
     rng: np.random.Generator,
     renderer: TruthRenderer,
     model: ICubModel,
-    min_fraction: float = 0.95,
+    min_fraction: float = 1.0,
     **constraints,
 ) -> tuple[Scene, int]:
-    """A scene whose targets no link hides (segmentation), posed in ``renderer``, and how many
-    sampled scenes were rejected for a hidden target on the way (``constraints`` go to
-    :func:`sample_scene`)."""
+    """A scene whose targets nothing hides (segmentation: :meth:`TruthRenderer.visible_fraction`
+    ≥ ``min_fraction`` in both eyes), posed in ``renderer``, and how many sampled scenes were
+    rejected for a hidden target on the way (``constraints`` go to :func:`sample_scene`)."""
     camera = renderer.spec.pinhole
     arms = constraints.get("arm_boxes_deg", RIGHT_ARM_BOXES_DEG)
     names = [MARKER_TARGETS[arm] for arm in arms] + ["object"]

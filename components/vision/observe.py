@@ -10,18 +10,27 @@ clipped by an image border nor partly hidden: ``clipped`` is false) and the head
 encoders at the image time are known,
 triangulate it into the root frame (:mod:`components.vision.stereo`); ``xyz`` stays None
 otherwise, and also when the two rays do not meet within ``max_reprojection_px``.
+
+For a ball, the two eyes must also agree on its size: each eye's silhouette gives the sine of
+the ball's angular radius (:func:`~components.vision.sphere.ball_view`), and times the distance
+from that eye to the triangulated centre, the ball's radius R. A ball partly hidden in one
+eye only looks smaller there: when |ln(R_left / R_right)| exceeds the target's
+``max_size_mismatch`` there is no ``xyz``, and the eye that sees the smaller ball is marked
+``clipped``. Whole balls agree within 0.018 over 1600 simulator poses (the marker; the object
+0.008); the one partly hidden object whose silhouettes passed
+:func:`~components.vision.detection.is_whole` in those poses had 0.027 (and 10 mm of error).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from components.vision.detection import Blob, TargetColour, detect, is_whole, to_hsv
-from components.vision.sphere import ball_centre_pixel
+from components.vision.sphere import ball_view
 from components.vision.stereo import StereoView, triangulate
 from components.vision.sync import ImagePair
 from kinematics import ICubModel, PinholeCamera
@@ -76,12 +85,14 @@ class Observer:
         self._seq = {target.name: 0 for target in self.targets}
         #: pairs whose two rays missed each other by more than max_reprojection_px
         self.rays_missed = 0
+        #: pairs of a ball whose two eyes saw different sizes (partly hidden in one)
+        self.size_mismatches = 0
 
     def observe(self, pair: ImagePair, q: Mapping[str, float] | None) -> dict[str, Seen]:
         """One Seen per target name. ``q``: head and torso angles (rad) at ``pair.t``, or None
         when they are not known (then no 3-D point). Raises ProtocolError for a bad K."""
         eyes = {"left": pair.left, "right": pair.right}
-        detections: dict[str, dict[str, tuple[EyeDetection, Blob | None]]] = {}
+        detections: dict[str, dict[str, EyeView]] = {}
         cameras: dict[str, PinholeCamera] = {}
         for eye, image in eyes.items():
             if image is None:
@@ -98,40 +109,63 @@ class Observer:
         out: dict[str, Seen] = {}
         for target in self.targets:
             seen = {eye: detections[eye][target.name] for eye in detections}
-            left = seen["left"][0]
-            right = seen["right"][0] if "right" in seen else EyeDetection(visible=False)
-            xyz = self._xyz(view, left, right)
+            left = seen["left"]
+            right = seen.get("right", EyeView(EyeDetection(visible=False), None, None))
+            a, b, xyz = self._stereo(view, target, left, right)
             observation = Observation(
-                t=pair.t, seq=self._seq[target.name], left=left, right=right, xyz=xyz
+                t=pair.t, seq=self._seq[target.name], left=a, right=b, xyz=xyz
             )
             self._seq[target.name] += 1
-            out[target.name] = Seen(observation, {eye: s[1] for eye, s in seen.items()})
+            out[target.name] = Seen(observation, {eye: s.blob for eye, s in seen.items()})
         return out
 
     @staticmethod
     def _eye_detection(
         image: Image, camera: PinholeCamera, target: TargetColour, blob: Blob | None
-    ) -> tuple[EyeDetection, Blob | None]:
+    ) -> EyeView:
         if blob is None:
-            return EyeDetection(visible=False), None
+            return EyeView(EyeDetection(visible=False), None, None)
         u, v = ideal_pixel(image, camera, blob.u, blob.v)
         whole = is_whole(blob, target)
+        sin_alpha = None
         if target.ball and whole:  # a partial blob's area says nothing of the ball's size
-            u, v = ball_centre_pixel(camera, u, v, blob.area)
+            ball = ball_view(camera, u, v, blob.area)
+            u, v, sin_alpha = ball.u, ball.v, ball.sin_alpha
         if not (np.isfinite(u) and np.isfinite(v)):  # K or D far from any real camera
             raise ProtocolError(
                 f"K, D: the blob at ({blob.u:.1f}, {blob.v:.1f}) px maps to {u}, {v}"
             )
-        return EyeDetection(visible=True, u=u, v=v, radius=blob.radius, clipped=not whole), blob
+        detection = EyeDetection(visible=True, u=u, v=v, radius=blob.radius, clipped=not whole)
+        return EyeView(detection, blob, sin_alpha)
 
-    def _xyz(
-        self, view: StereoView | None, left: EyeDetection, right: EyeDetection
-    ) -> list[float] | None:
-        both_whole = all(d.visible and not d.clipped for d in (left, right))
-        if view is None or not both_whole:
-            return None
-        result = triangulate(view, np.array([left.u, left.v]), np.array([right.u, right.v]))
+    def _stereo(
+        self, view: StereoView | None, target: TargetColour, left: EyeView, right: EyeView
+    ) -> tuple[EyeDetection, EyeDetection, list[float] | None]:
+        """Both eyes' detections, as published, and the target's root-frame point or None."""
+        a, b = left.detection, right.detection
+        if view is None or not all(d.visible and not d.clipped for d in (a, b)):
+            return a, b, None
+        result = triangulate(view, np.array([a.u, a.v]), np.array([b.u, b.v]))
         if not result.in_front or result.reprojection_px > self.max_reprojection_px:
             self.rays_missed += 1
-            return None
-        return result.xyz.tolist()
+            return a, b, None
+        if left.sin_alpha is not None and right.sin_alpha is not None:
+            radius_left = left.sin_alpha * np.linalg.norm(result.xyz - view.left_origin)
+            radius_right = right.sin_alpha * np.linalg.norm(result.xyz - view.right_origin)
+            mismatch = float(np.log(radius_left / radius_right))
+            if abs(mismatch) > target.max_size_mismatch:
+                self.size_mismatches += 1
+                if mismatch < 0:
+                    return replace(a, clipped=True), b, None
+                return a, replace(b, clipped=True), None
+        return a, b, result.xyz.tolist()
+
+
+@dataclass(frozen=True)
+class EyeView:
+    """One target in one eye: the detection to publish, the blob, and for a whole ball the
+    sine of its angular radius."""
+
+    detection: EyeDetection
+    blob: Blob | None
+    sin_alpha: float | None

@@ -242,6 +242,7 @@ class VisionService:
                 "unmatched_images": self.pairer.unmatched,
                 "without_state": self.without_state,
                 "rays_missed": self.observer.rays_missed,
+                "size_mismatches": self.observer.size_mismatches,
                 "rejected": self.bus.rejections.snapshot(),
             }
         if latencies.size:

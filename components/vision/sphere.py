@@ -17,25 +17,46 @@ area is
 
 Given a measured centroid (ρ and its direction) and area A, this module solves both for θ
 and α by alternating the two closed forms (t = tan θ from ρ given α; sin²α from A given θ),
-which converges in a few rounds because α is small, and returns the pixel at tan θ. No ball
-radius is needed: the apparent size carries it.
+which converges in a few rounds because α is small, and returns the pixel at tan θ and sin α.
+No ball radius is needed: the apparent size carries it. Conversely, sin α times the distance
+from the eye to the centre is the ball's radius, which both eyes must agree on.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from kinematics import PinholeCamera
 
 
-def ball_centre_pixel(camera: PinholeCamera, u: float, v: float, area_px: float, rounds: int = 4):
-    """The pixel (u, v) of a ball's centre from its silhouette's centroid (u, v) and area
-    (px²), both in the ideal pinhole image of ``camera``."""
+@dataclass(frozen=True)
+class BallView:
+    """Where a ball's centre projects (px) and the sine of its angular radius, R / distance."""
+
+    u: float
+    v: float
+    sin_alpha: float
+
+
+def silhouette_area(camera: PinholeCamera, centre: np.ndarray, radius: float) -> float:
+    """The area (px²) of the image of a ball of ``radius`` (m) centred at ``centre`` (camera
+    frame, m; in front of the camera): A above, scaled by fx·fy."""
+    distance = float(np.linalg.norm(centre))
+    cos2_theta, sin2_alpha = (centre[2] / distance) ** 2, (radius / distance) ** 2
+    normalised = np.pi * sin2_alpha * np.sqrt(1.0 - sin2_alpha) / (cos2_theta - sin2_alpha) ** 1.5
+    return float(normalised * camera.fx * camera.fy)
+
+
+def ball_view(camera: PinholeCamera, u: float, v: float, area_px: float, rounds: int = 4):
+    """The ball seen with silhouette centroid (u, v) and area (px²), both in the ideal pinhole
+    image of ``camera``: its centre's pixel and angular radius (:class:`BallView`)."""
     x = np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy])
     rho = float(np.hypot(*x))
     area = area_px / (camera.fx * camera.fy)
-    if rho == 0.0 or area <= 0.0:
-        return u, v
+    if area <= 0.0:
+        return BallView(u, v, 0.0)
     t = rho
     sin2_alpha = area / np.pi  # on the axis: A = π tan²α ≈ π sin²α
     for _ in range(rounds):
@@ -47,5 +68,9 @@ def ball_centre_pixel(camera: PinholeCamera, u: float, v: float, area_px: float,
         for _ in range(3):
             gap = max(cos2_theta - sin2_alpha, 1e-12)
             sin2_alpha = area / np.pi * gap**1.5 / np.sqrt(1.0 - sin2_alpha)
-    centre = x * (t / rho)
-    return float(camera.fx * centre[0] + camera.cx), float(camera.fy * centre[1] + camera.cy)
+    centre = x * (t / rho) if rho > 0.0 else x
+    return BallView(
+        float(camera.fx * centre[0] + camera.cx),
+        float(camera.fy * centre[1] + camera.cy),
+        float(np.sqrt(sin2_alpha)),
+    )

@@ -32,10 +32,13 @@ def projection_matrix(camera: PinholeCamera, camera_pose: np.ndarray) -> np.ndar
 
 @dataclass(frozen=True)
 class StereoView:
-    """Both eyes' projection matrices at one head/torso configuration."""
+    """Both eyes' projection matrices and root-frame origins (m) at one head/torso
+    configuration."""
 
     left: np.ndarray
     right: np.ndarray
+    left_origin: np.ndarray
+    right_origin: np.ndarray
 
     @classmethod
     def at(
@@ -46,9 +49,12 @@ class StereoView:
         right_camera: PinholeCamera,
     ) -> StereoView:
         """The view of ``model``'s eyes at joint angles ``q`` (rad)."""
+        left, right = model.camera_pose("left", q), model.camera_pose("right", q)
         return cls(
-            projection_matrix(left_camera, model.camera_pose("left", q)),
-            projection_matrix(right_camera, model.camera_pose("right", q)),
+            projection_matrix(left_camera, left),
+            projection_matrix(right_camera, right),
+            left[:3, 3],
+            right[:3, 3],
         )
 
 
