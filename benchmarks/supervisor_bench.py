@@ -7,8 +7,9 @@ Runs ``aicub up`` on a free port with the given deployment (default: the shipped
 when some of its commands do not exist yet, the components that do). Times are wall-clock
 seconds from the supervisor's status, polled every 20 ms; the swap gap is measured on the robot
 server's own log of obeyed commands (sim time), beside the old controller's own intervals
-between obeyed commands in the 10 s before (the gap can be no longer than those plus a period).
-The object moves before each swap, so that the old controller is reaching during it.
+between consecutive obeyed commands in the 5 s before (the gap can be no longer than the
+largest of those plus a period). The object moves before each swap, so that the old
+controller is reaching during it.
 """
 
 from __future__ import annotations
@@ -125,6 +126,7 @@ def main() -> int:
                 took, _ = wait(d, replaced(victim, old))
                 hangs.append(took)
                 if "arm_ik" in components and "arm_ai" in live:
+                    time.sleep(NORMAL_WINDOW_S)  # no restart among the old one's normal intervals
                     for k in range(args.swaps):
                         for kind, old, new in (
                             ("ik", "arm_ai", "arm_ik"),

@@ -155,7 +155,7 @@ class Deployed:
 
 
 #: The seconds before a switch whose command intervals count as the old controller's normal ones.
-NORMAL_WINDOW_S = 10.0
+NORMAL_WINDOW_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -165,8 +165,9 @@ class Handover:
 
     switch: float  #: the new controller's first obeyed command
     gap: float  #: from the old controller's last obeyed command to ``switch``
-    #: The old controller's intervals between obeyed commands in the ``NORMAL_WINDOW_S`` before
-    #: the switch: its ordinary command jitter (empty if it was not commanding).
+    #: The old controller's intervals between its consecutive obeyed commands in the
+    #: ``NORMAL_WINDOW_S`` before the switch: its ordinary command jitter (empty if it was not
+    #: commanding).
     intervals: list[float]
     late_old: int  #: old commands obeyed after the new one's first
 
@@ -184,11 +185,15 @@ def handover(before: dict, after: dict, old: str, new: str) -> Handover:
     first_new = next(i for i, (_, source) in enumerate(log) if source == new)
     late_old = sum(1 for _, source in log[first_new:] if source == old)
     switch = log[first_new][0]
-    steady = [
-        t
-        for t, source in after["obeyed_log"]
-        if source == old and switch - NORMAL_WINDOW_S <= t < switch
-    ]
+    # The old controller's own run of obeyed commands up to the switch (not across another
+    # source's turn, e.g. an earlier swap), within the window.
+    steady: list[float] = []
+    for t, source in reversed(after["obeyed_log"]):
+        if t >= switch:
+            continue
+        if source != old or t < switch - NORMAL_WINDOW_S:
+            break
+        steady.insert(0, t)
     intervals = [b - a for a, b in itertools.pairwise(steady)]
     previous = log[first_new - 1][0] if first_new else since
     return Handover(switch, switch - previous, intervals, late_old)

@@ -27,7 +27,7 @@ FIRST_TARGET = [-0.40, 0.0, 0.20]
 SECOND_TARGET = [-0.325, 0.10, 0.05]
 #: The IK arm's move to the second target is slow, so that it is still on its way when the
 #: active inference controller it hands over to has started (seconds of wall time).
-SLOW_IK_MOVE_S = 20.0
+SLOW_IK_MOVE_S = 30.0
 #: Hand (ground truth) to target at the end: active inference corrects with vision; the IK
 #: baseline is open loop (on this nominal robot it still lands within a few millimetres).
 AI_REACHED, IK_REACHED = 0.010, 0.020
@@ -215,7 +215,7 @@ def test_swap_mid_reach_both_ways_hands_over_without_two_writers(arms):
             at_switch = truth.at(switch)
             far = np.linalg.norm(at_switch - target)
             assert far > 0.02, f"{old} had already arrived"
-            assert np.linalg.norm(at_switch - truth.at(switch - 0.5)) > 0.002, "not moving"
+            assert np.linalg.norm(at_switch - truth.at(switch - 1.0)) > 0.002, "not moving"
             # The new controller takes the hand the rest of the way.
             truth.wait_distance(f"{new} to reach {target}", target, below=reached)
             t, hand = truth.wait_still()
