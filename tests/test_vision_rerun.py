@@ -1,5 +1,6 @@
 """Re-running a component on a record: a fresh vision service fed the recorded images and
-head/torso states reproduces the observations that were recorded live."""
+head/torso states reproduces the observations that were recorded live. The live record itself
+is complete: every robot stream without a seq gap."""
 
 from __future__ import annotations
 
@@ -11,7 +12,35 @@ import pytest
 
 from components.records.reader import Recording
 from protocols import keys
+from protocols.joints import PARTS
 from protocols.messages import Observation
+
+#: The robot server's streams (key → rate, Hz of sim time).
+ROBOT_STREAMS = {
+    **{keys.state(keys.DEFAULT_ROBOT, part): 100.0 for part in PARTS},
+    keys.world_truth(keys.DEFAULT_ROBOT): 100.0,
+    keys.skin(keys.DEFAULT_ROBOT, "right_hand"): 100.0,
+    keys.skin(keys.DEFAULT_ROBOT, "left_hand"): 100.0,
+    keys.camera(keys.DEFAULT_ROBOT, "left"): 30.0,
+    keys.camera(keys.DEFAULT_ROBOT, "right"): 30.0,
+}
+
+
+def assert_complete(record) -> None:
+    """Every robot stream recorded without a gap: consecutive ``seq`` from the first recorded
+    message to the last, at its nominal rate in sim time."""
+    seqs: dict[str, list[int]] = {key: [] for key in ROBOT_STREAMS}
+    times: dict[str, list[float]] = {key: [] for key in ROBOT_STREAMS}
+    for key, _lt, _pt, message in Recording(record).messages(list(ROBOT_STREAMS)):
+        seqs[key].append(message.seq)
+        times[key].append(message.t)
+    for key, rate in ROBOT_STREAMS.items():
+        got = seqs[key]
+        assert len(got) > 2 * rate, f"{key}: {len(got)} messages"
+        missing = sorted(set(range(got[0], got[-1] + 1)) - set(got))
+        assert got == list(range(got[0], got[-1] + 1)), f"{key}: seq gaps, missing {missing[:20]}"
+        span = times[key][-1] - times[key][0]
+        assert (len(got) - 1) / span == pytest.approx(rate, rel=0.01), key
 
 
 @pytest.mark.slow
@@ -30,6 +59,7 @@ def test_vision_rerun_on_a_record_matches_the_recorded_observations(stack, tmp_p
     time.sleep(3.0)
     for name in ("recorder", "vision", "sim"):
         stack.stop(name)
+    assert_complete(record)
 
     recorded = {
         round(m.t, 6): m
