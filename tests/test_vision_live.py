@@ -61,10 +61,7 @@ def test_live_observations_match_world_truth(stack):
             assert len(observations) >= 4, f"{name}: {len(observations)} observations in 0.4 s"
             assert all(o.xyz is not None for o in observations), name
             static[name] += probe.xyz_errors(name, observations).tolist()
-            q = probe.q()
-            pixel[name] += probe.pixel_errors(
-                name, observations, MODEL, ICUB_SIM_CAMERA, q
-            ).tolist()
+            pixel[name] += probe.pixel_errors(name, observations, MODEL, ICUB_SIM_CAMERA).tolist()
     for name in static:
         assert_figures(name, np.array(static[name]), np.array(pixel[name]))
 
@@ -81,7 +78,8 @@ def test_live_observations_match_world_truth(stack):
         observations = probe.since(name, t0 + 0.2)
         e3 = probe.xyz_errors(name, observations)
         assert len(e3) >= max(5, 0.8 * len(observations)), name
-        assert_figures(name, e3)
+        # the truth projected at the encoders of each image's time, not of the test's end
+        assert_figures(name, e3, probe.pixel_errors(name, observations, MODEL, ICUB_SIM_CAMERA))
 
     # The object leaves both images: not visible, no xyz.
     bus.call(keys.world_rpc(ROBOT), encode_request("set_object", position=[0.5, 0.0, 0.3]))
@@ -113,10 +111,9 @@ def test_live_left_hand_marker_is_published_on_its_own_key(stack):
     probe.wait(lambda: probe.settled(scene.q), 30.0, "both-hands pose reached")
     t0 = probe.now()
     probe.wait_sim_time(0.4)
-    q = probe.q()
     for name in ("hand", "hand_left", "object"):
         observations = probe.since(name, t0)
         assert len(observations) >= 4, f"{name}: {len(observations)} observations in 0.4 s"
         assert all(o.xyz is not None for o in observations), name
-        pixel = probe.pixel_errors(name, observations, MODEL, ICUB_SIM_CAMERA, q)
+        pixel = probe.pixel_errors(name, observations, MODEL, ICUB_SIM_CAMERA)
         assert_figures(name, probe.xyz_errors(name, observations), pixel)

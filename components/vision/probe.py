@@ -2,7 +2,9 @@
 
 A :class:`TruthProbe` listens to the simulator's joint states and world truth and to the
 vision observations; each observation is compared with the truth at its image time,
-interpolated between the WorldTruth messages around it (100 Hz; images come at 30 Hz).
+interpolated between the WorldTruth messages around it (100 Hz; images come at 30 Hz), and its
+pixels with that truth projected through the eyes at the encoders of the image time (a
+history of the head and torso states, as the service keeps: the head may be moving).
 Poses are commanded as any controller would, with JointCommand in position mode. Used by
 the live test and by ``benchmarks/vision_bench.py``.
 """
@@ -16,7 +18,8 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from components.vision.service import OBSERVATION_KEYS
+from components.vision.service import EYE_PARTS, OBSERVATION_KEYS
+from components.vision.sync import JointHistory
 from kinematics import ICubModel, PinholeCamera
 from protocols import keys
 from protocols.bus import Bus
@@ -42,6 +45,8 @@ class TruthProbe:
     def __init__(self, bus: Bus, robot: str = keys.DEFAULT_ROBOT) -> None:
         self._lock = threading.Lock()
         self.states: dict[str, JointState] = {}
+        #: the eyes' parts over the last 5 s of sim time (a sweep's window)
+        self.history = JointHistory(EYE_PARTS, horizon=5.0)
         self.truths: deque[WorldTruth] = deque(maxlen=400)
         self.observations: dict[str, list[Observation]] = {name: [] for name in TRUTH_FIELD}
         for part in MOVED_PARTS + OPTIONAL_PARTS:
@@ -54,6 +59,8 @@ class TruthProbe:
         def on(_key: str, state: JointState) -> None:
             with self._lock:
                 self.states[part] = state
+                if part in EYE_PARTS:
+                    self.history.add(part, state)
 
         return on
 
@@ -119,19 +126,23 @@ class TruthProbe:
             ]
         )
 
+    def q_at(self, t: float) -> dict[str, float]:
+        """The head and torso encoders (joint id → rad) at sim time ``t``."""
+        with self._lock:
+            q = self.history.at(t)
+        if q is None:
+            raise LookupError(f"no head/torso state around t={t:.3f}")
+        return q
+
     def pixel_errors(
-        self,
-        name: str,
-        observations: list[Observation],
-        model: ICubModel,
-        camera: PinholeCamera,
-        q: Mapping[str, float],
+        self, name: str, observations: list[Observation], model: ICubModel, camera: PinholeCamera
     ) -> np.ndarray:
-        """Pixel errors (px, both eyes) against the truth projected at joint angles ``q``
-        (a static pose: the latest encoders)."""
+        """Pixel errors (px, both eyes) against the truth projected at the encoders of each
+        observation's image time."""
         out = []
         for obs in observations:
             truth = self.truth_of(name, obs.t)
+            q = self.q_at(obs.t)
             for eye, det in (("left", obs.left), ("right", obs.right)):
                 if det.visible:
                     u, v = model.pixel(eye, camera, q, truth)
