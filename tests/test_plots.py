@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 
 import matplotlib.image
 import numpy as np
 import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 from components.analysis import plots
 from components.analysis.errors import centring_error, target_errors
@@ -274,3 +276,30 @@ def test_a_record_without_3d_data_plots_through_the_cli(tmp_path, capsys):
             "scene.png",
         }
         assert pixels(out / "scene.png")[..., :3].std() > 0.05
+
+
+UNIT = re.compile(r"\([^()]+\)$")
+
+
+def test_every_axis_that_is_shown_names_its_unit(record):
+    """Each visible axis with tick labels ends its label with a unit in parentheses (the free
+    energy, a pure number, excepted), on every figure of the run and the scene."""
+    run = load_run(record[0])
+    builders = [(name, build) for name, _, build in plots.figures(run)]
+    builders.append(("scene.png", lambda: plots.scene_figure(run)))
+    missing = []
+    for name, build in builders:
+        figure = build()
+        FigureCanvasAgg(figure).draw()
+        for ax in figure.axes:
+            if not ax.get_visible():
+                continue
+            labels = {"y": ax.get_ylabel()}
+            if any(t.get_text() for t in ax.get_xticklabels()):  # shared x: the bottom one
+                labels["x"] = ax.get_xlabel()
+            if hasattr(ax, "get_zlabel"):
+                labels["z"] = ax.get_zlabel()
+            for axis, label in labels.items():
+                if not UNIT.search(label) and label != "free energy F":
+                    missing.append(f"{name} {ax.get_title()!r} {axis}: {label!r}")
+    assert missing == []

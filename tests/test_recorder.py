@@ -175,6 +175,31 @@ def test_record_only_the_given_keys(stack, tmp_path, traffic):
     assert got == expected
 
 
+def test_split_duration_rotates_the_files_of_a_run(stack, tmp_path, traffic):
+    """``--split-duration`` through the recorder's own arguments: complete files of at most
+    that much receive time each, that together hold everything sent."""
+    out = tmp_path / "split.mcap"
+    stack.start("recorder", ["record", "-o", str(out), "--split-duration", "0.5"])
+    bus = stack.bus()
+    wait_ready(stack, bus)
+    sent = Publisher(bus, traffic, duration=1.6).run().by_key()
+    wait_written(bus, sum(map(len, sent.values())) + 1)
+    assert stack.stop("recorder") == 0
+    paths = sorted(tmp_path.glob("split_*.mcap"))
+    assert not out.exists() and len(paths) >= 4  # ≥ 1.6 s of traffic after the first token
+    got: dict[str, list[bytes]] = {}
+    for path in paths:
+        rec = Recording(path)
+        assert rec.closed_cleanly
+        first, last = rec.time_range()
+        assert last - first < 0.5e9
+        assert "--split-duration 0.5" in rec.metadata()["aicub"]["command"]
+        for m in rec.raw():
+            got.setdefault(m.key, []).append(m.payload)
+    got.pop(LIVELINESS_TOPIC)
+    assert got == sent
+
+
 def test_kill_9_loses_at_most_about_a_second(stack, tmp_path, traffic):
     out = tmp_path / "killed.mcap"
     # chunks far larger than the run, so that only the flush timer can save anything
