@@ -273,15 +273,35 @@ def test_commands_naming_joints_of_no_part_are_refused(part, names):
 
 
 @SETTINGS
-@given(
-    st.sampled_from(["head", "torso"]), st.lists(short_text, min_size=1, max_size=6, unique=True)
-)
-def test_vision_refuses_states_naming_joints_of_another_part(part, names):
-    assume(any(n not in PARTS[part] for n in names))
-    state = JointState(0.0, 0, names, [0.0] * len(names), [0.0] * len(names))
+@given(st.data())
+def test_vision_refuses_states_naming_joints_of_another_part(data):
+    """Names of other parts, unknown names, or only some of the part's joints (a head state
+    naming ``neck_pitch`` alone would set the other five to 0): refused, naming the problem;
+    all of the part's joints, in any order, accepted."""
+    part = data.draw(st.sampled_from(["head", "torso"]))
+    joint = short_text | st.sampled_from(PARTS[part])
+    names = data.draw(st.lists(joint, min_size=1, max_size=len(PARTS[part]) + 1, unique=True))
+    state = JointState.decode(
+        JointState(0.0, 0, names, [0.0] * len(names), [0.0] * len(names)).encode()
+    )
     validate = VisionService._state_validator(part)
-    with pytest.raises(ProtocolError, match=f"names: unknown joints of {part}"):
-        validate("icubSim/head/state", JointState.decode(state.encode()))
+    if any(n not in PARTS[part] for n in names):
+        with pytest.raises(ProtocolError, match=f"names: unknown joints of {part}"):
+            validate(f"icubSim/{part}/state", state)
+    elif set(names) != set(PARTS[part]):
+        with pytest.raises(ProtocolError, match=f"names: missing joints of {part}"):
+            validate(f"icubSim/{part}/state", state)
+    else:
+        validate(f"icubSim/{part}/state", state)
+
+
+def test_vision_refuses_a_head_state_naming_one_joint_and_takes_a_reordered_full_one():
+    validate = VisionService._state_validator("head")
+    partial = JointState(0.0, 0, ["neck_pitch"], [0.3], [0.0])
+    with pytest.raises(ProtocolError, match=r"names: missing joints of head: \['neck_roll'"):
+        validate("icubSim/head/state", partial)
+    names = list(reversed(PARTS["head"]))
+    validate("icubSim/head/state", JointState(0.0, 0, names, [0.0] * 6, [0.0] * 6))
 
 
 rpc_values = st.none() | st.booleans() | finite | st.text(max_size=6) | st.lists(finite, max_size=4)

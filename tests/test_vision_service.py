@@ -167,9 +167,10 @@ def test_bad_input_is_counted_and_the_service_goes_on(stack, rendered):
         "position": [0.0],
         "velocity": [0.0],
     }
+    partial = unknown_joint | {"names": ["neck_pitch"], "position": [0.3]}  # others would be 0
     head = keys.state(ROBOT, "head")
     bad = [(left, b"\x00not msgpack"), (left, msgpack.packb(short)), (left, msgpack.packb(bad_k))]
-    bad += [(head, msgpack.packb(nan_state)), (head, msgpack.packb(unknown_joint))]
+    bad += [(head, msgpack.packb(m)) for m in (nan_state, unknown_joint, partial)]
     for key, payload in bad:
         # each one is counted
         before = info(bus)["rejected"].get(key, 0)
@@ -182,7 +183,7 @@ def test_bad_input_is_counted_and_the_service_goes_on(stack, rendered):
     publish_pair(bus, images, 2.0)
     obs = collector.wait_for(keys.VISION_OBJECT, 2.0)
     assert np.linalg.norm(np.array(obs.xyz) - truth["object"]) < 3e-3
-    assert info(bus)["rejected"] == {left: 3, head: 2}
+    assert info(bus)["rejected"] == {left: 3, head: 3}
     log = stack.log("vision")
     # one line per key and second (rate-limited), naming the key and the first reason
     assert f"rejected message on {left}: Image: not msgpack" in log

@@ -176,10 +176,16 @@ class VisionService:
 
     @staticmethod
     def _state_validator(part: str) -> Callable[[str, JointState], None]:
+        """Refuses a state naming a joint ``part`` does not have, or not naming all of its
+        joints (the eye poses need every one; a missing joint would read as 0)."""
+
         def validate(_key: str, state: JointState) -> None:
             unknown = [n for n in state.names if n not in PARTS[part]]
             if unknown:
                 raise ProtocolError(f"names: unknown joints of {part}: {unknown}")
+            missing = [n for n in PARTS[part] if n not in state.names]
+            if missing:
+                raise ProtocolError(f"names: missing joints of {part}: {missing}")
 
         return validate
 
