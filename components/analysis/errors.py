@@ -9,8 +9,9 @@ point ρ₁..ρ_K, in the belief's space (m in 3-D, px in 2-D), at each belief u
 - ``truth``: ‖hand marker (simulator ground truth) − ρ‖, 3-D only, the truth interpolated
   linearly at the belief times.
 
-For the head, the error is the distance of the object's left-eye pixel from the principal
-point (cx, cy) (px): the head's attractor pulls the object to the image centre.
+For the head, the error is the distance of its tracked target's left-eye pixel (the head's
+Belief s_v: the object, or a hand) from the principal point (cx, cy) (px): the head's
+attractor pulls the target to the image centre.
 """
 
 from __future__ import annotations

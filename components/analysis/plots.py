@@ -1,15 +1,17 @@
 """``aicub plot FILE… -o DIR``: the seed paper's figures of a recorded run, as PNG files.
 
 From the record alone (:func:`components.analysis.series.load_run`), time axes in simulation
-seconds, angles in degrees, distances in cm (3-D) or px (2-D):
+seconds, angles in degrees, 3-D paths and the scene in m (root frame), visual errors and
+distances to the target in cm (3-D) or px (2-D):
 
 - ``paths_<controller>.png``: paths of the seen hand s_v, the predicted hand g_v(μ), the
   target ρ and the true hand (3-D root frame; the left image in 2-D);
 - ``belief_<controller>.png``: belief μ against the encoders s_p, per joint;
 - ``prediction_errors_<controller>.png``: s_p − μ, s_v − g_v(μ), μ′ − f over time;
 - ``free_energy.png``: free energy of every controller (arm and head);
-- ``target_error.png``: distance of the hand to the target (arm controllers), of the object
-  to the image centre (head controllers);
+- ``target_error.png``: distance of the hand to the target (arm controllers), of the tracked
+  target (the object, or a hand) to the image centre as the head's beliefs carry it (head
+  controllers);
 - ``encoders.png``: every recorded joint;
 - ``scene.png``: seen and true hand and object, when no 3-D arm controller was recorded.
 

@@ -15,7 +15,6 @@ crossed the bus. A key's message type follows from its shape (the key layout of
 | ``controllers/<c>/belief`` | Belief       |
 | ``controllers/<c>/target`` | Target       |
 | ``experiments/<e>/events`` | ExperimentEvent |
-| ``experiments/<e>/events`` | ExperimentEvent |
 
 The type's JSON Schema is the channel's schema (``encoding = "jsonschema"``, named after the
 type); any other key gets a schema-less channel. Liveliness changes (components coming and
