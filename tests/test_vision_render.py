@@ -21,8 +21,10 @@ from components.vision.evaluation import (
 from components.vision.observe import Observer
 from components.vision.sync import ImagePair, JointHistory
 from kinematics import nominal_model
+from kinematics.camera import ICUB_SIM_CAMERA
 from protocols.joints import PARTS
 from protocols.messages import JointState
+from robot_sim.mjcf import CameraSpec
 
 MODEL = nominal_model()
 
@@ -42,12 +44,15 @@ def observe(renderer: TruthRenderer, scene: Scene, q_vision=None, targets=(SIM_H
     return {name: s.observation for name, s in seen.items()}, renderer.truth()
 
 
-def test_sweep_of_poses_meets_the_accuracy_figures(renderer):
-    rng = np.random.default_rng(11)
+def assert_sweep_meets_the_accuracy_figures(renderer: TruthRenderer, scenes: int, seed: int):
+    """``scenes`` clear poses: every target triangulated, 3-D error median ≤ 3 mm and p95
+    ≤ 6 mm, pixel error median ≤ 1 px (against the projection through the renderer's own
+    intrinsics, which the Images carry)."""
+    rng = np.random.default_rng(seed)
     camera = renderer.spec.pinhole
     errors_3d: dict[str, list[float]] = {"hand": [], "object": []}
     errors_px: dict[str, list[float]] = {"hand": [], "object": []}
-    for _ in range(30):
+    for _ in range(scenes):
         scene, _ = sample_clear_scene(rng, renderer, MODEL)
         observations, truth = observe(renderer, scene)
         for name, error in errors(observations, truth, MODEL, camera, scene.q).items():
@@ -58,6 +63,21 @@ def test_sweep_of_poses_meets_the_accuracy_figures(renderer):
         e3, px = np.array(errors_3d[name]), np.array(errors_px[name])
         assert np.median(e3) <= 3e-3 and np.percentile(e3, 95) <= 6e-3, (name, e3)
         assert np.median(px) <= 1.0, (name, px)
+
+
+def test_sweep_of_poses_meets_the_accuracy_figures(renderer):
+    assert_sweep_meets_the_accuracy_figures(renderer, 30, seed=11)
+
+
+def test_at_640x480_the_intrinsics_come_from_the_images():
+    """The same figures with both eyes rendering 640×480 (f and the principal point twice the
+    default's): the pipeline takes K from each Image, not from the simulator's default."""
+    renderer = TruthRenderer(MODEL, CameraSpec.named("640x480"))
+    try:
+        assert renderer.images()["left"].K[0] == pytest.approx(2 * ICUB_SIM_CAMERA.fx)
+        assert_sweep_meets_the_accuracy_figures(renderer, 10, seed=12)
+    finally:
+        renderer.close()
 
 
 def test_both_hands_in_view_each_marker_is_reported_on_its_own_target(renderer):
