@@ -55,6 +55,10 @@ class HsvRange:
         if any(lo > hi for lo, hi in zip(self.lower, self.upper, strict=True)):
             raise ValueError(f"HSV range: lower {self.lower} exceeds upper {self.upper}")
 
+    def __str__(self) -> str:
+        """The command-line form :meth:`parse` reads, ``"H,S,V:H,S,V"``."""
+        return ":".join(",".join(str(x) for x in triple) for triple in (self.lower, self.upper))
+
     @classmethod
     def parse(cls, text: str) -> HsvRange:
         """From ``"H,S,V:H,S,V"`` (lower:upper), the form used on the command line."""

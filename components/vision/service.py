@@ -27,6 +27,8 @@ import cv2
 import numpy as np
 
 from components.vision.detection import (
+    AUTHORS_HAND,
+    AUTHORS_OBJECT,
     SIM_HAND,
     SIM_HAND_LEFT,
     SIM_OBJECT,
@@ -53,6 +55,8 @@ OBSERVATION_KEYS = {
 }
 #: Target name → its default colours (this project's simulator).
 SIM_TARGETS = {"hand": SIM_HAND, "hand_left": SIM_HAND_LEFT, "object": SIM_OBJECT}
+#: Target name → the authors' colours on the real iCub (they had no left-hand marker).
+AUTHORS_TARGETS = {"hand": AUTHORS_HAND, "object": AUTHORS_OBJECT}
 VISION_RPC = "vision/rpc"
 #: parts whose encoders place the eyes
 EYE_PARTS = ("torso", "head")
@@ -266,6 +270,22 @@ def hsv_option(name: str) -> str:
     return f"--{name.replace('_', '-')}-hsv"
 
 
+def number_above(low: float, inclusive: bool = False) -> Callable[[str], float]:
+    """An argparse ``type``: a finite number > ``low`` (≥ with ``inclusive``)."""
+    rule = f"≥ {low:g}" if inclusive else f"> {low:g}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (np.isfinite(value) and (value >= low if inclusive else value > low)):
+            raise argparse.ArgumentTypeError(f"{text!r}: must be finite and {rule}")
+        return value
+
+    return parse
+
+
 def _target(name: str, ranges: list[str] | None, default: TargetColour, min_area: float):
     if not ranges:
         return TargetColour(name, default.ranges, min_area)
@@ -284,29 +304,46 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--monocular", action="store_true", help="left eye only, pixels only (2-D experiments)"
     )
     for name, default in SIM_TARGETS.items():
-        shown = " ".join(f"{r.lower}:{r.upper}" for r in default.ranges)
+        shown = " ".join(str(r) for r in default.ranges)
+        authors = AUTHORS_TARGETS.get(name)
+        on_the_icub = (
+            f";\nthe authors' on the real iCub: {' '.join(str(r) for r in authors.ranges)}"
+            if authors
+            else ""
+        )
         parser.add_argument(
             hsv_option(name),
             action="append",
             metavar="H,S,V:H,S,V",
-            help=f"HSV range of the {OBSERVATION_KEYS[name]} target, OpenCV scale, repeatable "
-            f"(united); default {shown}",
+            help=f"HSV range of the {OBSERVATION_KEYS[name]} target, lower:upper on OpenCV's\n"
+            f"scale (H 0-179, S and V 0-255), repeatable (united);\ndefault {shown} (the "
+            f"simulator's colours){on_the_icub}",
         )
-    parser.add_argument("--min-area", type=float, default=12.0, help="smallest blob, px²")
+    parser.add_argument(
+        "--min-area",
+        type=number_above(0.0, inclusive=True),
+        default=12.0,
+        help="smallest blob, px²",
+    )
     parser.add_argument(
         "--max-reprojection-px",
-        type=float,
+        type=number_above(0.0),
         default=6.0,
         help="no xyz when the triangulated point reprojects farther than this from a centroid "
         "(two blobs that are not one point; calibration error alone stays below it)",
     )
     parser.add_argument(
-        "--pair-tolerance", type=float, default=1e-4, help="max Δt of a left/right pair, s"
+        "--pair-tolerance",
+        type=number_above(0.0),
+        default=1e-4,
+        help="max Δt of a left/right pair, s",
     )
     parser.add_argument(
         "--debug-images", action="store_true", help="publish annotated images on vision/debug/cam/*"
     )
-    parser.add_argument("--stats-interval", type=float, default=10.0, help="log stats every s")
+    parser.add_argument(
+        "--stats-interval", type=number_above(0.0), default=10.0, help="log stats every s"
+    )
     return parser.parse_args(argv)
 
 
