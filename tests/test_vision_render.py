@@ -6,10 +6,20 @@ and for pixels the projection of those through the nominal cameras (zero discrep
 
 from __future__ import annotations
 
+from dataclasses import replace
+
+import cv2
 import numpy as np
 import pytest
 
-from components.vision.detection import SIM_HAND, SIM_HAND_LEFT, SIM_OBJECT
+from components.vision.detection import (
+    SIM_HAND,
+    SIM_HAND_LEFT,
+    SIM_OBJECT,
+    colour_mask,
+    is_whole,
+    to_hsv,
+)
 from components.vision.evaluation import (
     BOTH_HANDS,
     Scene,
@@ -155,6 +165,27 @@ def test_an_object_a_tenth_hidden_behind_the_marker_gives_no_biased_xyz(renderer
         assert np.linalg.norm(np.array(seen.xyz) - truth["object"]) <= 6e-3
     hand = observations["hand"]
     assert np.linalg.norm(np.array(hand.xyz) - truth["hand"]) < 3e-3
+
+
+def test_a_ball_smaller_in_one_eye_gives_no_xyz_and_that_eye_is_clipped(renderer):
+    """The object's rim (one pixel) painted grey in the right image: a round, centred blob,
+    whole by its silhouette, but 1 px smaller in radius than the left eye's view of the same
+    ball implies at the triangulated distance (|ln(R_l/R_r)| > 0.025)."""
+    scene, _ = sample_clear_scene(np.random.default_rng(13), renderer, MODEL, margin=40.0)
+    images = renderer.images()
+    observer = Observer(MODEL, [SIM_OBJECT])
+    whole = observer.observe(ImagePair(0.0, images["left"], images["right"]), scene.q)["object"]
+    assert whole.observation.xyz is not None and whole.size_mismatch < 0.01
+    rgb = images["right"].array().copy()
+    mask = colour_mask(to_hsv(rgb), SIM_OBJECT.ranges)
+    rgb[(mask > 0) & (cv2.erode(mask, np.ones((3, 3), np.uint8)) == 0)] = (128, 128, 128)
+    right = replace(images["right"], data=rgb.tobytes())
+    smaller = observer.observe(ImagePair(0.0, images["left"], right), scene.q)["object"]
+    blob = smaller.blobs["right"]
+    assert is_whole(blob, SIM_OBJECT), blob  # the silhouette alone cannot tell
+    assert smaller.size_mismatch > 0.025 and smaller.observation.xyz is None
+    assert smaller.observation.right.clipped and not smaller.observation.left.clipped
+    assert observer.size_mismatches == 1
 
 
 def u_extent(camera, centre: np.ndarray, radius: float) -> tuple[float, float]:

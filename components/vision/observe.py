@@ -64,10 +64,12 @@ def ideal_pixel(image: Image, camera: PinholeCamera, u: float, v: float) -> tupl
 
 @dataclass(frozen=True)
 class Seen:
-    """One target in one pair: the message to publish and the raw blobs (for debug drawing)."""
+    """One target in one pair: the message to publish, the raw blobs (for debug drawing) and,
+    for a triangulated ball, |ln(R_left / R_right)| (see the module docstring)."""
 
     observation: Observation
     blobs: Mapping[str, Blob | None]
+    size_mismatch: float | None = None
 
 
 class Observer:
@@ -111,12 +113,13 @@ class Observer:
             seen = {eye: detections[eye][target.name] for eye in detections}
             left = seen["left"]
             right = seen.get("right", EyeView(EyeDetection(visible=False), None, None))
-            a, b, xyz = self._stereo(view, target, left, right)
+            a, b, xyz, mismatch = self._stereo(view, target, left, right)
             observation = Observation(
                 t=pair.t, seq=self._seq[target.name], left=a, right=b, xyz=xyz
             )
             self._seq[target.name] += 1
-            out[target.name] = Seen(observation, {eye: s.blob for eye, s in seen.items()})
+            blobs = {eye: s.blob for eye, s in seen.items()}
+            out[target.name] = Seen(observation, blobs, mismatch)
         return out
 
     @staticmethod
@@ -140,25 +143,27 @@ class Observer:
 
     def _stereo(
         self, view: StereoView | None, target: TargetColour, left: EyeView, right: EyeView
-    ) -> tuple[EyeDetection, EyeDetection, list[float] | None]:
-        """Both eyes' detections, as published, and the target's root-frame point or None."""
+    ) -> tuple[EyeDetection, EyeDetection, list[float] | None, float | None]:
+        """Both eyes' detections, as published, the target's root-frame point or None, and
+        the size mismatch when it was measured."""
         a, b = left.detection, right.detection
         if view is None or not all(d.visible and not d.clipped for d in (a, b)):
-            return a, b, None
+            return a, b, None, None
         result = triangulate(view, np.array([a.u, a.v]), np.array([b.u, b.v]))
         if not result.in_front or result.reprojection_px > self.max_reprojection_px:
             self.rays_missed += 1
-            return a, b, None
-        if left.sin_alpha is not None and right.sin_alpha is not None:
-            radius_left = left.sin_alpha * np.linalg.norm(result.xyz - view.left_origin)
-            radius_right = right.sin_alpha * np.linalg.norm(result.xyz - view.right_origin)
-            mismatch = float(np.log(radius_left / radius_right))
-            if abs(mismatch) > target.max_size_mismatch:
-                self.size_mismatches += 1
-                if mismatch < 0:
-                    return replace(a, clipped=True), b, None
-                return a, replace(b, clipped=True), None
-        return a, b, result.xyz.tolist()
+            return a, b, None, None
+        if left.sin_alpha is None or right.sin_alpha is None:  # not a ball
+            return a, b, result.xyz.tolist(), None
+        radius_left = left.sin_alpha * np.linalg.norm(result.xyz - view.left_origin)
+        radius_right = right.sin_alpha * np.linalg.norm(result.xyz - view.right_origin)
+        log_ratio = float(np.log(radius_left / radius_right))
+        if abs(log_ratio) <= target.max_size_mismatch:
+            return a, b, result.xyz.tolist(), abs(log_ratio)
+        self.size_mismatches += 1
+        if log_ratio < 0:  # the left eye sees the smaller ball: partly hidden there
+            return replace(a, clipped=True), b, None, abs(log_ratio)
+        return a, replace(b, clipped=True), None, abs(log_ratio)
 
 
 @dataclass(frozen=True)
