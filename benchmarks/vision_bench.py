@@ -2,16 +2,22 @@
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/vision_bench.py [--scenes 200] [--no-live]
 
-1. Processing time of one 320×240 (and 640×480) pair in-process: detection of both targets
-   in both eyes and triangulation.
-2. Accuracy sweep on MuJoCo renders of the simulator's robot (zero discrepancy), in-process:
-   random arm and head poses with both targets in view at 0.25–0.5 m. Rows: static poses; the
-   head yawing at 10 deg/s with states every 10 ms (read at the image time by the service's
-   history); and, reported apart, poses where the robot's links hide part of a target.
+1. Processing time of one 320×240 (and 640×480) pair in-process: detection of every target
+   the service runs (hand, hand_left, object) in both eyes and triangulation.
+2. Accuracy sweep on MuJoCo renders of the simulator's robot (zero discrepancy), in-process,
+   with every target the service runs: random arm and head poses with the hand marker and the
+   object in view at 0.25–0.5 m, sampled until ``--scenes`` of them are clear (nothing in front
+   of either target in either eye). Rows: clear poses static; the head yawing at 10 deg/s with
+   states every 10 ms (read at the image time by the service's history); reported apart, the
+   poses where a link or the other target hides part of one; and all sampled poses together
+   (unfiltered). Then the checks that refuse partly hidden balls, with their thresholds: the
+   centroid's offset from the hull's ellipse per blob, and the two eyes' ball sizes. Last, a
+   smaller sweep with both hands in view (the left hand's marker on vision/hand_left).
 3. Live: router + ``aicub sim`` + ``aicub vision`` as processes. The service's own latency
    (image pair arrival → both observations published, from ``vision/rpc`` info), and the
    accuracy of live observations against ``<robot>/world/truth``, static and with the head
-   turning at 10 deg/s.
+   turning at 10 deg/s (pixels against the truth projected at the encoders of each image's
+   time).
 """
 
 from __future__ import annotations
@@ -29,8 +35,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from components.vision.detection import SIM_HAND, SIM_OBJECT  # noqa: E402
 from components.vision.evaluation import (  # noqa: E402
+    BOTH_HANDS,
     Scene,
     TruthRenderer,
     errors,
@@ -39,7 +45,7 @@ from components.vision.evaluation import (  # noqa: E402
 )
 from components.vision.observe import Observer  # noqa: E402
 from components.vision.probe import TruthProbe, command_pose  # noqa: E402
-from components.vision.service import VISION_RPC  # noqa: E402
+from components.vision.service import SIM_TARGETS, VISION_RPC  # noqa: E402
 from components.vision.sync import ImagePair, JointHistory  # noqa: E402
 from kinematics import nominal_model  # noqa: E402
 from kinematics.camera import ICUB_SIM_CAMERA  # noqa: E402
@@ -50,7 +56,13 @@ from protocols.rpc import encode_request  # noqa: E402
 from robot_sim.mjcf import CameraSpec  # noqa: E402
 
 MODEL = nominal_model()
+#: the targets of the one-hand sweeps (hand_left is detected too, and not in view)
 TARGETS = ("hand", "object")
+
+
+def service_observer() -> Observer:
+    """An Observer of every target the service runs, with its default thresholds."""
+    return Observer(MODEL, list(SIM_TARGETS.values()))
 
 
 def row(label: str, e3_m: np.ndarray, px: np.ndarray | None) -> str:
@@ -80,7 +92,7 @@ def processing_time(size: str, pairs: int) -> tuple[float, float]:
     images = renderer.images()
     renderer.close()
     pair = ImagePair(0.0, images["left"], images["right"])
-    observer = Observer(MODEL, [SIM_HAND, SIM_OBJECT])
+    observer = service_observer()
     times = []
     for _ in range(pairs):
         start = time.perf_counter()
@@ -108,21 +120,23 @@ def moving_head_q(scene: Scene, t_image: float, speed: float) -> dict[str, float
 def sweep(n_scenes: int, seed: int) -> None:
     renderer = TruthRenderer(MODEL)
     camera = renderer.spec.pinhole
-    observer = Observer(MODEL, [SIM_HAND, SIM_OBJECT])
+    observer = service_observer()
     rng = np.random.default_rng(seed)
-    rows = {
-        (kind, name): ([], [])
-        for kind in ("static", "moving", "moving stale", "marker hidden", "object hidden")
-        for name in TARGETS
-    }
+    kinds = ("static", "moving", "moving stale", "hidden", "all")
+    rows = {(kind, name): ([], []) for kind in kinds for name in TARGETS}
     no_xyz = dict.fromkeys(rows, 0)
-    hidden_fractions = []
-    clear = 0
+    #: per target, whether whole or partly hidden: blob offsets (px), size mismatches
+    offsets = {(name, hidden): [] for name in TARGETS for hidden in (False, True)}
+    mismatches = {(name, hidden): [] for name in TARGETS for hidden in (False, True)}
+    hidden_fractions: dict[str, list[float]] = {name: [] for name in TARGETS}
+    clear = sampled = 0
     while clear < n_scenes:
         scene = sample_scene(rng, MODEL, camera)
+        sampled += 1
         renderer.pose(scene)
         fractions = renderer.visible_fraction(camera, scene.q, MODEL)
-        hidden = {name: min(fractions[name].values()) < 0.95 for name in TARGETS}
+        visible = {name: min(fractions[name].values()) for name in TARGETS}
+        hidden = {name: visible[name] < 1.0 for name in TARGETS}
         images = renderer.images(t=1.0 / 30.0)
         truth = renderer.truth()
         pair = ImagePair(1.0 / 30.0, images["left"], images["right"])
@@ -133,49 +147,115 @@ def sweep(n_scenes: int, seed: int) -> None:
             runs.append(("moving", moving_head_q(scene, pair.t, speed)))
             stale_yaw = scene.q["head/neck_yaw"] - speed * 0.01
             runs.append(("moving stale", scene.q | {"head/neck_yaw": stale_yaw}))
-        else:
-            if hidden["hand"]:
-                hidden_fractions.append(min(fractions["hand"].values()))
-            runs = [(f"{name} hidden", scene.q) for name in TARGETS if hidden[name]]
+        for name in TARGETS:
+            if hidden[name]:
+                hidden_fractions[name].append(visible[name])
         for kind, q in runs:
             seen = observer.observe(pair, q)
             result = errors(
-                {name: s.observation for name, s in seen.items()}, truth, MODEL, camera, scene.q
+                {name: seen[name].observation for name in TARGETS}, truth, MODEL, camera, scene.q
             )
             for name, err in result.items():
-                if kind.endswith("hidden") and not kind.startswith(name):
-                    continue
-                e3, px = rows[(kind, name)]
-                if err.xyz is None:
-                    no_xyz[(kind, name)] += 1
-                else:
-                    e3.append(err.xyz)
-                px += [p for p in err.pixel.values() if p is not None]
+                kinds_here = [kind]
+                if kind == "static":
+                    kinds_here = ["all"] + (["hidden"] if hidden[name] else [])
+                    if not any(hidden.values()):
+                        kinds_here.append("static")
+                    key = (name, hidden[name])
+                    offsets[key] += [b.offset for b in seen[name].blobs.values() if b]
+                    if seen[name].size_mismatch is not None:
+                        mismatches[key].append(seen[name].size_mismatch)
+                for k in kinds_here:
+                    e3, px = rows[(k, name)]
+                    if err.xyz is None:
+                        no_xyz[(k, name)] += 1
+                    else:
+                        e3.append(err.xyz)
+                    px += [p for p in err.pixel.values() if p is not None]
     renderer.close()
 
-    print(f"\n## Accuracy sweep (in-process renders, zero discrepancy, {n_scenes} clear poses)\n")
+    print(
+        f"\n## Accuracy sweep (in-process renders, zero discrepancy, {n_scenes} clear poses of "
+        f"{sampled} sampled)\n"
+    )
     print(HEADER)
     labels = {
         "static": "static",
         "moving": "head 10 deg/s, encoders at image t",
         "moving stale": "head 10 deg/s, state 10 ms old",
-        "marker hidden": "marker partly hidden by links",
-        "object hidden": "object partly hidden by links",
+        "hidden": "partly hidden (links, other target)",
+        "all": f"all {sampled} sampled poses (unfiltered)",
     }
-    for (kind, name), (e3, px) in rows.items():
-        if e3:
-            missing = f"  ({no_xyz[(kind, name)]} without xyz)" if no_xyz[(kind, name)] else ""
-            print(row(f"{name}: {labels[kind]}", np.array(e3), np.array(px)) + missing)
-        elif no_xyz[(kind, name)]:
-            print(f"{name}: {labels[kind]:<38} {no_xyz[(kind, name)]} poses, none with xyz")
-    if hidden_fractions:
-        print(
-            f"\nmarker partly hidden in {len(hidden_fractions)} sampled poses "
-            f"(visible fraction min {min(hidden_fractions):.2f}, "
-            f"median {np.median(hidden_fractions):.2f})"
-        )
-    else:
-        print("\nmarker never hidden by the robot's links in the sampled poses")
+    for kind in kinds:
+        for name in TARGETS:
+            e3, px = rows[(kind, name)]
+            missing = no_xyz[(kind, name)]
+            label = f"{name}: {labels[kind]}"
+            if e3:
+                note = f"  ({missing} without xyz)" if missing else ""
+                print(row(label, np.array(e3), np.array(px)) + note)
+            elif missing:
+                print(f"{label:<44} {0:>5}  ({missing} poses, none with xyz)")
+            else:
+                print(f"{label:<44} {0:>5}  (no such pose)")
+    for name, fractions in hidden_fractions.items():
+        if fractions:
+            print(
+                f"{name} partly hidden in {len(fractions)} sampled poses (visible fraction of "
+                f"the silhouette min {min(fractions):.2f}, median {np.median(fractions):.2f})"
+            )
+        else:
+            print(f"{name} never hidden in the sampled poses")
+    print_hidden_checks(offsets, mismatches)
+
+
+def print_hidden_checks(offsets: dict, mismatches: dict) -> None:
+    """The figures behind TargetColour.max_offset_px and max_size_mismatch."""
+    target = SIM_TARGETS["object"]
+    print(
+        f"\n## Partly hidden balls: the checks (thresholds: offset ≤ {target.max_offset_px} px, "
+        f"|ln(R_l/R_r)| ≤ {target.max_size_mismatch})\n"
+    )
+    print(f"{'':<24} {'blobs':>6} {'offset px':^23} {'pairs':>6} {'size mismatch':^15}")
+    print(f"{'':<24} {'':>6} {'median':>7} {'p99.9':>7} {'max':>7} {'':>6} {'p99.9':>7} {'max':>7}")
+    for (name, hidden), values in offsets.items():
+        if not values:
+            continue
+        o, m = np.array(values), np.array(mismatches[(name, hidden)])
+        cells = f"{name + (' partly hidden' if hidden else ' whole'):<24} {len(o):>6}"
+        cells += f" {np.median(o):>7.3f} {np.percentile(o, 99.9):>7.3f} {o.max():>7.3f}"
+        if m.size:
+            cells += f" {m.size:>6} {np.percentile(m, 99.9):>7.4f} {m.max():>7.4f}"
+        print(cells)
+    print(
+        "(blobs: both eyes' blobs of the sampled poses; size mismatch: pairs whose silhouettes "
+        "both passed, so triangulated)"
+    )
+
+
+def both_hands(n_scenes: int, seed: int) -> None:
+    """Both hands and the object in view: each marker on its own target."""
+    renderer = TruthRenderer(MODEL)
+    camera = renderer.spec.pinhole
+    observer = service_observer()
+    rng = np.random.default_rng(seed)
+    names = ("hand", "hand_left", "object")
+    results = {name: ([], []) for name in names}
+    for _ in range(n_scenes):
+        scene, _ = sample_clear_scene(rng, renderer, MODEL, **BOTH_HANDS)
+        images = renderer.images()
+        seen = observer.observe(ImagePair(0.0, images["left"], images["right"]), scene.q)
+        observations = {name: seen[name].observation for name in names}
+        for name, err in errors(observations, renderer.truth(), MODEL, camera, scene.q).items():
+            e3, px = results[name]
+            if err.xyz is not None:
+                e3.append(err.xyz)
+            px += [p for p in err.pixel.values() if p is not None]
+    renderer.close()
+    print(f"\n## Both hands in view ({n_scenes} clear poses, 0.2–0.5 m)\n")
+    print(HEADER)
+    for name, (e3, px) in results.items():
+        print(row(f"{name}: static", np.array(e3), np.array(px)))
 
 
 def live(n_poses: int, seconds: float, seed: int, discrepancy: str) -> None:
@@ -207,11 +287,10 @@ def live(n_poses: int, seconds: float, seed: int, discrepancy: str) -> None:
                 probe.wait(lambda s=scene: probe.settled(s.q), 30.0, f"pose {k}")
                 t0 = probe.now()
                 probe.wait_sim_time(seconds / n_poses)
-                q = probe.q()
                 for name, (e3, px) in static.items():
                     observations = probe.since(name, t0)
                     e3 += probe.xyz_errors(name, observations).tolist()
-                    px += probe.pixel_errors(name, observations, MODEL, ICUB_SIM_CAMERA, q).tolist()
+                    px += probe.pixel_errors(name, observations, MODEL, ICUB_SIM_CAMERA).tolist()
 
             t0 = probe.now()
             yaw = np.radians(10.0) * (-1.0 if scenes[-1].q["head/neck_yaw"] > 0 else 1.0)
@@ -222,7 +301,11 @@ def live(n_poses: int, seconds: float, seed: int, discrepancy: str) -> None:
             moving = {}
             for name in TARGETS:
                 observations = probe.since(name, t0 + 0.2)
-                moving[name] = (probe.xyz_errors(name, observations), len(observations))
+                moving[name] = (
+                    probe.xyz_errors(name, observations),
+                    probe.pixel_errors(name, observations, MODEL, ICUB_SIM_CAMERA),
+                    len(observations),
+                )
             stats = bus.call(VISION_RPC, encode_request("info"))
             rtf = bus.call(keys.world_rpc(keys.DEFAULT_ROBOT), encode_request("info"))
         finally:
@@ -246,14 +329,17 @@ def live(n_poses: int, seconds: float, seed: int, discrepancy: str) -> None:
     print(HEADER)
     for name, (e3, px) in static.items():
         print(row(f"{name}: static ({n_poses} poses)", np.array(e3), np.array(px)))
-    for name, (e3, seen) in moving.items():
-        print(row(f"{name}: head 10 deg/s", e3, None) + f"  ({seen} observations)")
+    for name, (e3, px, seen) in moving.items():
+        print(row(f"{name}: head 10 deg/s", e3, px) + f"  ({seen} observations)")
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=200, help="clear poses in the sweep")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--both-hands-scenes", type=int, default=30, help="clear poses with both hands in view"
+    )
     parser.add_argument("--live-poses", type=int, default=5)
     parser.add_argument("--live-seconds", type=float, default=5.0, help="sim s of static poses")
     parser.add_argument("--no-live", action="store_true", help="skip the multi-process part")
@@ -264,11 +350,14 @@ def main() -> int:
     )
     args = parser.parse_args()
 
-    print("## Processing time per image pair (in-process, both targets, both eyes)\n")
+    print(
+        "## Processing time per image pair (in-process, every target of the service, both eyes)\n"
+    )
     for size in ("320x240", "640x480"):
         median, p95 = processing_time(size, 300)
         print(f"{size}: median {median:.2f} ms, p95 {p95:.2f} ms")
     sweep(args.scenes, args.seed)
+    both_hands(args.both_hands_scenes, args.seed)
     if not args.no_live:
         live(args.live_poses, args.live_seconds, args.seed, args.discrepancy)
     return 0
