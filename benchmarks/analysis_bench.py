@@ -2,9 +2,10 @@
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/analysis_bench.py [--seconds 30]
 
-Writes a record of ``--seconds`` of system traffic (``components.records.synthetic``: four
-joint states and the world truth at 100 Hz, two 320×240 MuJoCo-rendered eyes at 30 Hz) plus a
-3-D arm Belief at 50 Hz, then times, each in this process:
+Writes a record of ``--seconds`` of a reach deployment's traffic
+(``components.records.synthetic``: joint states, world truth and skins at 100 Hz, two
+320×240 MuJoCo-rendered eyes and three observations at 30 Hz, the arm's 3-D and the head's 2-D
+Belief and their commands at 50 Hz), then times, each in this process:
 
 1. ``load_run`` (every series but the images);
 2. ``plot_run`` (all figures, PNG, 100 dpi);
@@ -33,54 +34,16 @@ from components.analysis.series import load_run  # noqa: E402
 from components.analysis.video import write_video  # noqa: E402
 from components.recorder.writer import RecordWriter  # noqa: E402
 from components.records.synthetic import SystemTraffic  # noqa: E402
-from kinematics import nominal_model  # noqa: E402
-from protocols import keys  # noqa: E402
-from protocols.messages import Belief  # noqa: E402
 
-JOINTS = ("torso/torso_yaw", "right_arm/shoulder_roll", "right_arm/shoulder_yaw", "right_arm/elbow")
 T0 = 1_700_000_000 * 10**9
 
 
 def write_record(path: Path, seconds: float) -> int:
-    """The synthetic run with beliefs; returns the message count."""
-    model = nominal_model()
-    traffic = SystemTraffic()
+    """The synthetic run; returns the message count."""
     writer = RecordWriter(path)
-    q: dict[str, float] = {}
-    next_belief, n = 0.0, 0
-    for n, item in enumerate(traffic.messages(seconds)):
+    n = 0
+    for n, item in enumerate(SystemTraffic().messages(seconds)):
         writer.write(item.key, T0 + round(item.t * 1e9) + n, item.message.encode())
-        if item.key.endswith("/state"):
-            part = item.key.split("/")[-2]
-            q.update(
-                {
-                    f"{part}/{j}": x
-                    for j, x in zip(item.message.names, item.message.position, strict=True)
-                }
-            )
-        if item.t >= next_belief and q:
-            mu = [q.get(j, 0.0) + 0.01 for j in JOINTS]
-            hand = model.marker_position("right", q)
-            belief = Belief(
-                t=item.t,
-                seq=n,
-                controller="bench",
-                space="3d",
-                joints=list(JOINTS),
-                mu=mu,
-                mu_dot=[0.0] * 4,
-                action=[0.0] * 4,
-                encoders=[q.get(j, 0.0) for j in JOINTS],
-                free_energy=1.0,
-                error_proprio=[-0.01] * 4,
-                error_dynamics=[0.0] * 4,
-                error_visual=[0.0] * 3,
-                hand_predicted=list(hand),
-                hand_seen=list(hand),
-                attractor=[-0.3, 0.1, 0.05],
-            )
-            writer.write(keys.belief("bench"), T0 + round(item.t * 1e9) + n, belief.encode())
-            next_belief += 0.02
         if n % 2000 == 1999:
             writer.flush()
     writer.close()

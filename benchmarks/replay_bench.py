@@ -98,7 +98,7 @@ def over_the_bus(path: Path, log_of: dict[tuple[str, int], int], rate: float) ->
                 with lock:
                     got.append((now, log_of[(str(sample.key_expr), seq)]))
 
-            bus.subscribe_raw("icubSim/**", on_sample)
+            bus.subscribe_raw("**", on_sample)  # every stream the record holds
             args = ["replay", str(path), "--rate", str(rate), "--paused", "--reliable"]
             proc = stack.start("replay", args)
             deadline = time.monotonic() + 30
