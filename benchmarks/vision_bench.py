@@ -38,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 from components.vision.evaluation import (  # noqa: E402
     BOTH_HANDS,
     Scene,
+    TargetError,
     TruthRenderer,
     errors,
     sample_clear_scene,
@@ -51,7 +52,7 @@ from kinematics import nominal_model  # noqa: E402
 from kinematics.camera import ICUB_SIM_CAMERA  # noqa: E402
 from protocols import keys  # noqa: E402
 from protocols.joints import PARTS  # noqa: E402
-from protocols.messages import JointCommand, JointState  # noqa: E402
+from protocols.messages import JointCommand, JointState, Observation  # noqa: E402
 from protocols.rpc import encode_request  # noqa: E402
 from robot_sim.mjcf import CameraSpec  # noqa: E402
 
@@ -117,6 +118,13 @@ def moving_head_q(scene: Scene, t_image: float, speed: float) -> dict[str, float
     return history.at(t_image)
 
 
+def whole_pixel_errors(err: TargetError, observation: Observation) -> list[float]:
+    """The pixel errors of the eyes that saw the target whole (``clipped`` flags a biased
+    centroid: cut by the border, or partly hidden)."""
+    detections = {"left": observation.left, "right": observation.right}
+    return [p for eye, p in err.pixel.items() if p is not None and not detections[eye].clipped]
+
+
 def sweep(n_scenes: int, seed: int) -> None:
     renderer = TruthRenderer(MODEL)
     camera = renderer.spec.pinhole
@@ -165,13 +173,14 @@ def sweep(n_scenes: int, seed: int) -> None:
                     offsets[key] += [b.offset for b in seen[name].blobs.values() if b]
                     if seen[name].size_mismatch is not None:
                         mismatches[key].append(seen[name].size_mismatch)
+                whole_px = whole_pixel_errors(err, seen[name].observation)
                 for k in kinds_here:
                     e3, px = rows[(k, name)]
                     if err.xyz is None:
                         no_xyz[(k, name)] += 1
                     else:
                         e3.append(err.xyz)
-                    px += [p for p in err.pixel.values() if p is not None]
+                    px += whole_px
     renderer.close()
 
     print(
@@ -198,6 +207,7 @@ def sweep(n_scenes: int, seed: int) -> None:
                 print(f"{label:<44} {0:>5}  ({missing} poses, none with xyz)")
             else:
                 print(f"{label:<44} {0:>5}  (no such pose)")
+    print("(3-D: the observations with xyz; pixels: the eyes that saw the target whole)")
     for name, fractions in hidden_fractions.items():
         if fractions:
             print(
@@ -250,7 +260,7 @@ def both_hands(n_scenes: int, seed: int) -> None:
             e3, px = results[name]
             if err.xyz is not None:
                 e3.append(err.xyz)
-            px += [p for p in err.pixel.values() if p is not None]
+            px += whole_pixel_errors(err, observations[name])
     renderer.close()
     print(f"\n## Both hands in view ({n_scenes} clear poses, 0.2–0.5 m)\n")
     print(HEADER)
@@ -304,7 +314,7 @@ def live(n_poses: int, seconds: float, seed: int, discrepancy: str) -> None:
                 moving[name] = (
                     probe.xyz_errors(name, observations),
                     probe.pixel_errors(name, observations, MODEL, ICUB_SIM_CAMERA),
-                    len(observations),
+                    observations,
                 )
             stats = bus.call(VISION_RPC, encode_request("info"))
             rtf = bus.call(keys.world_rpc(keys.DEFAULT_ROBOT), encode_request("info"))
@@ -330,7 +340,13 @@ def live(n_poses: int, seconds: float, seed: int, discrepancy: str) -> None:
     for name, (e3, px) in static.items():
         print(row(f"{name}: static ({n_poses} poses)", np.array(e3), np.array(px)))
     for name, (e3, px, seen) in moving.items():
-        print(row(f"{name}: head 10 deg/s", e3, px) + f"  ({seen} observations)")
+        clipped = sum(1 for o in seen if o.left.clipped or o.right.clipped)
+        note = f"  ({len(seen)} observations, {clipped} clipped in an eye)"
+        print(row(f"{name}: head 10 deg/s", e3, px) + note)
+    print(
+        "(pixel errors: the detections seen whole, against the truth projected at the encoders "
+        "of each image's time)"
+    )
 
 
 def main() -> int:

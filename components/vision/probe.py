@@ -138,13 +138,14 @@ class TruthProbe:
         self, name: str, observations: list[Observation], model: ICubModel, camera: PinholeCamera
     ) -> np.ndarray:
         """Pixel errors (px, both eyes) against the truth projected at the encoders of each
-        observation's image time."""
+        observation's image time, of the detections seen whole (a ``clipped`` one, cut by the
+        border or partly hidden, is flagged as biased)."""
         out = []
         for obs in observations:
             truth = self.truth_of(name, obs.t)
             q = self.q_at(obs.t)
             for eye, det in (("left", obs.left), ("right", obs.right)):
-                if det.visible:
+                if det.visible and not det.clipped:
                     u, v = model.pixel(eye, camera, q, truth)
                     out.append(float(np.hypot(det.u - u, det.v - v)))
         return np.array(out)
