@@ -11,17 +11,16 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from protocols import keys
+from protocols.arguments import key_expression, number_above, whole_number
 from protocols.bus import Bus, BusOptions, RouterUnreachableError, connect_within
 from protocols.codec import Message, ProtocolError, unpack
 from protocols.messages import MESSAGE_TYPES, Image
@@ -117,39 +116,6 @@ def _bus_parser(prog: str, description: str) -> argparse.ArgumentParser:
     return parser
 
 
-def _seconds(zero_means: str | None = None) -> Callable[[str], float]:
-    """An argparse ``type``: a finite number of seconds > 0 (or 0, when it means something)."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-        if not math.isfinite(value) or value < 0 or (value == 0 and zero_means is None):
-            rule = "≥ 0 (0: " + zero_means + ")" if zero_means else "> 0"
-            raise argparse.ArgumentTypeError(f"{text!r}: seconds must be finite and {rule}")
-        return value
-
-    return parse
-
-
-def _key_argument(text: str) -> str:
-    problem = keys.key_expression_problem(text)
-    if problem is not None:
-        raise argparse.ArgumentTypeError(problem)
-    return text
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be ≥ 0")
-    return value
-
-
 def _connect(prog: str, args: argparse.Namespace) -> Bus:
     """The tool's bus, or exit 1 saying that the router cannot be reached."""
     try:
@@ -160,9 +126,11 @@ def _connect(prog: str, args: argparse.Namespace) -> Bus:
 
 def main_topics(argv: list[str] | None = None) -> int:
     parser = _bus_parser("aicub topics", "List live keys with their rates.")
-    parser.add_argument("--duration", type=_seconds(), default=3.0, help="seconds to listen")
     parser.add_argument(
-        "--key", type=_key_argument, default="**", help="key expression to list (default **)"
+        "--duration", type=number_above(0, unit="seconds"), default=3.0, help="seconds to listen"
+    )
+    parser.add_argument(
+        "--key", type=key_expression, default="**", help="key expression to list (default **)"
     )
     args = parser.parse_args(argv)
     stats = KeyStats()
@@ -201,11 +169,16 @@ def _type_name(key: str, payload: bytes) -> str:
 def main_echo(argv: list[str] | None = None) -> int:
     parser = _bus_parser("aicub echo", "Print decoded messages on a key (like yarp read).")
     parser.add_argument(
-        "key", type=_key_argument, help="key expression, e.g. icubSim/right_arm/state"
+        "key", type=key_expression, help="key expression, e.g. icubSim/right_arm/state"
     )
-    parser.add_argument("--count", type=_count, default=0, help="stop after N messages (0: never)")
     parser.add_argument(
-        "--timeout", type=_seconds(zero_means="never"), default=0.0, help="give up after S s"
+        "--count", type=whole_number, default=0, help="stop after N messages (0: never)"
+    )
+    parser.add_argument(
+        "--timeout",
+        type=number_above(0, inclusive=True, unit="seconds"),
+        default=0.0,
+        help="give up after S s (0: never)",
     )
     args = parser.parse_args(argv)
     done = threading.Event()
@@ -245,7 +218,9 @@ def main_echo(argv: list[str] | None = None) -> int:
 def main_snapshot(argv: list[str] | None = None) -> int:
     parser = _bus_parser("aicub snapshot", "Save both eyes' current images as PNG.")
     parser.add_argument("-o", "--output", type=Path, default=Path("."), help="directory")
-    parser.add_argument("--timeout", type=_seconds(), default=5.0, help="seconds to wait")
+    parser.add_argument(
+        "--timeout", type=number_above(0, unit="seconds"), default=5.0, help="seconds to wait"
+    )
     args = parser.parse_args(argv)
     out: Path = args.output
     if out.exists() and not out.is_dir():

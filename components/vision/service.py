@@ -40,6 +40,7 @@ from components.vision.observe import Observer, camera_of
 from components.vision.sync import EyeName, ImagePair, JointHistory, StereoPairer
 from kinematics import nominal_model
 from protocols import keys
+from protocols.arguments import number_above
 from protocols.bus import Bus, BusOptions
 from protocols.codec import ProtocolError
 from protocols.component import run_component
@@ -268,22 +269,6 @@ class VisionService:
 def hsv_option(name: str) -> str:
     """The command-line option of a target's HSV ranges (``hand_left`` → ``--hand-left-hsv``)."""
     return f"--{name.replace('_', '-')}-hsv"
-
-
-def number_above(low: float, inclusive: bool = False) -> Callable[[str], float]:
-    """An argparse ``type``: a finite number > ``low`` (≥ with ``inclusive``)."""
-    rule = f"≥ {low:g}" if inclusive else f"> {low:g}"
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not (np.isfinite(value) and (value >= low if inclusive else value > low)):
-            raise argparse.ArgumentTypeError(f"{text!r}: must be finite and {rule}")
-        return value
-
-    return parse
 
 
 def _target(name: str, ranges: list[str] | None, default: TargetColour, min_area: float):
