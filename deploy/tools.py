@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import threading
 import time
@@ -140,10 +141,13 @@ def main_topics(argv: list[str] | None = None) -> int:
             stats.add(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
 
         bus.subscribe_raw(args.key, on_sample)
-        time.sleep(args.duration)
+        started = time.monotonic()
+        with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C: list what was heard so far
+            time.sleep(args.duration)
+        listened = time.monotonic() - started
         components = bus.alive_components()
     if not stats.count:
-        print(f"no messages on {args.key!r} in {args.duration:g} s")
+        print(f"no messages on {args.key!r} in {listened:.3g} s")
     else:
         width = max(len(k) for k in stats.count)
         print(f"{'key':<{width}}  {'rate Hz':>8}  {'msgs':>6}  {'bytes/msg':>9}  type")
@@ -151,7 +155,7 @@ def main_topics(argv: list[str] | None = None) -> int:
             n = stats.count[key]
             kind = _type_name(key, stats.sample[key])
             print(
-                f"{key:<{width}}  {stats.rate(key, args.duration):8.1f}  {n:6d}  "
+                f"{key:<{width}}  {stats.rate(key, listened):8.1f}  {n:6d}  "
                 f"{stats.bytes[key] // n:9d}  {kind}"
             )
     print("components alive: " + (", ".join(components) if components else "(none)"))

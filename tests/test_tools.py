@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import re
+import signal
 import subprocess
 import sys
+import time
 
 import cv2
 import numpy as np
@@ -55,6 +57,24 @@ def test_topics_lists_the_robot_keys_with_their_rates(sim_stack):
     assert rates["icubSim/world/truth"][1] == "WorldTruth"
     assert rates["icubSim/skin/right_hand"][1] == "Touch"
     assert "components alive: sim" in out.stdout
+
+
+@pytest.mark.slow
+def test_ctrl_c_ends_topics_with_the_listing_so_far(sim_stack):
+    command = ["topics", "--duration", "600", "--connect", sim_stack.endpoint]
+    topics = subprocess.Popen(
+        [sys.executable, "-m", "deploy.cli", *command],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(6.0)  # started, connected and listening, even on a loaded machine
+    topics.send_signal(signal.SIGINT)
+    out, err = topics.communicate(timeout=30)
+    assert topics.returncode == 0 and "Traceback" not in err, err
+    rate = re.search(r"^icubSim/right_arm/state\s+([\d.]+)\s", out, re.M)
+    assert rate is not None and float(rate.group(1)) == pytest.approx(100, rel=0.3), out
 
 
 @pytest.mark.slow
