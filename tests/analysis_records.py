@@ -146,6 +146,7 @@ class Reach:
             free_energy=free_energy,
             error_proprio=list(sp - mu),
             error_dynamics=[0.01 * seq] * 4,
+            error_velocity=[0.002 * seq, 0.0, -0.001 * seq, 0.0],
             error_visual=list(ev),
             hand_predicted=list(predicted),
             hand_seen=list(seen),

@@ -303,3 +303,31 @@ def test_every_axis_that_is_shown_names_its_unit(record):
                 if not UNIT.search(label) and label != "free energy F":
                     missing.append(f"{name} {ax.get_title()!r} {axis}: {label!r}")
     assert missing == []
+
+
+def test_the_prediction_errors_show_each_recorded_term_and_say_which_were_off(record):
+    """The 3-D arm recorded every term: each panel draws what was recorded (deg, deg/s); the
+    2-D arm recorded no velocity error: its panel says so instead of drawing zeros."""
+    run = load_run(record[0])
+    arm = run.beliefs["reach"]
+    panels = {ax.get_title(): ax for ax in plots.prediction_errors_figure(arm).axes}
+    for title, errors in (
+        ("proprioceptive prediction error", arm.error_proprio),
+        ("velocity prediction error", arm.error_velocity),
+        ("dynamics prediction error", arm.error_dynamics),
+    ):
+        lines = panels[title].get_lines()
+        assert len(lines) == len(arm.joints)
+        for j, line in enumerate(lines):
+            np.testing.assert_allclose(line.get_ydata(), np.degrees(errors[:, j]))
+    assert np.ptp(arm.error_velocity[:, 0]) > 0  # the test record's velocity error moves
+
+    pixel = run.beliefs["reach2d"]
+    assert not np.isfinite(pixel.error_velocity).any()
+    panel = next(
+        ax
+        for ax in plots.prediction_errors_figure(pixel).axes
+        if ax.get_title() == "velocity prediction error"
+    )
+    assert len(panel.get_lines()) == 0
+    assert "no such term recorded" in [t.get_text() for t in panel.texts]

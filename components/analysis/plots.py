@@ -179,16 +179,25 @@ def belief_figure(belief: BeliefSeries) -> Figure:
 
 
 def prediction_errors_figure(belief: BeliefSeries) -> Figure:
-    """The three prediction errors over time."""
+    """The prediction errors over time: proprioceptive (position and velocity), visual and
+    dynamics; a term the controller had off says so in its panel."""
     scale, unit = _visual_scale(belief.space)
-    fig = Figure(figsize=(8, 8), layout="tight")
-    ax_p, ax_v, ax_d = fig.subplots(3, 1, sharex=True)
-    for j, joint in enumerate(belief.joints):
-        ax_p.plot(belief.t, np.degrees(belief.error_proprio[:, j]), label=_short(joint))
-        ax_d.plot(belief.t, np.degrees(belief.error_dynamics[:, j]), label=_short(joint))
-    ax_p.set_ylabel(r"$s_p - \mu$ (deg)")
-    ax_p.set_title("proprioceptive prediction error")
-    if belief.joints:
+    fig = Figure(figsize=(8, 10), layout="tight")
+    ax_p, ax_pv, ax_v, ax_d = fig.subplots(4, 1, sharex=True)
+    per_joint = (
+        (ax_p, belief.error_proprio, r"$s_p - \mu$ (deg)", "proprioceptive prediction error"),
+        (ax_pv, belief.error_velocity, r"$s_p' - \mu'$ (deg/s)", "velocity prediction error"),
+        (ax_d, belief.error_dynamics, r"$\mu' - f$ (deg/s)", "dynamics prediction error"),
+    )
+    for ax, errors, ylabel, title in per_joint:
+        if np.isfinite(errors).any():
+            for j, joint in enumerate(belief.joints):
+                ax.plot(belief.t, np.degrees(errors[:, j]), label=_short(joint))
+        else:
+            _nothing(ax, "no such term recorded")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+    if belief.joints and np.isfinite(belief.error_proprio).any():
         ax_p.legend(fontsize="x-small", ncol=2)
     axis_names = ("x", "y", "z") if belief.visual_size == 3 else ("u", "v")
     if np.isfinite(belief.error_visual).any():
@@ -199,8 +208,6 @@ def prediction_errors_figure(belief: BeliefSeries) -> Figure:
         _nothing(ax_v, "no visual term recorded")
     ax_v.set_ylabel(rf"$s_v - g_v(\mu)$ ({unit})")
     ax_v.set_title("visual prediction error")
-    ax_d.set_ylabel(r"$\mu' - f$ (deg/s)")
-    ax_d.set_title("dynamics prediction error")
     ax_d.set_xlabel(TIME_LABEL)
     fig.suptitle(f"{belief.controller}: prediction errors")
     return fig
@@ -356,7 +363,7 @@ def figures(run: Run) -> list[tuple[str, str, Callable[[], Figure]]]:
         out.append(
             (
                 f"prediction_errors_{name}.png",
-                f"{belief.controller}: proprioceptive, visual and dynamics prediction errors",
+                f"{belief.controller}: proprioceptive (position, velocity), visual, dynamics errors",
                 lambda b=belief: prediction_errors_figure(b),
             )
         )

@@ -159,7 +159,8 @@ class BeliefSeries:
     """One controller's Belief messages as arrays (see :class:`protocols.messages.Belief`).
 
     Per joint (N, J): ``mu`` and ``encoders`` (rad), ``mu_dot`` and ``action`` (rad/s),
-    ``error_proprio`` s_p − μ (rad), ``error_dynamics`` μ′ − f (rad/s). Visual (N, K) in
+    ``error_proprio`` s_p − μ (rad), ``error_velocity`` s_p′ − μ′ (rad/s), ``error_dynamics``
+    μ′ − f (rad/s); NaN where a term was off or not recorded. Visual (N, K) in
     ``space`` units (m for 3d, px for 2d): ``error_visual`` s_v − g_v(μ), ``hand_predicted``
     g_v(μ), ``hand_seen`` s_v; ``attractor`` (N, A) holds ρ₁… (the target first, a gain may
     follow). ``free_energy`` (N,).
@@ -176,6 +177,7 @@ class BeliefSeries:
     encoders: np.ndarray
     free_energy: np.ndarray
     error_proprio: np.ndarray
+    error_velocity: np.ndarray
     error_dynamics: np.ndarray
     error_visual: np.ndarray
     hand_predicted: np.ndarray
@@ -397,6 +399,7 @@ def _belief_series(key: str, beliefs: list[Belief]) -> BeliefSeries:
         encoders=np.array([b.encoders for b in beliefs]),
         free_energy=np.array([b.free_energy for b in beliefs]),
         error_proprio=optional("error_proprio", len(first.joints)),
+        error_velocity=optional("error_velocity", len(first.joints)),
         error_dynamics=np.array([b.error_dynamics for b in beliefs]),
         error_visual=optional("error_visual", visual),
         hand_predicted=optional("hand_predicted", visual),

@@ -238,6 +238,7 @@ def _belief(controller: str, i: int, t: float) -> Belief:
         free_energy=1e-3 * (1.0 + math.sin(t)),
         error_proprio=_wave(t, n, 0.01),
         error_dynamics=_wave(t, n, 0.001),
+        error_velocity=_wave(t, n, 0.002),
         error_visual=_wave(t, visual, 0.002) if space == "3d" else None,
         hand_predicted=[x + 0.001 for x in hand],
         hand_seen=hand,
