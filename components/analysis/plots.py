@@ -363,7 +363,7 @@ def figures(run: Run) -> list[tuple[str, str, Callable[[], Figure]]]:
         out.append(
             (
                 f"prediction_errors_{name}.png",
-                f"{belief.controller}: proprioceptive (position, velocity), visual, dynamics errors",
+                f"{belief.controller}: proprioceptive, velocity, visual and dynamics errors",
                 lambda b=belief: prediction_errors_figure(b),
             )
         )
