@@ -109,6 +109,15 @@ def random_arm_case(rng, model, mu, space):
     return state, sensation, rho, jac
 
 
+def assert_arm_gradients(rng, model, variances, mu, space) -> np.ndarray:
+    """A random arm case about ``mu``: its gradients are central differences of F; returns ρ."""
+    state, sensation, rho, jac = random_arm_case(rng, model, mu, space)
+    assert_gradients_are_central_differences(
+        lambda m, exact: model.predict(m, SEED_POSE, rho, exact), state, sensation, variances, jac
+    )
+    return rho
+
+
 @pytest.mark.parametrize("space", ["3d", "2d"])
 def test_arm_gradients_equal_central_differences_of_free_energy(space):
     """∂F/∂μ, ∂F/∂μ′, ∂F/∂a as implemented equal the numerical gradients of F as written."""
@@ -117,15 +126,7 @@ def test_arm_gradients_equal_central_differences_of_free_energy(space):
     scale = 1.0 if space == "3d" else 500.0
     variances = Variances(0.1, 0.005 * scale**2, 0.1, velocity=2.0)
     for _ in range(5):
-        mu = seed_mu() + rng.uniform(-0.15, 0.15, 4)
-        state, sensation, rho, jac = random_arm_case(rng, model, mu, space)
-        assert_gradients_are_central_differences(
-            lambda m, exact, rho=rho: model.predict(m, SEED_POSE, rho, exact),
-            state,
-            sensation,
-            variances,
-            jac,
-        )
+        assert_arm_gradients(rng, model, variances, seed_mu() + rng.uniform(-0.15, 0.15, 4), space)
 
 
 @pytest.mark.parametrize("space", ["3d", "2d"])
@@ -140,16 +141,9 @@ def test_production_arm_model_gradients_equal_central_differences(space):
     for _ in range(8):
         mu = seed_mu() + rng.uniform(-0.15, 0.15, 4)
         mu = np.clip(mu, arm.limits.mu_min + 0.01, arm.limits.mu_max - 0.01)
-        state, sensation, rho, jac = random_arm_case(rng, model, mu, space)
+        rho = assert_arm_gradients(rng, model, variances, mu, space)
         f = model.predict(mu, SEED_POSE, rho, False).f
         scaled += bool(np.max(np.abs(f)) >= model.speed_limit - 1e-12)
-        assert_gradients_are_central_differences(
-            lambda m, exact, rho=rho: model.predict(m, SEED_POSE, rho, exact),
-            state,
-            sensation,
-            variances,
-            jac,
-        )
     assert scaled >= 4
 
 

@@ -28,7 +28,7 @@ import zenoh
 from components.recorder.recorder import Recorder
 from components.recorder.writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE, RotatingWriter, Rotation
 from components.records.layout import META_DEPLOYMENT, META_RUN, META_VERSIONS
-from components.records.reader import KeyFilter, plain_key_problem
+from components.records.reader import KeyFilter, key_options_problem
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.component import run_component
@@ -86,12 +86,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     for item in args.meta:
         if "=" not in item or not item.partition("=")[0]:
             parser.error(f"--meta {item!r}: expected KEY=VALUE")
-    problem = KeyFilter.problem(args.keys)
+    problem = key_options_problem(args.keys, args.name, status_key(args.name))
     if problem is not None:
-        parser.error(f"--keys: {problem}")
-    problem = plain_key_problem(status_key(args.name))
-    if problem is not None:
-        parser.error(f"--name {args.name!r}: {problem}")
+        parser.error(problem)
     return args
 
 

@@ -73,6 +73,17 @@ def plain_key_problem(text: str) -> str | None:
     return problem
 
 
+def key_options_problem(expressions: Iterable[str] | None, name: str, name_key: str) -> str | None:
+    """Why a records process's ``--keys`` and ``--name`` are unusable (None: they are usable):
+    a ``--keys`` entry that is no key expression, or a name whose key ``name_key`` (its
+    queryable) is not concrete. Worded for ``parser.error``."""
+    problem = KeyFilter.problem(expressions)
+    if problem is not None:
+        return f"--keys: {problem}"
+    problem = plain_key_problem(name_key)
+    return None if problem is None else f"--name {name!r}: {problem}"
+
+
 class KeyFilter:
     """Which keys a query wants: zenoh key expressions (``icubSim/*/state``, ``vision/**``)."""
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import zenoh
 
-from components.records.reader import KeyFilter, Recording, plain_key_problem
+from components.records.reader import Recording, key_options_problem
 from components.replay.keyboard import watch_keys
 from components.replay.player import Player, Remap
 from protocols.bus import Bus, BusOptions, qos_for
@@ -71,12 +71,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             parser.error(f"--{name} {getattr(args, name)}: must be >= 0")
     if args.duration is not None and not args.duration > 0:
         parser.error(f"--duration {args.duration}: must be > 0")
-    problem = KeyFilter.problem(args.keys)
+    problem = key_options_problem(args.keys, args.name, control_key(args.name))
     if problem is not None:
-        parser.error(f"--keys: {problem}")
-    problem = plain_key_problem(control_key(args.name))
-    if problem is not None:
-        parser.error(f"--name {args.name!r}: {problem}")
+        parser.error(problem)
     try:
         args.remap = Remap.parse(args.remap)
     except ValueError as exc:
