@@ -19,14 +19,16 @@ def key_expression_problem(text: str) -> str | None:
     """Why ``text`` is not a zenoh key expression (None: it is one).
 
     For command-line and configuration checks, before a session is opened on it: zenoh's own
-    parser decides, and its message loses the source location it appends.
+    parser decides (its message without the source location it appends).
     """
     import zenoh  # here, so that building key strings does not load zenoh
+
+    from protocols.bus import zenoh_reason  # bus imports this module
 
     try:
         zenoh.KeyExpr(text)
     except zenoh.ZError as exc:
-        return f"{text!r} is not a zenoh key expression ({str(exc).split(' at /')[0]})"
+        return f"{text!r} is not a zenoh key expression ({zenoh_reason(exc)})"
     return None
 
 
