@@ -1,11 +1,10 @@
-"""The ball-centre correction and the silhouette area against silhouettes traced ray by ray
-(pure)."""
+"""The ball-centre correction against silhouettes traced ray by ray (pure)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from components.vision.sphere import BallView, ball_view, silhouette_area
+from components.vision.sphere import BallView, ball_view
 from kinematics.camera import ICUB_SIM_CAMERA, project
 
 CAMERA = ICUB_SIM_CAMERA
@@ -55,13 +54,6 @@ def test_the_centre_projection_and_angular_radius_are_recovered_from_centroid_an
     assert worst_before > 0.5  # the plain centroid is off by more than half a pixel
     assert worst_after < 1e-3
     assert worst_sin_alpha < 1e-4
-
-
-def test_the_silhouette_area_is_the_traced_one():
-    for centre, radius in random_balls(50):
-        assert np.isclose(
-            silhouette_area(CAMERA, centre, radius), traced_silhouette(centre, radius)[2], rtol=1e-5
-        )
 
 
 def test_on_the_axis_nothing_moves():

@@ -40,15 +40,6 @@ class BallView:
     sin_alpha: float
 
 
-def silhouette_area(camera: PinholeCamera, centre: np.ndarray, radius: float) -> float:
-    """The area (px²) of the image of a ball of ``radius`` (m) centred at ``centre`` (camera
-    frame, m; in front of the camera): A above, scaled by fx·fy."""
-    distance = float(np.linalg.norm(centre))
-    cos2_theta, sin2_alpha = (centre[2] / distance) ** 2, (radius / distance) ** 2
-    normalised = np.pi * sin2_alpha * np.sqrt(1.0 - sin2_alpha) / (cos2_theta - sin2_alpha) ** 1.5
-    return float(normalised * camera.fx * camera.fy)
-
-
 def ball_view(camera: PinholeCamera, u: float, v: float, area_px: float, rounds: int = 4):
     """The ball seen with silhouette centroid (u, v) and area (px²), both in the ideal pinhole
     image of ``camera``: its centre's pixel and angular radius (:class:`BallView`)."""
