@@ -25,6 +25,7 @@ import zenoh
 
 from protocols import keys
 from protocols.codec import Message, ProtocolError
+from protocols.lockstep import Ledger, is_clock_key
 from protocols.rpc import Request, RpcError, decode_reply, decode_request, encode_reply
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -215,6 +216,9 @@ class Bus:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self._lock = threading.Lock()
+        #: Lockstep delivery accounting (:mod:`protocols.lockstep`); None in realtime.
+        self.ledger: Ledger | None = None
+        self._listening: list[str] = []
 
     def __enter__(self) -> Bus:
         return self
@@ -232,18 +236,52 @@ class Bus:
 
     # --- publish / subscribe ---------------------------------------------------------------
 
+    def lockstep(self, producer: str) -> Ledger:
+        """Number what this session publishes and track what it receives, as ``producer``
+        (the lockstep clock's delivery accounting); from then on nothing is dropped."""
+        with self._lock:
+            if self.ledger is None:
+                self.ledger = Ledger(producer)
+                for expression in self._listening:
+                    self.ledger.listen(expression)
+            return self.ledger
+
+    def _listen(self, key: str) -> None:
+        with self._lock:
+            self._listening.append(key)
+            if self.ledger is not None:
+                self.ledger.listen(key)
+
+    def _received(self, sample: zenoh.Sample) -> None:
+        if self.ledger is not None:
+            attachment = sample.attachment
+            self.ledger.received(
+                str(sample.key_expr), None if attachment is None else attachment.to_bytes()
+            )
+
     def publisher(self, key: str) -> zenoh.Publisher:
         with self._lock:
             pub = self._publishers.get(key)
             if pub is None:
-                pub = self.session.declare_publisher(key, **qos_for(key))
+                qos = qos_for(key)
+                if self.ledger is not None:  # in lockstep a dropped image stalls the clock
+                    qos["congestion_control"] = zenoh.CongestionControl.BLOCK
+                pub = self.session.declare_publisher(key, **qos)
                 self._publishers[key] = pub
                 self._declared.append(pub)
             return pub
 
-    def publish(self, key: str, message: Message | bytes) -> None:
+    def publish(self, key: str, message: Message | bytes, attachment: bytes | None = None) -> None:
+        """Publish on ``key``; in lockstep numbered (``attachment``: a number taken earlier
+        with :meth:`Ledger.stamp`, by a sender that queues messages)."""
         payload = message if isinstance(message, bytes) else message.encode()
-        self.publisher(key).put(payload)
+        publisher = self.publisher(key)
+        ledger = self.ledger
+        if ledger is None or attachment is not None or is_clock_key(key):
+            publisher.put(payload, attachment=attachment)
+            return
+        with ledger.send_lock:
+            publisher.put(payload, attachment=ledger.stamp(key))
 
     def subscribe(
         self,
@@ -259,6 +297,12 @@ class Bus:
         """
 
         def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                handle(sample)
+            finally:  # received only once handled: a lockstep tick then sees it stored
+                self._received(sample)
+
+        def handle(sample: zenoh.Sample) -> None:
             k = str(sample.key_expr)
             try:
                 msg = message_type.decode(sample.payload.to_bytes())
@@ -274,11 +318,19 @@ class Bus:
 
         sub = self.session.declare_subscriber(key, on_sample)
         self._declared.append(sub)
+        self._listen(key)
         return sub
 
     def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> zenoh.Subscriber:
-        sub = self.session.declare_subscriber(key, callback)
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                callback(sample)
+            finally:
+                self._received(sample)
+
+        sub = self.session.declare_subscriber(key, on_sample)
         self._declared.append(sub)
+        self._listen(key)
         return sub
 
     # --- rpc -------------------------------------------------------------------------------

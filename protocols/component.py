@@ -65,6 +65,11 @@ class Lifecycle(threading.Event):
         self.ready()
         return super().is_set()
 
+    def requested(self) -> bool:
+        """Whether a stop was asked, without announcing the component (for setup steps that
+        wait, such as joining the lockstep clock)."""
+        return super().is_set()
+
     def wait(self, timeout: float | None = None) -> bool:
         self.ready()
         return super().wait(timeout)

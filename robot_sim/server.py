@@ -28,16 +28,30 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
+from dataclasses import dataclass
 from typing import Any
 
 from protocols import keys
+from protocols.arguments import number_above
 from protocols.bus import Bus, BusOptions
 from protocols.codec import Message, ProtocolError
 from protocols.component import run_component
 from protocols.joints import ALL_JOINT_IDS, PARTS
+from protocols.lockstep import (
+    CLOCK_MODES,
+    DEFAULT_PARTICIPANT_TIMEOUT,
+    ClockDone,
+    ClockError,
+    ClockTick,
+    clock_done,
+    clock_member,
+    clock_rpc,
+    clock_tick,
+)
 from protocols.messages import JointCommand
 from protocols.rpc import Request, as_vector
 from robot_sim import discrepancy, mjcf, poses
+from robot_sim.clock import Barrier, CommandSchedule, StepBudget
 from robot_sim.simulation import DEFAULT_OBJECT_POSITION, SimConfig, Simulation, noisy_joints
 from robot_sim.world import ObjectPath
 
@@ -45,6 +59,11 @@ log = logging.getLogger("aicub.sim")
 
 STATE_EVERY = 10  # physics steps per state/truth/skin message: 100 Hz at 1 ms
 IMAGE_RATE = 30.0  # Hz of sim time
+#: Lockstep time model defaults (s of sim time), chosen so that an image's render to the
+#: command it leads to applied is 33 ms at the median, as measured in realtime mode: 10 ms
+#: to the observation, 10 ms on average to the next controller tick, 13 ms to the robot.
+DEFAULT_COMMAND_LATENCY = 0.013
+DEFAULT_OBSERVATION_LATENCY = 0.010
 
 
 class Pacer:
@@ -99,20 +118,33 @@ class Pacer:
 
 
 class Outbox:
-    """Publishes from a thread of its own; a full queue drops (and counts) messages."""
+    """Publishes from a thread of its own; a full queue drops (and counts) messages, except
+    in lockstep, where it waits for room (the clock waits for the subscribers anyway) and
+    numbers each message as it is queued, so that a tick can count what went before it."""
 
     def __init__(self, bus: Bus, size: int = 256) -> None:
         self.bus = bus
         self.dropped = 0
-        self._queue: queue.Queue[tuple[str, Message] | None] = queue.Queue(maxsize=size)
+        self._queue: queue.Queue[tuple[str, Message, bytes | None] | None] = queue.Queue(
+            maxsize=size
+        )
         self._thread = threading.Thread(target=self._run, name="sim-outbox", daemon=True)
         self._thread.start()
 
     def put(self, key: str, message: Message) -> None:
+        ledger = self.bus.ledger
+        if ledger is not None:
+            with ledger.send_lock:
+                self._queue.put((key, message, ledger.stamp(key)))
+            return
         try:
-            self._queue.put_nowait((key, message))
+            self._queue.put_nowait((key, message, None))
         except queue.Full:
             self.dropped += 1
+
+    def put_unnumbered(self, key: str, message: Message) -> None:
+        """Queue the clock's own traffic (a tick), after everything queued so far."""
+        self._queue.put((key, message, None))
 
     def close(self) -> None:
         self._queue.put(None)
@@ -120,25 +152,52 @@ class Outbox:
 
     def _run(self) -> None:
         while (item := self._queue.get()) is not None:
-            key, message = item
+            key, message, attachment = item
             try:
-                self.bus.publish(key, message)
+                self.bus.publish(key, message, attachment)
             except Exception:  # a closing session must not kill the thread silently
                 log.exception("publishing on %s failed", key)
+
+
+@dataclass(frozen=True)
+class ClockConfig:
+    """How the robot keeps time: ``realtime`` paced to ``rtf``, or ``lockstep`` with its
+    participants (:mod:`protocols.lockstep`); latencies in s of sim time."""
+
+    mode: str = "realtime"
+    command_latency: float = DEFAULT_COMMAND_LATENCY
+    observation_latency: float = DEFAULT_OBSERVATION_LATENCY
+    participant_timeout: float = DEFAULT_PARTICIPANT_TIMEOUT
+    paused: bool = False
+
+    @property
+    def lockstep(self) -> bool:
+        return self.mode == "lockstep"
 
 
 class SimServer:
     """Wires a Simulation to the bus and runs its physics loop."""
 
-    def __init__(self, bus: Bus, sim: Simulation, rtf: float | None) -> None:
+    def __init__(
+        self, bus: Bus, sim: Simulation, rtf: float | None, clock: ClockConfig | None = None
+    ) -> None:
         self.bus = bus
         self.sim = sim
         self.robot = bus.robot
         self.pacer = Pacer(rtf)
+        self.clock = clock or ClockConfig()
+        self.budget = StepBudget(paused=self.clock.paused)
+        self.barrier = Barrier(self.clock.participant_timeout)
+        self.schedule = CommandSchedule()
+        if self.clock.lockstep:
+            bus.lockstep("sim")
         self._inbox: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._outbox = Outbox(bus)
         self._ticks = 0
         self._frames = 0
+        self._instants = 0
+        self.stale_commands = 0
+        self._missing_since: float | None = None
 
     # --- bus side (zenoh threads) ----------------------------------------------------------
 
@@ -152,12 +211,59 @@ class SimServer:
             )
             self.bus.serve(keys.part_rpc(self.robot, part), self._part_rpc(part))
         self.bus.serve(keys.world_rpc(self.robot), self._world_rpc)
+        self.bus.serve(clock_rpc(self.robot), self._clock_rpc)
+        if self.clock.lockstep:
+            self.bus.subscribe(
+                clock_done(self.robot, "*"),
+                ClockDone,
+                lambda key, done: self._inbox.put(lambda: self._on_done(key, done)),
+            )
+            self._members_watch = self.bus.session.liveliness().declare_subscriber(
+                clock_member(self.robot, "*"), self._on_member_token
+            )
 
     def _on_command(self, part: str) -> Callable[[str, JointCommand], None]:
-        def enqueue(_key: str, cmd: JointCommand) -> None:
-            self._inbox.put(lambda: self.sim.command(part, cmd))
+        def enqueue(key: str, cmd: JointCommand) -> None:
+            if self.clock.lockstep:
+                self._inbox.put(lambda: self._schedule_command(key, part, cmd))
+            else:
+                self._inbox.put(lambda: self.sim.command(part, cmd))
 
         return enqueue
+
+    def _schedule_command(self, key: str, part: str, cmd: JointCommand) -> None:
+        """Lockstep: hold a command until its tick plus the command latency."""
+        at = cmd.t + self.clock.command_latency
+        if at < self.sim.t - 1e-9:
+            self.stale_commands += 1
+            self.bus.rejections.reject(
+                key,
+                f"t: {cmd.t:.6f} s is a time already past (applied at t + "
+                f"{self.clock.command_latency * 1e3:.0f} ms, the robot is at {self.sim.t:.6f} s)",
+            )
+            return
+        self.schedule.add(at, lambda: self.sim.command(part, cmd))
+
+    def _on_done(self, key: str, done: ClockDone) -> None:
+        try:
+            if key != clock_done(self.robot, done.name):
+                raise ProtocolError(f"name: {done.name!r} on another participant's key")
+            self.barrier.done(done)
+        except ProtocolError as exc:
+            self.bus.rejections.reject(key, str(exc))
+
+    def _on_member_token(self, sample: Any) -> None:
+        import zenoh
+
+        if sample.kind != zenoh.SampleKind.DELETE:
+            return
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+
+        def lose() -> None:
+            if self.barrier.lose(name):
+                log.warning("%s is gone (t=%.3f s): not waiting for it any more", name, self.sim.t)
+
+        self._inbox.put(lose)
 
     def _in_physics(self, fn: Callable[[], dict[str, Any] | None]) -> Future[dict[str, Any]]:
         """Run ``fn`` in the physics thread between two steps; a future of its reply fields
@@ -263,6 +369,84 @@ class SimServer:
             f"op: unknown operation {op!r} (set_object, set_marker_offset, reset, get_truth, info)"
         )
 
+    def _clock_rpc(self, request: Request) -> Future[dict[str, Any]]:
+        op = request.op
+        if op == "status":
+            return self._in_physics(self._clock_status)
+        if op == "pause":
+            return self._in_physics(lambda: (self.budget.pause(), self._clock_status())[1])
+        if op == "resume":
+            return self._in_physics(lambda: (self.budget.resume(), self._clock_status())[1])
+        if op == "step":
+            steps = self._step_count(request)
+            return self._in_physics(lambda: (self.budget.step(steps), self._clock_status())[1])
+        if op in ("join", "leave"):
+            if not self.clock.lockstep:
+                raise ClockError(f"{op}: the robot's clock is realtime (start it --clock lockstep)")
+            name = request.string("name")
+            session = request.string("session")
+            if op == "leave":
+                return self._in_physics(lambda: {"left": self.barrier.leave(name, session)})
+            lookahead = request.optional("lookahead")
+            if isinstance(lookahead, bool) or not isinstance(lookahead, (int, float)):
+                raise ProtocolError("join.lookahead: expected a number of seconds ≥ 0")
+            return self._in_physics(lambda: self._join(name, session, float(lookahead)))
+        raise ProtocolError(
+            f"op: unknown operation {op!r} (status, pause, resume, step, join, leave)"
+        )
+
+    def _step_count(self, request: Request) -> int:
+        """``step``'s physics steps: ``steps`` (a whole number ≥ 1) or ``seconds`` (> 0)."""
+        steps, seconds = request.optional("steps"), request.optional("seconds")
+        if (steps is None) == (seconds is None):
+            raise ProtocolError("step: expected one of 'steps' (physics steps) or 'seconds'")
+        if steps is not None:
+            if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+                raise ProtocolError(f"step.steps: {steps!r} is not a whole number ≥ 1")
+            return steps
+        if isinstance(seconds, bool) or not isinstance(seconds, (int, float)):
+            raise ProtocolError(f"step.seconds: {seconds!r} is not a number")
+        if not (math.isfinite(seconds) and seconds > 0):
+            raise ProtocolError(f"step.seconds: {seconds!r} must be positive")
+        return max(1, round(seconds / self.sim.dt))
+
+    def _join(self, name: str, session: str, lookahead: float) -> dict[str, Any]:
+        self.barrier.join(name, session, lookahead, self.sim.t)
+        log.info("%s joined the clock at t=%.3f s (lookahead %.3f s)", name, self.sim.t, lookahead)
+        return self._watermark_fields()
+
+    def _watermark_fields(self) -> dict[str, Any]:
+        """Everything reported so far: the members' dones and what this robot queued."""
+        watermark = dict(self.barrier.watermark)
+        ledger = self.bus.ledger
+        if ledger is not None:
+            watermark.update({("sim", key): n for key, n in ledger.sent().items()})
+        items = sorted(watermark.items())
+        return {
+            "producers": [p for (p, _k), _n in items],
+            "keys": [k for (_p, k), _n in items],
+            "counts": [n for _pk, n in items],
+        }
+
+    def _clock_status(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "mode": self.clock.mode,
+            "paused": self.budget.paused,
+            "steps_left": self.budget.steps_left,
+            "timestep": self.sim.dt,
+            "command_latency": self.clock.command_latency,
+            "observation_latency": self.clock.observation_latency,
+            "participant_timeout": self.clock.participant_timeout,
+            "rtf": self.pacer.rtf,
+            "rtf_achieved": self.pacer.achieved,
+            "instants": self._instants,
+        }
+        if self.clock.lockstep:
+            out.update(self.barrier.status(self.sim.t + self.sim.dt))
+            out["stale_commands"] = self.stale_commands
+            out["scheduled_commands"] = len(self.schedule)
+        return out
+
     def _world_info(self) -> dict[str, Any]:
         sim = self.sim
         cam = sim.camera
@@ -279,6 +463,7 @@ class SimServer:
             "rtf_achieved": self.pacer.achieved,
             "pacer_resets": self.pacer.resets,
             "dropped_messages": self._outbox.dropped,
+            "clock": self._clock_status(),
             "rejections": {
                 k: n for k, n in self.bus.rejections.snapshot().items() if "/world/" in k
             },
@@ -289,8 +474,11 @@ class SimServer:
     def run(self, stop: threading.Event) -> None:
         self.declare()
         log.info(
-            "simulating at rtf %s, cameras %d×%d, discrepancy %s, encoder noise %.2f deg",
+            "simulating at rtf %s, clock %s%s, cameras %d×%d, discrepancy %s, encoder noise "
+            "%.2f deg",
             "max" if self.pacer.rtf is None else self.pacer.rtf,
+            self.clock.mode,
+            " (paused)" if self.budget.paused else "",
             self.sim.camera.width,
             self.sim.camera.height,
             self.sim.config.discrepancy.describe(),
@@ -300,16 +488,88 @@ class SimServer:
         try:
             while not stop.is_set():
                 self._drain_inbox()
+                if not self.budget.allows():
+                    self._wait_inbox(0.05)
+                    continue
+                if self.clock.lockstep:
+                    if not self._wait_barrier(stop):
+                        continue
+                    self.schedule.run_due(self.sim.t)
                 self.sim.step()
+                self.budget.took_step()
                 steps += 1
+                published = False
                 if steps % STATE_EVERY == 0:
                     self._publish_sensors()
+                    published = True
                 if self.sim.t + 1e-9 >= self._frames / IMAGE_RATE:
                     self._publish_images()
+                    published = True
+                if published:
+                    self._instant_published()
                 self.pacer.wait(self.sim.t)
         finally:
             self._outbox.close()
             self.sim.close()
+
+    def _instant_published(self) -> None:
+        """Everything stamped now is queued: in lockstep, the tick that says so."""
+        self._instants += 1
+        if not self.clock.lockstep:
+            return
+        self._outbox.put_unnumbered(
+            clock_tick(self.robot),
+            ClockTick(
+                t=self.sim.t,
+                seq=self._instants,
+                members=sorted(self.barrier.members),
+                **self._watermark_fields(),
+            ),
+        )
+        self.barrier.issued(self.sim.t)
+
+    def _wait_barrier(self, stop: threading.Event) -> bool:
+        """Lockstep: whether physics may take its next step (False: look at the inbox and
+        the stop flag again). Waits while a member has not finished an instant it must, or
+        the commands the members reported have not all arrived here."""
+        until = self.sim.t + self.sim.dt
+        blocking = self.barrier.blocking(until)
+        if blocking:
+            for name in self.barrier.expire(until):
+                log.warning(
+                    "stopped waiting for %s at t=%.3f s: no done within %.1f s (it joins again "
+                    "when it is back)",
+                    name,
+                    self.sim.t,
+                    self.clock.participant_timeout,
+                )
+            self._wait_inbox(0.05)
+            return False
+        ledger = self.bus.ledger
+        assert ledger is not None  # lockstep declares it
+        missing = ledger.wait(self.barrier.watermark, timeout=0.05)
+        if missing and not stop.is_set():
+            # Reported but not here: in flight, or lost with a dead sender after its done.
+            if self._missing_since is None:
+                self._missing_since = time.monotonic()
+            if time.monotonic() - self._missing_since <= self.clock.participant_timeout:
+                return False
+            log.warning(
+                "t=%.3f s: going on without %s (reported, never delivered)",
+                self.sim.t,
+                ", ".join(f"{p}:{k}#{n}" for (p, k), n in sorted(missing.items())),
+            )
+            ledger.set_baseline(self.barrier.watermark)
+        self._missing_since = None
+        self._drain_inbox()  # the commands just counted in
+        return True
+
+    def _wait_inbox(self, timeout: float) -> None:
+        try:
+            job = self._inbox.get(timeout=timeout)
+        except queue.Empty:
+            return
+        job()
 
     def _drain_inbox(self) -> None:
         while True:
@@ -341,6 +601,37 @@ class SimServer:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="aicub sim", description="The MuJoCo iCub robot server.")
     parser.add_argument("--rtf", default="1.0", help="real-time factor, or 'max' (default 1.0)")
+    clock = parser.add_argument_group("clock")
+    clock.add_argument(
+        "--clock",
+        choices=CLOCK_MODES,
+        default="realtime",
+        help="realtime: paced to --rtf whoever keeps up; lockstep: sim time advances only when "
+        "every participant is done (deterministic; --rtf is then a ceiling)",
+    )
+    clock.add_argument(
+        "--command-latency-ms",
+        type=number_above(0.0, inclusive=True),
+        default=DEFAULT_COMMAND_LATENCY * 1e3,
+        help="lockstep: a command of tick t is applied at t + this (default 13)",
+    )
+    clock.add_argument(
+        "--observation-latency-ms",
+        type=number_above(0.0, inclusive=True),
+        default=DEFAULT_OBSERVATION_LATENCY * 1e3,
+        help="lockstep: an observation of images rendered at t is used from t + this (default 10)",
+    )
+    clock.add_argument(
+        "--participant-timeout",
+        type=number_above(0.0),
+        default=DEFAULT_PARTICIPANT_TIMEOUT,
+        metavar="S",
+        help="lockstep: wall seconds to wait for a participant before going on without it "
+        "(default 2)",
+    )
+    clock.add_argument(
+        "--paused", action="store_true", help="start with the clock paused (aicub clock resume)"
+    )
     parser.add_argument(
         "--discrepancy",
         default="none",
@@ -386,6 +677,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     BusOptions.add_arguments(parser)
     return parser
+
+
+def clock_from_args(args: argparse.Namespace) -> ClockConfig:
+    return ClockConfig(
+        mode=args.clock,
+        command_latency=args.command_latency_ms / 1e3,
+        observation_latency=args.observation_latency_ms / 1e3,
+        participant_timeout=args.participant_timeout,
+        paused=args.paused,
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> tuple[SimConfig, float | None]:
@@ -435,4 +736,7 @@ def main(argv: list[str] | None = None) -> int:
     options = BusOptions.from_args(args)
     # Build the model before announcing the component, so that "alive" means "serving".
     sim = Simulation(config)
-    return run_component("sim", options, lambda bus, stop: SimServer(bus, sim, rtf).run(stop))
+    clock = clock_from_args(args)
+    return run_component(
+        "sim", options, lambda bus, stop: SimServer(bus, sim, rtf, clock).run(stop)
+    )

@@ -105,7 +105,7 @@ def test_time_going_back_is_a_restart_that_resets_on_the_new_encoders():
     for t in at_100_hz(0.0, 1.0):
         feed(loop, t)
     seen = EyeDetection(True, 100.0, 80.0, 5.0)
-    loop._store("_object", Observation(t=1.0, seq=1, left=seen, right=seen, xyz=[-0.3, 0, 0.1]))
+    loop._add(loop._object, Observation(t=1.0, seq=1, left=seen, right=seen, xyz=[-0.3, 0, 0.1]))
     before = len(ctl.ticks)
     # The torso's clock restarts first: until the head's does too, no tick.
     assert feed(loop, 0.0, parts=("torso",)) is None

@@ -9,6 +9,12 @@ it hands the latest inputs to the controller and publishes the command, one Join
 part with ``source`` = the controller's name, and the Belief on ``controllers/<name>/belief``
 (so a Belief means "running, with a state estimate").
 
+In lockstep (``clock``, a :class:`~protocols.lockstep.Participant`) the robot's ticks drive the
+loop instead: at each one every input due has arrived, the controller steps if a period is
+due, and the tick is reported done after the command went out. Observations are then the
+newest whose images are older than the clock's observation latency, targets the newest
+stamped before the tick, so that what a tick sees does not depend on arrival order.
+
 A part's state time going backwards means the robot restarted: the stored states,
 observations and contacts are dropped, and once a fresh set of states is in, the controller
 is reset to those encoders (the target, if any, stays). Bad input is counted and logged by
@@ -28,7 +34,9 @@ from components.arm.controller import Command, Controller, EncoderHistory, Input
 from protocols import keys
 from protocols.bus import Bus
 from protocols.codec import ProtocolError
+from protocols.component import Lifecycle
 from protocols.joints import PARTS, joint_id, split_joint_id
+from protocols.lockstep import LatestVisible, Participant
 from protocols.messages import JointCommand, JointState, Observation, Target, Touch
 
 log = logging.getLogger("aicub.control")
@@ -87,6 +95,7 @@ class ControlLoop:
         object_key: str | None = None,
         target_space: str | None = None,
         touch_hand: str | None = None,
+        clock: Participant | None = None,
     ) -> None:
         self.bus = bus
         self.controller = controller
@@ -95,11 +104,13 @@ class ControlLoop:
         self.object_key = object_key
         self.target_space = target_space
         self.touch_hand = touch_hand
+        self.clock = clock
         self._cond = threading.Condition()
         self._states: dict[str, JointState] = {}
-        self._hand: Observation | None = None
-        self._object: Observation | None = None
-        self._target: Target | None = None
+        # Realtime until the clock's model is known (latency None: the newest received).
+        self._hand: LatestVisible[Observation] = LatestVisible(None)
+        self._object: LatestVisible[Observation] = LatestVisible(None)
+        self._target: LatestVisible[Target] = LatestVisible(None)
         self._touch: Touch | None = None
         self._history = EncoderHistory()
         self._last_tick: float | None = None
@@ -119,16 +130,16 @@ class ControlLoop:
                 validate=lambda _k, msg, part=part: _check_state(part, msg),
             )
         if self.hand_key is not None:
-            self.bus.subscribe(self.hand_key, Observation, lambda _k, m: self._store("_hand", m))
+            self.bus.subscribe(self.hand_key, Observation, lambda _k, m: self._add(self._hand, m))
         if self.object_key is not None:
             self.bus.subscribe(
-                self.object_key, Observation, lambda _k, m: self._store("_object", m)
+                self.object_key, Observation, lambda _k, m: self._add(self._object, m)
             )
         if self.target_space is not None:
             self.bus.subscribe(
                 keys.target(self.name),
                 Target,
-                lambda _k, m: self._store("_target", m),
+                lambda _k, m: self._add(self._target, m),
                 validate=self._check_target,
             )
         if self.touch_hand is not None:
@@ -146,6 +157,10 @@ class ControlLoop:
         with self._cond:
             setattr(self, attribute, message)
 
+    def _add(self, stream: LatestVisible, message: object) -> None:
+        with self._cond:
+            stream.add(message)
+
     def _on_state(self, part: str, state: JointState) -> None:
         with self._cond:
             previous = self._states.get(part)
@@ -158,15 +173,20 @@ class ControlLoop:
                 )
                 self._states.clear()
                 # Observations and contacts of the previous run describe another robot state.
-                self._hand = self._object = self._touch = None
+                self._hand.clear()
+                self._object.clear()
+                self._touch = None
             self._states[part] = state
             self._cond.notify()
 
     # --- the loop ----------------------------------------------------------------------------
 
-    def run(self, stop: threading.Event) -> None:
+    def run(self, stop: Lifecycle) -> None:
         """Step until ``stop`` is set (call :meth:`subscribe` first). The controller runs in
         this thread; the bus callbacks only store messages."""
+        if self.clock is not None:
+            self._run_lockstep(self.clock, stop)
+            return
         last_progress = time.monotonic()
         warned = False
         while not stop.is_set():
@@ -186,7 +206,20 @@ class ControlLoop:
             last_progress, warned = time.monotonic(), False
             self._publish(inputs.t, self.controller.update(inputs))
 
-    def _due_inputs(self) -> Inputs | None:
+    def _run_lockstep(self, clock: Participant, stop: Lifecycle) -> None:
+        model = clock.join(stop.requested)
+        with self._cond:
+            self._hand.latency = self._object.latency = model.observation_latency
+            self._target.latency = 0.0
+        while (tick := clock.next_tick(stop.is_set)) is not None:
+            with self._cond:
+                inputs = self._due_inputs(tick.t)
+            if inputs is not None:
+                self._publish(inputs.t, self.controller.update(inputs))
+            clock.done(tick.t)
+        clock.leave()
+
+    def _due_inputs(self, now: float | None = None) -> Inputs | None:
         """The inputs of a due tick (resetting the controller first if needed), else None."""
         if any(p not in self._states for p in self.controller.parts):
             return None
@@ -207,13 +240,16 @@ class ControlLoop:
             self._last_tick = t if behind else last + self.controller.period
         touch = self._touch
         touching = touch is not None and touch.contact and abs(t - touch.t) <= TOUCH_MAX_AGE
+        # In lockstep what the tick may see is decided at the tick's time (``now``); in
+        # realtime the newest received, whatever its time.
+        seen_at = t if now is None else now
         return Inputs(
             t=t,
             encoders=encoders,
             velocities=velocities,
-            hand=self._hand,
-            object=self._object,
-            target=self._target,
+            hand=self._hand.at(seen_at),
+            object=self._object.at(seen_at),
+            target=self._target.at(seen_at),
             touch=touching,
             history=self._history,
         )

@@ -38,6 +38,7 @@ from protocols import keys
 from protocols.bus import BusOptions
 from protocols.component import run_component
 from protocols.joints import PARTS
+from protocols.lockstep import Participant, add_clock_argument
 
 log = logging.getLogger("aicub.arm")
 
@@ -92,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="a seen object that moves less than this is not solved again (default 5; "
         "a Target is, whenever it changes)",
     )
+    add_clock_argument(parser)
     BusOptions.add_arguments(parser)
     return parser
 
@@ -157,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             object_key=keys.VISION_OBJECT,
             target_space=params.space,
             touch_hand=f"{args.arm}_hand" if args.controller == "active-inference" else None,
+            clock=Participant(bus, name, 0.0) if args.clock == "lockstep" else None,
         )
         loop.subscribe()
         log.info(

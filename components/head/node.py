@@ -20,6 +20,7 @@ from components.head.controller import ActiveInferenceHead
 from protocols import keys
 from protocols.bus import BusOptions
 from protocols.component import run_component
+from protocols.lockstep import Participant, add_clock_argument
 
 log = logging.getLogger("aicub.head")
 
@@ -49,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="parameter override, TOML value (e.g. attractor_gain=1)",
     )
+    add_clock_argument(parser)
     BusOptions.add_arguments(parser)
     return parser
 
@@ -64,7 +66,13 @@ def main(argv: list[str] | None = None) -> int:
     options = BusOptions.from_args(args)
 
     def serve(bus, stop) -> None:
-        loop = ControlLoop(bus, controller, args.name, object_key=TRACKED[args.track])
+        loop = ControlLoop(
+            bus,
+            controller,
+            args.name,
+            object_key=TRACKED[args.track],
+            clock=Participant(bus, args.name, 0.0) if args.clock == "lockstep" else None,
+        )
         loop.subscribe()
         log.info("head controller, joints %s", ", ".join(controller.joints))
         loop.run(stop)

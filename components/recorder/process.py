@@ -31,10 +31,14 @@ from components.records.layout import META_DEPLOYMENT, META_RUN, META_VERSIONS
 from components.records.reader import KeyFilter, key_options_problem
 from protocols import keys
 from protocols.bus import Bus, BusOptions
-from protocols.component import run_component
+from protocols.component import Lifecycle, run_component
+from protocols.lockstep import Participant, add_clock_argument
 from protocols.rpc import Request, RpcError
 
 MIB = 1024 * 1024
+#: Sim seconds the recorder may run behind the robot in lockstep: it publishes nothing that
+#: others wait for, so only its queue bounds how far.
+LOOKAHEAD = 0.2
 
 
 def status_key(name: str) -> str:
@@ -75,6 +79,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--queue-mb", type=float, default=256, help="receive queue bound, MiB")
     parser.add_argument("--split-size", type=float, metavar="MB", help="rotate at this size")
     parser.add_argument("--split-duration", type=float, metavar="S", help="rotate after S s")
+    add_clock_argument(parser)
     BusOptions.add_arguments(parser)
     args = parser.parse_args(argv)
     for name in ("flush_interval", "chunk_mb", "queue_mb", "split_size", "split_duration"):
@@ -163,7 +168,17 @@ def main(argv: list[str] | None = None) -> int:
 
     expressions = args.keys or ["**"]
 
-    def serve(bus: Bus, stop: threading.Event) -> None:
+    def take_part(bus: Bus, stop: Lifecycle) -> None:
+        """Lockstep: an instant is done once every message reported for it is queued for the
+        file (and the queue has room), so that the record is whole at any speed."""
+        member = Participant(bus, args.name, LOOKAHEAD)
+        member.join(stop.requested)
+        while (tick := member.next_tick(stop.is_set)) is not None:
+            while recorder.queue.queued_bytes > recorder.queue.capacity // 2 and not stop.is_set():
+                time.sleep(0.01)  # the writer is behind: hold the clock rather than drop
+            member.done(tick.t)
+
+    def serve(bus: Bus, stop: Lifecycle) -> None:
         def on_sample_for(index: int):
             # A key matched by several expressions arrives once per subscriber: only the
             # first matching expression's subscriber records it.
@@ -195,7 +210,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         # A failed writer ends the run instead of silently recording nothing.
         threading.Thread(target=lambda: recorder.failed.wait() and stop.set(), daemon=True).start()
-        stop.wait()
+        if args.clock == "lockstep":
+            take_part(bus, stop)
+        else:
+            stop.wait()
         for subscriber in subscribers:
             with contextlib.suppress(Exception):
                 subscriber.undeclare()

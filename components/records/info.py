@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from components.records import failure
+from components.records.digest import channel_digests, format_digests, record_digest
 from components.records.reader import Recording
 
 
@@ -104,9 +105,27 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="aicub info", description=__doc__)
     parser.add_argument("file", type=Path, help="MCAP record")
     parser.add_argument("--json", action="store_true", help="print the facts as JSON")
+    parser.add_argument(
+        "--digest",
+        action="store_true",
+        help="one SHA-256 per channel over its payloads in order, then 'digest <hex>' over "
+        "the deterministic channels (equal for two lockstep runs of the same seed)",
+    )
     args = parser.parse_args(argv)
     try:
-        info = describe(Recording(args.file))
+        recording = Recording(args.file)
+        if args.digest:
+            channels = channel_digests(recording)
+            print(
+                json.dumps(
+                    {"channels": [asdict(c) for c in channels], "digest": record_digest(channels)},
+                    indent=2,
+                )
+                if args.json
+                else format_digests(channels)
+            )
+            return 0
+        info = describe(recording)
     except Exception as exc:  # any record: a one-line reason, never a traceback
         return failure.report("aicub info", exc)
     print(json.dumps(asdict(info), indent=2) if args.json else format_info(info))

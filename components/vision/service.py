@@ -43,8 +43,9 @@ from protocols import keys
 from protocols.arguments import number_above
 from protocols.bus import Bus, BusOptions
 from protocols.codec import ProtocolError
-from protocols.component import run_component
+from protocols.component import Lifecycle, run_component
 from protocols.joints import PARTS
+from protocols.lockstep import Participant, add_clock_argument
 from protocols.messages import Image, JointState
 from protocols.rpc import Request, RpcError
 
@@ -208,14 +209,30 @@ class VisionService:
             with self._lock:
                 if self._waiting is None:
                     self._ready.wait(timeout=0.1)
-                taken, self._waiting = self._waiting, None
-                needs_q = taken is not None and not self.pairer.monocular
-                q = self.history.at(taken[0].t) if needs_q else None
-            if taken is not None:
-                self._process(*taken, q)
+            self._process_waiting()
             if time.monotonic() >= next_stats:
                 next_stats += self.stats_interval
                 log.info("%s", self.stats())
+
+    def run_lockstep(self, member: Participant, stop: Lifecycle) -> None:
+        """Process every pair of every instant of the lockstep clock until ``stop`` is set:
+        each tick's images are in when it is handled, so none is ever dropped."""
+        member.join(stop.requested)
+        next_stats = time.monotonic() + self.stats_interval
+        while (tick := member.next_tick(stop.is_set)) is not None:
+            self._process_waiting()
+            member.done(tick.t)
+            if time.monotonic() >= next_stats:
+                next_stats += self.stats_interval
+                log.info("%s", self.stats())
+
+    def _process_waiting(self) -> None:
+        with self._lock:
+            taken, self._waiting = self._waiting, None
+            needs_q = taken is not None and not self.pairer.monocular
+            q = self.history.at(taken[0].t) if needs_q else None
+        if taken is not None:
+            self._process(*taken, q)
 
     def _process(self, pair: ImagePair, arrival: float, q: dict[str, float] | None) -> None:
         if q is None and not self.pairer.monocular:
@@ -329,6 +346,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--stats-interval", type=number_above(0.0), default=10.0, help="log stats every s"
     )
+    add_clock_argument(parser)
     return parser.parse_args(argv)
 
 
@@ -339,7 +357,7 @@ def main(argv: list[str] | None = None) -> int:
         for name, default in SIM_TARGETS.items()
     ]
 
-    def serve(bus: Bus, stop: threading.Event) -> None:
+    def serve(bus: Bus, stop: Lifecycle) -> None:
         service = VisionService(
             bus,
             Observer(nominal_model(), targets, args.max_reprojection_px),
@@ -349,6 +367,12 @@ def main(argv: list[str] | None = None) -> int:
             stats_interval=args.stats_interval,
         )
         service.subscribe()
-        service.run(stop)
+        if args.clock == "lockstep":
+            # λ = 0: the eye pose of a pair is the head state nearest its time, which must not
+            # depend on how far ahead the robot got.
+            member = Participant(bus, "vision", 0.0)
+            service.run_lockstep(member, stop)
+        else:
+            service.run(stop)
 
     return run_component("vision", BusOptions.from_args(args), serve)

@@ -1,0 +1,234 @@
+"""The robot's clock, as bookkeeping: the lockstep barrier, the command schedule, pause and step.
+
+No bus and no wall clock of its own (``clock`` is injectable): the server's physics thread
+feeds it and asks it. The protocol and the time model are :mod:`protocols.lockstep`'s.
+
+- :class:`Barrier` keeps the members (name, session, lookahead λ), the instants issued, which
+  instant each member finished, and the watermark of what they reported publishing. Physics
+  may step into ``(t, t + dt]`` when no member is :meth:`~Barrier.blocking` it: every member
+  finished every instant issued after it joined and before ``t + dt − λ`` (so a command of
+  tick τ is in before the step that starts at τ + λ). A member
+  that blocks for longer than ``timeout`` wall seconds is dropped (:meth:`~Barrier.expire`).
+- :class:`CommandSchedule` holds commands until their application time (tick + latency).
+- :class:`StepBudget` is pause, resume and step N, in both clock modes.
+"""
+
+from __future__ import annotations
+
+import bisect
+import heapq
+import itertools
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from protocols.codec import ProtocolError
+from protocols.lockstep import ClockDone, ClockError, Watermark
+
+#: Sim seconds of slack when comparing instants (physics steps are 1 ms).
+EPS = 1e-9
+
+
+@dataclass
+class Member:
+    name: str
+    session: str
+    lookahead: float  #: λ, s of sim time
+    joined_t: float  #: instants at or before this are not its to finish
+    done_t: float  #: the latest instant it finished
+    blocked_since: float | None = None  #: wall time it started holding the world back
+
+
+class Barrier:
+    """Who takes part, what they finished, and whether physics may step on."""
+
+    def __init__(self, timeout: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.timeout = timeout
+        self._clock = clock
+        self.members: dict[str, Member] = {}
+        self.watermark: Watermark = {}
+        self._instants: list[float] = []
+        #: Members dropped for holding the world longer than ``timeout``, by name.
+        self.timeouts: dict[str, int] = {}
+        #: Members gone without leaving (their process died), by name.
+        self.lost: dict[str, int] = {}
+        self.joins = 0
+
+    # --- membership ------------------------------------------------------------------------
+
+    def join(self, name: str, session: str, lookahead: float, t: float) -> None:
+        """Admit ``name`` at sim time ``t``; raises ClockError naming what was wrong."""
+        if not name or "/" in name or "*" in name:
+            raise ClockError(f"join.name: {name!r} is not a participant name")
+        if not (math.isfinite(lookahead) and lookahead >= 0):
+            raise ClockError(f"join.lookahead: {lookahead!r} must be a finite number ≥ 0 (s)")
+        held = self.members.get(name)
+        if held is not None:
+            if held.session == session:
+                raise ClockError(f"join: {name} has already joined (at t={held.joined_t:.3f} s)")
+            raise ClockError(f"join: the name {name} is taken by another session")
+        self.members[name] = Member(name, session, lookahead, joined_t=t, done_t=t)
+        self.joins += 1
+
+    def leave(self, name: str, session: str | None = None) -> bool:
+        """Stop waiting for ``name`` (only that session's, if given); whether it was there."""
+        member = self.members.get(name)
+        if member is None or (session is not None and member.session != session):
+            return False
+        del self.members[name]
+        return True
+
+    def lose(self, name: str) -> bool:
+        """``name``'s process is gone (its member token vanished)."""
+        if self.leave(name):
+            self.lost[name] = self.lost.get(name, 0) + 1
+            return True
+        return False
+
+    # --- instants and acknowledgements -----------------------------------------------------
+
+    def issued(self, t: float) -> None:
+        """The robot published instant ``t`` (its tick)."""
+        self._instants.append(t)
+        self._trim()
+
+    @property
+    def last_instant(self) -> float | None:
+        return self._instants[-1] if self._instants else None
+
+    def done(self, message: ClockDone) -> None:
+        """Record a member's done; raises ProtocolError (counted by the caller) if it is not a
+        member's, or is for an instant already finished or not issued."""
+        member = self.members.get(message.name)
+        if member is None:
+            raise ProtocolError(f"name: {message.name} is not a member of the clock (join first)")
+        if message.t <= member.done_t + EPS:
+            raise ProtocolError(
+                f"t: {message.t:.6f} s is a time already past for {message.name} "
+                f"(done up to {member.done_t:.6f} s)"
+            )
+        last = self.last_instant
+        if last is None or message.t > last + EPS:
+            raise ProtocolError(f"t: {message.t:.6f} s is an instant not issued yet")
+        member.done_t = message.t
+        member.blocked_since = None
+        for key, n in zip(message.keys, message.counts, strict=True):
+            self.watermark[(message.name, key)] = n
+        self._trim()
+
+    def _required(self, member: Member, until: float) -> float | None:
+        """The latest instant ``member`` must have finished for physics to reach ``until``."""
+        i = bisect.bisect_left(self._instants, until - member.lookahead - EPS)
+        if i == 0:
+            return None
+        required = self._instants[i - 1]
+        return required if required > member.joined_t + EPS else None
+
+    def blocking(self, until: float) -> list[str]:
+        """The members that must finish an instant before physics may reach ``until``."""
+        out = []
+        for member in self.members.values():
+            required = self._required(member, until)
+            if required is not None and member.done_t < required - EPS:
+                out.append(member.name)
+        return out
+
+    def expire(self, until: float) -> list[str]:
+        """Drop (and count) the members that have held physics back from ``until`` for more
+        than ``timeout`` wall seconds; returns their names."""
+        now = self._clock()
+        blocking = set(self.blocking(until))
+        dropped = []
+        for member in list(self.members.values()):
+            if member.name not in blocking:
+                member.blocked_since = None
+                continue
+            if member.blocked_since is None:
+                member.blocked_since = now
+            elif now - member.blocked_since > self.timeout:
+                del self.members[member.name]
+                self.timeouts[member.name] = self.timeouts.get(member.name, 0) + 1
+                dropped.append(member.name)
+        return dropped
+
+    def _trim(self) -> None:
+        """Forget the instants every member finished (keeping the latest)."""
+        if not self.members:
+            del self._instants[:-1]
+            return
+        oldest = min(m.done_t for m in self.members.values())
+        i = bisect.bisect_right(self._instants, oldest + EPS)
+        if i > 1:
+            del self._instants[: i - 1]
+
+    def status(self, until: float) -> dict[str, object]:
+        return {
+            "members": [
+                {"name": m.name, "lookahead": m.lookahead, "done_t": m.done_t}
+                for m in self.members.values()
+            ],
+            "waiting_on": self.blocking(until),
+            "timeouts": dict(self.timeouts),
+            "lost": dict(self.lost),
+            "joins": self.joins,
+        }
+
+
+class CommandSchedule:
+    """Jobs held until a sim time (a command until its tick + the command latency)."""
+
+    def __init__(self) -> None:
+        self._heap: list[tuple[float, int, Callable[[], None]]] = []
+        self._order = itertools.count()
+
+    def add(self, at: float, job: Callable[[], None]) -> None:
+        heapq.heappush(self._heap, (at, next(self._order), job))
+
+    def run_due(self, t: float) -> int:
+        """Run, in time then arrival order, every job due at or before ``t``; how many ran."""
+        ran = 0
+        while self._heap and self._heap[0][0] <= t + EPS:
+            _, _, job = heapq.heappop(self._heap)
+            job()
+            ran += 1
+        return ran
+
+    def clear(self) -> None:
+        self._heap.clear()
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+
+class StepBudget:
+    """Pause, resume, and step N physics steps; running free when not paused."""
+
+    def __init__(self, paused: bool = False) -> None:
+        self._left: int | None = 0 if paused else None
+
+    @property
+    def paused(self) -> bool:
+        return self._left == 0
+
+    @property
+    def steps_left(self) -> int | None:
+        """Steps still allowed before pausing (None: running)."""
+        return self._left
+
+    def allows(self) -> bool:
+        return self._left is None or self._left > 0
+
+    def took_step(self) -> None:
+        if self._left is not None and self._left > 0:
+            self._left -= 1
+
+    def pause(self) -> None:
+        self._left = 0
+
+    def resume(self) -> None:
+        self._left = None
+
+    def step(self, n: int) -> None:
+        """Run ``n`` more steps, then pause (added to those still allowed)."""
+        self._left = (self._left or 0) + n

@@ -1,0 +1,228 @@
+"""The robot's clock bookkeeping: the lockstep barrier, the command schedule, pause and step.
+
+Pure: a fake wall clock, hand-made dones, exact oracles.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from protocols.codec import ProtocolError
+from protocols.lockstep import ClockDone, ClockError, Ledger, visible
+from robot_sim.clock import Barrier, CommandSchedule, StepBudget
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def done(name: str, t: float, **counts: int) -> ClockDone:
+    keys = sorted(counts)
+    return ClockDone(t=t, seq=0, name=name, keys=keys, counts=[counts[k] for k in keys])
+
+
+def barrier_with(*members: tuple[str, float], timeout: float = 2.0) -> tuple[Barrier, FakeClock]:
+    clock = FakeClock()
+    barrier = Barrier(timeout, clock)
+    for name, lookahead in members:
+        barrier.join(name, f"session-{name}", lookahead, 0.0)
+    return barrier, clock
+
+
+def test_a_member_without_lookahead_holds_physics_at_each_instant():
+    barrier, _ = barrier_with(("driver", 0.0))
+    assert barrier.blocking(0.001) == []  # nothing issued since it joined
+    barrier.issued(0.010)
+    assert barrier.blocking(0.011) == ["driver"]  # stepping past the instant is not
+    barrier.done(done("driver", 0.010))
+    assert barrier.blocking(0.011) == []
+
+
+def test_lookahead_lets_physics_run_that_far_ahead():
+    barrier, _ = barrier_with(("arm", 0.013))
+    for t in (0.010, 0.020, 0.030):
+        barrier.issued(t)
+    # The command of tick 0.010 applies at 0.023: needed for the step that ends at 0.024.
+    assert barrier.blocking(0.023) == []
+    assert barrier.blocking(0.024) == ["arm"]
+    barrier.done(done("arm", 0.010))
+    assert barrier.blocking(0.033) == []
+    assert barrier.blocking(0.034) == ["arm"]  # tick 0.020's command applies at 0.033
+
+
+def test_instants_before_joining_are_not_a_members_to_finish():
+    barrier, _ = barrier_with()
+    barrier.issued(0.010)
+    barrier.join("late", "s", 0.0, 0.010)
+    assert barrier.blocking(0.011) == []
+    barrier.issued(0.020)
+    assert barrier.blocking(0.021) == ["late"]
+
+
+def test_dones_report_the_watermark_per_member_and_key():
+    barrier, _ = barrier_with(("arm", 0.0), ("vision", 0.0))
+    barrier.issued(0.010)
+    barrier.done(done("arm", 0.010, **{"icubSim/torso/command": 3}))
+    barrier.done(done("vision", 0.010, **{"vision/hand": 2, "vision/object": 2}))
+    assert barrier.watermark == {
+        ("arm", "icubSim/torso/command"): 3,
+        ("vision", "vision/hand"): 2,
+        ("vision", "vision/object"): 2,
+    }
+
+
+@pytest.mark.parametrize(
+    ("message", "problem"),
+    [
+        (done("stranger", 0.010), "not a member"),
+        (done("arm", 0.0), "a time already past"),
+        (done("arm", 0.020), "not issued yet"),
+    ],
+)
+def test_bad_dones_are_refused_and_change_nothing(message, problem):
+    barrier, _ = barrier_with(("arm", 0.0))
+    barrier.issued(0.010)
+    with pytest.raises(ProtocolError, match=problem):
+        barrier.done(message)
+    assert barrier.members["arm"].done_t == 0.0
+    assert barrier.watermark == {}
+    assert barrier.blocking(0.011) == ["arm"]
+
+
+def test_a_done_for_an_instant_already_finished_is_refused():
+    barrier, _ = barrier_with(("arm", 0.0))
+    barrier.issued(0.010)
+    barrier.done(done("arm", 0.010))
+    with pytest.raises(ProtocolError, match="already past"):
+        barrier.done(done("arm", 0.010))
+
+
+@pytest.mark.parametrize(
+    ("name", "session", "lookahead", "problem"),
+    [
+        ("arm", "session-arm", 0.0, "already joined"),
+        ("arm", "another", 0.0, "taken by another session"),
+        ("new", "s", -0.001, "lookahead"),
+        ("new", "s", float("nan"), "lookahead"),
+        ("a/b", "s", 0.0, "not a participant name"),
+        ("", "s", 0.0, "not a participant name"),
+    ],
+)
+def test_bad_joins_are_refused_and_change_nothing(name, session, lookahead, problem):
+    barrier, _ = barrier_with(("arm", 0.0))
+    with pytest.raises(ClockError, match=problem):
+        barrier.join(name, session, lookahead, 0.5)
+    assert list(barrier.members) == ["arm"]
+    assert barrier.members["arm"].joined_t == 0.0
+
+
+def test_a_member_that_holds_the_world_past_the_timeout_is_dropped_and_counted():
+    barrier, clock = barrier_with(("hung", 0.0), ("ok", 0.0), timeout=2.0)
+    barrier.issued(0.010)
+    barrier.done(done("ok", 0.010))
+    assert barrier.expire(0.011) == []  # starts the hung member's wait
+    clock.now += 2.0
+    assert barrier.expire(0.011) == []  # exactly the timeout: still waited for
+    clock.now += 0.001
+    assert barrier.expire(0.011) == ["hung"]
+    assert barrier.timeouts == {"hung": 1}
+    assert barrier.blocking(0.011) == []
+    barrier.join("hung", "session-hung-2", 0.0, 0.010)  # back: it joins again
+    assert "hung" in barrier.members
+
+
+def test_a_done_restarts_the_timeout():
+    barrier, clock = barrier_with(("slow", 0.0), timeout=2.0)
+    barrier.issued(0.010)
+    barrier.expire(0.011)
+    clock.now += 1.5
+    barrier.done(done("slow", 0.010))
+    barrier.issued(0.020)
+    barrier.expire(0.021)
+    clock.now += 1.5
+    assert barrier.expire(0.021) == []  # 1.5 s since it last finished an instant
+
+
+def test_a_lost_member_is_counted_and_leaving_twice_is_harmless():
+    barrier, _ = barrier_with(("arm", 0.0))
+    assert barrier.lose("arm")
+    assert not barrier.lose("arm")
+    assert barrier.lost == {"arm": 1}
+    assert not barrier.leave("arm")
+
+
+def test_leave_only_for_the_members_own_session():
+    barrier, _ = barrier_with(("arm", 0.0))
+    assert not barrier.leave("arm", "someone-else")
+    assert barrier.leave("arm", "session-arm")
+
+
+def test_command_schedule_runs_jobs_in_time_then_arrival_order():
+    schedule = CommandSchedule()
+    ran: list[str] = []
+    schedule.add(0.033, lambda: ran.append("b"))
+    schedule.add(0.023, lambda: ran.append("a"))
+    schedule.add(0.033, lambda: ran.append("c"))
+    assert schedule.run_due(0.022) == 0
+    assert schedule.run_due(0.023) == 1
+    assert schedule.run_due(0.040) == 2
+    assert ran == ["a", "b", "c"]
+    assert len(schedule) == 0
+
+
+def test_step_budget_pauses_after_the_steps_asked():
+    budget = StepBudget(paused=True)
+    assert budget.paused and not budget.allows()
+    budget.step(2)
+    assert budget.allows()
+    budget.took_step()
+    budget.step(1)  # adds to what is left
+    assert budget.steps_left == 2
+    budget.took_step()
+    budget.took_step()
+    assert budget.paused
+    budget.resume()
+    budget.took_step()
+    assert budget.allows() and budget.steps_left is None
+
+
+def test_visibility_hides_the_current_instant_and_what_is_younger_than_its_latency():
+    assert not visible(0.040, 0.040)  # published for the instant being handled
+    assert visible(0.030, 0.040)
+    assert not visible(0.034, 0.040, latency=0.010)
+    assert not visible(0.030, 0.040, latency=0.010)  # exactly its latency old
+    assert visible(0.030, 0.041, latency=0.010)
+
+
+def test_ledger_waits_only_for_listened_keys_above_its_baseline():
+    ledger = Ledger("arm")
+    ledger.listen("vision/**")
+    ledger.set_baseline({("vision", "vision/hand"): 4})
+    watermark = {
+        ("vision", "vision/hand"): 5,
+        ("vision", "vision/object"): 1,
+        ("sim", "icubSim/cam/left"): 9,  # not listened to
+        ("arm", "vision/hand"): 7,  # its own
+    }
+    assert ledger.missing(watermark) == {
+        ("vision", "vision/hand"): 5,
+        ("vision", "vision/object"): 1,
+    }
+    ledger.received("vision/hand", b"\x92\xa6vision\x05")  # msgpack ["vision", 5]
+    ledger.received("vision/object", None)  # from outside the clock: not counted
+    assert ledger.missing(watermark) == {("vision", "vision/object"): 1}
+    assert ledger.wait(watermark, timeout=0.01) == {("vision", "vision/object"): 1}
+
+
+def test_ledger_numbers_messages_per_key():
+    ledger = Ledger("vision")
+    with ledger.send_lock:
+        first = ledger.stamp("vision/hand")
+        ledger.stamp("vision/hand")
+        ledger.stamp("vision/object")
+    assert first == b"\x92\xa6vision\x01"
+    assert ledger.sent() == {"vision/hand": 2, "vision/object": 1}
