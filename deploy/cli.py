@@ -13,6 +13,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("deploy.router", "run the zenoh router"),
     "sim": ("robot_sim.server", "run the MuJoCo robot server"),
+    "clock": ("deploy.clock", "the robot's clock: status, pause, resume, step N"),
     "topics": ("deploy.tools", "list live keys with their rates"),
     "echo": ("deploy.tools", "print decoded messages on a key (like yarp read)"),
     "snapshot": ("deploy.tools", "save both eyes' current images as PNG"),

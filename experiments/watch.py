@@ -2,6 +2,10 @@
 
 The experiment's own decisions (has the hand reached? is it time for the next trial?) are
 taken on sim time from these; the metrics it reports are computed afterwards from the record.
+
+In lockstep (a :class:`~protocols.lockstep.Hold`) the watcher holds the world at each sim time
+it waits for, so that the experiment acts at exactly that instant, with what the
+controllers would see then: observations older than the clock's observation latency.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import numpy as np
 
 from protocols import keys
 from protocols.bus import Bus
+from protocols.lockstep import Hold, LatestVisible
 from protocols.messages import JointState, Observation, Touch, WorldTruth
 
 
@@ -32,8 +37,14 @@ class Latest:
 class Watcher:
     """Keeps :class:`Latest` up to date from the bus."""
 
-    def __init__(self, bus: Bus, robot: str = keys.DEFAULT_ROBOT) -> None:
+    def __init__(self, bus: Bus, robot: str = keys.DEFAULT_ROBOT, hold: Hold | None = None) -> None:
         self.latest = Latest()
+        self.hold = hold
+        latency = None
+        if hold is not None and hold.member.model is not None:
+            latency = hold.member.model.observation_latency
+        self._hands: LatestVisible[Observation] = LatestVisible(latency)
+        self._objects: LatestVisible[Observation] = LatestVisible(latency)
         self._lock = threading.Lock()
         self._tick = threading.Condition(self._lock)
         bus.subscribe(keys.state(robot, "torso"), JointState, self._on_state)
@@ -49,11 +60,11 @@ class Watcher:
 
     def _on_hand(self, _key: str, msg: Observation) -> None:
         with self._lock:
-            self.latest.hand = msg
+            self._hands.add(msg)
 
     def _on_object(self, _key: str, msg: Observation) -> None:
         with self._lock:
-            self.latest.object = msg
+            self._objects.add(msg)
 
     def _on_truth(self, _key: str, msg: WorldTruth) -> None:
         with self._lock:
@@ -65,15 +76,27 @@ class Watcher:
 
     @property
     def t(self) -> float:
+        """Now: the instant held in lockstep, else the newest joint state's time."""
+        if self.hold is not None and self.hold.t is not None:
+            return self.hold.t
         with self._lock:
             return self.latest.t
 
     def snapshot(self) -> Latest:
+        now = self.t
         with self._lock:
-            return Latest(**vars(self.latest))
+            return Latest(
+                t=now,
+                hand=self._hands.at(now),
+                object=self._objects.at(now),
+                truth=self.latest.truth,
+                touch=self.latest.touch,
+            )
 
     def wait_sim(self, until_t: float, wall_timeout: float = 120.0) -> float:
         """Block until sim time reaches ``until_t``; returns it. Raises TimeoutError."""
+        if self.hold is not None:
+            return self.hold.advance_to(until_t, wall_timeout)
         deadline = time.monotonic() + wall_timeout
         with self._tick:
             while self.latest.t < until_t:

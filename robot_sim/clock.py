@@ -176,20 +176,26 @@ class Barrier:
 
 
 class CommandSchedule:
-    """Jobs held until a sim time (a command until its tick + the command latency)."""
+    """Jobs held until a sim time (a command until its tick + the command latency).
+
+    Jobs due at the same time run in the order of their ``source`` (a command's sender), then
+    of arrival: two controllers' commands for one instant arrive in either order, and which
+    one a board takes first (during a handover) must not depend on that.
+    """
 
     def __init__(self) -> None:
-        self._heap: list[tuple[float, int, Callable[[], None]]] = []
+        self._heap: list[tuple[float, str, int, Callable[[], None]]] = []
         self._order = itertools.count()
 
-    def add(self, at: float, job: Callable[[], None]) -> None:
-        heapq.heappush(self._heap, (at, next(self._order), job))
+    def add(self, at: float, job: Callable[[], None], source: str = "") -> None:
+        heapq.heappush(self._heap, (round(at, 9), source, next(self._order), job))
 
     def run_due(self, t: float) -> int:
-        """Run, in time then arrival order, every job due at or before ``t``; how many ran."""
+        """Run every job due at or before ``t`` (see the class docstring for the order); how
+        many ran."""
         ran = 0
         while self._heap and self._heap[0][0] <= t + EPS:
-            _, _, job = heapq.heappop(self._heap)
+            job = heapq.heappop(self._heap)[-1]
             job()
             ran += 1
         return ran

@@ -198,6 +198,7 @@ class SimServer:
         self._instants = 0
         self.stale_commands = 0
         self._missing_since: float | None = None
+        self._step_waiters: list[Future[dict[str, Any]]] = []
 
     # --- bus side (zenoh threads) ----------------------------------------------------------
 
@@ -242,7 +243,7 @@ class SimServer:
                 f"{self.clock.command_latency * 1e3:.0f} ms, the robot is at {self.sim.t:.6f} s)",
             )
             return
-        self.schedule.add(at, lambda: self.sim.command(part, cmd))
+        self.schedule.add(at, lambda: self.sim.command(part, cmd), cmd.source)
 
     def _on_done(self, key: str, done: ClockDone) -> None:
         try:
@@ -379,7 +380,19 @@ class SimServer:
             return self._in_physics(lambda: (self.budget.resume(), self._clock_status())[1])
         if op == "step":
             steps = self._step_count(request)
-            return self._in_physics(lambda: (self.budget.step(steps), self._clock_status())[1])
+            wait = request.optional("wait") or False
+            if not isinstance(wait, bool):
+                raise ProtocolError("step.wait: expected true or false")
+            if not wait:
+                return self._in_physics(lambda: (self.budget.step(steps), self._clock_status())[1])
+            done: Future[dict[str, Any]] = Future()
+
+            def step_and_wait() -> None:
+                self.budget.step(steps)
+                self._step_waiters.append(done)
+
+            self._inbox.put(step_and_wait)
+            return done
         if op in ("join", "leave"):
             if not self.clock.lockstep:
                 raise ClockError(f"{op}: the robot's clock is realtime (start it --clock lockstep)")
@@ -440,6 +453,9 @@ class SimServer:
             "rtf": self.pacer.rtf,
             "rtf_achieved": self.pacer.achieved,
             "instants": self._instants,
+            "rejections": {
+                k: n for k, n in self.bus.rejections.snapshot().items() if "/clock/" in k
+            },
         }
         if self.clock.lockstep:
             out.update(self.barrier.status(self.sim.t + self.sim.dt))
@@ -489,6 +505,7 @@ class SimServer:
             while not stop.is_set():
                 self._drain_inbox()
                 if not self.budget.allows():
+                    self._answer_step_waiters()
                     self._wait_inbox(0.05)
                     continue
                 if self.clock.lockstep:
@@ -511,6 +528,18 @@ class SimServer:
         finally:
             self._outbox.close()
             self.sim.close()
+
+    def _answer_step_waiters(self) -> None:
+        """Paused after a ``step`` with ``wait``: reply once every member has finished the
+        instant reached (in lockstep), so that what it published is out."""
+        if not self._step_waiters:
+            return
+        if self.clock.lockstep and self.barrier.blocking(self.sim.t + self.sim.dt):
+            return
+        status = {"t": self.sim.t, **self._clock_status()}
+        for waiter in self._step_waiters:
+            waiter.set_result(status)
+        self._step_waiters.clear()
 
     def _instant_published(self) -> None:
         """Everything stamped now is queued: in lockstep, the tick that says so."""

@@ -161,16 +161,17 @@ def test_leave_only_for_the_members_own_session():
     assert barrier.leave("arm", "session-arm")
 
 
-def test_command_schedule_runs_jobs_in_time_then_arrival_order():
+def test_command_schedule_runs_jobs_in_time_then_source_then_arrival_order():
     schedule = CommandSchedule()
     ran: list[str] = []
-    schedule.add(0.033, lambda: ran.append("b"))
-    schedule.add(0.023, lambda: ran.append("a"))
-    schedule.add(0.033, lambda: ran.append("c"))
+    schedule.add(0.033, lambda: ran.append("old 1"), source="arm_old")
+    schedule.add(0.023, lambda: ran.append("first"), source="zz")
+    schedule.add(0.033, lambda: ran.append("ik"), source="arm_ik")
+    schedule.add(0.010 + 0.023, lambda: ran.append("old 2"), source="arm_old")  # 0.033 rounded
     assert schedule.run_due(0.022) == 0
     assert schedule.run_due(0.023) == 1
-    assert schedule.run_due(0.040) == 2
-    assert ran == ["a", "b", "c"]
+    assert schedule.run_due(0.040) == 3
+    assert ran == ["first", "ik", "old 1", "old 2"]
     assert len(schedule) == 0
 
 

@@ -1,0 +1,196 @@
+"""The lockstep clock on real processes: determinism, every tick and pair, faults, bad input.
+
+A router, the robot server in lockstep, vision, the arm and head controllers and the recorder,
+each its own process; the test drives the clock as the experiment driver does (a Hold).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from components.records.digest import channel_digests, record_digest
+from components.records.reader import Recording
+from protocols.lockstep import (
+    ClockDone,
+    ClockError,
+    Hold,
+    Participant,
+    clock_call,
+    clock_done,
+)
+from protocols.rpc import RpcError, encode_request
+from tests.processes import Stack
+
+pytestmark = pytest.mark.slow
+
+LOOP = {
+    "vision": ["vision"],
+    "arm": ["arm", "--arm", "right"],
+    "head": ["head", "--track", "hand"],
+}
+
+
+def start_loop(stack: Stack, record: Path | None = None, *sim_args: str) -> None:
+    stack.start("sim", ["sim", "--clock", "lockstep", "--rtf", "max", "--paused", *sim_args])
+    for name, args in LOOP.items():
+        stack.start(name, [*args, "--clock", "lockstep"])
+    if record is not None:
+        stack.start("recorder", ["record", "--clock", "lockstep", "-o", str(record)])
+
+
+def wait_members(stack: Stack, bus, names: set[str], timeout: float = 60.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for name in stack.procs:
+            stack.check_alive(name)
+        try:
+            status = clock_call(bus, "status", timeout=1.0)
+            if names <= {m["name"] for m in status["members"]}:
+                return status
+        except ClockError:
+            pass
+        time.sleep(0.1)
+    raise TimeoutError(f"members {names} did not all join")
+
+
+def drive(bus, until: float) -> tuple[Hold, Participant]:
+    """Join as the driver, resume the paused clock and hold it at ``until``."""
+    driver = Participant(bus, "driver", 0.0)
+    driver.join()
+    clock_call(bus, "resume")
+    hold = Hold(driver, lambda: False)
+    hold.advance_to(until)
+    return hold, driver
+
+
+def run_and_record(tmp: Path, sim_s: float) -> Path:
+    tmp.mkdir()
+    record = tmp / "record.mcap"
+    stack = Stack(tmp)
+    try:
+        start_loop(stack, record)
+        bus = stack.bus()
+        wait_members(stack, bus, {"vision", "right_arm_ai", "head", "recorder"})
+        hold, _ = drive(bus, sim_s)
+        clock_call(bus, "pause")
+        hold.release()
+    finally:
+        stack.close()
+    return record
+
+
+def test_two_runs_give_identical_payloads_on_every_deterministic_channel(tmp_path):
+    first = run_and_record(tmp_path / "a", 1.5)
+    second = run_and_record(tmp_path / "b", 1.5)
+    a = channel_digests(Recording(first))
+    b = channel_digests(Recording(second))
+    differing = [x.key for x, y in zip(a, b, strict=True) if x.deterministic and x != y]
+    assert differing == []
+    assert record_digest(a) == record_digest(b)
+    keys = {c.key for c in a}
+    assert {"icubSim/torso/command", "vision/hand", "controllers/head/belief"} <= keys
+    # Every controller ticked every period and vision saw every pair, 1.5 s of sim time.
+    counts = {c.key: c.count for c in a}
+    assert counts["controllers/right_arm_ai/belief"] == pytest.approx(75, abs=1)
+    assert counts["controllers/head/belief"] == pytest.approx(75, abs=1)
+    assert counts["vision/hand"] == counts["icubSim/cam/left"]
+
+
+def test_a_killed_participant_is_let_go_at_once_and_a_hung_one_after_the_timeout(tmp_path):
+    stack = Stack(tmp_path)
+    try:
+        start_loop(stack, None, "--participant-timeout", "1.0")
+        bus = stack.bus()
+        wait_members(stack, bus, {"vision", "right_arm_ai", "head"})
+        hold, _ = drive(bus, 0.2)
+
+        os.kill(stack.procs["head"].pid, signal.SIGKILL)
+        started = time.monotonic()
+        hold.advance_to(0.5)
+        status = clock_call(bus, "status")
+        assert status["lost"] == {"head": 1}
+        assert "head" not in {m["name"] for m in status["members"]}
+        assert time.monotonic() - started < 5.0
+
+        vision = stack.procs["vision"]
+        os.kill(vision.pid, signal.SIGSTOP)
+        try:
+            started = time.monotonic()
+            hold.advance_to(0.8)  # waits ~1 s for vision, then goes on without it
+            waited = time.monotonic() - started
+            status = clock_call(bus, "status")
+            assert status["timeouts"] == {"vision": 1}
+            assert waited >= 1.0
+        finally:
+            os.kill(vision.pid, signal.SIGCONT)
+        # Back, vision sees the ticks no longer list it, and joins again.
+        deadline = time.monotonic() + 20.0
+        while "vision" not in {m["name"] for m in clock_call(bus, "status")["members"]}:
+            assert time.monotonic() < deadline, "vision did not join again"
+            hold.advance_to(hold.t + 0.05)
+        hold.advance_to(hold.t + 0.2)
+    finally:
+        stack.close()
+
+
+def test_clock_requests_and_dones_that_are_wrong_are_refused_counted_and_change_nothing(
+    tmp_path,
+):
+    stack = Stack(tmp_path)
+    try:
+        stack.start("sim", ["sim", "--clock", "lockstep", "--rtf", "max", "--paused"])
+        bus = stack.bus()
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                clock_call(bus, "status", timeout=1.0)
+                break
+            except ClockError:
+                assert time.monotonic() < deadline
+        bad = [
+            (dict(op="warp"), "unknown operation 'warp'"),
+            (dict(op="step", steps=-1), "not a whole number ≥ 1"),
+            (dict(op="step", steps=1.5), "not a whole number ≥ 1"),
+            (dict(op="step", steps=True), "not a whole number ≥ 1"),
+            (dict(op="step", seconds=-0.1), "must be positive"),
+            (dict(op="step"), "expected one of 'steps'"),
+            (dict(op="join", name="x", session="s", lookahead=-1), "lookahead"),
+        ]
+        for request, problem in bad:
+            op = request.pop("op")
+            with pytest.raises(RpcError, match=problem):
+                bus.call("icubSim/clock/rpc", encode_request(op, **request))
+        clock_call(bus, "join", name="probe", session="one", lookahead=0.0)
+        with pytest.raises(ClockError, match="already joined"):
+            clock_call(bus, "join", name="probe", session="one", lookahead=0.0)
+        with pytest.raises(ClockError, match="taken by another session"):
+            clock_call(bus, "join", name="probe", session="two", lookahead=0.0)
+        # A done for an instant not yet reached, and one in another's name.
+        bus.publish(
+            clock_done("icubSim", "probe"),
+            ClockDone(t=5.0, seq=1, name="probe", keys=[], counts=[]),
+        )
+        bus.publish(
+            clock_done("icubSim", "probe"),
+            ClockDone(t=0.0, seq=2, name="someone", keys=[], counts=[]),
+        )
+        clock_call(bus, "leave", name="probe", session="one")
+        # The world goes on: 25 steps, exactly, then paused again.
+        before = clock_call(bus, "status")
+        after = clock_call(bus, "step", steps=25, wait=True, timeout=10.0)
+        assert after["t"] == pytest.approx(before["t"] + 0.025, abs=1e-9)
+        assert after["paused"]
+        status = clock_call(bus, "status")
+        assert status["members"] == [] and status["joins"] == 1
+        # Every refusal was counted on its key (the rpc's, and the done's).
+        assert status["rejections"] == {
+            "icubSim/clock/rpc": len(bad) + 2,
+            "icubSim/clock/done/probe": 2,
+        }
+    finally:
+        stack.close()
