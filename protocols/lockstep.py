@@ -151,7 +151,8 @@ def _watermark_of(producers: list[str], keys: list[str], counts: list[int]) -> W
 @dataclass(frozen=True)
 class ClockTick(Message):
     """The robot has published everything stamped ``t``; the watermark says which messages of
-    the participants have been reported so far, and ``members`` who takes part."""
+    the participants have been reported so far, ``members`` who takes part, and the time
+    model is the clock's (so that a record says which one it ran with)."""
 
     t: float = field(metadata={"unit": "s"})
     seq: int
@@ -159,6 +160,8 @@ class ClockTick(Message):
     producers: list[str]
     keys: list[str]
     counts: list[int]
+    command_latency: float = field(metadata={"unit": "s"})
+    observation_latency: float = field(metadata={"unit": "s"})
 
     def _check(self) -> None:
         _watermark_of(self.producers, self.keys, self.counts)

@@ -553,6 +553,8 @@ class SimServer:
                 seq=self._instants,
                 members=sorted(self.barrier.members),
                 **self._watermark_fields(),
+                command_latency=self.clock.command_latency,
+                observation_latency=self.clock.observation_latency,
             ),
         )
         self.barrier.issued(self.sim.t)
