@@ -6,8 +6,11 @@ each its own process; the test drives the clock as the experiment driver does (a
 
 from __future__ import annotations
 
+import json
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -84,8 +87,14 @@ def run_and_record(tmp: Path, sim_s: float) -> Path:
     return record
 
 
-def test_two_runs_give_identical_payloads_on_every_deterministic_channel(tmp_path):
-    first = run_and_record(tmp_path / "a", 1.5)
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    """One lockstep run of the loop, 1.5 s of sim time, recorded."""
+    return run_and_record(tmp_path_factory.mktemp("lockstep") / "run", 1.5)
+
+
+def test_two_runs_give_identical_payloads_on_every_deterministic_channel(recorded, tmp_path):
+    first = recorded
     second = run_and_record(tmp_path / "b", 1.5)
     a = channel_digests(Recording(first))
     b = channel_digests(Recording(second))
@@ -99,6 +108,45 @@ def test_two_runs_give_identical_payloads_on_every_deterministic_channel(tmp_pat
     assert counts["controllers/right_arm_ai/belief"] == pytest.approx(75, abs=1)
     assert counts["controllers/head/belief"] == pytest.approx(75, abs=1)
     assert counts["vision/hand"] == counts["icubSim/cam/left"]
+
+
+def rerun(record: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "rerun", str(record), *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+    )
+
+
+@pytest.mark.parametrize(
+    ("member", "command", "keys"),
+    [
+        ("right_arm_ai", ["arm", "--arm", "right"], 3),
+        ("vision", ["vision"], 3),
+    ],
+)
+def test_a_component_rerun_on_its_record_publishes_the_same_bytes(recorded, member, command, keys):
+    done = rerun(recorded, member, "--", *command)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "bit-identical: yes" in done.stdout
+    rows = [line for line in done.stdout.splitlines() if line.startswith("  ") and "/" in line]
+    assert len(rows) == keys
+    for row in rows:
+        recorded_n, rerun_n, identical = row.split()[1:4]
+        assert recorded_n == rerun_n == identical and int(identical) > 0
+
+
+def test_another_controller_on_the_record_diverges_and_says_where(recorded, tmp_path):
+    out = tmp_path / "divergence.json"
+    done = rerun(recorded, "right_arm_ai", "--controller", "ik", "--out", str(out), "--", "arm")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "bit-identical: no" in done.stdout
+    report = json.loads(out.read_text())
+    assert report["command"][-4:] == ["--controller", "ik", "--name", "right_arm_ai"]
+    commands = [d for d in report["differences"] if d["key"] == "icubSim/torso/command"]
+    assert commands and commands[0]["index"] == 0  # position moves instead of velocities
 
 
 def test_a_killed_participant_is_let_go_at_once_and_a_hung_one_after_the_timeout(tmp_path):

@@ -41,7 +41,7 @@ class KeyComparison:
 def largest_difference(a: Any, b: Any) -> float:
     """The largest absolute difference of the numbers of two decoded values (see above)."""
     if isinstance(a, bool) or isinstance(b, bool):
-        return 0.0 if a == b else math.inf
+        return 0.0 if type(a) is type(b) and a == b else math.inf
     if isinstance(a, (int, float)) and isinstance(b, (int, float)):
         return abs(float(a) - float(b))
     if isinstance(a, dict) and isinstance(b, dict):
