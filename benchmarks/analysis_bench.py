@@ -1,9 +1,9 @@
 """Analysis figures: how long looking at a record takes, per second of recorded run.
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/analysis_bench.py [--seconds 30]
+    MUJOCO_GL=egl .venv/bin/python -m benchmarks.analysis_bench [--seconds 30]
 
 Writes a record of ``--seconds`` of a reach deployment's traffic
-(``components.records.synthetic``: joint states, world truth and skins at 100 Hz, two
+(``support.synthetic``: joint states, world truth and skins at 100 Hz, two
 320×240 MuJoCo-rendered eyes and three observations at 30 Hz, the arm's 3-D and the head's 2-D
 Belief and their commands at 50 Hz), then times, each in this process:
 
@@ -25,15 +25,13 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-from components.analysis.foxglove import export_foxglove  # noqa: E402
-from components.analysis.plots import plot_run  # noqa: E402
-from components.analysis.series import load_run  # noqa: E402
-from components.analysis.video import write_video  # noqa: E402
-from components.recorder.writer import RecordWriter  # noqa: E402
-from components.records.synthetic import SystemTraffic  # noqa: E402
+from components.analysis.foxglove import export_foxglove
+from components.analysis.plots import plot_run
+from components.analysis.series import load_run
+from components.analysis.video import write_video
+from components.recorder.writer import RecordWriter
+from support.synthetic import SystemTraffic
 
 T0 = 1_700_000_000 * 10**9
 

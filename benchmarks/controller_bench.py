@@ -1,6 +1,6 @@
 """Controller figures: compute time per cycle, IK solve time, reaching on the simulated robot.
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/controller_bench.py [--cycles 1500] [--live]
+    MUJOCO_GL=egl .venv/bin/python -m benchmarks.controller_bench [--cycles 1500] [--live]
         [--discrepancy none|small|real-robot] [--seed 1]
 
 1. In-process, no bus: the time of one ``update()`` of the active inference arm (3-D with the
@@ -30,20 +30,18 @@ from pathlib import Path
 import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-from components.active_inference import params  # noqa: E402
-from components.arm.active_inference import ActiveInferenceArm, model_joint_limits  # noqa: E402
-from components.arm.plant import KinematicPlant, run_closed_loop  # noqa: E402
-from components.head.controller import ActiveInferenceHead  # noqa: E402
-from components.ik.solver import IkSolver  # noqa: E402
-from kinematics import nominal_model  # noqa: E402
-from kinematics.camera import ICUB_SIM_CAMERA  # noqa: E402
-from protocols import keys  # noqa: E402
-from protocols.messages import Observation, Target, WorldTruth  # noqa: E402
-from robot_sim.poses import SEED_START_POSE_DEG, radians  # noqa: E402
-from tests.processes import Stack  # noqa: E402
+from components.active_inference import params
+from components.arm.active_inference import ActiveInferenceArm, model_joint_limits
+from components.head.controller import ActiveInferenceHead
+from components.ik.solver import IkSolver
+from deploy.harness import RouterStack
+from kinematics import nominal_model
+from kinematics.camera import ICUB_SIM_CAMERA
+from protocols import keys
+from protocols.messages import Observation, Target, WorldTruth
+from robot_sim.poses import SEED_START_POSE_DEG, radians
+from support.plant import KinematicPlant, run_closed_loop
 
 SEED = radians(SEED_START_POSE_DEG)
 NOMINAL = nominal_model()
@@ -231,7 +229,7 @@ def live(discrepancy: str, seed: int, only: set[str]) -> None:
         if key not in only:
             continue
         with tempfile.TemporaryDirectory() as tmp:
-            stack = Stack(Path(tmp))
+            stack = RouterStack(Path(tmp))
             try:
                 stack.start("sim", sim)
                 stack.wait_alive("sim")

@@ -2,7 +2,7 @@
 dropped images, the controllers' cycle rate, end-to-end and per-hop latency from an image's
 render to the resulting command applied by the robot, and a bare zenoh ping-pong beside it.
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/deployment_bench.py [--seconds 25] [--only 1,max]
+    MUJOCO_GL=egl .venv/bin/python -m benchmarks.deployment_bench [--seconds 25] [--only 1,max]
 
 Runs ``deploy/reach.toml``'s components (router, sim, vision, head, active inference arm,
 recorder) under ``aicub up`` on a free port (``experiments.stack.RunningStack``), parks the
@@ -51,17 +51,16 @@ from typing import Any
 import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-import zenoh  # noqa: E402
+import zenoh
 
-from deploy.deployment import load, resolve  # noqa: E402
-from experiments.prism import vertices  # noqa: E402
-from experiments.stack import ComponentSpec, RunningStack  # noqa: E402
-from protocols import keys  # noqa: E402
-from protocols.bus import BusOptions, qos_for  # noqa: E402
-from protocols.messages import (  # noqa: E402
+from deploy.deployment import load, resolve
+from deploy.harness import ComponentSpec, cpu_seconds
+from experiments.prism import vertices
+from experiments.stack import RunningStack
+from protocols import keys
+from protocols.bus import BusOptions, qos_for
+from protocols.messages import (
     Belief,
     Image,
     JointCommand,
@@ -69,7 +68,7 @@ from protocols.messages import (  # noqa: E402
     Observation,
     WorldTruth,
 )
-from protocols.rpc import encode_request  # noqa: E402
+from protocols.rpc import encode_request
 
 ROBOT = keys.DEFAULT_ROBOT
 ARM, HEAD = "arm_ai", "head"  # reach.toml's controller names (their sources and belief keys)
@@ -148,7 +147,7 @@ class PingPong:
     """The pong and ping processes of one run; :meth:`result` waits for the ping's figures."""
 
     def __init__(self, endpoint: str, seconds: float) -> None:
-        script = [sys.executable, str(Path(__file__).resolve())]
+        script = [sys.executable, "-m", "benchmarks.deployment_bench"]
         self.pong = subprocess.Popen(
             [*script, "--pong", endpoint], stdout=subprocess.PIPE, text=True
         )
@@ -201,7 +200,7 @@ def stamp(decode: Callable[[bytes], Any], keep: Callable[[float, Any], None]):
 
 def listen(stack: RunningStack) -> Received:
     got = Received()
-    bus = stack.bus
+    bus = stack.bus()
     assert bus is not None
     for eye in ("left", "right"):
         images = got.images.setdefault(eye, [])
@@ -260,8 +259,8 @@ def reach_components(rtf: str) -> list[ComponentSpec]:
                 controls=list(c.controls),
                 controller=c.controller,
                 autostart=c.autostart,
-                restart=c.restart.mode,
                 depends_on=list(c.depends_on),
+                settings={"restart": c.restart.mode},
             )
         )
     return specs
@@ -280,12 +279,6 @@ def strip_option(args: list[str], option: str) -> list[str]:
     return out
 
 
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process (s), from /proc."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 @dataclass
 class Snapshot:
     """The components' own counters at one instant."""
@@ -299,7 +292,7 @@ class Snapshot:
 
 
 def snapshot(stack: RunningStack, got: Received, pids: dict[str, int]) -> Snapshot:
-    bus = stack.bus
+    bus = stack.bus()
     assert bus is not None
     cpu = {}
     for name, pid in pids.items():

@@ -1,9 +1,9 @@
 """Fault campaign figures: every fault repeated, for the table of docs/RELIABILITY.md.
 
-    python benchmarks/faults_bench.py [--rounds 3] [--flood-mb 50,100] [--flood-s 10]
+    python -m benchmarks.faults_bench [--rounds 3] [--flood-mb 50,100] [--flood-s 10]
                                       [--bad-input 5000] [--cuts 3]
 
-1. **Crashes and hangs** on a reach deployment under the supervisor (tests/campaign.py): each
+1. **Crashes and hangs** on a reach deployment under the supervisor (support/campaign.py): each
    round SIGKILLs the arm controller, the head controller, vision, the robot server, the
    recorder and the router, and SIGSTOPs the arm controller and the robot server; then one
    flood per ``--flood-mb`` rate; the supervisor is SIGKILLed last.
@@ -29,17 +29,16 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from deploy.harness import ComponentSpec, rss_mib, start_deployment, wait_until
 from protocols import keys
 from protocols.joints import PARTS
 from protocols.rpc import encode_request
-from tests import campaign, corpus
-from tests.campaign import Outcome, Reach
-from tests.deployed import Deployed
-from tests.faults import flood, flood_queries, repeat, rss_mib, wait_until
-from tests.netns import SplitStack, pulled_cable_episode, unavailable
+from support import campaign, corpus
+from support.campaign import Outcome, Reach
+from support.faults import flood, flood_queries, repeat
+from support.netns import SplitStack, pulled_cable_episode, unavailable
 
 #: Per fault kind, the figures the table shows (median over the episodes) and their label.
 LOSS = {
@@ -90,17 +89,8 @@ def crash_campaign(rounds: int, floods: list[float], flood_s: float) -> list[Out
     return out
 
 
-BAD_INPUT_DEPLOYMENT = """
-name = "badinput"
-[defaults]
-restart = "never"
-[[component]]
-name = "sim"
-command = "sim"
-[[component]]
-name = "vision"
-command = "vision"
-"""
+#: The robot server and vision, never restarted: a rejection that kills one shows.
+BAD_INPUT_COMPONENTS = [ComponentSpec("sim", "sim"), ComponentSpec("vision", "vision")]
 
 
 def bad_input_campaign(per_key: int) -> list[Outcome]:
@@ -118,7 +108,9 @@ def bad_input_campaign(per_key: int) -> list[Outcome]:
     queries = {k: (r * n_requests)[:n_requests] for k, r in requests.items()}
     outcome = Outcome(f"malformed messages ({per_key} a key) and requests ({n_requests} a key)")
     with tempfile.TemporaryDirectory() as tmp:
-        d = Deployed(Path(tmp), BAD_INPUT_DEPLOYMENT, "badinput")
+        d = start_deployment(
+            Path(tmp), "badinput", BAD_INPUT_COMPONENTS, defaults={"restart": "never"}
+        )
         try:
             d.wait_up(180)
             bus = d.bus()
@@ -148,7 +140,7 @@ def bad_input_campaign(per_key: int) -> list[Outcome]:
 
             try:
                 wait_until("every rejection counted", counted, 120, 1.0)
-            except AssertionError as exc:
+            except TimeoutError as exc:
                 outcome.problems.append(str(exc))
             outcome.recovery_s = time.monotonic() - start
             internal = sum(

@@ -1,9 +1,9 @@
 """Recorder figures: writer throughput, bytes per second, and the live headroom factor.
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/record_bench.py [--seconds 5] [--scales 1 2 4 6 8]
+    MUJOCO_GL=egl .venv/bin/python -m benchmarks.record_bench [--seconds 5] [--scales 1 2 4 6 8]
         [--records runs/*/record.mcap]
 
-1. Writer alone (no bus): the traffic of a reach deployment (components.records.synthetic: 4
+1. Writer alone (no bus): the traffic of a reach deployment (support.synthetic: 4
    joint states, the world truth and 2 skins at 100 Hz; two 320×240 rgb8 MuJoCo-rendered
    images and 3 vision observations at 30 Hz; 3 joint commands and 2 beliefs at 50 Hz: 1100
    messages, ~14.0 MB of payload per second) written as fast as it goes, chunks closed every
@@ -38,19 +38,17 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-import zenoh  # noqa: E402
+import zenoh
 
-from components.recorder.process import status_key  # noqa: E402
-from components.recorder.writer import RecordWriter  # noqa: E402
-from components.records.layout import LIVELINESS_TOPIC  # noqa: E402
-from components.records.reader import Recording  # noqa: E402
-from components.records.synthetic import SystemTraffic  # noqa: E402
-from protocols.bus import qos_for  # noqa: E402
-from protocols.rpc import RpcError, encode_request  # noqa: E402
-from tests.processes import Stack  # noqa: E402
+from components.recorder.process import status_key
+from components.recorder.writer import RecordWriter
+from components.records.layout import LIVELINESS_TOPIC
+from components.records.reader import Recording
+from deploy.harness import RouterStack, cpu_seconds
+from protocols.bus import qos_for
+from protocols.rpc import RpcError, encode_request
+from support.synthetic import SystemTraffic
 
 
 def writer_throughput(traffic: SystemTraffic, seconds: float, compression: str, tmp: Path):
@@ -71,11 +69,6 @@ def writer_throughput(traffic: SystemTraffic, seconds: float, compression: str, 
     return payload / elapsed / 1e6, path.stat().st_size / seconds
 
 
-def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def wait_status(bus, timeout=30.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -89,7 +82,7 @@ def wait_status(bus, timeout=30.0):
 def live_run(traffic: SystemTraffic, seconds: float, reliable: bool, tmp: Path) -> dict:
     """One recorded run at ``traffic.scale`` × the system rate."""
     with tempfile.TemporaryDirectory(dir=tmp) as logs:
-        stack = Stack(Path(logs))
+        stack = RouterStack(Path(logs))
         try:
             out = tmp / f"live-{traffic.scale:g}-{'block' if reliable else 'live'}.mcap"
             proc = stack.start("recorder", ["record", "-o", str(out)])
@@ -147,7 +140,7 @@ def live_run(traffic: SystemTraffic, seconds: float, reliable: bool, tmp: Path) 
 
 def real_run(seconds: float, tmp: Path) -> None:
     with tempfile.TemporaryDirectory(dir=tmp) as logs:
-        stack = Stack(Path(logs))
+        stack = RouterStack(Path(logs))
         try:
             out = tmp / "real.mcap"
             stack.start("sim", ["sim"])
@@ -181,7 +174,7 @@ def real_run(seconds: float, tmp: Path) -> None:
 def kill_loss(traffic: SystemTraffic, seconds: float, tmp: Path) -> float:
     """Seconds of data lost by a kill -9 of the recorder ``seconds`` into a run."""
     with tempfile.TemporaryDirectory(dir=tmp) as logs:
-        stack = Stack(Path(logs))
+        stack = RouterStack(Path(logs))
         try:
             out = tmp / "killed.mcap"
             proc = stack.start("recorder", ["record", "-o", str(out)])

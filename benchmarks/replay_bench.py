@@ -1,8 +1,8 @@
 """Replay timing fidelity: how far the replayed schedule strays from the recorded one.
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/replay_bench.py [--seconds 10]
+    MUJOCO_GL=egl .venv/bin/python -m benchmarks.replay_bench [--seconds 10]
 
-A record of ``--seconds`` of a reach deployment's traffic (:mod:`components.records.synthetic`:
+A record of ``--seconds`` of a reach deployment's traffic (:mod:`support.synthetic`:
 4 joint states, the world truth and 2 skins at 100 Hz, two 320×240 images and 3 observations at
 30 Hz, 3 commands and 2 beliefs at 50 Hz) with exact nominal log times is replayed two ways:
 
@@ -26,18 +26,16 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-import msgpack  # noqa: E402
+import msgpack
 
-from components.recorder.writer import RecordWriter  # noqa: E402
-from components.records.reader import Recording  # noqa: E402
-from components.records.synthetic import SystemTraffic  # noqa: E402
-from components.replay.player import Player  # noqa: E402
-from components.replay.process import control_key  # noqa: E402
-from protocols.rpc import RpcError, encode_request  # noqa: E402
-from tests.processes import Stack  # noqa: E402
+from components.recorder.writer import RecordWriter
+from components.records.reader import Recording
+from components.replay.player import Player
+from components.replay.process import control_key
+from deploy.harness import RouterStack
+from protocols.rpc import RpcError, encode_request
+from support.synthetic import SystemTraffic
 
 T0 = 1_700_000_000 * 10**9
 
@@ -86,7 +84,7 @@ def player_alone(path: Path, rate: float) -> str:
 
 def over_the_bus(path: Path, log_of: dict[tuple[str, int], int], rate: float) -> str:
     with tempfile.TemporaryDirectory() as logs_dir:
-        stack = Stack(Path(logs_dir))
+        stack = RouterStack(Path(logs_dir))
         try:
             bus = stack.bus()
             got: list[tuple[float, int]] = []

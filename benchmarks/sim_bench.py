@@ -1,6 +1,6 @@
 """Robot server figures: physics speed, render time, and the real-time factor it achieves.
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/sim_bench.py [--seconds 6]
+    MUJOCO_GL=egl .venv/bin/python -m benchmarks.sim_bench [--seconds 6]
 
 1. In-process: physics steps per second of ``Simulation.step`` (the boards, the servo
    references, the object path and ``mj_step``) and of ``mj_step`` alone; render time of one
@@ -24,15 +24,13 @@ import mujoco
 import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-from protocols import keys  # noqa: E402
-from protocols.messages import JointCommand  # noqa: E402
-from protocols.rpc import RpcError, encode_request  # noqa: E402
-from robot_sim.mjcf import CameraSpec  # noqa: E402
-from robot_sim.simulation import SimConfig, Simulation  # noqa: E402
-from tests.processes import Stack  # noqa: E402
+from deploy.harness import RouterStack, cpu_seconds
+from protocols import keys
+from protocols.messages import JointCommand
+from protocols.rpc import RpcError, encode_request
+from robot_sim.mjcf import CameraSpec
+from robot_sim.simulation import SimConfig, Simulation
 
 
 def steps_per_second(sim: Simulation, seconds: float) -> dict[str, float]:
@@ -89,16 +87,10 @@ def render_ms(size: str, frames: int) -> tuple[float, float, float]:
         sim.close()
 
 
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process (s), from /proc."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def live(rtf: str, size: str, seconds: float) -> dict:
     """Run ``aicub sim`` and read its achieved real-time factor and CPU use."""
     with tempfile.TemporaryDirectory() as logs:
-        stack = Stack(Path(logs))
+        stack = RouterStack(Path(logs))
         try:
             proc = stack.start("sim", ["sim", "--rtf", rtf, "--camera-size", size])
             stack.wait_alive("sim")

@@ -1,7 +1,7 @@
 """Supervisor figures: start-up time to all-live, restart time after SIGKILL, replacement time
 of a SIGSTOPped (hung) component, and the swap gap in control periods.
 
-    python benchmarks/supervisor_bench.py [--file reach] [--repeats 3]
+    python -m benchmarks.supervisor_bench [--file reach] [--repeats 3]
 
 Runs ``aicub up`` on a free port with the given deployment (default: the shipped reach.toml;
 when some of its commands do not exist yet, the components that do). Times are wall-clock
@@ -25,14 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
 from deploy import control
 from deploy.cli import COMMANDS
 from deploy.deployment import DeploymentError, load, resolve
+from deploy.harness import Deployed
 from protocols import keys
 from protocols.rpc import encode_request
-from tests.deployed import NORMAL_WINDOW_S, Deployed, Handover, handover, part_info
+from support.handover import NORMAL_WINDOW_S, Handover, handover, part_info
 
 CONTROL_PERIOD = 0.020  # s of sim time
 SWAPPED_PARTS = ("torso", "right_arm")
@@ -106,8 +105,10 @@ def main() -> int:
     startups, restarts, hangs = [], {}, []
     swaps: list[tuple[str, float, Handover]] = []
     with tempfile.TemporaryDirectory() as tmp:
+        deployment = Path(tmp) / f"{args.file}.toml"
+        deployment.write_text(text)
         for i in range(args.repeats):
-            d = Deployed(Path(tmp), text, f"bench{i}")
+            d = Deployed(deployment, Path(tmp) / "runs", f"bench{i}", Path(tmp) / f"bench{i}.out")
             try:
                 elapsed, status = wait(d, all_live)
                 startups.append(elapsed)

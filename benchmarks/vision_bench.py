@@ -1,6 +1,6 @@
 """Vision service figures: processing time, latency on the wire, and the accuracy sweep.
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/vision_bench.py [--scenes 200] [--no-live]
+    MUJOCO_GL=egl .venv/bin/python -m benchmarks.vision_bench [--scenes 200] [--no-live]
 
 1. Processing time of one 320×240 (and 640×480) pair in-process: detection of every target
    the service runs (hand, hand_left, object) in both eyes and triangulation.
@@ -32,10 +32,18 @@ from pathlib import Path
 import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-from components.vision.evaluation import (  # noqa: E402
+from components.vision.observe import Observer
+from components.vision.service import SIM_TARGETS, VISION_RPC
+from components.vision.sync import ImagePair, JointHistory
+from kinematics import nominal_model
+from kinematics.camera import ICUB_SIM_CAMERA
+from protocols import keys
+from protocols.joints import PARTS
+from protocols.messages import JointCommand, JointState, Observation
+from protocols.rpc import encode_request
+from robot_sim.mjcf import CameraSpec
+from support.evaluation import (
     BOTH_HANDS,
     Scene,
     TargetError,
@@ -44,17 +52,7 @@ from components.vision.evaluation import (  # noqa: E402
     sample_clear_scene,
     sample_scene,
 )
-from components.vision.observe import Observer  # noqa: E402
-from components.vision.probe import TruthProbe, command_pose  # noqa: E402
-from components.vision.service import SIM_TARGETS, VISION_RPC  # noqa: E402
-from components.vision.sync import ImagePair, JointHistory  # noqa: E402
-from kinematics import nominal_model  # noqa: E402
-from kinematics.camera import ICUB_SIM_CAMERA  # noqa: E402
-from protocols import keys  # noqa: E402
-from protocols.joints import PARTS  # noqa: E402
-from protocols.messages import JointCommand, JointState, Observation  # noqa: E402
-from protocols.rpc import encode_request  # noqa: E402
-from robot_sim.mjcf import CameraSpec  # noqa: E402
+from support.probe import TruthProbe, command_pose
 
 MODEL = nominal_model()
 #: the targets of the one-hand sweeps (hand_left is detected too, and not in view)
@@ -269,11 +267,11 @@ def both_hands(n_scenes: int, seed: int) -> None:
 
 
 def live(n_poses: int, seconds: float, seed: int, discrepancy: str) -> None:
-    from tests.processes import Stack
+    from deploy.harness import RouterStack
 
     source = "vision_bench"
     with tempfile.TemporaryDirectory() as logs:
-        stack = Stack(Path(logs))
+        stack = RouterStack(Path(logs))
         try:
             stack.start("sim", ["sim", "--discrepancy", discrepancy, "--seed", str(seed)])
             stack.start("vision", ["vision", "--stats-interval", "3600"])

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from components.analysis.series import Run
+from deploy.harness import ComponentSpec
 from experiments import metrics
 from experiments.common import (
     Options,
@@ -52,7 +53,7 @@ from experiments.driving import finish, fresh_start, hold
 from experiments.figures import Line, Panel, panels
 from experiments.measures import stats
 from experiments.records import detail, load_runs, marks, run_settings
-from experiments.stack import ComponentSpec, RunningStack
+from experiments.stack import RunningStack
 from experiments.watch import Watcher, seen_error
 from kinematics import nominal_model
 

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from experiments.stack import ComponentSpec, RunningStack
+from deploy.harness import ComponentSpec
+from experiments.stack import RunningStack
 
 #: Where runs go unless ``--out`` says otherwise.
 DEFAULT_OUT = Path("runs/experiments")

@@ -46,6 +46,7 @@ import numpy as np
 
 from components.analysis.errors import centring_error
 from components.analysis.series import Run, load_run
+from deploy.harness import ComponentSpec
 from experiments import metrics
 from experiments.common import (
     Options,
@@ -60,7 +61,7 @@ from experiments.common import (
 from experiments.driving import finish, fresh_start, hold
 from experiments.figures import Line, Panel, panels
 from experiments.records import marks, new_experiment_dir, run_files, run_settings, touches
-from experiments.stack import ComponentSpec, RunningStack
+from experiments.stack import RunningStack
 from experiments.watch import Watcher
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys

@@ -24,6 +24,7 @@ import numpy as np
 
 from components.analysis.plots import plot_run
 from components.analysis.series import load_run
+from deploy.harness import ComponentSpec
 from experiments import metrics
 from experiments.common import (
     Options,
@@ -38,7 +39,7 @@ from experiments.common import (
     write_results,
 )
 from experiments.driving import finish
-from experiments.stack import ComponentSpec, RunningStack
+from experiments.stack import RunningStack
 from experiments.watch import Watcher, seen_error
 
 NAME = "prism"

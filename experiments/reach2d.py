@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from components.analysis.series import Run
+from deploy.harness import ComponentSpec
 from experiments import metrics
 from experiments.common import (
     Options,
@@ -55,7 +56,7 @@ from experiments.driving import finish, fresh_start, hold, seen_pixel_error
 from experiments.figures import averaged_paths_2d
 from experiments.measures import average_path, jitter, stats, swings
 from experiments.records import detail, load_runs, new_experiment_dir, run_settings
-from experiments.stack import ComponentSpec, RunningStack
+from experiments.stack import RunningStack
 from experiments.watch import Watcher
 
 REACHED_PX = 5.0

@@ -18,9 +18,9 @@ def pytest_collection_modifyitems(items):
 
 @pytest.fixture
 def stack(tmp_path):
-    from tests.processes import Stack
+    from deploy.harness import RouterStack
 
-    s = Stack(tmp_path)
+    s = RouterStack(tmp_path)
     try:
         yield s
     finally:

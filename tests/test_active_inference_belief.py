@@ -14,11 +14,11 @@ import pytest
 from components.active_inference import params
 from components.active_inference.free_energy import Variances
 from components.arm.active_inference import ActiveInferenceArm, model_joint_limits
-from components.arm.plant import KinematicPlant, run_closed_loop
 from components.head.controller import ActiveInferenceHead
 from kinematics import nominal_model
 from protocols.messages import Belief, Target
 from robot_sim.poses import SEED_START_POSE_DEG, radians
+from support.plant import KinematicPlant, run_closed_loop
 
 NOMINAL = nominal_model()
 START = radians(SEED_START_POSE_DEG)

@@ -10,7 +10,7 @@ import pytest
 
 from components.active_inference import params
 from components.active_inference.params import ParamsError
-from tests.processes import ROOT
+from deploy.harness import ROOT
 
 
 def test_defaults_load_with_their_units():

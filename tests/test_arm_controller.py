@@ -10,10 +10,10 @@ import pytest
 from components.active_inference import params
 from components.arm.active_inference import ActiveInferenceArm, model_joint_limits
 from components.arm.controller import Inputs
-from components.arm.plant import KinematicPlant, run_closed_loop
 from kinematics import RIGHT_MARKER_OFFSET, nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols.messages import EyeDetection, Target
+from support.plant import KinematicPlant, run_closed_loop
 
 D = np.radians
 SEED_POSE = {

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
+from deploy.harness import wait_until
 from protocols import keys
 from protocols.messages import Belief, Observation, Target, Touch, WorldTruth
 from protocols.rpc import encode_request
-from tests.faults import wait_until
 
 pytestmark = pytest.mark.slow
 

@@ -46,7 +46,7 @@ from protocols.messages import (
     WorldTruth,
 )
 from protocols.rpc import Request, decode_request, encode_request
-from tests.faults import mutated, mutations
+from support.faults import mutated, mutations
 
 SETTINGS = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -2,7 +2,7 @@
 
 A deployment (router, robot server, vision, recorder, supervisor; no restarts, so that a
 crash shows) gets, on every key one of its components decodes, a corpus of payloads that must
-be refused (:func:`tests.faults.malformed`: garbage, a memory bomb, another schema version,
+be refused (:func:`support.faults.malformed`: garbage, a memory bomb, another schema version,
 every one-field mutation, unknown joint names, intrinsics OpenCV cannot use) cycled to
 ``PER_KEY`` messages, as fast as the test can send them; and bad requests on every rpc key.
 Judged from the components themselves:
@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from components.records.reader import Recording
+from deploy.harness import ComponentSpec, rss_mib, start_deployment, wait_until
 from protocols import keys
 from protocols.joints import PARTS
 from protocols.messages import (
@@ -36,7 +37,7 @@ from protocols.messages import (
     Touch,
 )
 from protocols.rpc import encode_request
-from tests.corpus import (
+from support.corpus import (
     CONTROLLER_KEYS,
     PART_REQUESTS,
     SUPERVISOR_REQUESTS,
@@ -48,17 +49,14 @@ from tests.corpus import (
     state_corpus,
     target_corpus,
 )
-from tests.deployed import Deployed
-from tests.faults import (
+from support.faults import (
     GARBAGE,
     flood,
     flood_queries,
     logged_rejections,
     malformed,
     repeat,
-    rss_mib,
     wait_for_counts,
-    wait_until,
 )
 
 pytestmark = pytest.mark.slow
@@ -71,31 +69,18 @@ RSS_GROWTH_MIB = 30.0  #: allowed resident-memory growth between the two floods
 #: the 100 deg/s position-mode speed limit): the reference itself never passes it.
 SERVO_OVERSHOOT = 0.012
 
-DEPLOYMENT = """
-name = "badinput"
-[router]
-lease_ms = 1000
-[defaults]
-restart = "never"
-start_timeout_s = 90
-[[component]]
-name = "sim"
-command = "sim"
-[[component]]
-name = "vision"
-command = "vision"
-[[component]]
-name = "head"
-command = "head"
-[[component]]
-name = "arm_ai"
-command = "arm"
-args = ["--name", "{name}"]
-[[component]]
-name = "recorder"
-command = "record"
-args = ["-o", "{run_dir}/record.mcap"]
-"""
+#: The reach stack, never restarted: a rejection that kills a component shows.
+COMPONENTS = [
+    ComponentSpec("sim", "sim"),
+    ComponentSpec("vision", "vision"),
+    ComponentSpec("head", "head"),
+    ComponentSpec("arm_ai", "arm", ["--name", "{name}"]),
+    ComponentSpec("recorder", "record", ["-o", "{run_dir}/record.mcap"]),
+]
+DEPLOYMENT_TABLES: dict[str, dict[str, object]] = {
+    "router": {"lease_ms": 1000},
+    "defaults": {"restart": "never", "start_timeout_s": 90},
+}
 
 
 def record_states(bus, part: str) -> tuple[list[tuple[float, JointState]], object]:
@@ -113,7 +98,9 @@ def seq_gaps(states: list[JointState]) -> int:
 
 
 def deployment(tmp_path_factory):
-    d = Deployed(tmp_path_factory.mktemp("badinput"), DEPLOYMENT, "badinput")
+    d = start_deployment(
+        tmp_path_factory.mktemp("badinput"), "badinput", COMPONENTS, **DEPLOYMENT_TABLES
+    )
     try:
         d.wait_up(180)
         yield d

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.processes import ROOT
+from deploy.harness import ROOT
 
 SCRIPT = ROOT / "deploy" / "scripts" / "bootstrap.sh"
 ALL_LIBS = ("libEGL.so.1", "libgbm.so.1", "libOSMesa.so.8")

@@ -15,8 +15,8 @@ import time
 import pytest
 
 from deploy import cli
+from deploy.harness import ROOT, free_port
 from protocols.bus import DEFAULT_ENDPOINT, BusOptions, endpoint_problem
-from tests.processes import ROOT, free_port
 
 
 def aicub(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:

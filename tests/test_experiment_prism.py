@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from deploy.harness import ROOT
 from experiments import prism
-from tests.processes import ROOT
 
 
 def test_vertices_are_the_true_prism():

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from components.analysis.series import load_run
+from deploy.harness import ROOT
 from experiments import adaptation, moving, noise, poc2d
-from tests.processes import ROOT
 
 pytestmark = pytest.mark.slow
 

@@ -1,7 +1,7 @@
 """Crashes and hangs during a reach: every process of the deployment killed (SIGKILL) or hung
 (SIGSTOP) in turn, once each, on one running deployment (start-up costs ~10 s, so the faults
 share it, in this order; the supervisor's death ends it). The episodes and what they check
-are in :mod:`tests.campaign`; ``benchmarks/faults_bench.py`` repeats them for the figures."""
+are in :mod:`support.campaign`; ``benchmarks/faults_bench.py`` repeats them for the figures."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import signal
 
 import pytest
 
-from tests import campaign
-from tests.campaign import Outcome, Reach
+from support import campaign
+from support.campaign import Outcome, Reach
 
 pytestmark = pytest.mark.slow
 

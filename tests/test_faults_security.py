@@ -22,6 +22,7 @@ import pytest
 import zenoh
 
 from components.records.reader import Recording
+from deploy.harness import ComponentSpec, start_deployment, wait_until
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.joints import PARTS
@@ -35,8 +36,6 @@ from protocols.messages import (
     WorldTruth,
 )
 from protocols.rpc import RpcError, encode_request
-from tests.deployed import Deployed
-from tests.faults import wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -51,28 +50,25 @@ USERS = {
     "viewer": "view-pw",
     "op": "op-pw",
 }
-DEPLOYMENT = """
-name = "intrusion"
-[router]
-lease_ms = 1000
-[security]
-users_file = "users.txt"
-access_control = { command_publishers = ["arm_ai"], operators = ["op"] }
-[defaults]
-start_timeout_s = 90
-[[component]]
-name = "sim"
-command = "sim"
-[[component]]
-name = "arm_ai"
-command = "arm"
-args = ["--name", "{name}", "--attractor", "auto"]   # the object, then targets
-controls = ["torso", "right_arm"]
-[[component]]
-name = "recorder"
-command = "record"
-args = ["-o", "{run_dir}/record.mcap"]
-"""
+COMPONENTS = [
+    ComponentSpec("sim", "sim"),
+    # It follows the object, then targets.
+    ComponentSpec(
+        "arm_ai",
+        "arm",
+        ["--name", "{name}", "--attractor", "auto"],
+        controls=["torso", "right_arm"],
+    ),
+    ComponentSpec("recorder", "record", ["-o", "{run_dir}/record.mcap"]),
+]
+DEPLOYMENT_TABLES: dict[str, dict[str, object]] = {
+    "router": {"lease_ms": 1000},
+    "security": {
+        "users_file": "users.txt",
+        "access_control": {"command_publishers": ["arm_ai"], "operators": ["op"]},
+    },
+    "defaults": {"start_timeout_s": 90},
+}
 
 
 def session(endpoint: str, user: str | None, password: str | None) -> Bus:
@@ -85,7 +81,13 @@ def session(endpoint: str, user: str | None, password: str | None) -> Bus:
 def secured(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("intrusion")
     (tmp / "users.txt").write_text("".join(f"{u}:{p}\n" for u, p in USERS.items()))
-    d = Deployed(tmp, DEPLOYMENT, "intrusion", login={"user": "op", "password": "op-pw"})
+    d = start_deployment(
+        tmp,
+        "intrusion",
+        COMPONENTS,
+        login={"user": "op", "password": "op-pw"},
+        **DEPLOYMENT_TABLES,
+    )
     buses: list[Bus] = []
     try:
         d.wait_up(180)

@@ -10,10 +10,10 @@ import pytest
 from components.active_inference import params
 from components.arm.active_inference import model_joint_limits
 from components.arm.controller import Command, Inputs
-from components.arm.plant import KinematicPlant, run_closed_loop
 from components.head.controller import ActiveInferenceHead
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
+from support.plant import KinematicPlant, run_closed_loop
 
 D = np.radians
 SEED_HEAD = {

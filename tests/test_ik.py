@@ -11,11 +11,11 @@ from components.active_inference import params
 from components.arm import node
 from components.arm.active_inference import model_joint_limits
 from components.arm.controller import Inputs
-from components.arm.plant import KinematicPlant, run_closed_loop
 from components.ik.controller import InverseKinematicsArm
 from components.ik.solver import IkSolver
 from kinematics import RIGHT_MARKER_OFFSET, nominal_model
 from protocols.messages import EyeDetection, Observation, Target
+from support.plant import KinematicPlant, run_closed_loop
 
 D = np.radians
 SEED_POSE = {

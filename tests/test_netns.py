@@ -4,7 +4,7 @@ the router, vision and the controllers on this one; the cable is pulled for 2 s.
 While it is out, the controllers get no state and send no command, so the robot's watchdog
 stops the arm within 0.1 s; the robot server's zenoh session expires (1 s lease) and it
 reconnects by itself when the cable is back; then states flow and the controllers command
-the arm again, all without restarting any process (:func:`tests.netns.pulled_cable_episode`).
+the arm again, all without restarting any process (:func:`support.netns.pulled_cable_episode`).
 Skipped where network namespaces are not allowed.
 """
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.netns import SplitStack, pulled_cable_episode, unavailable
+from support.netns import SplitStack, pulled_cable_episode, unavailable
 
 pytestmark = pytest.mark.slow
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.campaign import Reach, overload_episode
+from support.campaign import Reach, overload_episode
 
 pytestmark = pytest.mark.slow
 

@@ -27,11 +27,11 @@ from mcap.reader import make_reader
 from components.analysis.overlay import marks_at
 from components.analysis.series import load_run
 from components.records.reader import Recording
+from deploy.harness import ROOT
 from kinematics import nominal_model
 from protocols import keys
 from protocols.joints import joint_id
 from protocols.messages import Belief, JointCommand, JointState, Observation
-from tests.processes import ROOT
 
 pytestmark = pytest.mark.slow
 

@@ -17,10 +17,10 @@ from mcap.reader import make_reader
 from components.recorder.process import status_key
 from components.records.layout import LIVELINESS_TOPIC
 from components.records.reader import Recording
-from components.records.synthetic import SystemTraffic
+from deploy.harness import ROOT
 from protocols.bus import qos_for
 from protocols.rpc import RpcError, encode_request
-from tests.processes import ROOT
+from support.synthetic import SystemTraffic
 
 pytestmark = pytest.mark.slow
 

@@ -21,7 +21,6 @@ from components.records.layout import (
     message_type_for,
 )
 from components.records.reader import Recording
-from components.records.synthetic import SystemTraffic
 from protocols.messages import (
     MESSAGE_TYPES,
     Belief,
@@ -34,6 +33,7 @@ from protocols.messages import (
     Touch,
     WorldTruth,
 )
+from support.synthetic import SystemTraffic
 
 T0 = 1_700_000_000 * 10**9  # log times on the Unix epoch, ns
 

@@ -15,13 +15,13 @@ import pytest
 from components.recorder.writer import RecordWriter, liveliness_payload
 from components.records.layout import LIVELINESS_TOPIC
 from components.records.reader import Recording
-from components.records.synthetic import SystemTraffic
 from components.replay import process as replay_process
 from components.replay.player import Player, Remap
 from components.replay.process import control_key
+from deploy.harness import ROOT
 from protocols.messages import JointState
 from protocols.rpc import RpcError, encode_request
-from tests.processes import ROOT
+from support.synthetic import SystemTraffic
 
 T0 = 1_700_000_000 * 10**9
 MS = 1_000_000

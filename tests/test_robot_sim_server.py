@@ -13,6 +13,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from deploy.harness import RouterStack
 from kinematics import PinholeCamera, nominal_model
 from protocols import keys
 from protocols.bus import Bus
@@ -21,7 +22,6 @@ from protocols.messages import Image, JointCommand, JointState, Touch, WorldTrut
 from protocols.rpc import RpcError, encode_request
 from robot_sim.discrepancy import PRESETS
 from robot_sim.poses import SEED_START_POSE_DEG, radians
-from tests.processes import Stack
 
 pytestmark = pytest.mark.slow
 
@@ -132,7 +132,7 @@ def send_for(bus: Bus, part: str, cmd: JointCommand, seconds: float, period: flo
 class Robot:
     """A running router + ``aicub sim`` and a client listening to everything it publishes."""
 
-    def __init__(self, stack: Stack, *args: str, prefix: str = ROBOT) -> None:
+    def __init__(self, stack: RouterStack, *args: str, prefix: str = ROBOT) -> None:
         self.stack = stack
         self.prefix = prefix
         stack.start("sim", ["sim", *args, *(["--robot", prefix] if prefix != ROBOT else [])])
@@ -183,7 +183,7 @@ class Robot:
 
 @pytest.fixture(scope="module")
 def robot(tmp_path_factory):
-    stack = Stack(tmp_path_factory.mktemp("sim"))
+    stack = RouterStack(tmp_path_factory.mktemp("sim"))
     try:
         yield Robot(stack)
     finally:

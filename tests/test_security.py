@@ -11,30 +11,25 @@ import pytest
 import zenoh
 
 from deploy import control
+from deploy.harness import ComponentSpec, start_deployment
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.messages import JointCommand, JointState
 from protocols.rpc import RpcError, encode_request
-from tests.deployed import Deployed
 
 pytestmark = pytest.mark.slow
 
 USERS = "supervisor:sup-pw\nsim:sim-pw\narm:arm-pw\nviewer:view-pw\nop:op-pw\n"
 
-SECURED = """
-name = "secure"
-[security]
-users_file = "users.txt"
-access_control = { command_publishers = ["arm"], operators = ["op"] }
-{tls}
-[[component]]
-name = "sim"
-command = "sim"
-[[component]]
-name = "arm"          # a standby: the test logs in with its user to command the robot
-command = "arm"
-autostart = false
-"""
+SECURED_COMPONENTS = [
+    ComponentSpec("sim", "sim"),
+    # A standby: the test logs in with its user to command the robot.
+    ComponentSpec("arm", "arm", autostart=False),
+]
+SECURITY = {
+    "users_file": "users.txt",
+    "access_control": {"command_publishers": ["arm"], "operators": ["op"]},
+}
 
 ELBOW = keys.command("icubSim", "right_arm")
 
@@ -86,7 +81,7 @@ def arm_info(operator: Bus) -> dict:
 def secured(tmp_path):
     (tmp_path / "users.txt").write_text(USERS)
     operator = {"user": "op", "password": "op-pw"}
-    d = Deployed(tmp_path, SECURED.replace("{tls}", ""), "secure", login=operator)
+    d = start_deployment(tmp_path, "secure", SECURED_COMPONENTS, login=operator, security=SECURITY)
     buses: list[Bus] = []
     try:
         d.wait_up(120)
@@ -185,15 +180,22 @@ def make_certificates(directory: Path) -> dict[str, Path]:
     return {n: directory / f"{n}.pem" for n in ("ca", "other-ca", "router", "client")}
 
 
-TLS = 'tls = {{ certificate = "router.pem", private_key = "router.key", root_ca = "ca.pem"{} }}'
+TLS = {"certificate": "router.pem", "private_key": "router.key", "root_ca": "ca.pem"}
 
 
 def test_tls_router_is_reached_only_with_its_certificate_authority(tmp_path):
     certs = make_certificates(tmp_path)
     (tmp_path / "users.txt").write_text(USERS)
-    toml = SECURED.replace("{tls}", TLS.format("")) + '[router]\nlisten = ["tls/127.0.0.1:7447"]\n'
     operator = {"user": "op", "password": "op-pw", "tls_root_ca": str(certs["ca"])}
-    d = Deployed(tmp_path, toml, "tls", scheme="tls", login=operator)
+    d = start_deployment(
+        tmp_path,
+        "tls",
+        SECURED_COMPONENTS,
+        scheme="tls",
+        login=operator,
+        security={**SECURITY, "tls": TLS},
+        router={"listen": ["tls/127.0.0.1:7447"]},
+    )
     try:
         status = d.wait_up(120)
         assert d.states(status)["sim"] == "running"  # the sim came up over TLS
@@ -219,8 +221,7 @@ def test_tls_router_is_reached_only_with_its_certificate_authority(tmp_path):
 def test_mutual_tls_refuses_a_client_without_a_certificate(tmp_path):
     certs = make_certificates(tmp_path)
     (tmp_path / "users.txt").write_text(USERS)
-    mtls = ', mtls = true, client_certificate = "client.pem", client_private_key = "client.key"'
-    toml = SECURED.replace("{tls}", TLS.format(mtls)) + '[router]\nlisten = ["tls/127.0.0.1:0"]\n'
+    mtls = {"mtls": True, "client_certificate": "client.pem", "client_private_key": "client.key"}
     ca = {"transport/link/tls/root_ca_certificate": str(certs["ca"])}
     with_certificate = {
         **ca,
@@ -229,7 +230,15 @@ def test_mutual_tls_refuses_a_client_without_a_certificate(tmp_path):
         "transport/link/tls/connect_private_key": str(tmp_path / "client.key"),
     }
     operator = {"user": "op", "password": "op-pw", "extra": dict(with_certificate)}
-    d = Deployed(tmp_path, toml, "mtls", scheme="tls", login=operator)
+    d = start_deployment(
+        tmp_path,
+        "mtls",
+        SECURED_COMPONENTS,
+        scheme="tls",
+        login=operator,
+        security={**SECURITY, "tls": TLS | mtls},
+        router={"listen": ["tls/127.0.0.1:0"]},
+    )
     try:
         status = d.wait_up(120)
         assert d.states(status)["sim"] == "running"  # components present the client certificate

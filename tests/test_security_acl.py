@@ -22,9 +22,9 @@ import pytest
 
 from deploy import deployment, security
 from deploy.deployment import DeploymentError
+from deploy.harness import ROOT, free_port
 from deploy.router import DenialLog
 from protocols.bus import Bus, BusOptions
-from tests.processes import ROOT, free_port
 
 USERS = ("supervisor", "sim", "vision", "arm", "head", "recorder", "replay", "op", "viewer")
 DEPLOYMENT = """

@@ -14,45 +14,34 @@ import pytest
 
 from components.records.reader import Recording
 from deploy import control
-from tests.deployed import Deployed, running
-from tests.processes import ROOT, free_port
+from deploy.harness import (
+    ROOT,
+    ComponentSpec,
+    Deployed,
+    free_port,
+    running,
+    start_deployment,
+    write_deployment,
+)
 
 pytestmark = pytest.mark.slow
 
-SIM = """
-[[component]]
-name = "sim"
-command = "sim"
-args = ["--rtf", "1.0"]
-"""
-
-VISION = """
-[[component]]
-name = "vision"
-command = "vision"
-"""
-
-FAST_RESTARTS = """
-name = "test"
-[router]
-lease_ms = 1000
-[supervisor]
-stop_timeout_s = 5
-kill_timeout_s = 2
-[defaults]
-backoff_s = 0.2
-backoff_max_s = 1.0
-max_restarts = 3
-restart_window_s = 60
-"""
+SIM = ComponentSpec("sim", "sim", ["--rtf", "1.0"])
+VISION = ComponentSpec("vision", "vision")
+#: Short restart delays and stop timeouts, so that crash loops and stops take seconds.
+FAST_RESTARTS = {
+    "router": {"lease_ms": 1000},
+    "supervisor": {"stop_timeout_s": 5, "kill_timeout_s": 2},
+    "defaults": {"backoff_s": 0.2, "backoff_max_s": 1.0, "max_restarts": 3, "restart_window_s": 60},
+}
 
 
 @pytest.fixture
 def deploy(tmp_path):
     started: list[Deployed] = []
 
-    def start(toml: str, name: str = "test") -> Deployed:
-        d = Deployed(tmp_path, toml, name)
+    def start(*components: ComponentSpec) -> Deployed:
+        d = start_deployment(tmp_path, "test", components, **FAST_RESTARTS)
         started.append(d)
         return d
 
@@ -66,7 +55,7 @@ def pids_of(status) -> set[int]:
 
 
 def test_up_ps_down_leaves_no_process(deploy):
-    d = deploy(FAST_RESTARTS + SIM + VISION)
+    d = deploy(SIM, VISION)
     status = d.wait_up()
     assert d.states(status) == {"router": "running", "sim": "running", "vision": "running"}
     assert all(u["alive"] for u in status["units"] if u["name"] != "router")
@@ -94,10 +83,9 @@ def test_up_ps_down_leaves_no_process(deploy):
 
 
 def test_control_clients_given_a_file_address_that_deployment_only(deploy, tmp_path):
-    d = deploy(FAST_RESTARTS + VISION)
+    d = deploy(VISION)
     d.wait_up()
-    other = tmp_path / "other.toml"
-    other.write_text('name = "other"\n' + VISION)
+    other = write_deployment(tmp_path / "other.toml", "other", [VISION])
     for op in (("down",), ("stop", "vision"), ("swap", "right_arm", "ik")):
         wrong = d.cli(*op, "-f", str(other))
         assert wrong.returncode == 1
@@ -110,7 +98,7 @@ def test_control_clients_given_a_file_address_that_deployment_only(deploy, tmp_p
 
 
 def test_sigkill_of_a_component_gets_it_restarted(deploy):
-    d = deploy(FAST_RESTARTS + SIM + VISION)
+    d = deploy(SIM, VISION)
     d.wait_up()
     vision = d.unit("vision")
     os.kill(vision["pid"], signal.SIGKILL)
@@ -135,7 +123,7 @@ def test_sigkill_of_a_component_gets_it_restarted(deploy):
 
 
 def test_sigstopped_component_is_replaced_after_its_lease(deploy):
-    d = deploy(FAST_RESTARTS + VISION)
+    d = deploy(VISION)
     d.wait_up()
     vision = d.unit("vision")
     os.kill(vision["pid"], signal.SIGSTOP)
@@ -154,15 +142,10 @@ def test_sigstopped_component_is_replaced_after_its_lease(deploy):
 
 
 def test_crash_loop_is_marked_failed_after_its_restart_budget(deploy):
-    crashing = """
-[[component]]
-name = "broken"
-command = "head"
-args = ["--no-such-option"]
-required = false
-max_restarts = 3
-"""
-    d = deploy(FAST_RESTARTS + VISION + crashing)
+    crashing = ComponentSpec(
+        "broken", "head", ["--no-such-option"], settings={"required": False, "max_restarts": 3}
+    )
+    d = deploy(VISION, crashing)
     status = d.wait_up()
     states = d.states(status)
     assert states == {"router": "running", "vision": "running", "broken": "failed"}
@@ -190,14 +173,8 @@ max_restarts = 3
 
 
 def test_required_component_that_cannot_start_stops_the_deployment(deploy):
-    crashing = """
-[[component]]
-name = "broken"
-command = "head"
-args = ["--no-such-option"]
-max_restarts = 1
-"""
-    d = deploy(FAST_RESTARTS + VISION + crashing)
+    crashing = ComponentSpec("broken", "head", ["--no-such-option"], settings={"max_restarts": 1})
+    d = deploy(VISION, crashing)
     assert d.proc.wait(60) == 1
     out = d.log()
     assert "deployment test did not start: broken did not come up" in out
@@ -207,15 +184,17 @@ max_restarts = 1
 
 
 def test_required_component_that_never_goes_live_stops_the_deployment(deploy):
-    silent = f"""
-[[component]]
-name = "vision"
-command = "vision"
-connect = ["tcp/127.0.0.1:{free_port()}"]   # no router there: it waits, never announcing
-start_timeout_s = 3
-max_restarts = 0
-"""
-    d = deploy(FAST_RESTARTS + silent)
+    silent = ComponentSpec(
+        "vision",
+        "vision",
+        # No router there: it waits, never announcing.
+        settings={
+            "connect": [f"tcp/127.0.0.1:{free_port()}"],
+            "start_timeout_s": 3,
+            "max_restarts": 0,
+        },
+    )
+    d = deploy(silent)
     assert d.proc.wait(60) == 1
     out = d.log()
     assert "deployment test did not start: vision did not come up" in out
@@ -241,7 +220,7 @@ def _started_pids(out: str) -> list[str]:
 
 
 def test_ctrl_c_stops_everything(deploy):
-    d = deploy(FAST_RESTARTS + SIM + VISION)
+    d = deploy(SIM, VISION)
     status = d.wait_up()
     pids = pids_of(status)
     d.close_bus()
@@ -252,13 +231,8 @@ def test_ctrl_c_stops_everything(deploy):
 
 
 def test_sighup_closing_the_terminal_stops_everything_and_the_record_is_closed(deploy):
-    recorder = """
-[[component]]
-name = "recorder"
-command = "record"
-args = ["-o", "{run_dir}/record.mcap"]
-"""
-    d = deploy(FAST_RESTARTS + VISION + recorder)
+    recorder = ComponentSpec("recorder", "record", ["-o", "{run_dir}/record.mcap"])
+    d = deploy(VISION, recorder)
     pids = pids_of(d.wait_up())
     d.close_bus()
     d.proc.send_signal(signal.SIGHUP)
@@ -269,7 +243,7 @@ args = ["-o", "{run_dir}/record.mcap"]
 
 
 def test_sigkill_of_the_supervisor_leaves_no_orphan(deploy):
-    d = deploy(FAST_RESTARTS + SIM + VISION)
+    d = deploy(SIM, VISION)
     status = d.wait_up()
     pids = pids_of(status)
     assert len(pids) == 3
@@ -280,7 +254,7 @@ def test_sigkill_of_the_supervisor_leaves_no_orphan(deploy):
 
 
 def test_stop_start_restart_from_another_terminal(deploy):
-    d = deploy(FAST_RESTARTS + VISION)
+    d = deploy(VISION)
     d.wait_up()
     first = d.unit("vision")["pid"]
 
@@ -310,7 +284,7 @@ def test_stop_start_restart_from_another_terminal(deploy):
 
 
 def test_a_killed_router_is_restarted_and_the_components_reconnect(deploy):
-    d = deploy(FAST_RESTARTS + SIM + VISION)
+    d = deploy(SIM, VISION)
     d.wait_up()
     router = d.unit("router")
     os.kill(router["pid"], signal.SIGKILL)
@@ -334,7 +308,7 @@ def test_a_router_endpoint_in_use_is_a_clear_error(tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
-        d = Deployed(tmp_path, FAST_RESTARTS + VISION, port=s.getsockname()[1])
+        d = start_deployment(tmp_path, "test", [VISION], port=s.getsockname()[1], **FAST_RESTARTS)
         try:
             assert d.proc.wait(30) == 1
         finally:
@@ -348,30 +322,19 @@ def test_across_routers_a_component_connects_elsewhere_and_a_deployment_uses_a_r
     """Two "machines" on loopback: router A (the test stack's) runs elsewhere; deployment 1
     has its own router B linked to A, and a vision that connects to A directly; deployment 2
     starts no router and uses A. Each supervisor sees its components' tokens across the link."""
-    linked = f"""
-name = "one"
-[router]
-connect = ["{stack.endpoint}"]
-[defaults]
-backoff_s = 0.2
-[[component]]
-name = "vision"
-command = "vision"
-connect = ["{stack.endpoint}"]
-"""
-    one = Deployed(tmp_path, linked, "one")
-    remote = f"""
-name = "two"
-[router]
-listen = ["{stack.endpoint}"]
-start = false
-[[component]]
-name = "recorder"
-command = "record"
-args = ["-o", "{{run_dir}}/record.mcap"]
-"""
-    two_path = tmp_path / "two.toml"
-    two_path.write_text(remote)
+    one = start_deployment(
+        tmp_path,
+        "one",
+        [ComponentSpec("vision", "vision", settings={"connect": [stack.endpoint]})],
+        router={"connect": [stack.endpoint]},
+        defaults={"backoff_s": 0.2},
+    )
+    two_path = write_deployment(
+        tmp_path / "two.toml",
+        "two",
+        [ComponentSpec("recorder", "record", ["-o", "{run_dir}/record.mcap"])],
+        router={"listen": [stack.endpoint], "start": False},
+    )
     two = subprocess.Popen(
         [sys.executable, "-m", "deploy.cli", "up", str(two_path), "--runs-dir", str(tmp_path)],
         cwd=ROOT, stdout=(tmp_path / "two.out").open("wb"), stderr=subprocess.STDOUT,

@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from deploy.deployment import shipped
+from deploy.harness import Deployed
 from protocols import keys
 from protocols.messages import WorldTruth
 from protocols.rpc import encode_request
 from robot_sim.mjcf import MARKER_RADIUS, OBJECT_RADIUS
-from tests.deployed import Deployed, obeys
+from support.handover import obeys
 
 pytestmark = pytest.mark.slow
 
@@ -64,7 +65,7 @@ def replace_by_sigkill(d: Deployed, name: str) -> None:
 
 
 def test_reach_deployment_reaches_and_recovers_from_killed_components(tmp_path):
-    d = Deployed(tmp_path, shipped("reach").read_text(), "reach")
+    d = Deployed(shipped("reach"), tmp_path / "runs", "reach", tmp_path / "reach.out")
     try:
         status = d.wait_up(180)
         states = d.states(status)

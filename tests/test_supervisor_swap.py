@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from deploy import control
+from deploy.harness import ComponentSpec, Deployed, start_deployment
 from protocols import keys
 from protocols.messages import Target, WorldTruth
-from tests.deployed import Deployed, handover, obeys, part_info
+from support.handover import handover, obeys, part_info
 
 pytestmark = pytest.mark.slow
 
@@ -32,44 +33,29 @@ SLOW_IK_MOVE_S = 30.0
 #: baseline is open loop (on this nominal robot it still lands within a few millimetres).
 AI_REACHED, IK_REACHED = 0.010, 0.020
 
-ARMS = """
-name = "swap"
-[defaults]
-backoff_s = 0.2
-start_timeout_s = 90
-[[component]]
-name = "sim"
-command = "sim"
-[[component]]
-name = "vision"
-command = "vision"
-[[component]]
-name = "arm_ai"
-command = "arm"
-args = ["--arm", "right", "--controller", "active-inference", "--name", "{name}"]
-controls = ["torso", "right_arm"]
-controller = "active-inference"
-[[component]]
-name = "arm_ik"
-command = "arm"
-args = ["--arm", "right", "--controller", "ik", "--name", "{name}"]
-controls = ["torso", "right_arm"]
-controller = "ik"
-autostart = false
-[[component]]
-name = "arm_broken"
-command = "arm"
-args = ["--arm", "right", "--controller", "no-such-controller", "--name", "{name}"]
-controls = ["torso", "right_arm"]
-controller = "broken"
-autostart = false
-restart = "never"
-"""
+ARM_PARTS = ["torso", "right_arm"]
+
+
+def arm(name: str, controller: str, kind: str, **fields: object) -> ComponentSpec:
+    """The right arm under ``--controller controller``, a controller of ``kind`` for swaps."""
+    args = ["--arm", "right", "--controller", controller, "--name", "{name}"]
+    return ComponentSpec(name, "arm", args, controls=ARM_PARTS, controller=kind, **fields)
+
+
+ARMS = [
+    ComponentSpec("sim", "sim"),
+    ComponentSpec("vision", "vision"),
+    arm("arm_ai", "active-inference", "active-inference"),
+    arm("arm_ik", "ik", "ik", autostart=False),
+    arm(
+        "arm_broken", "no-such-controller", "broken", autostart=False, settings={"restart": "never"}
+    ),
+]
 
 
 @pytest.fixture
 def arms(tmp_path):
-    d = Deployed(tmp_path, ARMS, "swap")
+    d = start_deployment(tmp_path, "swap", ARMS, defaults={"backoff_s": 0.2, "start_timeout_s": 90})
     try:
         d.wait_up(180)
         yield d

@@ -12,9 +12,9 @@ import cv2
 import numpy as np
 import pytest
 
+from deploy.harness import ROOT
 from deploy.tools import decode_any, describe
 from protocols.messages import Image, JointState
-from tests.processes import ROOT
 
 
 def aicub(stack, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
@@ -29,9 +29,9 @@ def aicub(stack, *args: str, timeout: float = 60.0) -> subprocess.CompletedProce
 
 @pytest.fixture(scope="module")
 def sim_stack(tmp_path_factory):
-    from tests.processes import Stack
+    from deploy.harness import RouterStack
 
-    stack = Stack(tmp_path_factory.mktemp("tools"))
+    stack = RouterStack(tmp_path_factory.mktemp("tools"))
     try:
         stack.start("sim", ["sim"])
         stack.wait_alive("sim")

@@ -12,14 +12,14 @@ import time
 import numpy as np
 import pytest
 
-from components.vision.evaluation import BOTH_HANDS, TruthRenderer, sample_clear_scene
-from components.vision.probe import TruthProbe, command_pose
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys
 from protocols.joints import PARTS
 from protocols.messages import JointCommand
 from protocols.rpc import encode_request
+from support.evaluation import BOTH_HANDS, TruthRenderer, sample_clear_scene
+from support.probe import TruthProbe, command_pose
 
 pytestmark = pytest.mark.slow
 

@@ -20,14 +20,6 @@ from components.vision.detection import (
     is_whole,
     to_hsv,
 )
-from components.vision.evaluation import (
-    BOTH_HANDS,
-    Scene,
-    TruthRenderer,
-    errors,
-    sample_clear_scene,
-    sample_scene,
-)
 from components.vision.observe import Observer
 from components.vision.sync import ImagePair, JointHistory
 from kinematics import nominal_model
@@ -35,6 +27,14 @@ from kinematics.camera import ICUB_SIM_CAMERA
 from protocols.joints import PARTS
 from protocols.messages import JointState
 from robot_sim.mjcf import CameraSpec
+from support.evaluation import (
+    BOTH_HANDS,
+    Scene,
+    TruthRenderer,
+    errors,
+    sample_clear_scene,
+    sample_scene,
+)
 
 MODEL = nominal_model()
 

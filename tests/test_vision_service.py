@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import zenoh
 
-from components.vision.evaluation import TruthRenderer, sample_clear_scene
 from components.vision.observe import camera_of
 from components.vision.service import VISION_RPC, debug_key
 from kinematics import nominal_model
@@ -23,6 +22,7 @@ from protocols import keys
 from protocols.joints import PARTS
 from protocols.messages import Image, JointState, Observation
 from protocols.rpc import encode_request
+from support.evaluation import TruthRenderer, sample_clear_scene
 
 pytestmark = pytest.mark.slow
 

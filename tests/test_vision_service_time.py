@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 import zenoh
 
-from components.vision.evaluation import TruthRenderer, sample_scene
 from components.vision.observe import Observer
 from components.vision.service import EYE_PARTS, OBSERVATION_KEYS, SIM_TARGETS, VisionService
 from components.vision.sync import ImagePair, JointHistory, StereoPairer
@@ -24,6 +23,7 @@ from protocols.bus import Bus, BusOptions
 from protocols.joints import PARTS
 from protocols.messages import Image, JointState, Observation
 from robot_sim.mjcf import CameraSpec
+from support.evaluation import TruthRenderer, sample_scene
 
 MODEL = nominal_model()
 ROBOT = keys.DEFAULT_ROBOT

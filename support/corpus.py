@@ -1,6 +1,6 @@
 """What each component of the stack reads, and payloads it must refuse on each of those keys.
 
-The corpora come from :func:`tests.faults.malformed` (garbage, a memory bomb, another schema
+The corpora come from :func:`support.faults.malformed` (garbage, a memory bomb, another schema
 version, every one-field mutation of a valid example) plus what only that receiver refuses:
 unknown joints, a joint of another part, intrinsics OpenCV cannot use, a target in the wrong
 space; the bad rpc requests are garbage, unknown operations and each operation's wrong
@@ -16,7 +16,7 @@ from protocols import keys
 from protocols.joints import PARTS
 from protocols.messages import EyeDetection, Image, JointCommand, JointState, Observation, Target
 from protocols.rpc import encode_request
-from tests.faults import GARBAGE, malformed
+from support.faults import GARBAGE, malformed
 
 ROBOT = keys.DEFAULT_ROBOT
 

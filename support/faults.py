@@ -1,23 +1,20 @@
-"""Fault injection for the reliability campaign: malformed payloads, floods, process facts.
+"""Fault injection for the reliability campaign: malformed payloads, floods, counted rejections.
 
 - :func:`mutations` / :func:`mutated`: every way to break one field of a message's map;
 - :func:`malformed`: a corpus of payloads a receiver of one message type must refuse;
 - :func:`flood` / :func:`flood_queries`: send a corpus many times, fast and without drops;
-- :func:`rss_mib`, :func:`process_tree`: what /proc says about a process.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import re
 import threading
 import time
 import types
 import typing
 from collections.abc import Callable, Iterable, Sequence
-from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 import msgpack
@@ -203,51 +200,6 @@ def logged_rejections(log: str, key: str) -> int:
     last report)`` it folds in. Rejections after the last line are only told by the next one."""
     line = rf"rejected message on {re.escape(key)}: .*?(?:\(\+(\d+) more since last report\))?$"
     return sum(1 + int(m.group(1) or 0) for m in re.finditer(line, log, re.MULTILINE))
-
-
-# --- processes ---------------------------------------------------------------------------------
-
-
-def rss_mib(pid: int) -> float:
-    """Resident set size of ``pid`` (MiB) from /proc/<pid>/status."""
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise ValueError(f"pid {pid}: no VmRSS (a zombie?)")
-
-
-def process_tree(root: int) -> set[int]:
-    """``root`` and every live descendant (from each process's parent in /proc/*/stat)."""
-    parents: dict[int, int] = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        if fields[0] != "Z":
-            parents[int(entry)] = int(fields[1])
-    tree = {root} if root in parents else set()
-    grew = True
-    while grew:
-        more = {pid for pid, parent in parents.items() if parent in tree} - tree
-        tree |= more
-        grew = bool(more)
-    return tree
-
-
-def wait_until(what: str, done: Callable[[], Any], timeout: float, every: float = 0.05) -> Any:
-    """Poll ``done()`` until it returns something true; AssertionError naming ``what``."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = done()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(every)
 
 
 def wait_for_counts(

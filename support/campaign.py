@@ -27,12 +27,11 @@ from typing import Any
 import numpy as np
 
 from components.records.reader import Recording
+from deploy.harness import ComponentSpec, process_tree, running, start_deployment, wait_until
 from protocols import keys
 from protocols.bus import Bus
 from protocols.messages import Belief, JointCommand, JointState, Observation, Touch
 from protocols.rpc import RpcError, encode_request
-from tests.deployed import Deployed, running
-from tests.faults import process_tree, wait_until
 
 ROBOT = keys.DEFAULT_ROBOT
 #: The arm controller's parts and the head's.
@@ -61,44 +60,38 @@ SWING = 3.0
 #: The recorder's --flush-interval in the deployment below (s).
 FLUSH_INTERVAL = 0.5
 
-DEPLOYMENT = """
-name = "faults"
-[router]
-lease_ms = 1000
-[supervisor]
-stop_timeout_s = 5
-kill_timeout_s = 3
-[defaults]
-restart = "on-failure"
-backoff_s = 0.2
-backoff_max_s = 1.0
-max_restarts = 10
-restart_window_s = 60
-start_timeout_s = 90
-[[component]]
-name = "sim"
-command = "sim"
-env = { MUJOCO_GL = "egl" }
-[[component]]
-name = "vision"
-command = "vision"
-[[component]]
-name = "head"
-command = "head"
-args = ["--name", "{name}"]
-controls = ["head"]
-controller = "active-inference"
-[[component]]
-name = "arm_ai"
-command = "arm"
-args = ["--arm", "right", "--controller", "active-inference", "--name", "{name}"]
-controls = ["torso", "right_arm"]
-controller = "active-inference"
-[[component]]
-name = "recorder"
-command = "record"
-args = ["-o", "{run_dir}/record.mcap", "--flush-interval", "0.5"]  # FLUSH_INTERVAL
-"""
+#: The reach deployment the faults are injected into: quick restarts, generous start-up.
+DEPLOYMENT_TABLES: dict[str, dict[str, Any]] = {
+    "router": {"lease_ms": 1000},
+    "supervisor": {"stop_timeout_s": 5, "kill_timeout_s": 3},
+    "defaults": {
+        "restart": "on-failure",
+        "backoff_s": 0.2,
+        "backoff_max_s": 1.0,
+        "max_restarts": 10,
+        "restart_window_s": 60,
+        "start_timeout_s": 90,
+    },
+}
+COMPONENTS = [
+    ComponentSpec("sim", "sim", settings={"env": {"MUJOCO_GL": "egl"}}),
+    ComponentSpec("vision", "vision"),
+    ComponentSpec(
+        "head", "head", ["--name", "{name}"], controls=["head"], controller="active-inference"
+    ),
+    ComponentSpec(
+        "arm_ai",
+        "arm",
+        ["--arm", "right", "--controller", "active-inference", "--name", "{name}"],
+        controls=["torso", "right_arm"],
+        controller="active-inference",
+    ),
+    ComponentSpec(
+        "recorder",
+        "record",
+        ["-o", "{run_dir}/record.mcap", "--flush-interval", str(FLUSH_INTERVAL)],
+    ),
+]
 
 
 @dataclass
@@ -155,7 +148,7 @@ class Reach:
     """The reach deployment, its supervisor, and the test's view of the bus."""
 
     def __init__(self, tmp_path: Path) -> None:
-        self.d = Deployed(tmp_path, DEPLOYMENT, "faults")
+        self.d = start_deployment(tmp_path, "faults", COMPONENTS, **DEPLOYMENT_TABLES)
         self.d.wait_up(240)
         self.bus = self.d.bus()
         self.watch = Watch(self.bus)
@@ -616,7 +609,7 @@ def overload_episode(reach: Reach, mb_per_s: float, seconds: float) -> Outcome:
     time.sleep(seconds)
     start = time.monotonic()
     flooder = subprocess.run(
-        [sys.executable, "-m", "tests.flooder", "--connect", reach.d.endpoint,
+        [sys.executable, "-m", "support.flooder", "--connect", reach.d.endpoint,
          "--mb-per-s", str(mb_per_s), "--seconds", str(seconds)],
         capture_output=True, text=True, timeout=seconds + 60, cwd=Path(__file__).parent.parent,
     )  # fmt: skip

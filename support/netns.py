@@ -23,10 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from deploy.harness import ROOT, free_port, wait_until
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.rpc import encode_request
-from tests.campaign import (
+from support.campaign import (
     ROBOT,
     STILL,
     SWING,
@@ -36,8 +37,6 @@ from tests.campaign import (
     Watch,
     touched,
 )
-from tests.faults import wait_until
-from tests.processes import ROOT, free_port
 
 
 def _ip(*args: str) -> None:

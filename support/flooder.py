@@ -1,6 +1,6 @@
 """A process that floods the bus with large messages (overload tests and benchmarks).
 
-    python -m tests.flooder --connect tcp/127.0.0.1:7447 --mb-per-s 100 --seconds 6
+    python -m support.flooder --connect tcp/127.0.0.1:7447 --mb-per-s 100 --seconds 6
 
 Publishes ``--size-kib`` payloads alternately on ``flood/cam/0`` (bulk QoS from
 ``protocols.bus.qos_for``, as images travel: may be dropped under congestion) and on
@@ -23,7 +23,7 @@ KEYS = ("flood/cam/0", "flood/bulk")
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tests.flooder", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m support.flooder", description=__doc__)
     parser.add_argument("--size-kib", type=int, default=1024)
     parser.add_argument("--mb-per-s", type=float, default=100.0)
     parser.add_argument("--seconds", type=float, default=6.0)
