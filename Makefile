@@ -19,7 +19,8 @@ test-fast: setup
 	$(VENV)/bin/python -m pytest -q -m "not slow"
 
 bench: setup
-	@for b in benchmarks/*.py; do echo "== $$b"; $(VENV)/bin/python $$b || exit 1; done
+	@for b in benchmarks/*_bench.py; do m=$$(basename $$b .py); echo "== $$m"; \
+		$(VENV)/bin/python -m benchmarks.$$m || exit 1; done
 
 lint: setup
 	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .

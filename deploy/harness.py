@@ -5,7 +5,7 @@
   its supervisor and to wait for its components (:func:`start_deployment` writes and starts
   one);
 - :class:`RouterStack`: a router and components started one by one, without a supervisor;
-- :func:`wait_until`, :func:`free_port` and what /proc says about a process
+- :func:`wait_until`, :func:`free_port`, :func:`listening` and what /proc says about a process
   (:func:`running`, :func:`cpu_seconds`, :func:`rss_mib`, :func:`process_tree`).
 
 Every process started here runs in its own session, so that a test's Ctrl-C reaches only
@@ -55,6 +55,12 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def listening(port: int) -> bool:
+    """Whether something accepts TCP connections on ``port`` of the loopback interface."""
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def _stat_fields(pid: int) -> list[str]:
@@ -388,8 +394,7 @@ class RouterStack:
 
     def _listening(self) -> bool:
         self.check_alive("router")
-        with socket.socket() as s:
-            return s.connect_ex(("127.0.0.1", self.port)) == 0
+        return listening(self.port)
 
     def start(
         self,

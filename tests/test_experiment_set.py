@@ -1,4 +1,4 @@
-"""Experiments 1, 2, 3 and 5 end to end, each cut to one short trial, through ``aicub
+"""Experiments 1, 2, 3 and 5 end to end, one test each, cut to one short trial, through ``aicub
 experiment``: the real deployment under the supervisor, the robot, vision, controllers and the
 recorder; results from the records, checked against what the simulator itself says (the
 encoder noise it was asked for, the size of the marker move) and recomputed by
@@ -35,8 +35,7 @@ def experiment(out, *args: str) -> dict:
     return json.loads(results.read_text())
 
 
-def test_experiments_end_to_end(tmp_path):
-    # 1: one reach with both sensors, the torso locked
+def test_experiment_1_reaches_with_both_sensors_and_the_torso_locked(tmp_path):
     results = experiment(tmp_path / "poc2d", "poc2d", "--modalities", "both", *REACH)
     both = results["conditions"]["both"]
     assert (both["trials"], both["reached"]) == (1, 1)
@@ -56,8 +55,10 @@ def test_experiments_end_to_end(tmp_path):
     )
     assert done.returncode == 0 and "1/1 (100 %)" in done.stdout, done.stdout + done.stderr
 
-    # 2: the same under 10° of encoder noise on the belief's encoders (s_p), and only there:
-    # consecutive readings 10 ms apart differ by σ√2 (the arm moves 0.1° in 10 ms at most)
+
+def test_experiment_2_noise_reaches_the_beliefs_encoders_only(tmp_path):
+    # 10° of encoder noise on the belief's encoders (s_p), and only there: consecutive
+    # readings 10 ms apart differ by σ√2 (the arm moves 0.1° in 10 ms at most)
     results = experiment(tmp_path / "noise", "noise", "--noise-deg", "10", *REACH)
     (condition,) = results["conditions"].values()
     assert condition["trials"] == 1
@@ -70,7 +71,9 @@ def test_experiments_end_to_end(tmp_path):
     assert np.degrees(joints["torso"].position.std(axis=0)).max() < 0.1
     assert noise.summarize([record])["conditions"] == results["conditions"]
 
-    # 3: the marker moved 4 cm to the left on the hand: the arm moves the other way
+
+def test_experiment_3_a_moved_marker_moves_the_arm_the_other_way(tmp_path):
+    # the marker moved 4 cm to the left on the hand
     results = experiment(
         tmp_path / "adaptation",
         "adaptation",
@@ -86,7 +89,8 @@ def test_experiments_end_to_end(tmp_path):
     assert left["angle_deg"] > 120.0 and left["compensation"] > 0.3
     assert adaptation.summarize(results["record"])["displacements"] == results["displacements"]
 
-    # 5: the object moves, the head tracks it, the hand starts out of view and comes into it
+
+def test_experiment_5_the_head_tracks_the_object_and_the_hand_comes_into_view(tmp_path):
     results = experiment(tmp_path / "moving", "moving", "--spaces", "3d", "--duration", "8")
     run = results["runs"]["3d"]
     assert run["head"]["seen_fraction"] > 0.8

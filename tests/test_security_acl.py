@@ -12,49 +12,34 @@ from __future__ import annotations
 import json
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from deploy import deployment, security
 from deploy.deployment import DeploymentError
-from deploy.harness import ROOT, free_port
+from deploy.harness import ROOT, ComponentSpec, free_port, listening, wait_until, write_deployment
 from deploy.router import DenialLog
 from protocols.bus import Bus, BusOptions
 
 USERS = ("supervisor", "sim", "vision", "arm", "head", "recorder", "replay", "op", "viewer")
-DEPLOYMENT = """
-name = "acl"
-[security]
-users_file = "users.txt"
-access_control = { command_publishers = ["arm", "head"], operators = ["op"], %s }
-[[component]]
-name = "sim"
-command = "sim"
-[[component]]
-name = "vision"
-command = "vision"
-[[component]]
-name = "arm"
-command = "arm"
-controls = ["torso", "right_arm"]
-[[component]]
-name = "head"
-command = "head"
-controls = ["head"]
-[[component]]
-name = "recorder"
-command = "record"
-[[component]]
-name = "replay"
-command = "replay"
-args = ["old.mcap", "--remap", "icubSim=replay/icubSim"]
-"""
-GRANTS = 'open_keys = ["scratch/**"], publishers = { "replay/icubSim/**" = ["replay"] }'
+COMPONENTS = [
+    ComponentSpec("sim", "sim"),
+    ComponentSpec("vision", "vision"),
+    ComponentSpec("arm", "arm", controls=["torso", "right_arm"]),
+    ComponentSpec("head", "head", controls=["head"]),
+    ComponentSpec("recorder", "record"),
+    ComponentSpec("replay", "replay", ["old.mcap", "--remap", "icubSim=replay/icubSim"]),
+]
+#: What the access control grants beyond the components' own keys.
+GRANTS: dict[str, Any] = {
+    "open_keys": ["scratch/**"],
+    "publishers": {"replay/icubSim/**": ["replay"]},
+}
 
 #: Keys (and wildcards) everyone tries → the users whose put on it reaches a subscriber.
 EXPECTED: dict[str, set[str]] = {
@@ -80,11 +65,13 @@ EXPECTED: dict[str, set[str]] = {
 }
 
 
-def load(tmp_path: Path, grants: str = GRANTS) -> deployment.Deployment:
+def load(tmp_path: Path, grants: dict[str, Any] = GRANTS) -> deployment.Deployment:
     (tmp_path / "users.txt").write_text("".join(f"{u}:{u}-pw\n" for u in USERS))
-    path = tmp_path / "acl.toml"
-    path.write_text(DEPLOYMENT % grants)
-    return deployment.load(path)
+    access_control = {"command_publishers": ["arm", "head"], "operators": ["op"], **grants}
+    security = {"users_file": "users.txt", "access_control": access_control}
+    return deployment.load(
+        write_deployment(tmp_path / "acl.toml", "acl", COMPONENTS, security=security)
+    )
 
 
 def test_each_component_user_publishes_only_what_its_component_does(tmp_path):
@@ -107,19 +94,19 @@ def test_each_component_user_publishes_only_what_its_component_does(tmp_path):
     assert rules["open_publish"]["key_exprs"] == ["scratch/**"]
     assert acl["default_permission"] == "deny"
     # Without open keys there is no open publish rule (zenoh refuses a rule without keys).
-    plain = security.access_control(load(tmp_path, "open_keys = []"))
+    plain = security.access_control(load(tmp_path, {"open_keys": []}))
     assert "open_publish" not in {r["id"] for r in plain["rules"]}
 
 
 @pytest.mark.parametrize(
     ("grants", "problem"),
     [
-        ('publishers = { "icubSim/**" = ["replay"] }', "'icubSim/**' includes command keys"),
-        ('publishers = { "*/right_arm/*" = ["op"] }', "includes command keys"),
-        ('open_keys = ["**"]', "open_keys: '**' includes command keys"),
-        ('publishers = { "a//b" = ["op"] }', "'a//b' is not a zenoh key expression (Invalid"),
-        ('publishers = { "x/**" = ["nobody"] }', "user 'nobody' is not in users_file"),
-        ('publishers = { "x/**" = "op" }', "expected a list of strings"),
+        ({"publishers": {"icubSim/**": ["replay"]}}, "'icubSim/**' includes command keys"),
+        ({"publishers": {"*/right_arm/*": ["op"]}}, "includes command keys"),
+        ({"open_keys": ["**"]}, "open_keys: '**' includes command keys"),
+        ({"publishers": {"a//b": ["op"]}}, "'a//b' is not a zenoh key expression (Invalid"),
+        ({"publishers": {"x/**": ["nobody"]}}, "user 'nobody' is not in users_file"),
+        ({"publishers": {"x/**": "op"}}, "expected a list of strings"),
     ],
 )
 def test_granted_keys_and_users_are_checked(tmp_path, grants, problem):
@@ -214,17 +201,6 @@ def test_the_router_logs_the_dropped_messages_of_zenohs_trace_only(caplog):
     }
 
 
-def wait_listening(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        assert proc.poll() is None, "the router exited"
-        time.sleep(0.05)
-    raise TimeoutError("router did not listen")
-
-
 @pytest.fixture
 def router(tmp_path):
     """``aicub router`` with the deployment's zenoh settings, as the supervisor starts it."""
@@ -238,7 +214,12 @@ def router(tmp_path):
         proc = subprocess.Popen(argv, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     buses: list[Bus] = []
     try:
-        wait_listening(port, proc)
+
+        def router_up() -> bool:
+            assert proc.poll() is None, "the router exited"
+            return listening(port)
+
+        wait_until("the router to listen", router_up, 20.0)
         yield f"tcp/127.0.0.1:{port}", buses, proc, log_path
     finally:
         for bus in buses:
