@@ -145,7 +145,7 @@ def components(opts: AdaptationOptions, seed: int) -> list[ComponentSpec]:
 
 def drive(stack: RunningStack, opts: AdaptationOptions, progress: Progress, seed: int) -> None:
     """One trial per displacement: settle at ρ, move the marker, adapt; marks in the record."""
-    watcher = Watcher(stack._bus())
+    watcher = Watcher(stack.bus())
     watcher.wait_sim(0.0)
     initial = [float(x) for x in stack.world("info")["marker_offset"]["right"]]
     settings = {"seed": seed, "discrepancy": opts.discrepancy, "marker_offset": initial}

@@ -168,7 +168,7 @@ def drive(
     stack: RunningStack, opts: MovingOptions, space: str, seed: int, progress: Progress
 ) -> None:
     """One trial: start out of view, set the object moving, watch for ``duration_s``."""
-    watcher = Watcher(stack._bus())
+    watcher = Watcher(stack.bus())
     watcher.wait_sim(0.0)
     settings = {
         "seed": seed,

@@ -152,7 +152,7 @@ def components(opts: PrismOptions, seed: int) -> list[ComponentSpec]:
 def drive(stack: RunningStack, opts: PrismOptions, progress: Progress) -> None:
     """Visit every vertex with each controller; marks go into the record."""
     targets = opts.targets or vertices()
-    watcher = Watcher(stack._bus())
+    watcher = Watcher(stack.bus())
     start_pose = stack.part("right_arm", "info")  # also proves the robot answers
     del start_pose
     ai_times: list[float] = []

@@ -174,7 +174,7 @@ def drive(
     progress: Progress,
 ) -> None:
     """Every target ``opts.trials`` times, targets in turn; marks go into the record."""
-    watcher = Watcher(stack._bus())
+    watcher = Watcher(stack.bus())
     watcher.wait_sim(0.0)
     stack.event(
         experiment, watcher.t, "start", condition=condition.name, detail=json.dumps(settings)

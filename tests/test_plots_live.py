@@ -11,6 +11,7 @@ image.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import subprocess
@@ -26,12 +27,15 @@ from mcap.reader import make_reader
 
 from components.analysis.overlay import marks_at
 from components.analysis.series import load_run
+from components.recorder.process import status_key
 from components.records.reader import Recording
-from deploy.harness import ROOT
+from deploy.harness import ROOT, wait_until
 from kinematics import nominal_model
 from protocols import keys
+from protocols.bus import Bus
 from protocols.joints import joint_id
 from protocols.messages import Belief, JointCommand, JointState, Observation
+from protocols.rpc import encode_request
 
 pytestmark = pytest.mark.slow
 
@@ -104,6 +108,12 @@ class Controller:
         self.bus.publish(keys.command(ROBOT, "right_arm"), command)
 
 
+def recorded_beliefs(bus: Bus) -> int:
+    """How many of the live controller's beliefs the recorder has written so far."""
+    status = bus.call(status_key("recorder"), encode_request("status"))
+    return status["counts"].get(keys.belief("live"), 0)
+
+
 def cli(*args: str, timeout: float = 120.0) -> str:
     done = subprocess.run(
         [sys.executable, "-m", "deploy.cli", *args],
@@ -138,7 +148,14 @@ def test_a_real_run_plots_films_and_exports(stack, tmp_path):
             last = controller.t
             controller.step(t0, model)
         time.sleep(0.002)
-    time.sleep(0.5)  # the last messages reach the recorder
+    # The last beliefs reach the recorder (it may drop a few: the check below allows 10 %).
+    with contextlib.suppress(TimeoutError):
+        wait_until(
+            "every belief recorded",
+            lambda: recorded_beliefs(controller.bus) >= controller.published,
+            5.0,
+            0.1,
+        )
     assert stack.stop("recorder") == 0
     assert Recording(record).closed_cleanly
 

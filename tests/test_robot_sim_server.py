@@ -432,7 +432,6 @@ def test_world_rpc_moves_the_object_and_the_marker_and_touch_follows(robot):
     robot.reset()
     hand = robot.world("get_truth")["hand_right"]
     t_touch = robot.world("set_object", position=hand)["t"]
-    time.sleep(0.3)
     touches = robot.seen.wait(keys.skin(ROBOT, "right_hand"), n=10, after=t_touch + 0.05)
     assert all(m.contact and m.force > 0.0 for m in touches)
     assert not any(m.contact for m in robot.seen.get(keys.skin(ROBOT, "left_hand")))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from deploy.deployment import shipped
-from deploy.harness import Deployed
+from deploy.harness import Deployed, wait_until
 from protocols import keys
 from protocols.messages import WorldTruth
 from protocols.rpc import encode_request
@@ -88,7 +88,7 @@ def test_reach_deployment_reaches_and_recovers_from_killed_components(tmp_path):
         )
         assert reply["ok"]
         t_moved = truth.latest.t
-        time.sleep(0.5)
+        wait_until("a world truth after the move", lambda: truth.latest.t > reply["t"], 10.0)
         assert truth.surface_gap() > REACHED  # the object moved away from the hand
         t_again = truth.wait_reached(d)
         print(f"reached the moved object {t_again - t_moved:.2f} s (sim) after it moved")

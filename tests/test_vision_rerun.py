@@ -5,16 +5,19 @@ is complete: every robot stream without a seq gap."""
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pytest
 
 from components.records.reader import Recording
+from deploy.harness import wait_until
 from protocols import keys
 from protocols.joints import PARTS
 from protocols.messages import Observation
 
+#: Live 3-D observations to record: about 3 s at the cameras' 30 Hz (longer on a loaded
+#: machine, where vision drops pairs), so that every stream has more than 2 s recorded.
+LIVE_OBSERVATIONS = 90
 #: The robot server's streams (key → rate, Hz of sim time).
 ROBOT_STREAMS = {
     **{keys.state(keys.DEFAULT_ROBOT, part): 100.0 for part in PARTS},
@@ -53,10 +56,12 @@ def test_vision_rerun_on_a_record_matches_the_recorded_observations(stack, tmp_p
     stack.start("recorder", ["record", "-o", str(record)])
     stack.wait_alive("recorder")
     bus = stack.bus()
-    seen = threading.Event()
-    bus.subscribe(keys.VISION_HAND, Observation, lambda _k, m: seen.set())
-    assert seen.wait(30), "no live observation"
-    time.sleep(3.0)
+    # Enough live 3-D observations for the comparison (about 3 s of them).
+    live: list[Observation] = []
+    bus.subscribe(
+        keys.VISION_HAND, Observation, lambda _k, m: live.append(m) if m.xyz is not None else None
+    )
+    wait_until("live observations", lambda: len(live) >= LIVE_OBSERVATIONS, 60.0)
     for name in ("recorder", "vision", "sim"):
         stack.stop(name)
     assert_complete(record)
@@ -69,7 +74,16 @@ def test_vision_rerun_on_a_record_matches_the_recorded_observations(stack, tmp_p
     assert len(recorded) > 30
 
     rerun: dict[float, Observation] = {}
-    bus.subscribe(keys.VISION_HAND, Observation, lambda _k, m: rerun.setdefault(round(m.t, 6), m))
+    last_live = max(recorded)
+    caught_up = threading.Event()
+
+    def on_rerun(_key: str, observation: Observation) -> None:
+        t = round(observation.t, 6)
+        rerun.setdefault(t, observation)
+        if t >= last_live:
+            caught_up.set()
+
+    bus.subscribe(keys.VISION_HAND, Observation, on_rerun)
     stack.start("vision2", ["vision"])
     stack.wait_alive("vision")
     replay = stack.start(
@@ -87,7 +101,9 @@ def test_vision_rerun_on_a_record_matches_the_recorded_observations(stack, tmp_p
         ],
     )
     assert replay.wait(120) == 0, stack.log("replay")
-    time.sleep(1.0)
+    # The last replayed pairs may still be in the rerun vision's hands; it may also drop the
+    # very last one, so this waits at most a few seconds.
+    caught_up.wait(5.0)
 
     common = sorted(set(recorded) & set(rerun))
     # The live service may drop a pair when it falls behind; the slower replay drops fewer.
