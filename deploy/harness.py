@@ -266,8 +266,7 @@ class Deployed:
         self.close()
 
     def log(self) -> str:
-        """The supervisor's output so far."""
-        self._console.flush()
+        """The supervisor's output so far (it writes the file itself)."""
         return self.console.read_text(errors="replace")
 
     def _check_running(self) -> None:

@@ -11,7 +11,7 @@ import pytest
 import zenoh
 
 from deploy import control
-from deploy.harness import ComponentSpec, start_deployment
+from deploy.harness import ComponentSpec, start_deployment, wait_until
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.messages import JointCommand, JointState
@@ -65,11 +65,10 @@ def elbow_command(source: str, position: float) -> JointCommand:
 def elbow_position(bus: Bus, timeout: float = 5.0) -> float:
     got: list[JointState] = []
     sub = bus.subscribe(keys.state("icubSim", "right_arm"), JointState, lambda _k, m: got.append(m))
-    deadline = time.monotonic() + timeout
-    while not got and time.monotonic() < deadline:
-        time.sleep(0.02)
-    sub.undeclare()
-    assert got, "no right_arm state"
+    try:
+        wait_until("a right_arm state", lambda: got, timeout, every=0.02)
+    finally:
+        sub.undeclare()
     return got[-1].as_dict()["elbow"]
 
 
@@ -147,10 +146,12 @@ def test_a_client_without_permission_cannot_move_the_robot(secured):
 
     # The command publisher's identical command moves it.
     arm.publish(ELBOW, elbow_command("arm", target))
-    deadline = time.monotonic() + 10.0
-    while time.monotonic() < deadline and abs(elbow_position(viewer) - target) > 0.01:
-        time.sleep(0.1)
-    assert abs(elbow_position(viewer) - target) < 0.01
+    wait_until(
+        "the elbow at the command publisher's target",
+        lambda: abs(elbow_position(viewer) - target) < 0.01,
+        10.0,
+        every=0.1,
+    )
     info = arm_info(operator)
     assert info["obeyed"].get("arm", 0) >= 1 and "viewer" not in info["obeyed"]
     assert d.proc.poll() is None
