@@ -23,12 +23,17 @@ import tempfile
 import time
 from pathlib import Path
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
 import numpy as np
 
 from deploy import control
 from deploy.cli import COMMANDS
 from deploy.deployment import DeploymentError, load, resolve
-from deploy.harness import Deployed
+from deploy.harness import ComponentSpec, Deployed, write_deployment
 from protocols import keys
 from protocols.rpc import encode_request
 from support.handover import NORMAL_WINDOW_S, Handover, handover, part_info
@@ -39,24 +44,28 @@ SWAPPED_PARTS = ("torso", "right_arm")
 OBJECTS = ([-0.35, 0.0, 0.15], [-0.30, 0.04, 0.10])
 
 
-def available_deployment(spec: str) -> tuple[str, str]:
-    """The deployment text to run, and a note on what was left out."""
+def available_deployment(spec: str, folder: Path) -> tuple[Path, str]:
+    """The deployment file to run, and a note on what was left out: the shipped file, or when
+    some of its commands do not exist in this checkout, a copy in ``folder`` without those
+    components."""
     path = resolve(spec)
-    text = path.read_text()
     try:
         load(path)
-        return text, ""
+        return path, ""
     except DeploymentError as exc:
-        blocks = text.split("[[component]]")
-        kept = [blocks[0]]
-        dropped = []
-        for block in blocks[1:]:
-            command = block.split('command = "', 1)[1].split('"', 1)[0]
-            (kept if command in COMMANDS else dropped).append(block)
+        doc = tomllib.loads(path.read_text())
+        name, robot = doc.pop("name"), doc.pop("robot", keys.DEFAULT_ROBOT)
+        components = doc.pop("component")
+        dropped = [c["name"] for c in components if c["command"] not in COMMANDS]
         if not dropped:
             raise
-        names = [b.split('name = "', 1)[1].split('"', 1)[0] for b in dropped]
-        return "[[component]]".join(kept), f"without {', '.join(names)} ({exc})"
+        kept = [
+            ComponentSpec(c.pop("name"), c.pop("command"), settings=c)
+            for c in components
+            if c["command"] in COMMANDS
+        ]
+        copy = write_deployment(folder / path.name, name, kept, robot=robot, **doc)
+        return copy, f"without {', '.join(dropped)} ({exc})"
 
 
 def wait(d: Deployed, done, timeout: float = 120.0) -> tuple[float, dict]:
@@ -99,14 +108,11 @@ def main() -> int:
     parser.add_argument("--swaps", type=int, default=2, help="round trips ai → ik → ai per run")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
-    text, note = available_deployment(args.file)
-    print(f"deployment {args.file} {note}".rstrip())
-
     startups, restarts, hangs = [], {}, []
     swaps: list[tuple[str, float, Handover]] = []
     with tempfile.TemporaryDirectory() as tmp:
-        deployment = Path(tmp) / f"{args.file}.toml"
-        deployment.write_text(text)
+        deployment, note = available_deployment(args.file, Path(tmp))
+        print(f"deployment {args.file} {note}".rstrip())
         for i in range(args.repeats):
             d = Deployed(deployment, Path(tmp) / "runs", f"bench{i}", Path(tmp) / f"bench{i}.out")
             try:

@@ -196,14 +196,15 @@ def write_deployment(
     path: Path,
     name: str,
     components: Sequence[ComponentSpec],
+    robot: str = keys.DEFAULT_ROBOT,
     **tables: Mapping[str, Any],
 ) -> Path:
     """Write a deployment file (the format is in ``deploy/deployment.py``) and return its path.
     ``tables``: its other tables by name (``router``, ``supervisor``, ``defaults``,
-    ``security``); the robot is the default one."""
+    ``security``)."""
     doc = {
         "name": name,
-        "robot": keys.DEFAULT_ROBOT,
+        "robot": robot,
         **tables,
         "component": [c.table() for c in components],
     }
