@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from components.analysis.series import Run
+from deploy.harness import ComponentSpec
 from experiments import metrics
 from experiments.common import (
     Options,
@@ -52,7 +53,7 @@ from experiments.driving import finish, fresh_start, hold
 from experiments.figures import Line, Panel, panels
 from experiments.measures import stats
 from experiments.records import detail, load_runs, marks, run_settings
-from experiments.stack import ComponentSpec, RunningStack
+from experiments.stack import RunningStack
 from experiments.watch import Watcher, seen_error
 from kinematics import nominal_model
 
@@ -144,7 +145,7 @@ def components(opts: AdaptationOptions, seed: int) -> list[ComponentSpec]:
 
 def drive(stack: RunningStack, opts: AdaptationOptions, progress: Progress, seed: int) -> None:
     """One trial per displacement: settle at ρ, move the marker, adapt; marks in the record."""
-    watcher = Watcher(stack._bus())
+    watcher = Watcher(stack.bus())
     watcher.wait_sim(0.0)
     initial = [float(x) for x in stack.world("info")["marker_offset"]["right"]]
     settings = {"seed": seed, "discrepancy": opts.discrepancy, "marker_offset": initial}
