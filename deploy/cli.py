@@ -20,7 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "vision": ("components.vision.service", "run the stereo vision service"),
     "record": ("components.recorder.process", "record the bus into an MCAP file"),
     "info": ("components.records.info", "describe a record: channels, counts, rates, closed?"),
-    "rerun": ("components.rerun.process", "run a component again on a lockstep record, compare"),
+    "rerun": ("deploy.rerun", "run a component again on a lockstep record, compare"),
     "repair": ("components.records.repair", "rewrite a truncated record into an indexed one"),
     "replay": ("components.replay.process", "publish a record with its recorded timing"),
     "plot": ("components.analysis.plots", "the paper's figures of a record, as PNG files"),

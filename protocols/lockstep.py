@@ -76,6 +76,7 @@ DELIVERY_TIMEOUT = 2.0
 
 Watermark = dict[tuple[str, str], int]
 M = TypeVar("M", bound=Message)
+R = TypeVar("R")
 
 
 def clock_rpc(robot: str) -> str:
@@ -503,6 +504,7 @@ class Hold:
         self.member = member
         self._stopping = stopping
         self.t: float | None = None  #: the instant held, if any
+        self._paused_by_me = False
 
     def advance_to(self, t: float, wall_timeout: float = 120.0) -> float:
         """Let the world run until sim time ``t`` (s); returns the instant now held."""
@@ -512,6 +514,9 @@ class Hold:
                 return self.t
             self.member.done(self.t)
             self.t = None
+        if self._paused_by_me:
+            clock_call(self.member.bus, "resume")
+            self._paused_by_me = False
         while True:
             tick = self.member.next_tick(lambda: self._stopping() or time.monotonic() > deadline)
             if tick is None:
@@ -521,8 +526,30 @@ class Hold:
                 return tick.t
             self.member.done(tick.t)
 
+    def paused_while(self, action: Callable[[], R]) -> R:
+        """Run ``action`` with the clock paused where it is held and this member out of it,
+        for an action that steps the clock itself (a swap: the arbiter steps the paused world
+        through the handover). Joins again where the action left the world, still paused;
+        the next :meth:`advance_to` resumes it. Either way the world moves only as the
+        action makes it, so the run stays deterministic."""
+        clock_call(self.member.bus, "pause")
+        self._paused_by_me = True
+        self.t = None
+        self.member.leave()
+        try:
+            return action()
+        finally:
+            self.member.join(self._stopping)
+
     def release(self) -> None:
         """Finish the instant held (the world may go on without this member)."""
         if self.t is not None:
             self.member.done(self.t)
             self.t = None
+
+    def stop_here(self) -> None:
+        """Pause the clock at the instant held and leave it: the world stays there (the end
+        of a run, so that nothing more happens before the deployment stops)."""
+        clock_call(self.member.bus, "pause")
+        self.release()
+        self.member.leave()

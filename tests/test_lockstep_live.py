@@ -18,6 +18,7 @@ import pytest
 
 from components.records.digest import channel_digests, record_digest
 from components.records.reader import Recording
+from deploy.harness import RouterStack as Stack
 from protocols.lockstep import (
     ClockDone,
     ClockError,
@@ -27,7 +28,6 @@ from protocols.lockstep import (
     clock_done,
 )
 from protocols.rpc import RpcError, encode_request
-from tests.processes import Stack
 
 pytestmark = pytest.mark.slow
 

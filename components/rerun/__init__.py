@@ -1,1 +1,1 @@
-"""``aicub rerun``: a component run again, in lockstep, on the inputs of a record."""
+"""What ``aicub rerun`` computes from a record: the plan of a re-run, and its divergence."""

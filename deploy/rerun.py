@@ -23,6 +23,7 @@ import json
 import math
 import os
 import queue
+import signal
 import subprocess
 import sys
 import time
@@ -44,7 +45,7 @@ from components.records.layout import META_DEPLOYMENT
 from components.records.reader import RawMessage, Recording
 from components.rerun.divergence import KeyComparison, compare, differences
 from components.rerun.plan import Plan, PlanError, is_output, make_plan
-from experiments.stack import free_port
+from deploy.harness import aicub, free_port, stop_process
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.codec import ProtocolError
@@ -265,23 +266,9 @@ def main(argv: list[str] | None = None) -> int:
     rerun.declare()
     log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"aicub-rerun-{os.getpid()}.log"
     with open(log_path, "wb") as log:
-        process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "deploy.cli",
-                *argv_run,
-                "--clock",
-                "lockstep",
-                "--robot",
-                args.robot,
-                "--connect",
-                rerun.endpoint,
-            ],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
-            start_new_session=True,
+        process = aicub(
+            [*argv_run, "--clock", "lockstep", "--robot", args.robot, "--connect", rerun.endpoint],
+            log,
         )
         try:
             started = time.monotonic()
@@ -293,11 +280,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"aicub rerun: {exc}\n" + "\n".join(tail), file=sys.stderr)
             return 1
         finally:
-            process.terminate()
-            try:
-                process.wait(10)
-            except subprocess.TimeoutExpired:
-                process.kill()
+            stop_process(process, signal.SIGTERM, 10.0)
             rerun.close()
     comparisons = compare(plan.outputs, rerun.outputs)
     identical = all(c.same for c in comparisons)
