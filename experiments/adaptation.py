@@ -54,7 +54,7 @@ from experiments.figures import Line, Panel, panels
 from experiments.measures import stats
 from experiments.records import detail, load_runs, marks, run_settings
 from experiments.stack import RunningStack
-from experiments.watch import Watcher, seen_error
+from experiments.watch import seen_error
 from kinematics import nominal_model
 
 NAME = "adaptation"
@@ -145,7 +145,7 @@ def components(opts: AdaptationOptions, seed: int) -> list[ComponentSpec]:
 
 def drive(stack: RunningStack, opts: AdaptationOptions, progress: Progress, seed: int) -> None:
     """One trial per displacement: settle at ρ, move the marker, adapt; marks in the record."""
-    watcher = Watcher(stack.bus())
+    watcher = stack.watcher()
     watcher.wait_sim(0.0)
     initial = [float(x) for x in stack.world("info")["marker_offset"]["right"]]
     settings = {"seed": seed, "discrepancy": opts.discrepancy, "marker_offset": initial}

@@ -13,6 +13,7 @@ from typing import Any
 
 from deploy.harness import ComponentSpec
 from experiments.stack import RunningStack
+from protocols.lockstep import CLOCK_MODES
 
 #: Where runs go unless ``--out`` says otherwise.
 DEFAULT_OUT = Path("runs/experiments")
@@ -29,7 +30,8 @@ class Options:
     encoder_noise_on: list[str] | None = None
     out: Path = DEFAULT_OUT
     repeat: int = 1
-    rtf: str = "1.0"
+    clock: str = "lockstep"
+    rtf: str = "max"
     arm_overrides: list[str] = field(default_factory=list)
     head_overrides: list[str] = field(default_factory=list)
     quiet: bool = False
@@ -77,7 +79,18 @@ class Options:
             default=1,
             help="runs with seeds seed, seed+1, … (results averaged)",
         )
-        parser.add_argument("--rtf", default="1.0", help="real-time factor of the simulator")
+        parser.add_argument(
+            "--clock",
+            choices=CLOCK_MODES,
+            default="lockstep",
+            help="lockstep (default): every process in step with the robot, the same result "
+            "on any machine; realtime: paced to --rtf, whoever keeps up",
+        )
+        parser.add_argument(
+            "--rtf",
+            help="real-time factor of the simulator, or max (default: max in lockstep, as fast "
+            "as every process allows; 1.0 in realtime)",
+        )
         parser.add_argument(
             "--set",
             dest="arm_overrides",
@@ -107,7 +120,8 @@ class Options:
             encoder_noise_on=args.encoder_noise_on,
             out=args.out,
             repeat=args.repeat,
-            rtf=args.rtf,
+            clock=args.clock,
+            rtf=args.rtf or ("max" if args.clock == "lockstep" else "1.0"),
             arm_overrides=args.arm_overrides,
             head_overrides=args.head_overrides,
             quiet=args.quiet,
@@ -127,9 +141,12 @@ def deployment_per_seed(
         run_id = f"{name}-seed{seed}"
         progress = Progress(run_id, options.quiet)
         progress(f"starting the deployment (discrepancy {options.discrepancy}, seed {seed})")
-        with RunningStack(name, components(seed), options.out, run_id) as stack:
-            progress(f"all components live; record {stack.record}")
+        with RunningStack(
+            name, components(seed), options.out, run_id, clock=options.clock
+        ) as stack:
+            progress(f"all components live ({options.clock} clock); record {stack.record}")
             drive(stack, seed, progress)
+            stack.end_of_run()
         yield seed, stack, progress
 
 

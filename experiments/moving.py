@@ -62,7 +62,6 @@ from experiments.driving import finish, fresh_start, hold
 from experiments.figures import Line, Panel, panels
 from experiments.records import marks, new_experiment_dir, run_files, run_settings, touches
 from experiments.stack import RunningStack
-from experiments.watch import Watcher
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys
 from robot_sim.poses import radians
@@ -168,7 +167,7 @@ def drive(
     stack: RunningStack, opts: MovingOptions, space: str, seed: int, progress: Progress
 ) -> None:
     """One trial: start out of view, set the object moving, watch for ``duration_s``."""
-    watcher = Watcher(stack.bus())
+    watcher = stack.watcher()
     watcher.wait_sim(0.0)
     settings = {
         "seed": seed,

@@ -23,9 +23,10 @@ from typing import Any
 import numpy as np
 
 from components.analysis.plots import plot_run
-from components.analysis.series import load_run
+from components.analysis.series import Run, load_run
 from deploy.harness import ComponentSpec
 from experiments import metrics
+from experiments.clocking import clock_line, clock_results
 from experiments.common import (
     Options,
     Progress,
@@ -40,7 +41,7 @@ from experiments.common import (
 )
 from experiments.driving import finish
 from experiments.stack import RunningStack
-from experiments.watch import Watcher, seen_error
+from experiments.watch import seen_error
 
 NAME = "prism"
 CONTROLLERS = ("active-inference", "ik")
@@ -152,7 +153,7 @@ def components(opts: PrismOptions, seed: int) -> list[ComponentSpec]:
 def drive(stack: RunningStack, opts: PrismOptions, progress: Progress) -> None:
     """Visit every vertex with each controller; marks go into the record."""
     targets = opts.targets or vertices()
-    watcher = Watcher(stack.bus())
+    watcher = stack.watcher()
     start_pose = stack.part("right_arm", "info")  # also proves the robot answers
     del start_pose
     ai_times: list[float] = []
@@ -160,7 +161,7 @@ def drive(stack: RunningStack, opts: PrismOptions, progress: Progress) -> None:
         if controller == "ik":
             stack.world("reset")
             watcher.wait_sim(watcher.t + 1.0)
-            answer = stack.supervisor("swap", part="right_arm", controller="ik")
+            answer = stack.swap("right_arm", "ik")
             progress(f"swapped right_arm to ik (handover {1000 * answer['handover_s']:.0f} ms)")
         else:
             stack.world("reset")
@@ -244,6 +245,24 @@ def summarize(
     return out
 
 
+def add_clock_results(results: dict[str, Any], stack: RunningStack, run: Run) -> None:
+    """The run's clock, real-time factor, digest, and ticks per sim second of each controller
+    over its part of the run (the head's over the whole run)."""
+    spans = {}
+    for controller, component in (("active-inference", "arm_ai"), ("ik", "arm_ik")):
+        trials = [t for t in metrics.trials(run) if t.condition == controller]
+        if trials:
+            spans[controller] = (component, trials[0].t_start, trials[-1].t_end)
+    if spans:
+        starts, ends = [s for _, s, _ in spans.values()], [e for _, _, e in spans.values()]
+        spans["head"] = ("head", min(starts), max(ends))
+    assert stack.pace is not None
+    fields = clock_results(stack.record, stack.pace, spans)
+    for entry in spans:
+        results.setdefault(entry, {}).update(fields.pop(entry))
+    results.update(fields)
+
+
 def report(results: dict[str, Any]) -> str:
     rows = []
     for controller in CONTROLLERS:
@@ -270,7 +289,7 @@ def report(results: dict[str, Any]) -> str:
         "mean time s",
     ]
     paper = "paper (real iCub): active inference mean 0.67 cm, min 0.42; IK mean 1.69, min 1.1"
-    return table(head, rows) + "\n" + paper
+    return table(head, rows) + "\n" + paper + clock_line(results)
 
 
 def _over_seeds(values: list[float | None], digits: int = 2) -> str:
@@ -316,8 +335,10 @@ def run(opts: PrismOptions) -> list[dict[str, Any]]:
     )
     for seed, stack, progress in runs:
         results = summarize(stack.record, seed, opts.discrepancy)
+        loaded = load_run(stack.record)
+        add_clock_results(results, stack, loaded)
         results["record"] = str(stack.record)
-        written = plot_run(load_run(stack.record), stack.run_dir / "figures")
+        written = plot_run(loaded, stack.run_dir / "figures")
         results["figures"] = [str(f.path) for f in written]
         write_results(stack.run_dir / "results.json", results)
         all_results.append(results)

@@ -57,7 +57,6 @@ from experiments.figures import averaged_paths_2d
 from experiments.measures import average_path, jitter, stats, swings
 from experiments.records import detail, load_runs, new_experiment_dir, run_settings
 from experiments.stack import RunningStack
-from experiments.watch import Watcher
 
 REACHED_PX = 5.0
 SWING_PX = 2.0
@@ -174,7 +173,7 @@ def drive(
     progress: Progress,
 ) -> None:
     """Every target ``opts.trials`` times, targets in turn; marks go into the record."""
-    watcher = Watcher(stack.bus())
+    watcher = stack.watcher()
     watcher.wait_sim(0.0)
     stack.event(
         experiment, watcher.t, "start", condition=condition.name, detail=json.dumps(settings)

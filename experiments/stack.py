@@ -5,23 +5,48 @@ port, the components and their arguments), starts ``aicub up`` on it (:class:`De
 waits until the supervisor reports every component live, then drives the world and the
 controllers over the bus. Closing stops the supervisor with SIGINT (which stops every
 component and finishes the record) and waits for it.
+
+In lockstep (``clock="lockstep"``) the robot starts paused, every component of the loop takes
+part in its clock, and so does the experiment itself (``experiment``, λ = 0): once the
+deployment is up it joins and resumes the clock, and from then on the world moves only as
+its :class:`~experiments.watch.Watcher` lets it, so that the experiment acts at exact sim
+times and the run is the same on any machine.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from components.recorder.process import status_key
 from deploy.control import request
 from deploy.harness import ComponentSpec, Deployed, StackError, free_port, write_deployment
+from experiments.clocking import Pace
+from experiments.watch import Watcher
 from protocols import keys
+from protocols.lockstep import Hold, Participant, clock_call
 from protocols.messages import ExperimentEvent, Message, Target
 from protocols.rpc import RpcError, encode_request
 
 #: How long the whole deployment may take to come up on a loaded 2-core machine.
 START_TIMEOUT_S = 120.0
+#: The experiment's name on the lockstep clock.
+EXPERIMENT_MEMBER = "experiment"
+#: Commands that take part in the lockstep clock with ``--clock lockstep``.
+LOCKSTEP_COMMANDS = ("vision", "arm", "head", "record")
+
+
+def in_lockstep(spec: ComponentSpec) -> ComponentSpec:
+    """``spec`` taking part in the lockstep clock (the robot server paused until the
+    experiment has joined)."""
+    if spec.command == "sim":
+        return replace(spec, args=[*spec.args, "--clock", "lockstep", "--paused"])
+    if spec.command in LOCKSTEP_COMMANDS:
+        return replace(spec, args=[*spec.args, "--clock", "lockstep"])
+    return spec
 
 
 class RunningStack(Deployed):
@@ -34,7 +59,11 @@ class RunningStack(Deployed):
         out_dir: Path,
         run_id: str,
         quiet: bool = True,
+        clock: str = "realtime",
     ) -> None:
+        self.clock = clock
+        if clock == "lockstep":
+            components = [in_lockstep(spec) for spec in components]
         port = free_port()
         deployment = write_deployment(
             out_dir / f"{run_id}.toml",
@@ -48,14 +77,51 @@ class RunningStack(Deployed):
         self._seq = 0
         #: Messages this stack published, per key (to check that the recorder has them all).
         self.published: dict[str, int] = {}
+        #: The experiment's hold on the lockstep clock (None in realtime).
+        self.hold: Hold | None = None
+        self._watcher: Watcher | None = None
+        self._started: tuple[float, float] | None = None  # (wall, sim) when driving began
+        #: The run's clock and real-time factor, once :meth:`end_of_run` measured them.
+        self.pace: Pace | None = None
 
     def wait_up(self, timeout: float = START_TIMEOUT_S) -> dict[str, Any]:
-        """Wait until the supervisor reports every autostarted component running."""
+        """Wait until the supervisor reports every autostarted component running; in
+        lockstep, join the clock and let it run."""
         status = super().wait_up(timeout)
         bad = [u for u in status["units"] if u["state"] in ("failed", "exited")]
         if bad:
             raise StackError(f"components failed: {bad}")
+        if self.clock == "lockstep":
+            member = Participant(self.bus(), EXPERIMENT_MEMBER, 0.0)
+            member.join()
+            self.hold = Hold(member, lambda: False)
+            clock_call(self.bus(), "resume")
         return status
+
+    def watcher(self) -> Watcher:
+        """What the experiment sees of the robot; in lockstep it holds the world."""
+        self._watcher = Watcher(self.bus(), hold=self.hold)
+        self._started = (time.monotonic(), self._watcher.wait_sim(0.0))
+        return self._watcher
+
+    def end_of_run(self) -> None:
+        """Measure the pace since :meth:`watcher` (:attr:`pace`) and, in lockstep, keep the
+        world where the experiment holds it until the deployment stops, so that the record
+        ends at the same instant in every run."""
+        if self._watcher is not None and self._started is not None:
+            wall0, sim0 = self._started
+            self.pace = Pace(self.clock, self._watcher.t - sim0, time.monotonic() - wall0)
+        if self.hold is not None:
+            self.hold.stop_here()
+
+    def swap(self, part: str, controller: str) -> dict[str, Any]:
+        """The supervisor's swap of ``part`` to ``controller``; in lockstep with the clock
+        paused where it is held, the arbiter stepping the world through the handover."""
+        if self.hold is None:
+            return self.supervisor("swap", part=part, controller=controller)
+        return self.hold.paused_while(
+            lambda: self.supervisor("swap", part=part, controller=controller)
+        )
 
     @property
     def record(self) -> Path:
