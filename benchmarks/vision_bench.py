@@ -46,12 +46,13 @@ from components.vision.evaluation import (  # noqa: E402
 )
 from components.vision.observe import Observer  # noqa: E402
 from components.vision.probe import TruthProbe, command_pose  # noqa: E402
-from components.vision.service import SIM_TARGETS, VISION_RPC  # noqa: E402
+from components.vision.service import SIM_TARGETS  # noqa: E402
 from components.vision.sync import ImagePair, JointHistory  # noqa: E402
 from kinematics import nominal_model  # noqa: E402
 from kinematics.camera import ICUB_SIM_CAMERA  # noqa: E402
 from protocols import keys  # noqa: E402
 from protocols.joints import PARTS  # noqa: E402
+from protocols.keys import VISION_RPC  # noqa: E402
 from protocols.messages import JointCommand, JointState, Observation  # noqa: E402
 from protocols.rpc import encode_request  # noqa: E402
 from robot_sim.mjcf import CameraSpec  # noqa: E402

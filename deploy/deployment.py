@@ -65,7 +65,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from protocols import keys
-from protocols.bus import endpoint_problem
+from protocols.bus import endpoint_problem, key_expression_problem
 from protocols.joints import PARTS
 
 RestartMode = Literal["always", "on-failure", "never"]
@@ -555,7 +555,7 @@ def _granted_key_problem(key: str, robot: str) -> str | None:
     """
     import zenoh  # here, so that reading a deployment without access control does not load it
 
-    problem = keys.key_expression_problem(key)
+    problem = key_expression_problem(key)
     if problem is not None:
         return problem
     if zenoh.KeyExpr(key).intersects(zenoh.KeyExpr(keys.command(robot, "*"))):

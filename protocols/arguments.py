@@ -7,7 +7,7 @@ import argparse
 import math
 from collections.abc import Callable
 
-from protocols import keys
+from protocols.bus import key_expression_problem
 
 
 def number_above(low: float, inclusive: bool = False, unit: str = "") -> Callable[[str], float]:
@@ -41,7 +41,7 @@ def whole_number(text: str) -> int:
 
 def key_expression(text: str) -> str:
     """A zenoh key expression (``icubSim/*/state``, ``vision/**``)."""
-    problem = keys.key_expression_problem(text)
+    problem = key_expression_problem(text)
     if problem is not None:
         raise argparse.ArgumentTypeError(problem)
     return text

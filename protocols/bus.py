@@ -64,6 +64,19 @@ def zenoh_reason(exc: zenoh.ZError) -> str:
     return str(exc).split(" at /")[0]
 
 
+def key_expression_problem(text: str) -> str | None:
+    """Why ``text`` is not a zenoh key expression (None: it is one).
+
+    For command-line and configuration checks, before a session is opened on it: zenoh's own
+    parser decides (its message without the source location it appends).
+    """
+    try:
+        zenoh.KeyExpr(text)
+    except zenoh.ZError as exc:
+        return f"{text!r} is not a zenoh key expression ({zenoh_reason(exc)})"
+    return None
+
+
 class RouterUnreachableError(ConnectionError):
     """No router accepted the session in time; the message names the endpoints and why."""
 

@@ -12,29 +12,26 @@
 
 from __future__ import annotations
 
+from protocols.messages import (
+    Belief,
+    ExperimentEvent,
+    Image,
+    JointCommand,
+    JointState,
+    Message,
+    Observation,
+    Target,
+    Touch,
+    WorldTruth,
+)
+
 DEFAULT_ROBOT = "icubSim"
-
-
-def key_expression_problem(text: str) -> str | None:
-    """Why ``text`` is not a zenoh key expression (None: it is one).
-
-    For command-line and configuration checks, before a session is opened on it: zenoh's own
-    parser decides (its message without the source location it appends).
-    """
-    import zenoh  # here, so that building key strings does not load zenoh
-
-    from protocols.bus import zenoh_reason  # bus imports this module
-
-    try:
-        zenoh.KeyExpr(text)
-    except zenoh.ZError as exc:
-        return f"{text!r} is not a zenoh key expression ({zenoh_reason(exc)})"
-    return None
 
 
 VISION_HAND = "vision/hand"  # the right hand's marker: the seed model's s_v
 VISION_HAND_LEFT = "vision/hand_left"
 VISION_OBJECT = "vision/object"
+VISION_RPC = "vision/rpc"
 
 
 def state(robot: str, part: str) -> str:
@@ -85,3 +82,42 @@ def alive(component: str) -> str:
 
 
 ALIVE_ALL = "aicub/alive/**"
+
+
+def message_type_for(key: str) -> type[Message] | None:
+    """The message type carried on ``key``, or None for a key outside the layout.
+
+    By the key's shape alone, so that it holds under any robot prefix or remapping:
+
+    | key                        | type            |
+    |----------------------------|-----------------|
+    | ``…/state``                | JointState      |
+    | ``…/command``              | JointCommand    |
+    | ``…/cam/<eye>``            | Image           |
+    | ``…/world/truth``          | WorldTruth      |
+    | ``…/skin/<hand>``          | Touch           |
+    | ``vision/<what>``          | Observation     |
+    | ``controllers/<c>/belief`` | Belief          |
+    | ``controllers/<c>/target`` | Target          |
+    | ``experiments/<e>/events`` | ExperimentEvent |
+    """
+    parts = key.split("/")
+    last = parts[-1]
+    parent = parts[-2] if len(parts) >= 2 else ""
+    if len(parts) >= 3 and parts[-3] == "controllers":
+        return {"belief": Belief, "target": Target}.get(last)
+    if len(parts) >= 3 and parts[-3] == "experiments":
+        return ExperimentEvent if last == "events" else None
+    if last == "state":
+        return JointState
+    if last == "command":
+        return JointCommand
+    if parent == "cam":
+        return Image
+    if parent == "world" and last == "truth":
+        return WorldTruth
+    if parent == "skin":
+        return Touch
+    if parent == "vision":
+        return Observation
+    return None

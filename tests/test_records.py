@@ -14,14 +14,10 @@ from components.recorder.queue import ReceiveQueue
 from components.recorder.recorder import Recorder
 from components.recorder.writer import RecordWriter, RotatingWriter, Rotation, liveliness_payload
 from components.records import info, repair
-from components.records.layout import (
-    LIVELINESS_TOPIC,
-    MESSAGE_ENCODING,
-    SCHEMA_ENCODING,
-    message_type_for,
-)
+from components.records.layout import LIVELINESS_TOPIC, MESSAGE_ENCODING, SCHEMA_ENCODING
 from components.records.reader import Recording
 from components.records.synthetic import SystemTraffic
+from protocols.keys import message_type_for
 from protocols.messages import (
     MESSAGE_TYPES,
     Belief,

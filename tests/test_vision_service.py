@@ -17,7 +17,7 @@ import zenoh
 
 from components.vision.evaluation import TruthRenderer, sample_clear_scene
 from components.vision.observe import camera_of
-from components.vision.service import VISION_RPC, debug_key
+from components.vision.service import debug_key
 from kinematics import nominal_model
 from protocols import keys
 from protocols.joints import PARTS
@@ -110,7 +110,7 @@ def publish_pair(bus, images: dict[str, Image], t: float, order=("left", "right"
 
 
 def info(bus) -> dict:
-    return bus.call(VISION_RPC, encode_request("info"))
+    return bus.call(keys.VISION_RPC, encode_request("info"))
 
 
 def start_vision(stack, *args: str):

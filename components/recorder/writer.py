@@ -25,9 +25,9 @@ from components.records.layout import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
     message_times,
-    message_type_for,
     schema_bytes,
 )
+from protocols.keys import message_type_for
 
 COMPRESSIONS = {
     "zstd": CompressionType.ZSTD,

@@ -1,20 +1,8 @@
 """How a run maps onto an MCAP file: channels, schemas, times and metadata names.
 
 One channel per zenoh key, ``message_encoding = "msgpack"``, the payload bytes exactly as they
-crossed the bus. A key's message type follows from its shape (the key layout of
-``protocols.keys``, under any robot prefix or remapping):
-
-| key                        | type         |
-|----------------------------|--------------|
-| ``…/state``                | JointState   |
-| ``…/command``              | JointCommand |
-| ``…/cam/<eye>``            | Image        |
-| ``…/world/truth``          | WorldTruth   |
-| ``…/skin/<hand>``          | Touch        |
-| ``vision/<what>``          | Observation  |
-| ``controllers/<c>/belief`` | Belief       |
-| ``controllers/<c>/target`` | Target       |
-| ``experiments/<e>/events`` | ExperimentEvent |
+crossed the bus. A key's message type follows from its shape
+(:func:`protocols.keys.message_type_for`).
 
 The type's JSON Schema is the channel's schema (``encoding = "jsonschema"``, named after the
 type); any other key gets a schema-less channel. Liveliness changes (components coming and
@@ -32,19 +20,7 @@ import math
 from typing import Any
 
 from protocols.codec import ProtocolError, unpack
-from protocols.messages import (
-    MESSAGE_TYPES,
-    Belief,
-    ExperimentEvent,
-    Image,
-    JointCommand,
-    JointState,
-    Message,
-    Observation,
-    Target,
-    Touch,
-    WorldTruth,
-)
+from protocols.messages import MESSAGE_TYPES
 
 MESSAGE_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
@@ -66,32 +42,6 @@ META_VERSIONS = "aicub"
 META_RUN = "run"
 META_DEPLOYMENT = "deployment"
 META_RECORDER = "recorder"
-
-
-def message_type_for(key: str) -> type[Message] | None:
-    """The message type carried on ``key``, or None for a key outside the layout."""
-    parts = key.split("/")
-    last = parts[-1]
-    parent = parts[-2] if len(parts) >= 2 else ""
-    if len(parts) >= 3 and parts[-3] == "controllers":
-        return {"belief": Belief, "target": Target}.get(last)
-    if len(parts) >= 3 and parts[-3] == "experiments":
-        return ExperimentEvent if last == "events" else None
-    if len(parts) >= 3 and parts[-3] == "experiments" and last == "events":
-        return ExperimentEvent
-    if last == "state":
-        return JointState
-    if last == "command":
-        return JointCommand
-    if parent == "cam":
-        return Image
-    if parent == "world" and last == "truth":
-        return WorldTruth
-    if parent == "skin":
-        return Touch
-    if parent == "vision":
-        return Observation
-    return None
 
 
 def schema_bytes(schema: dict[str, Any]) -> bytes:

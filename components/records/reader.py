@@ -35,8 +35,8 @@ from mcap.summary import Summary
 from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 
 from components.records.layout import decode_payload
+from protocols.bus import key_expression_problem
 from protocols.codec import ProtocolError
-from protocols.keys import key_expression_problem
 
 log = logging.getLogger("aicub.records")
 

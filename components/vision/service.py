@@ -59,7 +59,6 @@ OBSERVATION_KEYS = {
 SIM_TARGETS = {"hand": SIM_HAND, "hand_left": SIM_HAND_LEFT, "object": SIM_OBJECT}
 #: Target name → the authors' colours on the real iCub (they had no left-hand marker).
 AUTHORS_TARGETS = {"hand": AUTHORS_HAND, "object": AUTHORS_OBJECT}
-VISION_RPC = "vision/rpc"
 #: parts whose encoders place the eyes
 EYE_PARTS = ("torso", "head")
 
@@ -157,7 +156,7 @@ class VisionService:
                 self._state_handler(part),
                 validate=self._state_validator(part),
             )
-        self.bus.serve(VISION_RPC, self._rpc)
+        self.bus.serve(keys.VISION_RPC, self._rpc)
 
     def _image_handler(self, eye: EyeName) -> Callable[[str, Image], None]:
         def on_image(_key: str, image: Image) -> None:
