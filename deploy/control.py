@@ -18,7 +18,7 @@ import zenoh
 
 from deploy import security
 from deploy.deployment import DeploymentError, load, resolve
-from deploy.supervisor import RPC_ALL, rpc_key
+from protocols import keys
 from protocols.bus import Bus, BusOptions, RouterUnreachableError, connect_within
 from protocols.rpc import RpcError, decode_reply, encode_request
 
@@ -76,7 +76,7 @@ def request(
     bus: Bus, op: str, deployment: str | None, timeout: float, **fields: Any
 ) -> list[dict[str, Any]]:
     """Send ``op`` to the supervisor(s); every answer as a map (``ok`` false: ``error``)."""
-    key = rpc_key(deployment) if deployment else RPC_ALL
+    key = keys.supervisor_rpc(deployment) if deployment else keys.SUPERVISOR_RPC_ALL
     answers = []
     # Every supervisor must get it, not only the nearest: target ALL, no consolidation.
     replies = bus.session.get(

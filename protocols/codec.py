@@ -1,10 +1,10 @@
 """Typed msgpack messages: strict decoding and JSON Schemas from one declaration.
 
-A message type is a frozen dataclass deriving from :class:`Message`. Its annotations are the
-schema: ``float`` (finite, ints accepted), ``int``, ``str``, ``bytes``, ``bool``,
-``list[float]``, ``list[str]``, ``Literal[...]``, a nested :class:`Record`, and ``X | None``.
-``field(metadata={"length": n})`` fixes a list's length. Cross-field rules go in
-``_check``. Every failure raises :class:`ProtocolError` naming the field and the problem.
+A message type is a frozen dataclass deriving from :class:`Message`; an rpc request's
+arguments are a :class:`Record` (see :mod:`protocols.rpc`). Their annotations are the schema
+(the types :func:`convert` knows); ``field(metadata={"length": n})`` fixes a list's length.
+Cross-field rules go in ``_check``. Every failure raises :class:`ProtocolError` naming the
+field and the problem.
 
 On the wire every message is a msgpack map with ``v`` (schema version), ``t`` (sim time, s)
 and ``seq``; unknown extra keys are ignored so that newer senders stay readable.
@@ -67,7 +67,7 @@ class Record:
                     values[f.name] = f.default
                     continue
                 raise ProtocolError(f"{path}: missing field")
-            values[f.name] = _convert(data[f.name], hints[f.name], path, f.metadata)
+            values[f.name] = convert(data[f.name], hints[f.name], path, f.metadata)
         try:
             obj = cls(**values)
         except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
@@ -188,7 +188,20 @@ def _number(value: Any, path: str) -> float:
     return x
 
 
-def _convert(value: Any, tp: Any, path: str, meta: typing.Mapping[str, Any]) -> Any:
+#: What a value must be, as said in an error (``got`` follows).
+_EXPECTED = {bool: "true or false", int: "an integer", str: "a string", bytes: "bytes"}
+
+
+def convert(value: Any, tp: Any, path: str, meta: typing.Mapping[str, Any] | None = None) -> Any:
+    """``value`` checked against the annotation ``tp``; raises ProtocolError naming ``path``.
+
+    The one validation of decoded data, for messages, rpc requests, controller parameters and
+    deployment files alike: ``float`` (finite, ints accepted), ``int``, ``str``, ``bytes``,
+    ``bool``, ``Literal[...]``, ``list[X]`` (``meta["length"]`` fixes its length),
+    ``tuple[X, ...]`` and ``tuple[A, B, …]`` (from lists), ``dict[str, X]``, a :class:`Record`,
+    and ``X | None``.
+    """
+    meta = meta or {}
     optional, tp = _is_optional(tp)
     if value is None:
         if optional:
@@ -197,10 +210,10 @@ def _convert(value: Any, tp: Any, path: str, meta: typing.Mapping[str, Any]) -> 
     origin = get_origin(tp)
     if tp is float:
         return _number(value, path)
-    if tp is bool or tp is int or tp is str or tp is bytes:
+    if tp in _EXPECTED:
         ok = isinstance(value, tp) and not (tp is int and isinstance(value, bool))
         if not ok:
-            raise ProtocolError(f"{path}: expected {tp.__name__}, got {_kind(value)}")
+            raise ProtocolError(f"{path}: expected {_EXPECTED[tp]}, got {_kind(value)}")
         return value
     if origin is Literal:
         if value not in get_args(tp):
@@ -214,10 +227,34 @@ def _convert(value: Any, tp: Any, path: str, meta: typing.Mapping[str, Any]) -> 
         if length is not None and len(value) != length:
             raise ProtocolError(f"{path}: expected {length} items, got {len(value)}")
         (item,) = get_args(tp)
-        return [_convert(x, item, f"{path}[{i}]", {}) for i, x in enumerate(value)]
+        return [convert(x, item, f"{path}[{i}]") for i, x in enumerate(value)]
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ProtocolError(f"{path}: expected a list, got {_kind(value)}")
+        items = get_args(tp)
+        if len(items) == 2 and items[1] is Ellipsis:
+            items = (items[0],) * len(value)
+        elif len(value) != len(items):
+            raise ProtocolError(f"{path}: expected {len(items)} values, got {len(value)}")
+        return tuple(
+            convert(x, item, f"{path}[{i}]")
+            for i, (x, item) in enumerate(zip(value, items, strict=True))
+        )
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ProtocolError(f"{path}: expected a map, got {_kind(value)}")
+        key_type, item = get_args(tp)
+        if key_type is not str:  # pragma: no cover - a bug in a declaration
+            raise TypeError(f"map keys must be str at {path}")
+        out = {}
+        for key, x in value.items():
+            if not isinstance(key, str):
+                raise ProtocolError(f"{path}: expected string keys, got {_kind(key)}")
+            out[key] = convert(x, item, f"{path}.{key}")
+        return out
     if isinstance(tp, type) and issubclass(tp, Record):
         return tp.from_dict(value, path)
-    raise TypeError(f"unsupported annotation {tp!r} at {path}")  # a bug in a message type
+    raise TypeError(f"unsupported annotation {tp!r} at {path}")  # a bug in a declaration
 
 
 def _schema_of(tp: Any, meta: typing.Mapping[str, Any]) -> dict[str, Any]:
@@ -239,6 +276,8 @@ def _schema_of(tp: Any, meta: typing.Mapping[str, Any]) -> dict[str, Any]:
         out = {"type": "array", "items": _schema_of(get_args(tp)[0], {})}
         if meta.get("length") is not None:
             out["minItems"] = out["maxItems"] = meta["length"]
+    elif origin is dict:
+        out = {"type": "object", "additionalProperties": _schema_of(get_args(tp)[1], {})}
     elif isinstance(tp, type) and issubclass(tp, Record):
         out = tp.json_schema()
     else:  # pragma: no cover

@@ -84,6 +84,14 @@ def alive(component: str) -> str:
 ALIVE_ALL = "aicub/alive/**"
 
 
+def supervisor_rpc(deployment: str) -> str:
+    """The control requests of the supervisor of ``deployment`` (``aicub ps|start|…``)."""
+    return f"supervisor/{deployment}/rpc"
+
+
+SUPERVISOR_RPC_ALL = "supervisor/*/rpc"
+
+
 def message_type_for(key: str) -> type[Message] | None:
     """The message type carried on ``key``, or None for a key outside the layout.
 

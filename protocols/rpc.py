@@ -1,20 +1,19 @@
 """Request/reply over zenoh queryables: msgpack maps with ``op``; replies with ``ok``.
 
-Part rpc (``<robot>/<part>/rpc``): ``info``, ``set_active_source`` (``source``), ``home``.
-World rpc (``<robot>/world/rpc``): ``set_object`` (``position`` or ``waypoints`` + ``times``),
-``set_marker_offset`` (``arm``, ``offset``), ``reset`` (optional ``pose``).
+A service declares its operations (:class:`Operations`; the stack's are in
+:mod:`protocols.services`) and checks every request against them.
 Replies: ``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``.
 """
 
 from __future__ import annotations
 
-import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import msgpack
 
-from protocols.codec import ProtocolError, unpack
+from protocols.codec import ProtocolError, Record, unpack
 
 
 class RpcError(RuntimeError):
@@ -23,36 +22,36 @@ class RpcError(RuntimeError):
 
 @dataclass(frozen=True)
 class Request:
-    """A decoded request: its ``op`` and the other fields."""
+    """A decoded request: its ``op`` and the other fields, not yet checked."""
 
     op: str
     args: dict[str, Any]
-
-    def string(self, name: str) -> str:
-        value = self.args.get(name)
-        if not isinstance(value, str) or not value:
-            raise ProtocolError(f"{self.op}.{name}: expected a non-empty string")
-        return value
-
-    def vector(self, name: str, length: int | None = None) -> list[float]:
-        """A list of finite floats (of ``length`` items if given)."""
-        return as_vector(self.args.get(name), f"{self.op}.{name}", length)
 
     def optional(self, name: str) -> Any:
         return self.args.get(name)
 
 
-def as_vector(value: Any, where: str, length: int | None = None) -> list[float]:
-    if not isinstance(value, (list, tuple)):
-        raise ProtocolError(f"{where}: expected a list of numbers")
-    if length is not None and len(value) != length:
-        raise ProtocolError(f"{where}: expected {length} numbers, got {len(value)}")
-    out = []
-    for i, x in enumerate(value):
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            raise ProtocolError(f"{where}[{i}]: expected a finite number, got {x!r}")
-        out.append(float(x))
-    return out
+@dataclass(frozen=True)
+class Operations:
+    """The operations one rpc service answers: op → the :class:`Record` of its arguments.
+
+    Declaring them is what checks them: :meth:`parse` validates a request's fields as strictly
+    as a message's (types, lengths, cross-field rules), so a bad request is refused with the
+    field at fault named ``<op>.<field>`` before any handler sees it.
+    """
+
+    service: str
+    requests: Mapping[str, type[Record]]
+
+    def parse(self, request: Request) -> Record:
+        """The request's arguments as its operation's record; raises ProtocolError."""
+        kind = self.requests.get(request.op)
+        if kind is None:
+            known = ", ".join(self.requests)
+            raise ProtocolError(
+                f"op: unknown operation {request.op!r} ({self.service} knows: {known})"
+            )
+        return kind.from_dict(request.args, request.op)
 
 
 def encode_request(op: str, **args: Any) -> bytes:

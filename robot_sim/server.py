@@ -49,7 +49,19 @@ from protocols.lockstep import (
     clock_tick,
 )
 from protocols.messages import JointCommand
-from protocols.rpc import Request, as_vector
+from protocols.rpc import Request
+from protocols.services import (
+    PART_RPC,
+    WORLD_RPC,
+    GetTruth,
+    Home,
+    PartInfo,
+    Reset,
+    SetActiveSource,
+    SetMarkerOffset,
+    SetObject,
+    WorldInfo,
+)
 from robot_sim import discrepancy, mjcf, poses
 from robot_sim.clock import Barrier, CommandSchedule, StepBudget
 from robot_sim.simulation import DEFAULT_OBJECT_POSITION, SimConfig, Simulation, noisy_joints
@@ -285,90 +297,56 @@ class SimServer:
         prefix = f"{self.robot}/{part}/"
 
         def handle(request: Request) -> Future[dict[str, Any]]:
-            if request.op == "info":
-                entries = request.optional("log")
-                if entries is not None and (
-                    isinstance(entries, bool) or not isinstance(entries, int)
-                ):
-                    raise ProtocolError("info.log: expected an integer number of log entries")
+            match PART_RPC.parse(request):
+                case PartInfo(log=entries):
 
-                def info() -> dict[str, Any]:
-                    out = board.info() if entries is None else board.info(entries)
-                    rejected = self.bus.rejections.snapshot()
-                    out["rejections"] = {k: n for k, n in rejected.items() if k.startswith(prefix)}
-                    return out
+                    def info() -> dict[str, Any]:
+                        out = board.info() if entries is None else board.info(entries)
+                        rejected = self.bus.rejections.snapshot()
+                        out["rejections"] = {
+                            k: n for k, n in rejected.items() if k.startswith(prefix)
+                        }
+                        return out
 
-                return self._in_physics(info)
-            if request.op == "set_active_source":
-                if "source" not in request.args:
-                    raise ProtocolError("set_active_source.source: missing (null or '' clears it)")
-                source = request.args["source"]
-                if source is not None and not isinstance(source, str):
-                    raise ProtocolError("set_active_source.source: expected a string or null")
+                    return self._in_physics(info)
+                case SetActiveSource(source=source, handover=handover):
 
-                handover = request.args.get("handover", False)
-                if not isinstance(handover, bool):
-                    raise ProtocolError("set_active_source.handover: expected true or false")
+                    def set_source() -> dict[str, Any]:
+                        board.set_active_source(source, handover)
+                        log.info("%s: active source %s", part, board.active_source or "(anyone)")
+                        return {
+                            "active_source": board.active_source,
+                            "pending_source": board.pending_source,
+                        }
 
-                def set_source() -> dict[str, Any]:
-                    board.set_active_source(source, handover)
-                    log.info("%s: active source %s", part, board.active_source or "(anyone)")
-                    return {
-                        "active_source": board.active_source,
-                        "pending_source": board.pending_source,
-                    }
-
-                return self._in_physics(set_source)
-            if request.op == "home":
-                return self._in_physics(lambda: self.sim.home(part))
-            raise ProtocolError(
-                f"op: unknown operation {request.op!r} (info, set_active_source, home)"
-            )
+                    return self._in_physics(set_source)
+                case Home():
+                    return self._in_physics(lambda: self.sim.home(part))
+            raise AssertionError(f"{request.op} is declared but not served")
 
         return handle
 
     def _world_rpc(self, request: Request) -> Future[dict[str, Any]]:
         sim = self.sim
-        op = request.op
-        if op == "set_object":
-            if "position" in request.args:
-                position = request.vector("position", 3)
+        match WORLD_RPC.parse(request):
+            case SetObject(position=list() as position):
                 return self._in_physics(lambda: sim.set_object(position))
-            if "waypoints" in request.args:
-                raw = request.args["waypoints"]
-                if not isinstance(raw, list):
-                    raise ProtocolError("set_object.waypoints: expected a list of 3-vectors")
-                waypoints = [
-                    as_vector(p, f"set_object.waypoints[{i}]", 3) for i, p in enumerate(raw)
-                ]
-                times = request.vector("times", len(waypoints))
+            case SetObject(waypoints=list() as waypoints, times=list() as times):
                 return self._in_physics(lambda: sim.set_object_path(waypoints, times))
-            raise ProtocolError("set_object: expected 'position' or 'waypoints' with 'times'")
-        if op == "set_marker_offset":
-            arm = request.string("arm")
-            offset = request.vector("offset", 3)
-            return self._in_physics(lambda: sim.set_marker_offset(arm, offset))
-        if op == "reset":
-            raw_pose = request.optional("pose")
-            if raw_pose is not None and not isinstance(raw_pose, dict):
-                raise ProtocolError("reset.pose: expected a map of joint id → rad")
-            try:
-                pose = poses.check_pose(raw_pose or {}, "reset.pose")
-            except ValueError as exc:
-                raise ProtocolError(str(exc)) from None
+            case SetMarkerOffset(arm=arm, offset=offset):
+                return self._in_physics(lambda: sim.set_marker_offset(arm, offset))
+            case Reset(pose=pose):
 
-            def reset() -> dict[str, Any]:
-                sim.reset(pose)
-                return {"pose": sim.layout.as_mapping(sim.layout.positions(sim.data))}
+                def reset() -> dict[str, Any]:
+                    sim.reset(pose or {})
+                    return {"pose": sim.layout.as_mapping(sim.layout.positions(sim.data))}
 
-            return self._in_physics(reset)
-        if op == "get_truth":
-            return self._in_physics(lambda: sim.truth(0).to_dict())
-        if op == "info":
-            return self._in_physics(self._world_info)
-        raise ProtocolError(
-            f"op: unknown operation {op!r} (set_object, set_marker_offset, reset, get_truth, info)"
-        )
+                return self._in_physics(reset)
+            case GetTruth():
+                return self._in_physics(lambda: sim.truth(0).to_dict())
+            case WorldInfo():
+                return self._in_physics(self._world_info)
+        raise AssertionError(f"{request.op} is declared but not served")
 
     def _clock_rpc(self, request: Request) -> Future[dict[str, Any]]:
         op = request.op

@@ -46,6 +46,7 @@ from protocols.messages import (
     WorldTruth,
 )
 from protocols.rpc import Request, decode_request, encode_request
+from protocols.services import PART_RPC, SUPERVISOR, VISION, WORLD_RPC, SetObject
 from tests.faults import mutated, mutations
 
 SETTINGS = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -322,18 +323,69 @@ def test_requests_decode_or_say_what_is_missing(fields):
 
 
 @SETTINGS
-@given(rpc_values, st.integers(0, 4))
-def test_request_arguments_are_checked_and_named(value, length):
+@given(rpc_values)
+def test_request_arguments_are_checked_and_named(value):
     request = Request("set_object", {"position": value})
-    good = isinstance(value, list) and len(value) == length and all(math.isfinite(x) for x in value)
+    good = isinstance(value, list) and len(value) == 3 and all(math.isfinite(x) for x in value)
     if good:
-        assert request.vector("position", length) == [float(x) for x in value]
+        assert WORLD_RPC.parse(request) == SetObject(position=[float(x) for x in value])
     else:
-        with pytest.raises(ProtocolError, match=r"set_object\.position"):
-            request.vector("position", length)
-    if not (isinstance(value, str) and value):
-        with pytest.raises(ProtocolError, match=r"set_object\.position: expected a non-empty"):
-            request.string("position")
+        with pytest.raises(ProtocolError, match=r"set_object(\.position|: expected 'position')"):
+            WORLD_RPC.parse(request)
+    marker = Request("set_marker_offset", {"arm": value, "offset": [0.0, 0.0, 0.0]})
+    if not isinstance(value, str):
+        with pytest.raises(ProtocolError, match=r"set_marker_offset\.arm: "):
+            WORLD_RPC.parse(marker)
+
+
+@pytest.mark.parametrize(
+    ("service", "op", "args", "needle"),
+    [
+        (PART_RPC, "explode", {}, "op: unknown operation 'explode' (part rpc knows: info, "),
+        (PART_RPC, "info", {"log": True}, "info.log: expected an integer, got bool"),
+        (PART_RPC, "set_active_source", {}, "set_active_source.source: missing field"),
+        (PART_RPC, "set_active_source", {"source": 3}, "set_active_source.source: expected a"),
+        (
+            PART_RPC,
+            "set_active_source",
+            {"source": "a", "handover": 1},
+            "set_active_source.handover: expected true or false, got int",
+        ),
+        (WORLD_RPC, "set_object", {"waypoints": [[0, 0, 0]]}, "set_object: times: missing"),
+        (
+            WORLD_RPC,
+            "set_object",
+            {"waypoints": [[0, 0]], "times": [1.0]},
+            "set_object: waypoints[0]: expected 3 items",
+        ),
+        (
+            WORLD_RPC,
+            "set_object",
+            {"waypoints": [[0, 0, 0]], "times": [1.0, 2.0]},
+            "set_object: times: expected 1 items",
+        ),
+        (WORLD_RPC, "reset", {"pose": [1.0]}, "reset.pose: expected a map, got list"),
+        (WORLD_RPC, "reset", {"pose": {"right_arm/knee": 0.3}}, "unknown joint 'right_arm/knee'"),
+        (
+            WORLD_RPC,
+            "reset",
+            {"pose": {"head/neck_yaw": "x"}},
+            "reset.pose.head/neck_yaw: expected",
+        ),
+        (VISION, "status", {}, "op: unknown operation 'status' (vision/rpc knows: info)"),
+        (SUPERVISOR, "start", {"name": ""}, "start: name: must not be empty"),
+        (
+            SUPERVISOR,
+            "swap",
+            {"part": "tail", "controller": "ik"},
+            "swap: part: unknown part 'tail'",
+        ),
+    ],
+)
+def test_declared_operations_name_the_field_at_fault(service, op, args, needle):
+    with pytest.raises(ProtocolError) as caught:
+        service.parse(Request(op, args))
+    assert needle in str(caught.value)
 
 
 # --- images that decode but are not what they claim --------------------------------------------

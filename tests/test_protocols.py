@@ -25,6 +25,7 @@ from protocols import (
     WorldTruth,
 )
 from protocols.rpc import RpcError, decode_reply, decode_request, encode_reply, encode_request
+from protocols.services import WORLD_RPC, SetObject
 
 EXAMPLES = [
     JointState(t=1.5, seq=3, names=["a", "b"], position=[0.1, -0.2], velocity=[0.0, 1.0]),
@@ -105,8 +106,8 @@ STATE = {"t": 0.0, "seq": 0, "names": ["a"], "position": [0.0], "velocity": [0.0
         ({**STATE, "position": [math.nan]}, "position[0]: not finite"),
         ({**STATE, "velocity": [math.inf]}, "velocity[0]: not finite"),
         ({k: v for k, v in STATE.items() if k != "names"}, "names: missing"),
-        ({**STATE, "seq": 1.5}, "seq: expected int"),
-        ({**STATE, "seq": True}, "seq: expected int"),
+        ({**STATE, "seq": 1.5}, "seq: expected an integer"),
+        ({**STATE, "seq": True}, "seq: expected an integer"),
         ({**STATE, "names": ["a", "a"], "position": [0, 0], "velocity": [0, 0]}, "repeated"),
     ],
 )
@@ -157,9 +158,9 @@ def test_extra_fields_are_ignored():
 def test_rpc_round_trip():
     req = decode_request(encode_request("set_object", position=[0.1, 0.2, 0.3]))
     assert req.op == "set_object"
-    assert req.vector("position", 3) == [0.1, 0.2, 0.3]
-    with pytest.raises(ProtocolError, match=r"set_object\.position"):
-        req.vector("position", 2)
+    assert WORLD_RPC.parse(req) == SetObject(position=[0.1, 0.2, 0.3])
+    with pytest.raises(ProtocolError, match=r"set_object\.position: expected 3 items, got 2"):
+        WORLD_RPC.parse(decode_request(encode_request("set_object", position=[0.1, 0.2])))
     with pytest.raises(ProtocolError, match="op"):
         decode_request(msgpack.packb({"x": 1}))
     assert decode_reply(encode_reply(True, value=3))["value"] == 3

@@ -47,7 +47,8 @@ from protocols.component import Lifecycle, run_component
 from protocols.joints import PARTS
 from protocols.lockstep import Participant, add_clock_argument
 from protocols.messages import Image, JointState
-from protocols.rpc import Request, RpcError
+from protocols.rpc import Request
+from protocols.services import VISION
 
 #: Target name → the key its Observations are published on.
 OBSERVATION_KEYS = {
@@ -195,8 +196,7 @@ class VisionService:
         return validate
 
     def _rpc(self, request: Request) -> dict[str, Any]:
-        if request.op != "info":
-            raise RpcError(f"unknown op {request.op!r} (vision/rpc knows: info)")
+        VISION.parse(request)  # info is its only operation
         return self.stats()
 
     # --- the worker ----------------------------------------------------------------------

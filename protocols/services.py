@@ -1,0 +1,203 @@
+"""The rpc services of the stack: each one's operations and the arguments each takes.
+
+| key                          | served by        | operations                                     |
+|------------------------------|------------------|------------------------------------------------|
+| ``<robot>/<part>/rpc``       | the robot server | ``info``, ``set_active_source``, ``home``      |
+| ``<robot>/world/rpc``        | the robot server | ``set_object``, ``set_marker_offset``,         |
+|                              |                  | ``reset``, ``get_truth``, ``info``             |
+| ``vision/rpc``               | vision           | ``info``                                       |
+| ``supervisor/<name>/rpc``    | the supervisor   | ``status``, ``start``, ``stop``, ``restart``,  |
+|                              |                  | ``swap``, ``down``                             |
+
+Units as on the rest of the wire: m, rad, s. A request's arguments are checked as strictly as
+a message (:meth:`protocols.rpc.Operations.parse`); extra fields are ignored.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from protocols.codec import ProtocolError, Record
+from protocols.joints import PARTS, split_joint_id
+from protocols.rpc import Operations
+
+
+def _not_empty(value: str, name: str) -> None:
+    if not value:
+        raise ProtocolError(f"{name}: must not be empty")
+
+
+# --- the robot server's parts: <robot>/<part>/rpc ---------------------------------------------
+
+
+@dataclass(frozen=True)
+class PartInfo(Record):
+    """The board's state: active source, obeyed and ignored command counts, the last ``log``
+    entries of its command log (None: the board's default number)."""
+
+    log: int | None = None
+
+
+@dataclass(frozen=True)
+class SetActiveSource(Record):
+    """Obey commands from ``source`` alone (None or "": from anyone). With ``handover`` the old
+    source stays obeyed until ``source``'s first command, which switches the part."""
+
+    source: str | None
+    handover: bool = False
+
+
+@dataclass(frozen=True)
+class Home(Record):
+    """Drive the part back to its start pose."""
+
+
+PART_RPC = Operations(
+    "part rpc", {"info": PartInfo, "set_active_source": SetActiveSource, "home": Home}
+)
+
+
+# --- the robot server's world: <robot>/world/rpc ----------------------------------------------
+
+
+@dataclass(frozen=True)
+class SetObject(Record):
+    """Put the object at ``position``, or move it through ``waypoints`` at ``times``."""
+
+    position: list[float] | None = field(default=None, metadata={"unit": "m", "length": 3})
+    waypoints: list[list[float]] | None = field(default=None, metadata={"unit": "m"})
+    times: list[float] | None = field(default=None, metadata={"unit": "s"})
+
+    def _check(self) -> None:
+        if self.position is not None:
+            return
+        if self.waypoints is None:
+            raise ProtocolError("expected 'position' or 'waypoints' with 'times'")
+        for i, point in enumerate(self.waypoints):
+            if len(point) != 3:
+                raise ProtocolError(f"waypoints[{i}]: expected 3 items, got {len(point)}")
+        if self.times is None:
+            raise ProtocolError("times: missing field (one per waypoint)")
+        if len(self.times) != len(self.waypoints):
+            raise ProtocolError(
+                f"times: expected {len(self.waypoints)} items, got {len(self.times)}"
+            )
+
+
+@dataclass(frozen=True)
+class SetMarkerOffset(Record):
+    """Move ``arm``'s hand marker to ``offset`` from the palm (the world checks both)."""
+
+    arm: str
+    offset: list[float] = field(metadata={"unit": "m", "length": 3})
+
+
+@dataclass(frozen=True)
+class Reset(Record):
+    """Reset the simulation to the start pose, with ``pose`` (joint id → rad) over it."""
+
+    pose: dict[str, float] | None = field(default=None, metadata={"unit": "rad"})
+
+    def _check(self) -> None:
+        for jid in self.pose or {}:
+            try:
+                split_joint_id(jid)
+            except ValueError:
+                raise ProtocolError(f"pose: unknown joint {jid!r}") from None
+
+
+@dataclass(frozen=True)
+class GetTruth(Record):
+    """The current WorldTruth, as a map."""
+
+
+@dataclass(frozen=True)
+class WorldInfo(Record):
+    """The simulation's settings and counters."""
+
+
+WORLD_RPC = Operations(
+    "world rpc",
+    {
+        "set_object": SetObject,
+        "set_marker_offset": SetMarkerOffset,
+        "reset": Reset,
+        "get_truth": GetTruth,
+        "info": WorldInfo,
+    },
+)
+
+
+# --- vision/rpc ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VisionInfo(Record):
+    """Vision's counters and latencies."""
+
+
+VISION = Operations("vision/rpc", {"info": VisionInfo})
+
+
+# --- supervisor/<deployment>/rpc -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Status(Record):
+    """Every process of the deployment and which component commands which part."""
+
+
+@dataclass(frozen=True)
+class ComponentRequest(Record):
+    """A request about the component ``name``."""
+
+    name: str
+
+    def _check(self) -> None:
+        _not_empty(self.name, "name")
+
+
+@dataclass(frozen=True)
+class Start(ComponentRequest):
+    """Start a stopped component and wait until it is live."""
+
+
+@dataclass(frozen=True)
+class Stop(ComponentRequest):
+    """Stop a component (SIGINT → SIGTERM → SIGKILL), for good."""
+
+
+@dataclass(frozen=True)
+class Restart(ComponentRequest):
+    """Stop a component and start it again."""
+
+
+@dataclass(frozen=True)
+class Swap(Record):
+    """Hand ``part`` to the controller ``controller`` (a controller kind or a component name)."""
+
+    part: str
+    controller: str
+
+    def _check(self) -> None:
+        if self.part not in PARTS:
+            raise ProtocolError(f"part: unknown part {self.part!r} (parts: {', '.join(PARTS)})")
+        _not_empty(self.controller, "controller")
+
+
+@dataclass(frozen=True)
+class Down(Record):
+    """Stop the whole deployment."""
+
+
+SUPERVISOR = Operations(
+    "supervisor",
+    {
+        "status": Status,
+        "start": Start,
+        "stop": Stop,
+        "restart": Restart,
+        "swap": Swap,
+        "down": Down,
+    },
+)
