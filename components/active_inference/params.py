@@ -10,18 +10,18 @@ field of view outside (0, 180)°, or a joint without limits raises
 from __future__ import annotations
 
 import dataclasses
-import math
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin, get_type_hints
+from typing import Any, Literal, get_type_hints
 
 import numpy as np
 
 from components.active_inference.free_energy import StepLimits, Variances
 from kinematics import PinholeCamera
+from protocols.codec import ProtocolError, convert
 from protocols.joints import PARTS, joint_id
 
 if sys.version_info >= (3, 11):
@@ -255,44 +255,8 @@ def _merge(base: Mapping[str, Any], update: Mapping[str, Any], where: str) -> di
 
 
 def _convert(value: Any, tp: Any, where: str) -> Any:
-    origin = get_origin(tp)
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParamsError(f"{where}: expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ParamsError(f"{where}: not finite")
-        return float(value)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ParamsError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ParamsError(f"{where}: expected an integer, got {value!r}")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise ParamsError(f"{where}: expected a string, got {value!r}")
-        return value
-    if origin is Literal:
-        if value not in get_args(tp):
-            raise ParamsError(f"{where}: {value!r} is not one of {list(get_args(tp))}")
-        return value
-    if origin is tuple:
-        if not isinstance(value, list):
-            raise ParamsError(f"{where}: expected a list, got {value!r}")
-        args = get_args(tp)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ParamsError(f"{where}: expected {len(args)} values, got {len(value)}")
-        return tuple(
-            _convert(v, a, f"{where}[{i}]")
-            for i, (v, a) in enumerate(zip(value, args, strict=True))
-        )
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise ParamsError(f"{where}: expected a table, got {value!r}")
-        _, item = get_args(tp)
-        return {str(k): _convert(v, item, f"{where}.{k}") for k, v in value.items()}
-    raise TypeError(f"unsupported parameter type {tp!r} at {where}")  # a bug here
+    """``value`` as the field type ``tp``, by the wire's own validation (protocols.codec)."""
+    try:
+        return convert(value, tp, where)
+    except ProtocolError as exc:
+        raise ParamsError(str(exc)) from None
