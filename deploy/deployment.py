@@ -64,8 +64,10 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+from deploy import security
 from protocols import keys
-from protocols.bus import endpoint_problem, key_expression_problem
+from protocols.bus import endpoint_problem
+from protocols.codec import ProtocolError, convert
 from protocols.joints import PARTS
 
 RestartMode = Literal["always", "on-failure", "never"]
@@ -506,61 +508,9 @@ def _publishers(t: _Table) -> dict[str, tuple[str, ...]]:
 
 
 def _check_security(d: Deployment) -> None:
-    """Cross-table rules: every user has a password; ACL names real components."""
-    where = f"{d.path} [security]"
-    if d.security.users_file is not None:
-        users = [("supervisor", d.supervisor.user)]
-        users += [(f"component {c.name!r}", d.user_of(c) or "") for c in d.components]
-        for who, user in users:
-            if user not in d.security.passwords:
-                raise DeploymentError(
-                    f"{where}: users_file {d.security.users_file} has no entry for user "
-                    f"{user!r} ({who})"
-                )
-    acl = d.security.access_control
-    if acl is not None:
-        names = [c.name for c in d.components]
-        for name in acl.command_publishers:
-            if name not in names:
-                raise DeploymentError(
-                    f"{where} [access_control]: command_publishers: {name!r} is not a component"
-                )
-        granted = [("open_keys", key) for key in acl.open_keys]
-        granted += [(f"publishers {key!r}", key) for key in acl.publishers]
-        for field_name, key in granted:
-            problem = _granted_key_problem(key, d.robot)
-            if problem:
-                raise DeploymentError(f"{where} [access_control]: {field_name}: {problem}")
-        for key, users in acl.publishers.items():
-            for user in users:
-                if user not in d.security.passwords:
-                    raise DeploymentError(
-                        f"{where} [access_control]: publishers {key!r}: user {user!r} is not in "
-                        f"users_file {d.security.users_file}"
-                    )
-    if d.security.tls is not None:
-        plain = [e for e in d.router.listen if not e.startswith(("tls/", "quic/"))]
-        if plain:
-            raise DeploymentError(
-                f"{d.path} [router]: listen: {plain} is not a tls/ endpoint but [security] tls "
-                "is set (the router would also accept unencrypted links)"
-            )
-
-
-def _granted_key_problem(key: str, robot: str) -> str | None:
-    """Why ``key`` cannot be granted to publishers beyond the derived ones (None: it can).
-
-    A key that intersects ``<robot>/*/command`` would let its users move the robot without
-    being command publishers.
-    """
-    import zenoh  # here, so that reading a deployment without access control does not load it
-
-    problem = key_expression_problem(key)
+    problem = security.deployment_problem(d)
     if problem is not None:
-        return problem
-    if zenoh.KeyExpr(key).intersects(zenoh.KeyExpr(keys.command(robot, "*"))):
-        return f"{key!r} includes command keys: name the component in command_publishers"
-    return None
+        raise DeploymentError(problem)
 
 
 def read_users_file(path: Path) -> dict[str, str]:
@@ -609,18 +559,18 @@ class _Table:
             self.fail(key, "missing")
         return default
 
-    def _typed(self, key: str, default: Any, kind: type | tuple[type, ...], what: str) -> Any:
+    def _typed(self, key: str, default: Any, tp: Any) -> Any:
+        """The field as the annotation ``tp``, checked as the wire checks its messages."""
         value = self._get(key, default)
         if value is default and default is not _REQUIRED:
             return value
-        if isinstance(value, bool) and kind is not bool:
-            self.fail(key, f"expected {what}, got a boolean")
-        if not isinstance(value, kind):
-            self.fail(key, f"expected {what}, got {type(value).__name__} {value!r}")
-        return value
+        try:
+            return convert(value, tp, f"field {key!r}")
+        except ProtocolError as exc:
+            raise DeploymentError(f"{self.where}: {exc}") from None
 
     def string(self, key: str, default: Any = _REQUIRED) -> str:
-        value = self._typed(key, default, str, "a string")
+        value = self._typed(key, default, str)
         if value is not None and not value:
             self.fail(key, "must not be empty")
         return value
@@ -635,19 +585,19 @@ class _Table:
         return value
 
     def number(self, key: str, default: Any = _REQUIRED) -> float:
-        value = float(self._typed(key, default, (int, float), "a number"))
-        if not value >= 0 or value == float("inf"):
-            self.fail(key, f"expected a finite number ≥ 0, got {value}")
+        value = self._typed(key, default, float)
+        if value < 0:
+            self.fail(key, f"expected a number ≥ 0, got {value}")
         return value
 
     def integer(self, key: str, default: Any = _REQUIRED, minimum: int = 0) -> int:
-        value = self._typed(key, default, int, "an integer")
+        value = self._typed(key, default, int)
         if value < minimum:
             self.fail(key, f"must be ≥ {minimum}, got {value}")
         return value
 
     def boolean(self, key: str, default: Any = _REQUIRED) -> bool:
-        return self._typed(key, default, bool, "true or false")
+        return self._typed(key, default, bool)
 
     def choice(self, key: str, choices: tuple[str, ...], default: Any = _REQUIRED) -> str:
         value = self.string(key, default)
@@ -656,11 +606,11 @@ class _Table:
         return value
 
     def strings(self, key: str, default: Any = _REQUIRED) -> list[str]:
-        value = self._typed(key, default, list, "a list of strings")
+        value = self._typed(key, default, list[str])
         for i, item in enumerate(value):
-            if not isinstance(item, str) or not item:
-                self.fail(key, f"item {i}: expected a non-empty string, got {item!r}")
-        return list(value)
+            if not item:
+                self.fail(key, f"item {i}: must not be empty")
+        return value
 
     def endpoints(self, key: str, default: Any = _REQUIRED) -> list[str]:
         value = self.strings(key, default)
@@ -671,11 +621,7 @@ class _Table:
         return value
 
     def string_map(self, key: str) -> dict[str, str]:
-        value = self._typed(key, {}, Mapping, "a table of strings")
-        for k, v in value.items():
-            if not isinstance(v, str):
-                self.fail(key, f"{k}: expected a string, got {type(v).__name__} {v!r}")
-        return dict(value)
+        return self._typed(key, {}, dict[str, str])
 
     def path(self, key: str, directory: Path) -> Path | None:
         value = self.optional_string(key)

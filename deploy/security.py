@@ -40,10 +40,13 @@ list has no such hole: a wildcard put is included in none of the allowed keys an
 from __future__ import annotations
 
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from deploy.deployment import Component, Deployment
-from protocols.bus import BusOptions
+from protocols import keys
+from protocols.bus import BusOptions, key_expression_problem
+
+if TYPE_CHECKING:  # deploy.deployment checks a deployment's security with this module
+    from deploy.deployment import Component, Deployment
 
 #: Zenoh ACL message kinds.
 DECLARATIONS = [
@@ -151,6 +154,65 @@ def access_control(d: Deployment) -> dict[str, Any]:
         "subjects": subjects,
         "policies": policies,
     }
+
+
+def deployment_problem(d: Deployment) -> str | None:
+    """What makes the security settings of ``d`` unusable (None: nothing): a user without a
+    password, access control naming what is not a component, a granted key that includes the
+    command keys, TLS beside plain endpoints. Names the file, the table and the field."""
+    where = f"{d.path} [security]"
+    if d.security.users_file is not None:
+        users = [("supervisor", d.supervisor.user)]
+        users += [(f"component {c.name!r}", d.user_of(c) or "") for c in d.components]
+        for who, user in users:
+            if user not in d.security.passwords:
+                return (
+                    f"{where}: users_file {d.security.users_file} has no entry for user "
+                    f"{user!r} ({who})"
+                )
+    acl = d.security.access_control
+    if acl is not None:
+        names = [c.name for c in d.components]
+        for name in acl.command_publishers:
+            if name not in names:
+                return f"{where} [access_control]: command_publishers: {name!r} is not a component"
+        granted = [("open_keys", key) for key in acl.open_keys]
+        granted += [(f"publishers {key!r}", key) for key in acl.publishers]
+        for field_name, key in granted:
+            problem = _granted_key_problem(key, d.robot)
+            if problem:
+                return f"{where} [access_control]: {field_name}: {problem}"
+        for key, users in acl.publishers.items():
+            for user in users:
+                if user not in d.security.passwords:
+                    return (
+                        f"{where} [access_control]: publishers {key!r}: user {user!r} is not in "
+                        f"users_file {d.security.users_file}"
+                    )
+    if d.security.tls is not None:
+        plain = [e for e in d.router.listen if not e.startswith(("tls/", "quic/"))]
+        if plain:
+            return (
+                f"{d.path} [router]: listen: {plain} is not a tls/ endpoint but [security] tls "
+                "is set (the router would also accept unencrypted links)"
+            )
+    return None
+
+
+def _granted_key_problem(key: str, robot: str) -> str | None:
+    """Why ``key`` cannot be granted to publishers beyond the derived ones (None: it can).
+
+    A key that intersects ``<robot>/*/command`` would let its users move the robot without
+    being command publishers.
+    """
+    import zenoh  # here, so that reading a deployment without access control does not load it
+
+    problem = key_expression_problem(key)
+    if problem is not None:
+        return problem
+    if zenoh.KeyExpr(key).intersects(zenoh.KeyExpr(keys.command(robot, "*"))):
+        return f"{key!r} includes command keys: name the component in command_publishers"
+    return None
 
 
 def _rule(name: str, messages: list[str], key_exprs: list[str], flow: str = "ingress") -> dict:

@@ -119,7 +119,7 @@ def test_each_component_user_publishes_only_what_its_component_does(tmp_path):
         ('open_keys = ["**"]', "open_keys: '**' includes command keys"),
         ('publishers = { "a//b" = ["op"] }', "'a//b' is not a zenoh key expression (Invalid"),
         ('publishers = { "x/**" = ["nobody"] }', "user 'nobody' is not in users_file"),
-        ('publishers = { "x/**" = "op" }', "expected a list of strings"),
+        ('publishers = { "x/**" = "op" }', "field 'x/**': expected a list, got str"),
     ],
 )
 def test_granted_keys_and_users_are_checked(tmp_path, grants, problem):
