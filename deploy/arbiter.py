@@ -26,7 +26,7 @@ from deploy.units import StartError, Unit
 from protocols import keys
 from protocols.bus import Bus
 from protocols.messages import Belief
-from protocols.rpc import RpcError, decode_reply, encode_request
+from protocols.rpc import RpcError, encode_request
 
 log = logging.getLogger("aicub.arbiter")
 
@@ -225,23 +225,12 @@ class Arbiter:
         """Send ``set_active_source`` to every part at once; part → error (None: done)."""
         assert self.bus is not None
         payload = encode_request("set_active_source", source=source, handover=handover)
-        pending = {
-            p: self.bus.session.get(keys.part_rpc(self.robot, p), payload=payload, timeout=2.0)
+        rpc = {p: keys.part_rpc(self.robot, p) for p in parts}
+        outcomes = self.bus.call_each({rpc[p]: payload for p in parts})
+        return {
+            p: str(outcomes[rpc[p]]) if isinstance(outcomes[rpc[p]], RpcError) else None
             for p in parts
         }
-        errors: dict[str, str | None] = {}
-        for p, replies in pending.items():
-            errors[p] = "no reply (is the robot server running?)"
-            for reply in replies:
-                try:
-                    if reply.ok is None:
-                        raise RpcError(reply.err.payload.to_bytes().decode(errors="replace"))
-                    decode_reply(reply.ok.payload.to_bytes())
-                    errors[p] = None
-                except RpcError as exc:
-                    errors[p] = str(exc)
-                break
-        return errors
 
     def _wait_switched(
         self, parts: list[str], source: str, timeout: float

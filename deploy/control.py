@@ -14,13 +14,11 @@ import sys
 import time
 from typing import Any
 
-import zenoh
-
 from deploy import security
 from deploy.deployment import DeploymentError, load, resolve
 from protocols import keys
 from protocols.bus import Bus, BusOptions, RouterUnreachableError, connect_within
-from protocols.rpc import RpcError, decode_reply, encode_request
+from protocols.rpc import RpcError, encode_request
 
 #: Seconds to wait for the answer: starting a component waits until it is live.
 TIMEOUTS = {
@@ -77,24 +75,8 @@ def request(
 ) -> list[dict[str, Any]]:
     """Send ``op`` to the supervisor(s); every answer as a map (``ok`` false: ``error``)."""
     key = keys.supervisor_rpc(deployment) if deployment else keys.SUPERVISOR_RPC_ALL
-    answers = []
-    # Every supervisor must get it, not only the nearest: target ALL, no consolidation.
-    replies = bus.session.get(
-        key,
-        payload=encode_request(op, **fields),
-        timeout=timeout,
-        target=zenoh.QueryTarget.ALL,
-        consolidation=zenoh.ConsolidationMode.NONE,
-    )
-    for reply in replies:
-        if reply.ok is None:
-            answers.append({"ok": False, "error": reply.err.payload.to_bytes().decode()})
-            continue
-        try:
-            answers.append(decode_reply(reply.ok.payload.to_bytes()))
-        except RpcError as exc:
-            answers.append({"ok": False, "error": str(exc)})
-    return answers
+    outcomes = bus.call_all(key, encode_request(op, **fields), timeout)
+    return [{"ok": False, "error": str(o)} if isinstance(o, RpcError) else o for o in outcomes]
 
 
 def _run(prog: str, description: str, op: str, argv: list[str] | None, **extra: Any) -> int:

@@ -16,7 +16,7 @@ import logging
 import re
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import Future
 from dataclasses import dataclass, field, replace
 from typing import Any, TypeVar
@@ -388,11 +388,42 @@ class Bus:
 
     def call(self, key: str, payload: bytes, timeout: float = 2.0) -> dict[str, Any]:
         """Send a request and return the first reply's map; raises RpcError."""
-        for reply in self.session.get(key, payload=payload, timeout=timeout):
-            if reply.ok is not None:
-                return decode_reply(reply.ok.payload.to_bytes())
-            raise RpcError(f"{key}: {reply.err.payload.to_bytes()!r}")
-        raise RpcError(f"{key}: no reply within {timeout} s (is the component running?)")
+        outcome = self.call_each({key: payload}, timeout)[key]
+        if isinstance(outcome, RpcError):
+            raise outcome
+        return outcome
+
+    def call_each(
+        self, requests: Mapping[str, bytes], timeout: float = 2.0
+    ) -> dict[str, dict[str, Any] | RpcError]:
+        """Send each key its request, all at once (so that their servers work in parallel),
+        then wait for every first reply: key → the reply's map, or the RpcError it came to."""
+        pending = {
+            key: self.session.get(key, payload=payload, timeout=timeout)
+            for key, payload in requests.items()
+        }
+        outcomes: dict[str, dict[str, Any] | RpcError] = {}
+        for key, replies in pending.items():
+            outcomes[key] = RpcError(
+                f"{key}: no reply within {timeout} s (is the component running?)"
+            )
+            for reply in replies:
+                outcomes[key] = _outcome(key, reply)
+                break
+        return outcomes
+
+    def call_all(self, key: str, payload: bytes, timeout: float) -> list[dict[str, Any] | RpcError]:
+        """Send a request to every queryable on ``key`` (e.g. every supervisor of
+        ``supervisor/*/rpc``, not only the nearest) and gather all their replies until
+        ``timeout``: each reply's map, or the RpcError it came to."""
+        replies = self.session.get(
+            key,
+            payload=payload,
+            timeout=timeout,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+        )
+        return [_outcome(key, reply) for reply in replies]
 
     # --- liveliness ------------------------------------------------------------------------
 
@@ -408,6 +439,16 @@ class Bus:
             if reply.ok is not None:
                 names.append(str(reply.ok.key_expr).removeprefix(prefix))
         return sorted(names)
+
+
+def _outcome(key: str, reply: zenoh.Reply) -> dict[str, Any] | RpcError:
+    """A reply's map, or the RpcError it is (``ok: false``, or an error from zenoh)."""
+    try:
+        if reply.ok is None:
+            raise RpcError(f"{key}: {reply.err.payload.to_bytes().decode(errors='replace')}")
+        return decode_reply(reply.ok.payload.to_bytes())
+    except RpcError as exc:
+        return exc
 
 
 def connect_within(options: BusOptions, timeout_s: float) -> Bus:
