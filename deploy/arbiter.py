@@ -27,6 +27,7 @@ from protocols import keys
 from protocols.bus import Bus
 from protocols.messages import Belief
 from protocols.rpc import RpcError, encode_request
+from protocols.services import SwapReply
 
 log = logging.getLogger("aicub.arbiter")
 
@@ -57,8 +58,9 @@ class Processes(Protocol):
 class Arbiter:
     """Keeps every part's active source: the component in charge of it."""
 
-    def __init__(self, processes: Processes, robot: str) -> None:
+    def __init__(self, processes: Processes, deployment: str, robot: str) -> None:
         self.processes = processes
+        self.deployment = deployment  # named in its replies
         self.robot = robot
         self.bus: Bus | None = None  # the supervisor's, once it is on the router
         self.in_charge: dict[str, str] = {}  # part → component that is its active source
@@ -107,7 +109,7 @@ class Arbiter:
 
     # --- swap ------------------------------------------------------------------------------
 
-    def swap(self, part: str, kind: str) -> dict[str, Any]:
+    def swap(self, part: str, kind: str) -> SwapReply:
         """Hand ``part`` (and every other part the new controller commands) to the
         controller of ``kind`` (a ``controller`` label or a component name).
 
@@ -186,15 +188,16 @@ class Arbiter:
             ready - live,
             handed - ready,
         )
-        return {
-            "from": old.name if old else None,
-            "to": new.name,
-            "parts": switched,
-            "start_s": live - t0,
-            "estimate_s": ready - live,
-            "handover_s": handed - ready,
-            "stop_old_s": time.monotonic() - handed,
-        }
+        return SwapReply(
+            deployment=self.deployment,
+            previous=old.name if old else None,
+            to=new.name,
+            parts=switched,
+            start_s=live - t0,
+            estimate_s=ready - live,
+            handover_s=handed - ready,
+            stop_old_s=time.monotonic() - handed,
+        )
 
     def _hand_over(self, parts: list[str], old: Unit | None, new: Unit) -> list[str]:
         """Make ``new`` the active source of ``parts`` with the robot's handover: the old

@@ -18,7 +18,9 @@ from deploy import security
 from deploy.deployment import DeploymentError, load, resolve
 from protocols import keys
 from protocols.bus import Bus, BusOptions, RouterUnreachableError, connect_within
+from protocols.codec import ProtocolError
 from protocols.rpc import RpcError, encode_request
+from protocols.services import SUPERVISOR, ComponentReply, DownReply, StatusReply, SwapReply
 
 #: Seconds to wait for the answer: starting a component waits until it is live.
 TIMEOUTS = {
@@ -101,49 +103,48 @@ def _print(op: str, answer: dict[str, Any]) -> None:
     if not answer["ok"]:
         print(f"error: {answer['error']}", file=sys.stderr)
         return
-    if op == "status":
-        print(format_status(answer))
-    elif op == "swap":
-        print(
-            f"{answer['deployment']}: {', '.join(answer['parts'])}: {answer['from']} → "
-            f"{answer['to']} (new controller live after {answer['start_s']:.2f} s, state "
-            f"estimate after {answer['estimate_s']:.2f} s more, handover "
-            f"{1000 * answer['handover_s']:.0f} ms)"
-        )
-    elif op == "down":
-        print(f"{answer['deployment']}: stopping (pids {answer['pids']})")
-    else:
-        c = answer["component"]
-        print(
-            f"{answer['deployment']}: {c['name']} {c['state']}"
-            + (f" (pid {c['pid']})" if c["pid"] else "")
-        )
-        if answer.get("parts_without_controller"):
-            print(f"  no controller now for: {', '.join(answer['parts_without_controller'])}")
+    try:
+        reply = SUPERVISOR.parse_reply(op, answer)
+    except ProtocolError as exc:  # a supervisor of another version
+        print(f"error: unexpected reply ({exc})", file=sys.stderr)
+        return
+    match reply:
+        case StatusReply():
+            print(format_status(reply))
+        case SwapReply():
+            print(
+                f"{reply.deployment}: {', '.join(reply.parts)}: {reply.previous} → {reply.to} "
+                f"(new controller live after {reply.start_s:.2f} s, state estimate after "
+                f"{reply.estimate_s:.2f} s more, handover {1000 * reply.handover_s:.0f} ms)"
+            )
+        case DownReply():
+            print(f"{reply.deployment}: stopping (pids {reply.pids})")
+        case ComponentReply(component=c):
+            print(f"{reply.deployment}: {c.name} {c.state}" + (f" (pid {c.pid})" if c.pid else ""))
+            if reply.parts_without_controller:
+                print(f"  no controller now for: {', '.join(reply.parts_without_controller)}")
 
 
-def format_status(status: dict[str, Any]) -> str:
+def format_status(status: StatusReply) -> str:
     lines = [
-        f"deployment {status['deployment']}  run {status['run_dir']}  supervisor pid "
-        f"{status['pid']}" + (f"  ({status['busy']})" if status["busy"] else "")
+        f"deployment {status.deployment}  run {status.run_dir}  supervisor pid "
+        f"{status.pid}" + (f"  ({status.busy})" if status.busy else "")
     ]
     rows = [("NAME", "STATE", "PID", "ALIVE", "RESTARTS", "UPTIME", "PARTS", "LAST EXIT")]
-    for u in status["units"]:
-        alive = "-" if u["alive"] is None else ("yes" if u["alive"] else "no")
-        uptime = f"{u['uptime_s']:.1f}s" if u["uptime_s"] is not None else "-"
-        parts = [
-            p + ("*" if status["in_charge"].get(p) == u["name"] else "") for p in u["controls"]
-        ]
+    for u in status.units:
+        alive = "-" if u.alive is None else ("yes" if u.alive else "no")
+        uptime = f"{u.uptime_s:.1f}s" if u.uptime_s is not None else "-"
+        parts = [p + ("*" if status.in_charge.get(p) == u.name else "") for p in u.controls]
         rows.append(
             (
-                u["name"],
-                u["state"],
-                str(u["pid"] or "-"),
+                u.name,
+                u.state,
+                str(u.pid or "-"),
                 alive,
-                str(u["restarts"]),
+                str(u.restarts),
                 uptime,
                 ",".join(parts) or "-",
-                u["failure"] or u["last_exit"] or "",
+                u.failure or u.last_exit or "",
             )
         )
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]) - 1)]

@@ -56,7 +56,18 @@ from protocols.bus import Bus, RouterUnreachableError, connect_within, endpoint_
 from protocols.codec import ProtocolError, Record
 from protocols.component import setup_logging
 from protocols.rpc import Request, RpcError
-from protocols.services import SUPERVISOR, Down, Restart, Start, Status, Stop, Swap
+from protocols.services import (
+    SUPERVISOR,
+    ComponentReply,
+    Down,
+    DownReply,
+    Restart,
+    Start,
+    Status,
+    StatusReply,
+    Stop,
+    Swap,
+)
 
 log = logging.getLogger("aicub.supervisor")
 
@@ -85,7 +96,7 @@ class Supervisor:
             self.units["router"] = Unit("router", deployment.router.restart, start_timeout_s=20.0)
         for c in deployment.components:
             self.units[c.name] = Unit(c.name, c.restart, c.start_timeout_s, spec=c)
-        self.arbiter = Arbiter(self, deployment.robot)
+        self.arbiter = Arbiter(self, deployment.name, deployment.robot)
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -406,7 +417,7 @@ class Supervisor:
             call = SUPERVISOR.parse(request)
             if busy and not isinstance(call, (Status, Down)):
                 raise RpcError(f"busy ({busy}); try again")
-            reply.set_result({"deployment": self.d.name, **self._run(call)})
+            reply.set_result(self._run(call).to_dict())
         except (ProtocolError, RpcError, StartError) as exc:
             reply.set_exception(RpcError(f"{self.d.name}: {exc}"))
         except Exception as exc:
@@ -415,42 +426,42 @@ class Supervisor:
         finally:
             self.busy = busy
 
-    def _run(self, call: Record) -> dict[str, Any]:
-        now = time.monotonic
+    def _run(self, call: Record) -> Record:
+        name, now = self.d.name, time.monotonic
         match call:
             case Status():
-                return {
-                    "run_dir": str(self.run_dir),
-                    "pid": os.getpid(),
-                    "busy": self.busy,
-                    "in_charge": dict(self.arbiter.in_charge),
-                    "units": [u.status(now()) for u in self.units.values()],
-                }
-            case Start(name=name):
-                unit = self._component(name)
+                return StatusReply(
+                    deployment=name,
+                    run_dir=str(self.run_dir),
+                    pid=os.getpid(),
+                    busy=self.busy,
+                    in_charge=dict(self.arbiter.in_charge),
+                    units=[u.status(now()) for u in self.units.values()],
+                )
+            case Start(name=component):
+                unit = self._component(component)
                 self.busy = f"starting {unit.name}"
                 self.start(unit)
-                return {"component": unit.status(now())}
-            case Stop(name=name):
-                unit = self._component(name)
+                return ComponentReply(name, unit.status(now()))
+            case Stop(name=component):
+                unit = self._component(component)
                 self.busy = f"stopping {unit.name}"
                 if unit.state == "stopped":
                     raise RpcError(f"{unit.name} is not running")
                 self.stop(unit)
-                orphaned = self.arbiter.parts_of(unit.name)
-                return {"component": unit.status(now()), "parts_without_controller": orphaned}
-            case Restart(name=name):
-                unit = self._component(name)
+                return ComponentReply(name, unit.status(now()), self.arbiter.parts_of(unit.name))
+            case Restart(name=component):
+                unit = self._component(component)
                 self.busy = f"restarting {unit.name}"
                 self.stop(unit)
                 self.start(unit)
-                return {"component": unit.status(now())}
+                return ComponentReply(name, unit.status(now()))
             case Swap(part=part, controller=kind):
                 self.busy = f"swapping {part} to {kind}"
                 return self.arbiter.swap(part, kind)
             case Down():
                 self.stopping.set()
-                return {"pids": [u.child.pid for u in self.units.values() if u.child]}
+                return DownReply(name, [u.child.pid for u in self.units.values() if u.child])
         raise AssertionError(f"{type(call).__name__} is declared but not served")
 
     def _component(self, name: str) -> Unit:

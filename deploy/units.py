@@ -4,10 +4,10 @@ start."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 from deploy.deployment import Component, RestartPolicy
 from deploy.processes import Child
+from protocols.services import UnitState, UnitStatus
 
 
 class StartError(RuntimeError):
@@ -22,7 +22,7 @@ class Unit:
     policy: RestartPolicy
     start_timeout_s: float
     spec: Component | None = None  # None: the router
-    state: str = "stopped"  # stopped starting running backoff failed exited
+    state: UnitState = "stopped"
     wanted: bool = False
     child: Child | None = None
     restart_times: list[float] = field(default_factory=list)
@@ -33,20 +33,20 @@ class Unit:
     last_exit: str | None = None
     failure: str | None = None
 
-    def status(self, now: float) -> dict[str, Any]:
+    def status(self, now: float) -> UnitStatus:
         child = self.child
-        return {
-            "name": self.name,
-            "state": self.state,
-            "pid": child.pid if child else None,
-            "alive": self.alive if self.spec else None,
-            "restarts": self.restarts,
-            "uptime_s": round(now - child.started, 3) if child else None,
-            "last_exit": self.last_exit,
-            "failure": self.failure,
-            "controls": list(self.spec.controls) if self.spec else [],
-            "controller": self.spec.controller if self.spec else None,
-        }
+        return UnitStatus(
+            name=self.name,
+            state=self.state,
+            pid=child.pid if child else None,
+            alive=self.alive if self.spec else None,
+            restarts=self.restarts,
+            uptime_s=round(now - child.started, 3) if child else None,
+            last_exit=self.last_exit,
+            failure=self.failure,
+            controls=list(self.spec.controls) if self.spec else [],
+            controller=self.spec.controller if self.spec else None,
+        )
 
     def why(self) -> str:
         """What went wrong, with the process's last line of output."""

@@ -2,7 +2,8 @@
 
 A message type is a frozen dataclass deriving from :class:`Message`; an rpc request's
 arguments are a :class:`Record` (see :mod:`protocols.rpc`). Their annotations are the schema
-(the types :func:`convert` knows); ``field(metadata={"length": n})`` fixes a list's length.
+(the types :func:`convert` knows); ``field(metadata={"length": n})`` fixes a list's length,
+``{"wire": key}`` names a field whose key is a Python keyword.
 Cross-field rules go in ``_check``. Every failure raises :class:`ProtocolError` naming the
 field and the problem.
 
@@ -47,11 +48,7 @@ class Record:
         """Cross-field validation; raise ProtocolError. Called after field decoding."""
 
     def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            out[f.name] = value.to_dict() if isinstance(value, Record) else value
-        return out
+        return {_wire_name(f): _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
     @classmethod
     def from_dict(cls: type[M], data: Any, where: str = "") -> M:
@@ -61,13 +58,14 @@ class Record:
         hints = _hints(cls)
         values: dict[str, Any] = {}
         for f in dataclasses.fields(cls):
-            path = f"{where}.{f.name}" if where else f.name
-            if f.name not in data:
+            name = _wire_name(f)
+            path = f"{where}.{name}" if where else name
+            if name not in data:
                 if f.default is not dataclasses.MISSING:
                     values[f.name] = f.default
                     continue
                 raise ProtocolError(f"{path}: missing field")
-            values[f.name] = convert(data[f.name], hints[f.name], path, f.metadata)
+            values[f.name] = convert(data[name], hints[f.name], path, f.metadata)
         try:
             obj = cls(**values)
         except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
@@ -85,9 +83,9 @@ class Record:
         props: dict[str, Any] = {}
         required: list[str] = []
         for f in dataclasses.fields(cls):
-            props[f.name] = _schema_of(hints[f.name], f.metadata)
+            props[_wire_name(f)] = _schema_of(hints[f.name], f.metadata)
             if f.default is dataclasses.MISSING:
-                required.append(f.name)
+                required.append(_wire_name(f))
         schema: dict[str, Any] = {"type": "object", "properties": props, "required": required}
         if cls.__doc__:
             schema["description"] = " ".join(cls.__doc__.split())
@@ -156,6 +154,21 @@ def unpack(payload: bytes | bytearray | memoryview, what: str, bounded: bool = T
         raise ProtocolError(
             f"{what}: not msgpack or beyond the size limits ({type(exc).__name__}: {exc})"
         ) from None
+
+
+def _wire_name(f: dataclasses.Field) -> str:
+    """A field's key on the wire: its name, or ``metadata["wire"]`` for a key that is a Python
+    keyword (``from``)."""
+    return f.metadata.get("wire", f.name)
+
+
+def _plain(value: Any) -> Any:
+    """A field's value as msgpack data: records (also in lists) as maps."""
+    if isinstance(value, Record):
+        return value.to_dict()
+    if isinstance(value, list):
+        return [_plain(x) for x in value]
+    return value
 
 
 def _kind(value: Any) -> str:

@@ -8,7 +8,7 @@ Replies: ``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import msgpack
@@ -42,6 +42,9 @@ class Operations:
 
     service: str
     requests: Mapping[str, type[Record]]
+    #: op → the record of its reply's fields (beside ``ok``); an op without one answers a
+    #: free-form report (e.g. ``info``'s counters).
+    replies: Mapping[str, type[Record]] = field(default_factory=dict)
 
     def parse(self, request: Request) -> Record:
         """The request's arguments as its operation's record; raises ProtocolError."""
@@ -52,6 +55,11 @@ class Operations:
                 f"op: unknown operation {request.op!r} ({self.service} knows: {known})"
             )
         return kind.from_dict(request.args, request.op)
+
+    def parse_reply(self, op: str, reply: Mapping[str, Any]) -> Record:
+        """A reply map (``decode_reply``'s) as ``op``'s reply record; raises ProtocolError
+        naming the field as ``<op> reply.<field>``."""
+        return self.replies[op].from_dict(dict(reply), f"{op} reply")
 
 
 def encode_request(op: str, **args: Any) -> bytes:

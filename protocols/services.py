@@ -16,6 +16,7 @@ a message (:meth:`protocols.rpc.Operations.parse`); extra fields are ignored.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from protocols.codec import ProtocolError, Record
 from protocols.joints import PARTS, split_joint_id
@@ -190,6 +191,68 @@ class Down(Record):
     """Stop the whole deployment."""
 
 
+#: A supervised process's state, as ``aicub ps`` shows it.
+UnitState = Literal["stopped", "starting", "running", "backoff", "failed", "exited"]
+
+
+@dataclass(frozen=True)
+class UnitStatus(Record):
+    """One supervised process: the router (``alive`` None, no ``controls``) or a component."""
+
+    name: str
+    state: UnitState
+    pid: int | None
+    alive: bool | None
+    restarts: int
+    uptime_s: float | None = field(metadata={"unit": "s"})
+    last_exit: str | None
+    failure: str | None
+    controls: list[str]
+    controller: str | None
+
+
+@dataclass(frozen=True)
+class StatusReply(Record):
+    deployment: str
+    run_dir: str
+    pid: int
+    busy: str | None
+    #: part → the component that is its active source
+    in_charge: dict[str, str]
+    units: list[UnitStatus]
+
+
+@dataclass(frozen=True)
+class ComponentReply(Record):
+    """The component after ``start``, ``stop`` or ``restart``; after ``stop``, the parts it
+    commanded, which no controller commands now."""
+
+    deployment: str
+    component: UnitStatus
+    parts_without_controller: list[str] | None = None
+
+
+@dataclass(frozen=True)
+class SwapReply(Record):
+    """Who handed which parts to whom, and how long each step took."""
+
+    deployment: str
+    previous: str | None = field(metadata={"wire": "from"})
+    to: str
+    parts: list[str]
+    start_s: float = field(metadata={"unit": "s"})
+    estimate_s: float = field(metadata={"unit": "s"})
+    handover_s: float = field(metadata={"unit": "s"})
+    stop_old_s: float = field(metadata={"unit": "s"})
+
+
+@dataclass(frozen=True)
+class DownReply(Record):
+    deployment: str
+    #: the processes being stopped
+    pids: list[int]
+
+
 SUPERVISOR = Operations(
     "supervisor",
     {
@@ -199,5 +262,13 @@ SUPERVISOR = Operations(
         "restart": Restart,
         "swap": Swap,
         "down": Down,
+    },
+    replies={
+        "status": StatusReply,
+        "start": ComponentReply,
+        "stop": ComponentReply,
+        "restart": ComponentReply,
+        "swap": SwapReply,
+        "down": DownReply,
     },
 )

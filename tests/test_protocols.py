@@ -25,7 +25,14 @@ from protocols import (
     WorldTruth,
 )
 from protocols.rpc import RpcError, decode_reply, decode_request, encode_reply, encode_request
-from protocols.services import WORLD_RPC, SetObject
+from protocols.services import (
+    SUPERVISOR,
+    WORLD_RPC,
+    SetObject,
+    StatusReply,
+    SwapReply,
+    UnitStatus,
+)
 
 EXAMPLES = [
     JointState(t=1.5, seq=3, names=["a", "b"], position=[0.1, -0.2], velocity=[0.0, 1.0]),
@@ -221,3 +228,16 @@ json_values = st.recursive(
 def test_random_maps_raise_only_protocol_errors(type_name, fields):
     with contextlib.suppress(ProtocolError):
         MESSAGE_TYPES[type_name].decode(msgpack.packb(fields, use_bin_type=True))
+
+
+def test_declared_replies_round_trip_and_name_what_is_missing():
+    unit = UnitStatus("arm", "running", 42, True, 0, 1.5, None, None, ["right_arm"], "aic")
+    status = StatusReply("reach", "/runs/1", 7, None, {"right_arm": "arm"}, [unit])
+    wire = decode_reply(encode_reply(True, **status.to_dict()))
+    assert SUPERVISOR.parse_reply("status", wire) == status
+    swap = SwapReply("reach", "arm", "ik", ["right_arm"], 1.0, 0.5, 0.01, 0.2)
+    assert swap.to_dict()["from"] == "arm"  # a Python keyword on the wire
+    assert SUPERVISOR.parse_reply("swap", swap.to_dict()) == swap
+    with pytest.raises(ProtocolError, match=r"status reply\.units\[0\]\.state: 'dozing'"):
+        bad_unit = {**unit.to_dict(), "state": "dozing"}
+        SUPERVISOR.parse_reply("status", {**status.to_dict(), "units": [bad_unit]})
