@@ -34,12 +34,13 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from components.vision.observe import Observer
-from components.vision.service import SIM_TARGETS, VISION_RPC
+from components.vision.service import SIM_TARGETS
 from components.vision.sync import ImagePair, JointHistory
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys
 from protocols.joints import PARTS
+from protocols.keys import VISION_RPC
 from protocols.messages import JointCommand, JointState, Observation
 from protocols.rpc import encode_request
 from robot_sim.mjcf import CameraSpec

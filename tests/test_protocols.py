@@ -25,6 +25,14 @@ from protocols import (
     WorldTruth,
 )
 from protocols.rpc import RpcError, decode_reply, decode_request, encode_reply, encode_request
+from protocols.services import (
+    SUPERVISOR,
+    WORLD_RPC,
+    SetObject,
+    StatusReply,
+    SwapReply,
+    UnitStatus,
+)
 
 EXAMPLES = [
     JointState(t=1.5, seq=3, names=["a", "b"], position=[0.1, -0.2], velocity=[0.0, 1.0]),
@@ -105,8 +113,8 @@ STATE = {"t": 0.0, "seq": 0, "names": ["a"], "position": [0.0], "velocity": [0.0
         ({**STATE, "position": [math.nan]}, "position[0]: not finite"),
         ({**STATE, "velocity": [math.inf]}, "velocity[0]: not finite"),
         ({k: v for k, v in STATE.items() if k != "names"}, "names: missing"),
-        ({**STATE, "seq": 1.5}, "seq: expected int"),
-        ({**STATE, "seq": True}, "seq: expected int"),
+        ({**STATE, "seq": 1.5}, "seq: expected an integer"),
+        ({**STATE, "seq": True}, "seq: expected an integer"),
         ({**STATE, "names": ["a", "a"], "position": [0, 0], "velocity": [0, 0]}, "repeated"),
     ],
 )
@@ -157,9 +165,9 @@ def test_extra_fields_are_ignored():
 def test_rpc_round_trip():
     req = decode_request(encode_request("set_object", position=[0.1, 0.2, 0.3]))
     assert req.op == "set_object"
-    assert req.vector("position", 3) == [0.1, 0.2, 0.3]
-    with pytest.raises(ProtocolError, match=r"set_object\.position"):
-        req.vector("position", 2)
+    assert WORLD_RPC.parse(req) == SetObject(position=[0.1, 0.2, 0.3])
+    with pytest.raises(ProtocolError, match=r"set_object\.position: expected 3 items, got 2"):
+        WORLD_RPC.parse(decode_request(encode_request("set_object", position=[0.1, 0.2])))
     with pytest.raises(ProtocolError, match="op"):
         decode_request(msgpack.packb({"x": 1}))
     assert decode_reply(encode_reply(True, value=3))["value"] == 3
@@ -220,3 +228,16 @@ json_values = st.recursive(
 def test_random_maps_raise_only_protocol_errors(type_name, fields):
     with contextlib.suppress(ProtocolError):
         MESSAGE_TYPES[type_name].decode(msgpack.packb(fields, use_bin_type=True))
+
+
+def test_declared_replies_round_trip_and_name_what_is_missing():
+    unit = UnitStatus("arm", "running", 42, True, 0, 1.5, None, None, ["right_arm"], "aic")
+    status = StatusReply("reach", "/runs/1", 7, None, {"right_arm": "arm"}, [unit])
+    wire = decode_reply(encode_reply(True, **status.to_dict()))
+    assert SUPERVISOR.parse_reply("status", wire) == status
+    swap = SwapReply("reach", "arm", "ik", ["right_arm"], 1.0, 0.5, 0.01, 0.2)
+    assert swap.to_dict()["from"] == "arm"  # a Python keyword on the wire
+    assert SUPERVISOR.parse_reply("swap", swap.to_dict()) == swap
+    with pytest.raises(ProtocolError, match=r"status reply\.units\[0\]\.state: 'dozing'"):
+        bad_unit = {**unit.to_dict(), "state": "dozing"}
+        SUPERVISOR.parse_reply("status", {**status.to_dict(), "units": [bad_unit]})

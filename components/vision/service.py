@@ -47,7 +47,8 @@ from protocols.component import Lifecycle, run_component
 from protocols.joints import PARTS
 from protocols.lockstep import Participant, add_clock_argument
 from protocols.messages import Image, JointState
-from protocols.rpc import Request, RpcError
+from protocols.rpc import Request
+from protocols.services import VISION
 
 #: Target name → the key its Observations are published on.
 OBSERVATION_KEYS = {
@@ -59,7 +60,6 @@ OBSERVATION_KEYS = {
 SIM_TARGETS = {"hand": SIM_HAND, "hand_left": SIM_HAND_LEFT, "object": SIM_OBJECT}
 #: Target name → the authors' colours on the real iCub (they had no left-hand marker).
 AUTHORS_TARGETS = {"hand": AUTHORS_HAND, "object": AUTHORS_OBJECT}
-VISION_RPC = "vision/rpc"
 #: parts whose encoders place the eyes
 EYE_PARTS = ("torso", "head")
 
@@ -157,7 +157,7 @@ class VisionService:
                 self._state_handler(part),
                 validate=self._state_validator(part),
             )
-        self.bus.serve(VISION_RPC, self._rpc)
+        self.bus.serve(keys.VISION_RPC, self._rpc)
 
     def _image_handler(self, eye: EyeName) -> Callable[[str, Image], None]:
         def on_image(_key: str, image: Image) -> None:
@@ -196,8 +196,7 @@ class VisionService:
         return validate
 
     def _rpc(self, request: Request) -> dict[str, Any]:
-        if request.op != "info":
-            raise RpcError(f"unknown op {request.op!r} (vision/rpc knows: info)")
+        VISION.parse(request)  # info is its only operation
         return self.stats()
 
     # --- the worker ----------------------------------------------------------------------
