@@ -51,6 +51,7 @@ from protocols.bus import Bus, BusOptions
 from protocols.codec import ProtocolError
 from protocols.lockstep import ClockDone, ClockTick, clock_done, clock_rpc, clock_tick
 from protocols.rpc import Request
+from protocols.services import CLOCK_RPC, ClockJoin, ClockLeave, ClockStatus
 
 #: The producer name of everything the re-run publishes for the component.
 PRODUCER = "rerun"
@@ -163,16 +164,16 @@ class Rerun:
             self.bus.subscribe_raw(key, keep)
 
     def _clock_rpc(self, request: Request) -> dict[str, Any]:
-        if request.op == "status":
-            return {"t": self._start_t, "paused": False, **self._model}
-        if request.op == "join":
-            name = request.string("name")
-            if name != self.plan.member:
-                raise ProtocolError(f"join.name: only {self.plan.member} is re-run here")
-            self.joined = name
-            return {"t": self._start_t, "producers": [], "keys": [], "counts": []}
-        if request.op == "leave":
-            return {"left": True}
+        match CLOCK_RPC.parse(request):
+            case ClockStatus():
+                return {"t": self._start_t, "paused": False, **self._model}
+            case ClockJoin(name=name):
+                if name != self.plan.member:
+                    raise ProtocolError(f"join.name: only {self.plan.member} is re-run here")
+                self.joined = name
+                return {"t": self._start_t, "producers": [], "keys": [], "counts": []}
+            case ClockLeave():
+                return {"left": True}
         raise ProtocolError(f"op: {request.op!r} is not served by a re-run")
 
     def wait_joined(self, process: subprocess.Popen, timeout: float = 60.0) -> None:

@@ -27,14 +27,8 @@ class Request:
     op: str
     args: dict[str, Any]
 
-    def string(self, name: str) -> str:
-        """For services without declared operations yet (the lockstep clock, re-run)."""
-        value = self.args.get(name)
-        if not isinstance(value, str) or not value:
-            raise ProtocolError(f"{self.op}.{name}: expected a non-empty string")
-        return value
-
     def optional(self, name: str) -> Any:
+        """For the services without declared operations yet (replay)."""
         return self.args.get(name)
 
 

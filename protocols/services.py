@@ -8,6 +8,8 @@
 | ``vision/rpc``               | vision           | ``info``                                       |
 | ``supervisor/<name>/rpc``    | the supervisor   | ``status``, ``start``, ``stop``, ``restart``,  |
 |                              |                  | ``swap``, ``down``                             |
+| ``<robot>/clock/rpc``        | the robot server | ``status``, ``pause``, ``resume``, ``step``,   |
+|                              | (or a re-run)    | ``join``, ``leave`` (:mod:`protocols.lockstep`)|
 
 Units as on the rest of the wire: m, rad, s. A request's arguments are checked as strictly as
 a message (:meth:`protocols.rpc.Operations.parse`); extra fields are ignored.
@@ -125,6 +127,78 @@ WORLD_RPC = Operations(
         "reset": Reset,
         "get_truth": GetTruth,
         "info": WorldInfo,
+    },
+)
+
+
+# --- the robot's clock: <robot>/clock/rpc --------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ClockStatus(Record):
+    """The clock's mode, sim time, pace, time model and, in lockstep, its participants."""
+
+
+@dataclass(frozen=True)
+class ClockPause(Record):
+    """Stop stepping physics (between two steps)."""
+
+
+@dataclass(frozen=True)
+class ClockResume(Record):
+    """Step physics again, paced as before."""
+
+
+@dataclass(frozen=True)
+class ClockStep(Record):
+    """Run ``steps`` physics steps (or ``seconds`` of sim time), then pause; with ``wait``
+    the reply comes once they are taken and every participant has finished the instant."""
+
+    steps: int | None = None
+    seconds: float | None = field(default=None, metadata={"unit": "s"})
+    wait: bool = False
+
+    def _check(self) -> None:
+        if (self.steps is None) == (self.seconds is None):
+            raise ProtocolError("expected one of 'steps' (physics steps) or 'seconds'")
+        if self.steps is not None and self.steps < 1:
+            raise ProtocolError(f"steps: {self.steps} is not a whole number ≥ 1")
+        if self.seconds is not None and self.seconds <= 0:
+            raise ProtocolError(f"seconds: {self.seconds} must be positive")
+
+
+@dataclass(frozen=True)
+class ClockJoin(Record):
+    """Take part in the lockstep clock as ``name`` from zenoh session ``session``, at most
+    ``lookahead`` s of sim time behind the robot."""
+
+    name: str
+    session: str
+    lookahead: float = field(metadata={"unit": "s"})
+
+    def _check(self) -> None:
+        _not_empty(self.session, "session")
+        if self.lookahead < 0:
+            raise ProtocolError(f"lookahead: {self.lookahead} must be ≥ 0 (s)")
+
+
+@dataclass(frozen=True)
+class ClockLeave(Record):
+    """Stop taking part (the clock no longer waits for ``name`` of ``session``)."""
+
+    name: str
+    session: str
+
+
+CLOCK_RPC = Operations(
+    "clock rpc",
+    {
+        "status": ClockStatus,
+        "pause": ClockPause,
+        "resume": ClockResume,
+        "step": ClockStep,
+        "join": ClockJoin,
+        "leave": ClockLeave,
     },
 )
 

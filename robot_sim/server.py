@@ -51,8 +51,15 @@ from protocols.lockstep import (
 from protocols.messages import JointCommand
 from protocols.rpc import Request
 from protocols.services import (
+    CLOCK_RPC,
     PART_RPC,
     WORLD_RPC,
+    ClockJoin,
+    ClockLeave,
+    ClockPause,
+    ClockResume,
+    ClockStatus,
+    ClockStep,
     GetTruth,
     Home,
     PartInfo,
@@ -349,57 +356,36 @@ class SimServer:
         raise AssertionError(f"{request.op} is declared but not served")
 
     def _clock_rpc(self, request: Request) -> Future[dict[str, Any]]:
-        op = request.op
-        if op == "status":
-            return self._in_physics(self._clock_status)
-        if op == "pause":
-            return self._in_physics(lambda: (self.budget.pause(), self._clock_status())[1])
-        if op == "resume":
-            return self._in_physics(lambda: (self.budget.resume(), self._clock_status())[1])
-        if op == "step":
-            steps = self._step_count(request)
-            wait = request.optional("wait") or False
-            if not isinstance(wait, bool):
-                raise ProtocolError("step.wait: expected true or false")
-            if not wait:
-                return self._in_physics(lambda: (self.budget.step(steps), self._clock_status())[1])
-            done: Future[dict[str, Any]] = Future()
+        match CLOCK_RPC.parse(request):
+            case ClockStatus():
+                return self._in_physics(self._clock_status)
+            case ClockPause():
+                return self._in_physics(lambda: (self.budget.pause(), self._clock_status())[1])
+            case ClockResume():
+                return self._in_physics(lambda: (self.budget.resume(), self._clock_status())[1])
+            case ClockStep(steps=steps, seconds=seconds, wait=wait):
+                n = steps if steps is not None else max(1, round(seconds / self.sim.dt))
+                if not wait:
+                    return self._in_physics(lambda: (self.budget.step(n), self._clock_status())[1])
+                done: Future[dict[str, Any]] = Future()
 
-            def step_and_wait() -> None:
-                self.budget.step(steps)
-                self._step_waiters.append(done)
+                def step_and_wait() -> None:
+                    self.budget.step(n)
+                    self._step_waiters.append(done)
 
-            self._inbox.put(step_and_wait)
-            return done
-        if op in ("join", "leave"):
-            if not self.clock.lockstep:
-                raise ClockError(f"{op}: the robot's clock is realtime (start it --clock lockstep)")
-            name = request.string("name")
-            session = request.string("session")
-            if op == "leave":
+                self._inbox.put(step_and_wait)
+                return done
+            case ClockJoin(name=name, session=session, lookahead=lookahead):
+                self._require_lockstep("join")
+                return self._in_physics(lambda: self._join(name, session, lookahead))
+            case ClockLeave(name=name, session=session):
+                self._require_lockstep("leave")
                 return self._in_physics(lambda: {"left": self.barrier.leave(name, session)})
-            lookahead = request.optional("lookahead")
-            if isinstance(lookahead, bool) or not isinstance(lookahead, (int, float)):
-                raise ProtocolError("join.lookahead: expected a number of seconds ≥ 0")
-            return self._in_physics(lambda: self._join(name, session, float(lookahead)))
-        raise ProtocolError(
-            f"op: unknown operation {op!r} (status, pause, resume, step, join, leave)"
-        )
+        raise AssertionError("every declared operation is handled")  # pragma: no cover
 
-    def _step_count(self, request: Request) -> int:
-        """``step``'s physics steps: ``steps`` (a whole number ≥ 1) or ``seconds`` (> 0)."""
-        steps, seconds = request.optional("steps"), request.optional("seconds")
-        if (steps is None) == (seconds is None):
-            raise ProtocolError("step: expected one of 'steps' (physics steps) or 'seconds'")
-        if steps is not None:
-            if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-                raise ProtocolError(f"step.steps: {steps!r} is not a whole number ≥ 1")
-            return steps
-        if isinstance(seconds, bool) or not isinstance(seconds, (int, float)):
-            raise ProtocolError(f"step.seconds: {seconds!r} is not a number")
-        if not (math.isfinite(seconds) and seconds > 0):
-            raise ProtocolError(f"step.seconds: {seconds!r} must be positive")
-        return max(1, round(seconds / self.sim.dt))
+    def _require_lockstep(self, op: str) -> None:
+        if not self.clock.lockstep:
+            raise ClockError(f"{op}: the robot's clock is realtime (start it --clock lockstep)")
 
     def _join(self, name: str, session: str, lookahead: float) -> dict[str, Any]:
         self.barrier.join(name, session, lookahead, self.sim.t)

@@ -203,8 +203,8 @@ def test_clock_requests_and_dones_that_are_wrong_are_refused_counted_and_change_
         bad = [
             (dict(op="warp"), "unknown operation 'warp'"),
             (dict(op="step", steps=-1), "not a whole number ≥ 1"),
-            (dict(op="step", steps=1.5), "not a whole number ≥ 1"),
-            (dict(op="step", steps=True), "not a whole number ≥ 1"),
+            (dict(op="step", steps=1.5), "step.steps: expected an integer, got float"),
+            (dict(op="step", steps=True), "step.steps: expected an integer, got bool"),
             (dict(op="step", seconds=-0.1), "must be positive"),
             (dict(op="step"), "expected one of 'steps'"),
             (dict(op="join", name="x", session="s", lookahead=-1), "lookahead"),
