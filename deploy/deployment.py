@@ -29,6 +29,8 @@ A deployment is a TOML file (``deploy/reach.toml`` is the reference)::
     name = "sim"                   # = its liveliness token aicub/alive/<name>
     command = "sim"                # an aicub subcommand that announces it (COMPONENT_TOKENS)
     args = ["--rtf", "1.0"]        # placeholders: {name} {run_dir} {deployment_dir}
+    clock = "lockstep"             # the robot's only: realtime (default) | lockstep, and then
+                                   # every LOCKSTEP_COMMANDS component takes part in it
     restart = "on-failure"         # always | on-failure | never
     backoff_s = 0.5                # first restart delay, doubled per restart in the window
     backoff_max_s = 8.0
@@ -69,6 +71,7 @@ from protocols import keys
 from protocols.bus import endpoint_problem
 from protocols.codec import ProtocolError, convert
 from protocols.joints import PARTS
+from protocols.lockstep import CLOCK_MODES
 
 RestartMode = Literal["always", "on-failure", "never"]
 RESTART_MODES: tuple[str, ...] = ("always", "on-failure", "never")
@@ -90,6 +93,11 @@ COMPONENT_TOKENS: dict[str, str | None] = {
     "record": None,
     "replay": None,
 }
+
+
+#: Commands that take part in the robot's clock (``--clock lockstep``) when the deployment's
+#: robot server keeps one (its ``clock = "lockstep"``).
+LOCKSTEP_COMMANDS = ("vision", "arm", "head", "record")
 
 
 class DeploymentError(ValueError):
@@ -147,14 +155,23 @@ class Component:
     controls: tuple[str, ...] = ()
     controller: str | None = None
     user: str | None = None
+    #: The robot server's clock mode (None: not set, realtime).
+    clock: str | None = None
 
-    def argv(self, run_dir: Path, deployment_dir: Path) -> list[str]:
-        """The subcommand and its arguments with the placeholders filled in, and ``--name``
-        for a command that announces its ``--name`` (so that its token is the component's)."""
+    def argv(self, run_dir: Path, deployment_dir: Path, clock: str = "realtime") -> list[str]:
+        """The subcommand and its arguments with the placeholders filled in, ``--name`` for
+        a command that announces its ``--name`` (so that its token is the component's), and
+        ``--clock`` for the robot server and, when its clock is ``clock = "lockstep"``, for
+        the components that take part in it."""
         values = {"name": self.name, "run_dir": str(run_dir), "deployment_dir": str(deployment_dir)}
         args = [arg.format(**values) for arg in self.args]
         if COMPONENT_TOKENS.get(self.command, "") is None and _name_option(args) is None:
             args += ["--name", self.name]
+        if "--clock" not in args:
+            if self.clock is not None:
+                args += ["--clock", self.clock]
+            elif clock == "lockstep" and self.command in LOCKSTEP_COMMANDS:
+                args += ["--clock", "lockstep"]
         return [self.command, *args]
 
 
@@ -235,6 +252,12 @@ class Deployment:
     @property
     def directory(self) -> Path:
         return self.path.parent
+
+    @property
+    def clock(self) -> str:
+        """The robot's clock mode: lockstep if its server says so."""
+        modes = {c.clock for c in self.components if c.clock is not None}
+        return "lockstep" if "lockstep" in modes else "realtime"
 
     def component(self, name: str) -> Component:
         for c in self.components:
@@ -405,6 +428,12 @@ def _component(
     controller = t.optional_string("controller")
     if controller is not None and not controls:
         t.fail("controller", "a controller kind needs `controls` (the parts it commands)")
+    clock = t.optional_string("clock")
+    if clock is not None:
+        if command != "sim":
+            t.fail("clock", 'only the robot server (command = "sim") keeps a clock')
+        if clock not in CLOCK_MODES:
+            t.fail("clock", f"{clock!r} is not a clock mode ({', '.join(CLOCK_MODES)})")
     base = Component(name="", command="", **defaults)
     fields = _component_fields(t, base)
     user = t.optional_string("user")
@@ -417,6 +446,7 @@ def _component(
         controls=tuple(controls),
         controller=controller,
         user=user,
+        clock=clock,
         **fields,
     )
 

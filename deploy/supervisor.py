@@ -291,7 +291,8 @@ class Supervisor:
         c = unit.spec
         connect = list(c.connect) or self.d.router.client_endpoints()
         options = security.client_options(self.d, self.d.user_of(c), connect)
-        return base + c.argv(self.run_dir, self.d.directory) + security.command_line(options)
+        argv = c.argv(self.run_dir, self.d.directory, self.d.clock)
+        return base + argv + security.command_line(options)
 
     def _spawn(self, unit: Unit) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", **(unit.spec.env if unit.spec else {})}

@@ -35,18 +35,16 @@ from protocols.rpc import RpcError, encode_request
 START_TIMEOUT_S = 120.0
 #: The experiment's name on the lockstep clock.
 EXPERIMENT_MEMBER = "experiment"
-#: Commands that take part in the lockstep clock with ``--clock lockstep``.
-LOCKSTEP_COMMANDS = ("vision", "arm", "head", "record")
 
 
 def in_lockstep(spec: ComponentSpec) -> ComponentSpec:
-    """``spec`` taking part in the lockstep clock (the robot server paused until the
-    experiment has joined)."""
-    if spec.command == "sim":
-        return replace(spec, args=[*spec.args, "--clock", "lockstep", "--paused"])
-    if spec.command in LOCKSTEP_COMMANDS:
-        return replace(spec, args=[*spec.args, "--clock", "lockstep"])
-    return spec
+    """The robot server of ``spec`` with a lockstep clock, paused until the experiment has
+    joined it (the loop's components then take part: ``deploy.deployment``)."""
+    if spec.command != "sim":
+        return spec
+    return replace(
+        spec, args=[*spec.args, "--paused"], settings={**spec.settings, "clock": "lockstep"}
+    )
 
 
 class RunningStack(Deployed):

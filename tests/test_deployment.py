@@ -193,6 +193,46 @@ command = "vision"
     assert vision == ["vision"]  # announces "vision" whatever it is told
 
 
+def test_a_lockstep_robot_puts_the_loops_components_on_its_clock():
+    d = parsed(
+        """
+[[component]]
+name = "sim"
+command = "sim"
+clock = "lockstep"
+[[component]]
+name = "vision"
+command = "vision"
+[[component]]
+name = "arm_ai"
+command = "arm"
+[[component]]
+name = "recorder"
+command = "record"
+args = ["--clock", "realtime"]
+"""
+    )
+    assert d.clock == "lockstep"
+    sim, vision, arm, recorder = (c.argv(Path("/r"), d.directory, d.clock) for c in d.components)
+    assert sim == ["sim", "--clock", "lockstep"]
+    assert vision == ["vision", "--clock", "lockstep"]
+    assert arm == ["arm", "--name", "arm_ai", "--clock", "lockstep"]
+    assert recorder == ["record", "--clock", "realtime", "--name", "recorder"]  # its own say
+    assert parsed(MINIMAL).clock == "realtime"
+    assert parsed(MINIMAL).components[0].argv(Path("/r"), Path("/d")) == ["sim"]
+
+
+@pytest.mark.parametrize(
+    ("table", "problem"),
+    [
+        ('name = "vision"\ncommand = "vision"\nclock = "lockstep"', "only the robot server"),
+        ('name = "sim"\ncommand = "sim"\nclock = "fast"', "'fast' is not a clock mode"),
+    ],
+)
+def test_a_clock_anywhere_but_the_robot_or_of_no_mode_is_refused(table, problem):
+    assert problem in error_of(f"[[component]]\n{table}\n")
+
+
 def test_not_toml_and_missing_file(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("name = \n")
