@@ -10,6 +10,13 @@ Swap: another controller of a part is started, must publish its Belief (it has a
 estimate), then takes over with the robot's handover; the old one is stopped only after. If
 anything fails, the old controller stays in charge and the error says why.
 
+Swap on a tick: with the robot's clock in lockstep the arbiter pauses the clock, starts the
+new controller (it joins the clock while the world stands still), sets the handover, and
+steps the world itself until every part has switched: the new controller's first obeyed
+command is of its first tick, the old one is obeyed up to then and never after, no tick is
+missed, and the swap happens at the same sim time in every run. The old controller is
+stopped with the world still paused; the clock runs on afterwards if it was running.
+
 Everything runs on the supervisor's main thread: the arbiter starts and stops controllers
 through the supervisor (:class:`Processes`), which starts every child from that thread.
 """
@@ -25,6 +32,7 @@ from typing import Any, Protocol
 from deploy.units import StartError, Unit
 from protocols import keys
 from protocols.bus import Bus
+from protocols.lockstep import ClockError, clock_call
 from protocols.messages import Belief
 from protocols.rpc import RpcError, encode_request
 from protocols.services import SwapReply
@@ -35,6 +43,10 @@ log = logging.getLogger("aicub.arbiter")
 CLAIM_RETRY_S = 10.0
 #: How long a swap waits for the new controller's first command on every part.
 HANDOVER_TIMEOUT_S = 3.0
+#: Lockstep: the sim time a swap steps through at most, and how much at a time (a controller
+#: period: its first command is applied within one period and the command latency).
+HANDOVER_SIM_S = 1.0
+HANDOVER_STEP_S = 0.02
 
 
 class Processes(Protocol):
@@ -145,6 +157,8 @@ class Arbiter:
                     f"{new.name} does not command {left}: {old.name} would leave "
                     "them without a controller"
                 )
+        if self._lockstep():
+            return self._swap_on_a_tick(part, old, new)
         t0 = time.monotonic()
         # Set on the supervisor's thread: the event wakes its wait at once.
         seen = threading.Event()
@@ -198,6 +212,88 @@ class Arbiter:
             handover_s=handed - ready,
             stop_old_s=time.monotonic() - handed,
         )
+
+    def _lockstep(self) -> bool:
+        assert self.bus is not None
+        try:
+            return clock_call(self.bus, "status", timeout=2.0)["mode"] == "lockstep"
+        except ClockError:  # no robot answering: the realtime path says what is missing
+            return False
+
+    def _swap_on_a_tick(self, part: str, old: Unit | None, new: Unit) -> SwapReply:
+        """:meth:`swap` with the lockstep clock paused and stepped by the arbiter (see the
+        module docstring)."""
+        assert self.bus is not None and new.spec is not None
+        t0 = time.monotonic()
+        was_paused = clock_call(self.bus, "pause")["paused_before"]
+        try:
+            if new.child is None:
+                try:
+                    self.processes.start(new)
+                except StartError as exc:
+                    raise RpcError(f"{_kept(old)}: {exc}") from None
+            live = time.monotonic()
+            parts = list(new.spec.controls)
+            errors = self._set_active_sources(parts, new.name, handover=True)
+            if all(e is None for e in errors.values()):
+                errors = self._step_until_switched(parts, new.name)
+            switched = [p for p in parts if errors[p] is None]
+            refused = {p: e for p, e in errors.items() if e is not None}
+            if refused:
+                for p in parts:
+                    self._restore(p, old)
+                self.processes.stop(new)
+                detail = "; ".join(f"{p}: {e}" for p, e in refused.items())
+                raise RpcError(f"{_kept(old)}: set_active_source failed: {detail}")
+            for p in switched:
+                self.in_charge[p] = new.name
+            handed = time.monotonic()
+            if old is not None:
+                self.processes.stop(old)
+        finally:
+            if not was_paused:
+                clock_call(self.bus, "resume")
+        log.info(
+            "swap %s on a tick: %s → %s (start %.2f s, handover %.3f s of wall time)",
+            part,
+            old.name if old else None,
+            new.name,
+            live - t0,
+            handed - live,
+        )
+        return SwapReply(
+            deployment=self.deployment,
+            previous=old.name if old else None,
+            to=new.name,
+            parts=switched,
+            start_s=live - t0,
+            estimate_s=0.0,
+            handover_s=handed - live,
+            stop_old_s=time.monotonic() - handed,
+        )
+
+    def _step_until_switched(self, parts: list[str], source: str) -> dict[str, str | None]:
+        """Step the paused world a controller period at a time until ``source`` is active on
+        every part (each step waits until every participant finished the instant reached, so
+        what the parts say then is the same in every run); part → error (None: switched)."""
+        assert self.bus is not None
+        waiting = set(parts)
+        for _ in range(round(HANDOVER_SIM_S / HANDOVER_STEP_S)):
+            clock_call(self.bus, "step", seconds=HANDOVER_STEP_S, wait=True, timeout=30.0)
+            for p in sorted(waiting):
+                info = self.bus.call(
+                    keys.part_rpc(self.robot, p), encode_request("info", log=0), timeout=5.0
+                )
+                if info.get("active_source") == source:
+                    waiting.discard(p)
+            if not waiting:
+                break
+        return {
+            p: f"{source} sent no command to {p} within {HANDOVER_SIM_S:g} s of sim time"
+            if p in waiting
+            else None
+            for p in parts
+        }
 
     def _hand_over(self, parts: list[str], old: Unit | None, new: Unit) -> list[str]:
         """Make ``new`` the active source of ``parts`` with the robot's handover: the old

@@ -178,17 +178,21 @@ class Barrier:
 class CommandSchedule:
     """Jobs held until a sim time (a command until its tick + the command latency).
 
-    Jobs due at the same time run in the order of their ``source`` (a command's sender), then
-    of arrival: two controllers' commands for one instant arrive in either order, and which
-    one a board takes first (during a handover) must not depend on that.
+    Jobs due at the same time run ``first`` ones first, then in the order of their ``source``
+    (a command's sender), then of arrival: two controllers' commands for one instant arrive in
+    either order, and which one a board takes first must not depend on that. During a
+    handover the new controller's command goes first, so that from its first tick on the old
+    one is not obeyed.
     """
 
     def __init__(self) -> None:
-        self._heap: list[tuple[float, str, int, Callable[[], None]]] = []
+        self._heap: list[tuple[float, bool, str, int, Callable[[], None]]] = []
         self._order = itertools.count()
 
-    def add(self, at: float, job: Callable[[], None], source: str = "") -> None:
-        heapq.heappush(self._heap, (round(at, 9), source, next(self._order), job))
+    def add(
+        self, at: float, job: Callable[[], None], source: str = "", first: bool = False
+    ) -> None:
+        heapq.heappush(self._heap, (round(at, 9), not first, source, next(self._order), job))
 
     def run_due(self, t: float) -> int:
         """Run every job due at or before ``t`` (see the class docstring for the order); how

@@ -262,7 +262,8 @@ class SimServer:
                 f"{self.clock.command_latency * 1e3:.0f} ms, the robot is at {self.sim.t:.6f} s)",
             )
             return
-        self.schedule.add(at, lambda: self.sim.command(part, cmd), cmd.source)
+        handing_over = self.sim.controllers[part].pending_source == cmd.source
+        self.schedule.add(at, lambda: self.sim.command(part, cmd), cmd.source, handing_over)
 
     def _on_done(self, key: str, done: ClockDone) -> None:
         try:
@@ -360,7 +361,7 @@ class SimServer:
             case ClockStatus():
                 return self._in_physics(self._clock_status)
             case ClockPause():
-                return self._in_physics(lambda: (self.budget.pause(), self._clock_status())[1])
+                return self._in_physics(self._pause)
             case ClockResume():
                 return self._in_physics(lambda: (self.budget.resume(), self._clock_status())[1])
             case ClockStep(steps=steps, seconds=seconds, wait=wait):
@@ -382,6 +383,13 @@ class SimServer:
                 self._require_lockstep("leave")
                 return self._in_physics(lambda: {"left": self.barrier.leave(name, session)})
         raise AssertionError("every declared operation is handled")  # pragma: no cover
+
+    def _pause(self) -> dict[str, Any]:
+        """Pause; the reply says whether the clock was paused already (so that whoever
+        paused it for a while knows whether to resume it after)."""
+        before = self.budget.paused
+        self.budget.pause()
+        return {**self._clock_status(), "paused_before": before}
 
     def _require_lockstep(self, op: str) -> None:
         if not self.clock.lockstep:

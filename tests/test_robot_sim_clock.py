@@ -173,6 +173,10 @@ def test_command_schedule_runs_jobs_in_time_then_source_then_arrival_order():
     assert schedule.run_due(0.040) == 3
     assert ran == ["first", "ik", "old 1", "old 2"]
     assert len(schedule) == 0
+    schedule.add(0.053, lambda: ran.append("old"), source="arm_ai")
+    schedule.add(0.053, lambda: ran.append("handing over"), source="arm_ik", first=True)
+    schedule.run_due(0.053)
+    assert ran[-2:] == ["handing over", "old"]
 
 
 def test_step_budget_pauses_after_the_steps_asked():
