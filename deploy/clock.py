@@ -60,6 +60,24 @@ def format_status(status: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def one_line(status: dict[str, Any]) -> str:
+    """The clock in one line (for ``aicub ps``)."""
+    achieved = status.get("rtf_achieved")
+    asked = "max" if status["rtf"] is None else f"{status['rtf']:g}"
+    line = (
+        f"clock {status['mode']}{' (paused)' if status['paused'] else ''}  sim time "
+        f"{status['t']:.3f} s  rtf {'-' if achieved is None else f'{achieved:.2f}'} "
+        f"(asked {asked})"
+    )
+    if status["mode"] == "lockstep":
+        members = ", ".join(m["name"] for m in status["members"]) or "none"
+        line += f"  participants {members}; waiting on {', '.join(status['waiting_on']) or '-'}"
+        for what in ("timeouts", "lost"):
+            if status[what]:
+                line += f"; {what} " + ", ".join(f"{n} ×{k}" for n, k in status[what].items())
+    return line
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -15,10 +15,12 @@ import time
 from typing import Any
 
 from deploy import security
+from deploy.clock import one_line
 from deploy.deployment import DeploymentError, load, resolve
 from protocols import keys
 from protocols.bus import Bus, BusOptions, RouterUnreachableError, connect_within
 from protocols.codec import ProtocolError
+from protocols.lockstep import ClockError, clock_call
 from protocols.rpc import RpcError, encode_request
 from protocols.services import SUPERVISOR, ComponentReply, DownReply, StatusReply, SwapReply
 
@@ -90,13 +92,24 @@ def _run(prog: str, description: str, op: str, argv: list[str] | None, **extra: 
     options, deployment = _options(args)
     with connect(options) as bus:
         answers = request(bus, op, deployment, args.timeout, **fields)
+        clock = robot_clock(bus) if op == "status" and answers else None
     if not answers:
         print(f"aicub {prog}: no supervisor answered (is `aicub up` running?)", file=sys.stderr)
         return 1
     ok = [a for a in answers if a["ok"]]
     for answer in ok or answers:
         _print(op, answer)
+    if clock is not None:
+        print(clock)
     return 0 if ok else 1
+
+
+def robot_clock(bus: Bus) -> str:
+    """One line on the robot's clock: its mode, sim time, pace and whom it waits on."""
+    try:
+        return one_line(clock_call(bus, "status", timeout=2.0))
+    except ClockError as exc:
+        return f"clock: no answer from the robot ({exc})"
 
 
 def _print(op: str, answer: dict[str, Any]) -> None:

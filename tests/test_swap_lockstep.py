@@ -43,6 +43,8 @@ def swap_once(folder) -> tuple[dict, float]:
         swapped = d.cli("swap", "right_arm", "ik")
         assert swapped.returncode == 0, swapped.stdout + swapped.stderr
         assert clock_call(bus, "status")["paused"]  # paused it stays, as the swap found it
+        ps = d.cli("ps").stdout
+        assert "clock lockstep (paused)" in ps and "participants" in ps and "arm_ik" in ps
         clock_call(bus, "step", seconds=0.2, wait=True, timeout=60.0)
         return {p: part_info(d, p) for p in ARM_PARTS}, at
     finally:
