@@ -62,7 +62,9 @@ def test_up_ps_down_leaves_no_process(deploy):
 
     ps = d.cli("ps")
     assert ps.returncode == 0, ps.stderr
-    rows = {line.split()[0]: line.split() for line in ps.stdout.splitlines()[2:-1]}
+    *table, legend, clock = ps.stdout.splitlines()
+    assert legend.startswith("(*") and clock.startswith("clock realtime  sim time ")
+    rows = {line.split()[0]: line.split() for line in table[2:]}
     assert set(rows) == {"router", "sim", "vision"}
     for u in status["units"]:
         assert rows[u["name"]][1] == "running"
