@@ -14,10 +14,9 @@ from components.active_inference.free_energy import (
     Variances,
     free_energy,
     gradients,
-    pseudo_inverse,
-    resolved_pull,
 )
 from components.active_inference.head_model import HeadModel
+from components.active_inference.numerics import pseudo_inverse, resolved_pull
 from components.arm.active_inference import ActiveInferenceArm
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA

@@ -14,7 +14,7 @@ same space) at gain ρ₄ (1/s):
     A(μ, ρ) = ρ₄ (ρ − g_v(μ))        f(μ, ρ) = J⁺(μ) A(μ, ρ)     (rad/s)
 
 with J⁺ the SVD pseudo-inverse, respecting the belief limits
-(:func:`~components.active_inference.free_energy.resolved_pull`) and scaled down as a whole
+(:func:`~components.active_inference.numerics.resolved_pull`) and scaled down as a whole
 to at most ``speed_limit`` per joint: far from the target ρ₄ (ρ − g_v) asks for speeds the
 body cannot make, and the −I term would then drag the belief far ahead of the body (into
 the wild part of the 2-D projection). Its Jacobian ∂f/∂μ, when
@@ -30,8 +30,8 @@ from typing import Literal
 
 import numpy as np
 
-from components.active_inference.free_energy import (
-    Prediction,
+from components.active_inference.free_energy import Prediction
+from components.active_inference.numerics import (
     central_difference,
     resolved_pull,
     scale_to_limit,

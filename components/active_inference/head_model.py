@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from components.active_inference.free_energy import (
-    Prediction,
+from components.active_inference.free_energy import Prediction
+from components.active_inference.numerics import (
     central_difference,
     resolved_pull,
     scale_to_limit,
