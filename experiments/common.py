@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from components.active_inference import params
 from deploy.harness import ComponentSpec
 from experiments.stack import RunningStack
 from protocols.lockstep import CLOCK_MODES
@@ -91,21 +92,16 @@ class Options:
             help="real-time factor of the simulator, or max (default: max in lockstep, as fast "
             "as every process allows; 1.0 in realtime)",
         )
-        parser.add_argument(
-            "--set",
-            dest="arm_overrides",
-            action="append",
-            default=[],
-            metavar="KEY=VALUE",
-            help="arm controller parameter override",
+        params.add_arguments(
+            parser, "sigma_p=0.1", dest="arm_overrides", whose="arm controller ", with_file=False
         )
-        parser.add_argument(
+        params.add_arguments(
+            parser,
+            "attractor_gain=1",
             "--head-set",
-            dest="head_overrides",
-            action="append",
-            default=[],
-            metavar="KEY=VALUE",
-            help="head controller parameter override",
+            "head_overrides",
+            whose="head controller ",
+            with_file=False,
         )
         parser.add_argument("--quiet", action="store_true", help="no progress lines")
 

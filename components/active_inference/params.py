@@ -9,6 +9,7 @@ field of view outside (0, 180)°, or a joint without limits raises
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import sys
 from collections.abc import Mapping, Sequence
@@ -220,6 +221,29 @@ def load(
             nested = {k: nested}
         table = _merge(table, nested, f"--set {item}")
     return build(section, table)
+
+
+def add_arguments(
+    parser: argparse.ArgumentParser,
+    example: str,
+    flag: str = "--set",
+    dest: str = "overrides",
+    whose: str = "",
+    with_file: bool = True,
+) -> None:
+    """The command-line options :func:`load` takes: ``--params FILE`` (``with_file``) and a
+    repeatable ``flag KEY=VALUE`` collected into ``dest``; ``example`` is a KEY=VALUE for the
+    help, ``whose`` names the controller when a program takes more than one's overrides."""
+    if with_file:
+        parser.add_argument("--params", metavar="FILE", help="parameter file over the defaults")
+    parser.add_argument(
+        flag,
+        dest=dest,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"{whose}parameter override, TOML value (e.g. {example})",
+    )
 
 
 def build(section: str, table: Mapping[str, Any]) -> CommonParams:

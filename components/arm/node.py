@@ -61,15 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--name", help="component and source name (default <arm>_arm_ai or <arm>_arm_ik)"
     )
-    parser.add_argument("--params", metavar="FILE", help="parameter file over the defaults")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="parameter override, TOML value (e.g. sigma_v_3d=0.01, use_vision=false)",
-    )
+    params_module.add_arguments(parser, "sigma_v_3d=0.01, use_vision=false")
     parser.add_argument("--space", choices=("3d", "2d"), help="visual space (same as --set)")
     parser.add_argument(
         "--attractor",

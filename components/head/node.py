@@ -41,15 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="object",
         help="what to keep at the image centre (default object)",
     )
-    parser.add_argument("--params", metavar="FILE", help="parameter file over the defaults")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="parameter override, TOML value (e.g. attractor_gain=1)",
-    )
+    params_module.add_arguments(parser, "attractor_gain=1")
     add_clock_argument(parser)
     BusOptions.add_arguments(parser)
     return parser
