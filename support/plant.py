@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from components.arm.controller import Command, Controller, EncoderHistory, Inputs, Output
+from components.control.controller import Command, Controller, EncoderHistory, Inputs, Output
 from kinematics import ICubModel, PinholeCamera
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols.messages import EyeDetection, Observation, Target

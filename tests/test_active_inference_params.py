@@ -105,7 +105,7 @@ def test_the_processes_refuse_bad_parameters_before_touching_the_bus(argv, messa
 
 
 def test_a_belief_joint_without_soft_limits_takes_the_dh_table_limits():
-    from components.arm.active_inference import model_joint_limits
+    from components.active_inference.params import model_joint_limits
     from kinematics import nominal_model
 
     arm = params.load("arm", None, ['joints=["shoulder_pitch", "elbow"]'])

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from components.active_inference import params
-from components.arm.active_inference import ActiveInferenceArm, model_joint_limits
-from components.arm.controller import Inputs
+from components.active_inference.params import model_joint_limits
+from components.arm.active_inference import ActiveInferenceArm
+from components.control.controller import Inputs
 from kinematics import RIGHT_MARKER_OFFSET, nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols.messages import EyeDetection, Target

@@ -1,4 +1,4 @@
-"""The process shell's sim-time clock (components/arm/loop.py ControlLoop), without a bus.
+"""The process shell's sim-time clock (components/control/loop.py ControlLoop), without a bus.
 
 States are fed as the bus callbacks would (``_on_state``), and the loop's own step
 (``_due_inputs``, then the controller's update, as ``run`` does) is driven by hand: ticks
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from components.active_inference import params
-from components.arm.controller import Inputs, Output
-from components.arm.loop import ControlLoop
+from components.control.controller import Inputs, Output
+from components.control.loop import ControlLoop
 from components.head.controller import ActiveInferenceHead
 from protocols.joints import PARTS
 from protocols.messages import EyeDetection, JointState, Observation

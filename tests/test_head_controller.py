@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from components.active_inference import params
-from components.arm.active_inference import model_joint_limits
-from components.arm.controller import Command, Inputs
+from components.active_inference.params import model_joint_limits
+from components.control.controller import Command, Inputs
 from components.head.controller import ActiveInferenceHead
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA

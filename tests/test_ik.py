@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from components.active_inference import params
+from components.active_inference.params import model_joint_limits
 from components.arm import node
-from components.arm.active_inference import model_joint_limits
-from components.arm.controller import Inputs
+from components.control.controller import Inputs
 from components.ik.controller import InverseKinematicsArm
 from components.ik.solver import IkSolver
 from kinematics import RIGHT_MARKER_OFFSET, nominal_model

@@ -21,7 +21,7 @@ from typing import Any, Literal, get_type_hints
 import numpy as np
 
 from components.active_inference.free_energy import StepLimits, Variances
-from kinematics import PinholeCamera
+from kinematics import ICubModel, PinholeCamera
 from protocols.codec import ProtocolError, convert
 from protocols.joints import PARTS, joint_id
 
@@ -168,6 +168,17 @@ class HeadParams(CommonParams):
     def variances(self) -> Variances:
         # The head has no visual sensory term; Σ_v is never used.
         return Variances(self.sigma_p, 1.0, self.sigma_mu, self.sigma_p_dot)
+
+
+def model_joint_limits(body: ICubModel) -> dict[str, tuple[float, float]]:
+    """Joint id → (min, max) rad from the body's DH tables (links driven by one joint): the
+    ``default_limits`` of :meth:`CommonParams.step_limits`."""
+    limits = {}
+    for chain in (*body.arms.values(), *body.eyes.values()):
+        for link in chain.links:
+            if len(link.coupling) == 1:
+                limits[link.name] = (link.min_angle, link.max_angle)
+    return limits
 
 
 SECTIONS: dict[str, type[CommonParams]] = {"arm": ArmParams, "head": HeadParams}

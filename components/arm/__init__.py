@@ -1,1 +1,1 @@
-"""Arm controllers (active inference, inverse kinematics) and the process shell that runs them."""
+"""The arm controller process (active inference or the IK baseline) and the active inference arm."""

@@ -33,22 +33,18 @@ import numpy as np
 from components.active_inference.arm_model import ArmModel
 from components.active_inference.descent import Descent
 from components.active_inference.free_energy import Sensation, State
-from components.active_inference.params import ArmParams
-from components.arm.controller import Command, EncoderHistory, Inputs, Output, as_list, fresh
+from components.active_inference.params import ArmParams, model_joint_limits
+from components.control.controller import (
+    AttractorSource,
+    Command,
+    EncoderHistory,
+    Inputs,
+    Output,
+    as_list,
+    fresh,
+)
 from kinematics import ICubModel, nominal_model
 from protocols.messages import Belief, Observation
-
-AttractorSource = Literal["auto", "object", "target"]
-
-
-def model_joint_limits(body: ICubModel) -> dict[str, tuple[float, float]]:
-    """Joint id → (min, max) rad from the body's DH tables (links driven by one joint)."""
-    limits = {}
-    for chain in (*body.arms.values(), *body.eyes.values()):
-        for link in chain.links:
-            if len(link.coupling) == 1:
-                limits[link.name] = (link.min_angle, link.max_angle)
-    return limits
 
 
 class ActiveInferenceArm:

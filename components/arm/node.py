@@ -28,9 +28,9 @@ import logging
 import numpy as np
 
 from components.active_inference import params as params_module
-from components.active_inference.params import ArmParams, ParamsError
-from components.arm.active_inference import ActiveInferenceArm, model_joint_limits
-from components.arm.loop import ControlLoop
+from components.active_inference.params import ArmParams, ParamsError, model_joint_limits
+from components.arm.active_inference import ActiveInferenceArm
+from components.control.loop import ControlLoop
 from components.ik.controller import InverseKinematicsArm
 from components.ik.solver import IkSolver
 from kinematics import nominal_model

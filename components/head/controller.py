@@ -21,9 +21,8 @@ import numpy as np
 from components.active_inference.descent import Descent
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.head_model import HeadModel
-from components.active_inference.params import HeadParams
-from components.arm.active_inference import model_joint_limits
-from components.arm.controller import Command, Inputs, Output, as_list, fresh
+from components.active_inference.params import HeadParams, model_joint_limits
+from components.control.controller import Command, Inputs, Output, as_list, fresh
 from kinematics import ICubModel, nominal_model
 from protocols.messages import Belief
 

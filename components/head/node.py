@@ -15,7 +15,7 @@ import logging
 
 from components.active_inference import params as params_module
 from components.active_inference.params import ParamsError
-from components.arm.loop import ControlLoop
+from components.control.loop import ControlLoop
 from components.head.controller import ActiveInferenceHead
 from protocols import keys
 from protocols.bus import BusOptions

@@ -29,8 +29,14 @@ from typing import Literal
 
 import numpy as np
 
-from components.arm.active_inference import AttractorSource
-from components.arm.controller import Command, Inputs, Output, as_list, fresh
+from components.control.controller import (
+    AttractorSource,
+    Command,
+    Inputs,
+    Output,
+    as_list,
+    fresh,
+)
 from components.ik.solver import IkSolution, IkSolver
 from protocols.messages import Belief
 

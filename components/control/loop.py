@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from components.arm.controller import Command, Controller, EncoderHistory, Inputs, Output
+from components.control.controller import Command, Controller, EncoderHistory, Inputs, Output
 from protocols import keys
 from protocols.bus import Bus
 from protocols.codec import ProtocolError

@@ -1,6 +1,6 @@
 """The controller interface shared by the arm and head processes (in the ros2_control spirit).
 
-A controller is a pure object: the process shell (:mod:`components.arm.loop`) hands it the
+A controller is a pure object: the process shell (:mod:`components.control.loop`) hands it the
 latest inputs every period of simulation time and publishes what it returns. It never
 touches the bus or the clock itself, so it runs unchanged on a numpy plant in the tests.
 
@@ -19,6 +19,10 @@ from typing import Literal, Protocol
 import numpy as np
 
 from protocols.messages import Belief, Observation, Target
+
+#: Where an arm controller takes its attractor from: the seen object, the Target on its
+#: target key, or (``"auto"``) the object until a Target arrived.
+AttractorSource = Literal["auto", "object", "target"]
 
 
 @dataclass(frozen=True)
