@@ -33,7 +33,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from components.active_inference import params
 from components.active_inference.params import model_joint_limits
-from components.arm.active_inference import ActiveInferenceArm
+from components.arm.controller import ActiveInferenceArm
 from components.head.controller import ActiveInferenceHead
 from components.ik.solver import IkSolver
 from deploy.harness import RouterStack

@@ -14,7 +14,7 @@ import pytest
 from components.active_inference import params
 from components.active_inference.free_energy import Variances
 from components.active_inference.params import model_joint_limits
-from components.arm.active_inference import ActiveInferenceArm
+from components.arm.controller import ActiveInferenceArm
 from components.head.controller import ActiveInferenceHead
 from kinematics import nominal_model
 from protocols.messages import Belief, Target

@@ -17,7 +17,7 @@ from components.active_inference.free_energy import (
 )
 from components.active_inference.head_model import HeadModel
 from components.active_inference.numerics import pseudo_inverse, resolved_pull
-from components.arm.active_inference import ActiveInferenceArm
+from components.arm.controller import ActiveInferenceArm
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
 

@@ -9,7 +9,7 @@ import pytest
 
 from components.active_inference import params
 from components.active_inference.params import model_joint_limits
-from components.arm.active_inference import ActiveInferenceArm
+from components.arm.controller import ActiveInferenceArm
 from components.control.controller import Inputs
 from kinematics import RIGHT_MARKER_OFFSET, nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA

@@ -29,7 +29,7 @@ import numpy as np
 
 from components.active_inference import params as params_module
 from components.active_inference.params import ArmParams, ParamsError, model_joint_limits
-from components.arm.active_inference import ActiveInferenceArm
+from components.arm.controller import ActiveInferenceArm
 from components.control.loop import ControlLoop
 from components.ik.controller import InverseKinematicsArm
 from components.ik.solver import IkSolver
