@@ -33,9 +33,10 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from components.history import JointHistory
 from components.vision.observe import Observer
 from components.vision.service import SIM_TARGETS
-from components.vision.sync import ImagePair, JointHistory
+from components.vision.sync import ImagePair
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from components.control.controller import Command, Controller, EncoderHistory, Inputs, Output
+from components.control.controller import Command, Controller, Inputs, Output
+from components.history import JointHistory
 from kinematics import ICubModel, PinholeCamera
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols.messages import EyeDetection, Observation, Target
@@ -111,7 +112,7 @@ def run_closed_loop(
     rng = np.random.default_rng(seed)
     noise = dict(encoder_noise or {})
     period = controller.period
-    history = EncoderHistory()
+    history = JointHistory(restart_gap=0.0)
     seen: list[tuple[Observation, Observation | None]] = []
     lag = round(vision_delay / period)
     controller.reset(plant.t, dict(plant.q))
@@ -120,7 +121,7 @@ def run_closed_loop(
         encoders = {
             j: v + rng.normal(0.0, noise[j]) if j in noise else v for j, v in plant.q.items()
         }
-        history.append(plant.t, encoders)
+        history.record(plant.t, encoders)
         if vision:
             obj = None if object_point is None else plant.observe(object_point)
             seen.append((plant.observe(plant.hand(arm)), obj))

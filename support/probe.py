@@ -18,8 +18,8 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
+from components.history import JointHistory
 from components.vision.service import EYE_PARTS, OBSERVATION_KEYS
-from components.vision.sync import JointHistory
 from kinematics import ICubModel, PinholeCamera
 from protocols import keys
 from protocols.bus import Bus

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
+from components.history import JointHistory
 from components.vision.detection import (
     SIM_HAND,
     SIM_HAND_LEFT,
@@ -21,7 +22,7 @@ from components.vision.detection import (
     to_hsv,
 )
 from components.vision.observe import Observer
-from components.vision.sync import ImagePair, JointHistory
+from components.vision.sync import ImagePair
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols.joints import PARTS

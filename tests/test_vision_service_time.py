@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 import zenoh
 
+from components.history import JointHistory
 from components.vision.observe import Observer
 from components.vision.service import EYE_PARTS, OBSERVATION_KEYS, SIM_TARGETS, VisionService
-from components.vision.sync import ImagePair, JointHistory, StereoPairer
+from components.vision.sync import ImagePair, StereoPairer
 from kinematics import nominal_model
 from protocols import keys
 from protocols.bus import Bus, BusOptions

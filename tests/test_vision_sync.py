@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from components.vision.sync import JointHistory, StereoPairer
+from components.history import JointHistory
+from components.vision.sync import StereoPairer
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols.joints import PARTS
 from protocols.messages import Image, JointState

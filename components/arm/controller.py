@@ -37,12 +37,12 @@ from components.active_inference.params import ArmParams, model_joint_limits
 from components.control.controller import (
     AttractorSource,
     Command,
-    EncoderHistory,
     Inputs,
     Output,
     as_list,
     fresh,
 )
+from components.history import JointHistory
 from kinematics import ICubModel, nominal_model
 from protocols.messages import Belief, Observation
 
@@ -82,7 +82,7 @@ class ActiveInferenceArm:
         )
         self.rho: np.ndarray | None = None
         #: Δ's integral: the commanded displacement ∫ a dt of the belief's joints, by sim time.
-        self._commanded = EncoderHistory()
+        self._commanded = JointHistory(restart_gap=0.0)
         self._displacement = np.zeros(len(self.joints))
 
     @property
@@ -102,7 +102,7 @@ class ActiveInferenceArm:
         dt = self.descent.tick(inputs.t)
         state = self.descent.state
         self._displacement = self._displacement + state.action * dt
-        self._commanded.append(inputs.t, dict(zip(self.joints, self._displacement, strict=True)))
+        self._commanded.record(inputs.t, dict(zip(self.joints, self._displacement, strict=True)))
         s_p = self._encoders(inputs.encoders)
         s_v = self.seen_hand(inputs) if self.params.use_vision else None
         self.rho = self._attractor(inputs)
@@ -155,8 +155,8 @@ class ActiveInferenceArm:
         s_v = None if hand is None else self._feature(hand, whole=True)
         if s_v is None or inputs.history is None:
             return s_v
-        then = inputs.history.at(hand.t)
-        commanded_then = self._commanded.at(hand.t)
+        then = inputs.history.nearest(hand.t)
+        commanded_then = self._commanded.nearest(hand.t)
         if then is None or commanded_then is None or self.state is None:
             return s_v
         moved = self._displacement - self._encoders(commanded_then)

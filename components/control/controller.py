@@ -11,13 +11,13 @@ touches the bus or the clock itself, so it runs unchanged on a numpy plant in th
 
 from __future__ import annotations
 
-import bisect
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
 
+from components.history import JointHistory
 from protocols.messages import Belief, Observation, Target
 
 #: Where an arm controller takes its attractor from: the seen object, the Target on its
@@ -36,7 +36,7 @@ class Inputs:
     object: Observation | None = None
     target: Target | None = None
     touch: bool = False  #: palm contact of the controlled arm
-    history: EncoderHistory | None = None  #: recent encoders, for observations' times
+    history: JointHistory | None = None  #: the encoders of recent ticks, for observations' times
 
 
 @dataclass(frozen=True)
@@ -64,37 +64,6 @@ class Controller(Protocol):
     def reset(self, t: float, encoders: Mapping[str, float]) -> None: ...
 
     def update(self, inputs: Inputs) -> Output: ...
-
-
-@dataclass
-class EncoderHistory:
-    """The encoders over the last ``span`` seconds of sim time, to look up an image's time."""
-
-    span: float = 1.0
-    times: list[float] = field(default_factory=list)
-    values: list[dict[str, float]] = field(default_factory=list)
-
-    def append(self, t: float, encoders: Mapping[str, float]) -> None:
-        if self.times and t < self.times[-1]:
-            self.clear()
-        self.times.append(t)
-        self.values.append(dict(encoders))
-        cut = bisect.bisect_left(self.times, t - self.span)
-        if cut:
-            del self.times[:cut], self.values[:cut]
-
-    def at(self, t: float) -> dict[str, float] | None:
-        """The encoders nearest to sim time ``t`` (None if empty)."""
-        if not self.times:
-            return None
-        i = bisect.bisect_left(self.times, t)
-        if i == len(self.times) or (i > 0 and t - self.times[i - 1] <= self.times[i] - t):
-            i -= 1
-        return self.values[i]
-
-    def clear(self) -> None:
-        self.times.clear()
-        self.values.clear()
 
 
 def fresh(observation: Observation | None, t: float, max_age: float) -> Observation | None:

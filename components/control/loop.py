@@ -30,7 +30,8 @@ import time
 
 import numpy as np
 
-from components.control.controller import Command, Controller, EncoderHistory, Inputs, Output
+from components.control.controller import Command, Controller, Inputs, Output
+from components.history import JointHistory
 from protocols import keys
 from protocols.bus import Bus
 from protocols.codec import ProtocolError
@@ -112,7 +113,8 @@ class ControlLoop:
         self._object: LatestVisible[Observation] = LatestVisible(None)
         self._target: LatestVisible[Target] = LatestVisible(None)
         self._touch: Touch | None = None
-        self._history = EncoderHistory()
+        #: The encoders of each tick time; ticks only go back when the robot restarted.
+        self._history = JointHistory(restart_gap=0.0)
         self._last_tick: float | None = None
         self._seq = 0
         self.ticks = 0
@@ -225,8 +227,10 @@ class ControlLoop:
             return None
         t = min(self._states[p].t for p in self.controller.parts)
         encoders, velocities = self._encoders()
-        if not self._history.times or t != self._history.times[-1]:
-            self._history.append(t, encoders)  # a time going back clears it: a restart
+        # A tick time's encoders are those first seen at it; a time going back (a restart)
+        # clears the history.
+        if t != self._history.latest:
+            self._history.record(t, encoders)
         last = self._last_tick
         if last is None or t < last - 1e-9:
             if last is not None:

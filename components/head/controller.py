@@ -112,6 +112,6 @@ class ActiveInferenceHead:
             return np.array(seen.xyz), pixel
         if pixel is None:
             return None, None
-        then = inputs.history.at(seen.t) if inputs.history is not None else None
+        then = inputs.history.nearest(seen.t) if inputs.history is not None else None
         encoders = inputs.encoders if then is None else then
         return self.model.locate(pixel, encoders, self.params.object_depth), pixel

@@ -26,6 +26,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from components.history import JointHistory
 from components.vision.detection import (
     AUTHORS_HAND,
     AUTHORS_OBJECT,
@@ -37,7 +38,7 @@ from components.vision.detection import (
     TargetColour,
 )
 from components.vision.observe import Observer, camera_of
-from components.vision.sync import EyeName, ImagePair, JointHistory, StereoPairer
+from components.vision.sync import EyeName, ImagePair, StereoPairer
 from kinematics import nominal_model
 from protocols import keys
 from protocols.arguments import number_above

@@ -1,30 +1,23 @@
-"""Pairing the two eyes' images and reading the encoders at the images' time (pure, no I/O).
+"""Pairing the two eyes' images by their render time (pure, no I/O).
 
 The robot server renders both eyes at the same simulation instant and stamps both images
 with that sim time ``t``; ``t`` (not the arrival order, nor ``seq``, whose counters may be per
 camera) is what pairs them. Images can arrive out of order, late or not at all: a pair is
 complete when both eyes have an image of the same ``t``; anything older than the last
-complete pair is stale and dropped (a newer view of the world already went out).
-
-The eye poses must be computed from the head and torso encoders *at the image time*, not the
-latest ones: at 10 deg/s a state 10 ms late moves the gaze 0.1°, which is 0.6 mm at 0.35 m.
-:class:`JointHistory` keeps the last second of states and interpolates linearly between the
-two that bracket ``t``; just outside the history it extrapolates with the published joint
-velocity, q(t) = q(tₛ) + q̇(tₛ)·(t − tₛ), for at most ``max_extrapolation`` seconds (an image
-usually arrives before the state of the same instant).
+complete pair is stale and dropped (a newer view of the world already went out). The eye
+poses are then computed from the head and torso encoders at ``t``, read from
+:class:`components.history.JointHistory`.
 """
 
 from __future__ import annotations
 
-import bisect
 from collections import deque
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
-from protocols.messages import Image, JointState
+from protocols.messages import Image
 
 EyeName = Literal["left", "right"]
 
@@ -102,68 +95,3 @@ class StereoPairer:
         for queue in self._pending.values():
             queue.clear()
         self._last_t = -np.inf
-
-
-@dataclass(frozen=True)
-class _Sample:
-    t: float
-    position: np.ndarray
-    velocity: np.ndarray
-
-
-class JointHistory:
-    """The last ``horizon`` seconds of several parts' JointStates, readable at any sim time."""
-
-    def __init__(
-        self, parts: Sequence[str], horizon: float = 1.0, max_extrapolation: float = 0.05
-    ) -> None:
-        self.horizon = horizon
-        self.max_extrapolation = max_extrapolation
-        self._names: dict[str, tuple[str, ...]] = {}
-        self._samples: dict[str, list[_Sample]] = {part: [] for part in parts}
-
-    def add(self, part: str, state: JointState) -> None:
-        """Store a state of ``part`` (in any arrival order)."""
-        samples = self._samples[part]
-        names = tuple(f"{part}/{n}" for n in state.names)
-        if self._names.get(part) != names or (
-            samples and state.t < samples[-1].t - self.horizon
-        ):  # other joints, or the simulation restarted
-            samples.clear()
-            self._names[part] = names
-        sample = _Sample(state.t, np.array(state.position), np.array(state.velocity))
-        keys = [s.t for s in samples]
-        i = bisect.bisect_left(keys, state.t)
-        if i < len(samples) and samples[i].t == state.t:
-            samples[i] = sample
-        else:
-            samples.insert(i, sample)
-        newest = samples[-1].t
-        while samples[0].t < newest - self.horizon:
-            samples.pop(0)
-
-    def at(self, t: float) -> dict[str, float] | None:
-        """Joint id → angle (rad) of every part at sim time ``t``; None if a part has no state
-        within reach of ``t`` (no history, or ``t`` beyond it by more than max_extrapolation)."""
-        q: dict[str, float] = {}
-        for part, samples in self._samples.items():
-            position = self._position_at(samples, t)
-            if position is None:
-                return None
-            q.update(zip(self._names[part], position.tolist(), strict=True))
-        return q
-
-    def _position_at(self, samples: list[_Sample], t: float) -> np.ndarray | None:
-        if not samples:
-            return None
-        i = bisect.bisect_left([s.t for s in samples], t)
-        if 0 < i < len(samples):
-            a, b = samples[i - 1], samples[i]
-            w = (t - a.t) / (b.t - a.t)
-            return (1.0 - w) * a.position + w * b.position
-        if i < len(samples) and samples[i].t == t:
-            return samples[i].position
-        edge = samples[0] if i == 0 else samples[-1]
-        if abs(t - edge.t) > self.max_extrapolation:
-            return None
-        return edge.position + edge.velocity * (t - edge.t)
