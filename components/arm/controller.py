@@ -39,12 +39,13 @@ from components.control.controller import (
     Command,
     Inputs,
     Output,
-    as_list,
+    belief_message,
+    follows_target,
     fresh,
 )
 from components.history import JointHistory
 from kinematics import ICubModel, nominal_model
-from protocols.messages import Belief, Observation
+from protocols.messages import Observation
 
 
 class ActiveInferenceArm:
@@ -113,26 +114,25 @@ class ActiveInferenceArm:
         sensation = Sensation(s_p if self.params.use_encoders else None, s_v, s_p_dot)
         step = self.descent.step(sensation, prediction, dt)
         new, energy, errs = step.state, step.free_energy, step.errors
-        if inputs.touch and not self._target_is_attractor(inputs):
+        if inputs.touch and not follows_target(self.attractor_source, inputs.target):
             new = self.descent.state = State(new.mu, new.mu_dot, np.zeros_like(new.action))
-        belief = Belief(
-            t=inputs.t,
-            seq=0,
-            controller=self.name,
-            space=self.params.space,
-            joints=list(self.joints),
-            mu=as_list(new.mu),
-            mu_dot=as_list(new.mu_dot),
-            action=as_list(new.action),
-            encoders=as_list(s_p),
-            free_energy=energy,
-            error_proprio=as_list(errs.proprio),
-            error_dynamics=as_list(errs.dynamics),
-            error_visual=as_list(errs.visual),
-            hand_predicted=as_list(prediction.g_v),
-            hand_seen=as_list(s_v),
-            attractor=as_list(self.rho),
-            error_velocity=as_list(errs.velocity),
+        belief = belief_message(
+            inputs.t,
+            self.name,
+            self.params.space,
+            self.joints,
+            energy,
+            mu=new.mu,
+            mu_dot=new.mu_dot,
+            action=new.action,
+            encoders=s_p,
+            error_proprio=errs.proprio,
+            error_dynamics=errs.dynamics,
+            error_visual=errs.visual,
+            hand_predicted=prediction.g_v,
+            hand_seen=s_v,
+            attractor=self.rho,
+            error_velocity=errs.velocity,
         )
         return Output(Command("velocity", self.joints, new.action.copy()), belief)
 
@@ -164,13 +164,8 @@ class ActiveInferenceArm:
         then_g, _ = self.model.hand(self.state.mu - moved, then)
         return s_v + now_g - then_g
 
-    def _target_is_attractor(self, inputs: Inputs) -> bool:
-        return self.attractor_source == "target" or (
-            self.attractor_source == "auto" and inputs.target is not None
-        )
-
     def _attractor(self, inputs: Inputs) -> np.ndarray | None:
-        if self._target_is_attractor(inputs):
+        if follows_target(self.attractor_source, inputs.target):
             return None if inputs.target is None else np.array(inputs.target.position)
         seen = None if inputs.object is None else self._feature(inputs.object, whole=False)
         return self.rho if seen is None else seen

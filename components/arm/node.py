@@ -23,24 +23,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 
 import numpy as np
 
 from components.active_inference import params as params_module
 from components.active_inference.params import ArmParams, ParamsError, model_joint_limits
 from components.arm.controller import ActiveInferenceArm
-from components.control.loop import ControlLoop
+from components.control.loop import run_controller
 from components.ik.controller import InverseKinematicsArm
 from components.ik.solver import IkSolver
 from kinematics import nominal_model
 from protocols import keys
 from protocols.bus import BusOptions
-from protocols.component import run_component
 from protocols.joints import PARTS
-from protocols.lockstep import Participant, add_clock_argument
-
-log = logging.getLogger("aicub.arm")
+from protocols.lockstep import add_clock_argument
 
 CONTROLLERS = ("active-inference", "ik")
 #: Where vision reports each hand's marker.
@@ -140,28 +136,18 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     if not np.isfinite(args.duration) or args.duration <= 0:
         parser.error(f"--duration {args.duration}: must be positive")
-    options = BusOptions.from_args(args)
-
-    def serve(bus, stop) -> None:
-        loop = ControlLoop(
-            bus,
-            controller,
-            name,
-            hand_key=HAND_KEYS[args.arm],
-            object_key=keys.VISION_OBJECT,
-            target_space=params.space,
-            touch_hand=f"{args.arm}_hand" if args.controller == "active-inference" else None,
-            clock=Participant(bus, name, 0.0) if args.clock == "lockstep" else None,
-        )
-        loop.subscribe()
-        log.info(
-            "%s controller of the %s arm, %s, joints %s",
-            args.controller,
-            args.arm,
-            params.space,
-            ", ".join(controller.joints),
-        )
-        loop.run(stop)
-        log.info("%d ticks, %d robot restarts", loop.ticks, loop.restarts)
-
-    return run_component(name, options, serve)
+    description = (
+        f"{args.controller} controller of the {args.arm} arm, {params.space}, "
+        f"joints {', '.join(controller.joints)}"
+    )
+    return run_controller(
+        name,
+        BusOptions.from_args(args),
+        controller,
+        description,
+        hand_key=HAND_KEYS[args.arm],
+        object_key=keys.VISION_OBJECT,
+        target_space=params.space,
+        lockstep=args.clock == "lockstep",
+        touch_hand=f"{args.arm}_hand" if args.controller == "active-inference" else None,
+    )

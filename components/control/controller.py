@@ -11,7 +11,7 @@ touches the bus or the clock itself, so it runs unchanged on a numpy plant in th
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -23,6 +23,11 @@ from protocols.messages import Belief, Observation, Target
 #: Where an arm controller takes its attractor from: the seen object, the Target on its
 #: target key, or (``"auto"``) the object until a Target arrived.
 AttractorSource = Literal["auto", "object", "target"]
+
+
+def follows_target(source: AttractorSource, target: Target | None) -> bool:
+    """Whether the attractor is the Target (``"auto"``: once one arrived), not the seen object."""
+    return source == "target" or (source == "auto" and target is not None)
 
 
 @dataclass(frozen=True)
@@ -75,5 +80,27 @@ def fresh(observation: Observation | None, t: float, max_age: float) -> Observat
     return observation
 
 
-def as_list(values: np.ndarray | None) -> list[float] | None:
+def belief_message(
+    t: float,
+    controller: str,
+    space: Literal["3d", "2d"],
+    joints: Sequence[str],
+    free_energy: float,
+    **vectors: np.ndarray | Sequence[float] | None,
+) -> Belief:
+    """The Belief of a controller's tick at ``t`` (``seq`` 0: the shell numbers it), each of
+    ``vectors`` (``mu``, ``mu_dot``, ``action``, ``encoders``, ``error_*``, ``hand_*``,
+    ``attractor``: see :class:`~protocols.messages.Belief`) as a list of floats."""
+    return Belief(
+        t=t,
+        seq=0,
+        controller=controller,
+        space=space,
+        joints=list(joints),
+        free_energy=free_energy,
+        **{name: _as_list(values) for name, values in vectors.items()},
+    )
+
+
+def _as_list(values: np.ndarray | Sequence[float] | None) -> list[float] | None:
     return None if values is None else [float(x) for x in values]

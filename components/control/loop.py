@@ -33,9 +33,9 @@ import numpy as np
 from components.control.controller import Command, Controller, Inputs, Output
 from components.history import JointHistory
 from protocols import keys
-from protocols.bus import Bus
+from protocols.bus import Bus, BusOptions
 from protocols.codec import ProtocolError
-from protocols.component import Lifecycle
+from protocols.component import Lifecycle, run_component
 from protocols.joints import PARTS, joint_id, split_joint_id
 from protocols.lockstep import LatestVisible, Participant
 from protocols.messages import JointCommand, JointState, Observation, Target, Touch
@@ -285,3 +285,31 @@ def _check_state(part: str, state: JointState) -> None:
     unknown = [n for n in state.names if n not in PARTS[part]]
     if unknown:
         raise ProtocolError(f"names: unknown joints of {part}: {unknown}")
+
+
+def run_controller(
+    name: str,
+    options: BusOptions,
+    controller: Controller,
+    description: str,
+    lockstep: bool = False,
+    **sources: str | None,
+) -> int:
+    """Run ``controller`` as the component ``name`` until stopped; returns the exit code.
+
+    ``lockstep``: the robot's lockstep clock drives the ticks (``--clock lockstep``), with no
+    lookahead, so that a tick never runs ahead of the robot. ``sources`` are
+    :class:`ControlLoop`'s keywords naming what it listens to (``hand_key``, ``object_key``,
+    ``target_space``, ``touch_hand``). ``description`` (what controls which joints) is logged
+    once it listens, the ticks and robot restarts when it stops.
+    """
+
+    def serve(bus: Bus, stop: Lifecycle) -> None:
+        clock = Participant(bus, name, 0.0) if lockstep else None
+        loop = ControlLoop(bus, controller, name, clock=clock, **sources)
+        loop.subscribe()
+        log.info("%s", description)
+        loop.run(stop)
+        log.info("%d ticks, %d robot restarts", loop.ticks, loop.restarts)
+
+    return run_component(name, options, serve)

@@ -22,9 +22,8 @@ from components.active_inference.descent import Descent
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.head_model import HeadModel
 from components.active_inference.params import HeadParams, model_joint_limits
-from components.control.controller import Command, Inputs, Output, as_list, fresh
+from components.control.controller import Command, Inputs, Output, belief_message, fresh
 from kinematics import ICubModel, nominal_model
-from protocols.messages import Belief
 
 
 class ActiveInferenceHead:
@@ -79,23 +78,22 @@ class ActiveInferenceHead:
         predicted = None
         if point is not None:
             predicted, _ = self.model.object_pixel(state.mu, inputs.encoders, point)
-        belief = Belief(
-            t=inputs.t,
-            seq=0,
-            controller=self.name,
-            space="2d",
-            joints=list(self.joints),
-            mu=as_list(new.mu),
-            mu_dot=as_list(new.mu_dot),
-            action=as_list(new.action),
-            encoders=as_list(s_p),
-            free_energy=energy,
-            error_proprio=as_list(errs.proprio),
-            error_dynamics=as_list(errs.dynamics),
-            hand_predicted=as_list(predicted),
-            hand_seen=as_list(seen_pixel),
-            attractor=as_list(self.model.camera.centre),
-            error_velocity=as_list(errs.velocity),
+        belief = belief_message(
+            inputs.t,
+            self.name,
+            "2d",
+            self.joints,
+            energy,
+            mu=new.mu,
+            mu_dot=new.mu_dot,
+            action=new.action,
+            encoders=s_p,
+            error_proprio=errs.proprio,
+            error_dynamics=errs.dynamics,
+            hand_predicted=predicted,
+            hand_seen=seen_pixel,
+            attractor=self.model.camera.centre,
+            error_velocity=errs.velocity,
         )
         return Output(Command("velocity", self.joints, new.action.copy()), belief)
 

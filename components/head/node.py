@@ -11,18 +11,14 @@ Parameters: the ``[head]`` table of ``components/active_inference/defaults.toml`
 from __future__ import annotations
 
 import argparse
-import logging
 
 from components.active_inference import params as params_module
 from components.active_inference.params import ParamsError
-from components.control.loop import ControlLoop
+from components.control.loop import run_controller
 from components.head.controller import ActiveInferenceHead
 from protocols import keys
 from protocols.bus import BusOptions
-from protocols.component import run_component
-from protocols.lockstep import Participant, add_clock_argument
-
-log = logging.getLogger("aicub.head")
+from protocols.lockstep import add_clock_argument
 
 #: ``--track`` choices → the observation key the head centres.
 TRACKED = {
@@ -55,19 +51,11 @@ def main(argv: list[str] | None = None) -> int:
         controller = ActiveInferenceHead(args.name, params)
     except (ParamsError, ValueError) as exc:
         parser.error(str(exc))
-    options = BusOptions.from_args(args)
-
-    def serve(bus, stop) -> None:
-        loop = ControlLoop(
-            bus,
-            controller,
-            args.name,
-            object_key=TRACKED[args.track],
-            clock=Participant(bus, args.name, 0.0) if args.clock == "lockstep" else None,
-        )
-        loop.subscribe()
-        log.info("head controller, joints %s", ", ".join(controller.joints))
-        loop.run(stop)
-        log.info("%d ticks, %d robot restarts", loop.ticks, loop.restarts)
-
-    return run_component(args.name, options, serve)
+    return run_controller(
+        args.name,
+        BusOptions.from_args(args),
+        controller,
+        f"head controller, joints {', '.join(controller.joints)}",
+        lockstep=args.clock == "lockstep",
+        object_key=TRACKED[args.track],
+    )

@@ -34,11 +34,11 @@ from components.control.controller import (
     Command,
     Inputs,
     Output,
-    as_list,
+    belief_message,
+    follows_target,
     fresh,
 )
 from components.ik.solver import IkSolution, IkSolver
-from protocols.messages import Belief
 
 #: A joint within this of its set-point (rad) has arrived.
 ARRIVED = np.radians(0.1)
@@ -100,23 +100,22 @@ class InverseKinematicsArm:
         predicted, _ = self.solver.marker(q, inputs.encoders)
         hand = fresh(inputs.hand, inputs.t, MAX_OBSERVATION_AGE)
         seen = None if hand is None or hand.xyz is None else np.array(hand.xyz)
-        belief = Belief(
-            t=inputs.t,
-            seq=0,
-            controller=self.name,
-            space="3d",
-            joints=list(self.joints),
-            mu=as_list(self.goal),
-            mu_dot=as_list(velocity),
-            action=as_list(velocity),
-            encoders=as_list(q),
-            free_energy=0.0 if self.solution is None else self.solution.residual,
-            error_proprio=as_list(q - self.goal),
-            error_dynamics=[0.0] * len(self.joints),
-            error_visual=None if seen is None else as_list(seen - predicted),
-            hand_predicted=as_list(predicted),
-            hand_seen=as_list(seen),
-            attractor=as_list(self.target),
+        belief = belief_message(
+            inputs.t,
+            self.name,
+            "3d",
+            self.joints,
+            0.0 if self.solution is None else self.solution.residual,
+            mu=self.goal,
+            mu_dot=velocity,
+            action=velocity,
+            encoders=q,
+            error_proprio=q - self.goal,
+            error_dynamics=np.zeros(len(self.joints)),
+            error_visual=None if seen is None else seen - predicted,
+            hand_predicted=predicted,
+            hand_seen=seen,
+            attractor=self.target,
         )
         command = Command("position", self.joints, self.goal.copy(), self.speed.copy())
         return Output(command, belief)
@@ -135,10 +134,7 @@ class InverseKinematicsArm:
     def _target(self, inputs: Inputs) -> tuple[np.ndarray | None, float]:
         """The point to reach (None: none yet), and how far (m) it must be from the one solved
         for to be solved again."""
-        use_target = self.attractor_source == "target" or (
-            self.attractor_source == "auto" and inputs.target is not None
-        )
-        if use_target:
+        if follows_target(self.attractor_source, inputs.target):
             point = None if inputs.target is None else np.array(inputs.target.position)
             return point, TARGET_CHANGE
         if inputs.object is None or inputs.object.xyz is None:
