@@ -25,6 +25,7 @@ from components.active_inference.free_energy import (
     free_energy,
     gradients,
 )
+from components.active_inference.params import CommonParams
 
 #: Longest gap between ticks (in periods) still integrated as it is.
 MAX_GAP_PERIODS = 5.0
@@ -37,6 +38,20 @@ class Step:
     state: State
     free_energy: float
     errors: Errors
+
+    def belief_vectors(self, encoders: np.ndarray) -> dict[str, np.ndarray | None]:
+        """The tick's fields of a :class:`protocols.messages.Belief`: the new μ, μ′ and a, the
+        encoders s_p (rad) and every prediction error of F, so that F can be rebuilt from it."""
+        return {
+            "mu": self.state.mu,
+            "mu_dot": self.state.mu_dot,
+            "action": self.state.action,
+            "encoders": encoders,
+            "error_proprio": self.errors.proprio,
+            "error_dynamics": self.errors.dynamics,
+            "error_visual": self.errors.visual,
+            "error_velocity": self.errors.velocity,
+        }
 
 
 class Descent:
@@ -57,6 +72,11 @@ class Descent:
         self.limits = limits
         self.state: State | None = None
         self._last_t = 0.0
+
+    @classmethod
+    def from_params(cls, params: CommonParams, limits: StepLimits) -> Descent:
+        """The descent the parameters set: period T, the variances, k_μ′ and k_a; ``limits``."""
+        return cls(params.period, params.variances(), params.mu_dot_gain, params.gains(), limits)
 
     def reset(self, t: float, encoders: np.ndarray) -> None:
         """Belief at rest at the encoders (rad), clipped into the belief limits."""

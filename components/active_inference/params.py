@@ -181,6 +181,19 @@ def model_joint_limits(body: ICubModel) -> dict[str, tuple[float, float]]:
     return limits
 
 
+def model_options(params: CommonParams, limits: StepLimits, body: ICubModel) -> dict[str, Any]:
+    """The keywords of the arm's and the head's model that the parameters set: ρ₄, the
+    pseudo-inverse cutoff, the belief limits and f's speed limit (``limits``), body and camera."""
+    return {
+        "attractor_gain": params.attractor_gain,
+        "pinv_cutoff": params.pinv_cutoff,
+        "limits": (limits.mu_min, limits.mu_max),
+        "speed_limit": limits.mu_dot_max,
+        "body": body,
+        "camera": params.camera(),
+    }
+
+
 SECTIONS: dict[str, type[CommonParams]] = {"arm": ArmParams, "head": HeadParams}
 
 

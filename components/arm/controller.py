@@ -25,6 +25,7 @@ velocity command of the belief's joints.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Literal
 
@@ -33,7 +34,7 @@ import numpy as np
 from components.active_inference.arm_model import ArmModel
 from components.active_inference.descent import Descent
 from components.active_inference.free_energy import Sensation, State
-from components.active_inference.params import ArmParams, model_joint_limits
+from components.active_inference.params import ArmParams, model_joint_limits, model_options
 from components.control.controller import (
     AttractorSource,
     Command,
@@ -68,19 +69,9 @@ class ActiveInferenceArm:
         self.parts = ("torso", f"{arm}_arm") + (("head",) if params.space == "2d" else ())
         self.limits = params.step_limits(model_joint_limits(body))
         self.model = ArmModel(
-            arm,
-            self.joints,
-            params.space,
-            params.attractor_gain,
-            params.pinv_cutoff,
-            (self.limits.mu_min, self.limits.mu_max),
-            self.limits.mu_dot_max,
-            body,
-            params.camera(),
+            arm, self.joints, params.space, **model_options(params, self.limits, body)
         )
-        self.descent = Descent(
-            params.period, params.variances(), params.mu_dot_gain, params.gains(), self.limits
-        )
+        self.descent = Descent.from_params(params, self.limits)
         self.rho: np.ndarray | None = None
         #: Δ's integral: the commanded displacement ∫ a dt of the belief's joints, by sim time.
         self._commanded = JointHistory(restart_gap=0.0)
@@ -113,28 +104,22 @@ class ActiveInferenceArm:
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p if self.params.use_encoders else None, s_v, s_p_dot)
         step = self.descent.step(sensation, prediction, dt)
-        new, energy, errs = step.state, step.free_energy, step.errors
         if inputs.touch and not follows_target(self.attractor_source, inputs.target):
-            new = self.descent.state = State(new.mu, new.mu_dot, np.zeros_like(new.action))
+            new = step.state
+            self.descent.state = State(new.mu, new.mu_dot, np.zeros_like(new.action))
+            step = dataclasses.replace(step, state=self.descent.state)
         belief = belief_message(
             inputs.t,
             self.name,
             self.params.space,
             self.joints,
-            energy,
-            mu=new.mu,
-            mu_dot=new.mu_dot,
-            action=new.action,
-            encoders=s_p,
-            error_proprio=errs.proprio,
-            error_dynamics=errs.dynamics,
-            error_visual=errs.visual,
+            step.free_energy,
+            **step.belief_vectors(s_p),
             hand_predicted=prediction.g_v,
             hand_seen=s_v,
             attractor=self.rho,
-            error_velocity=errs.velocity,
         )
-        return Output(Command("velocity", self.joints, new.action.copy()), belief)
+        return Output(Command("velocity", self.joints, step.state.action.copy()), belief)
 
     def _encoders(self, encoders: Mapping[str, float]) -> np.ndarray:
         return np.array([encoders.get(j, 0.0) for j in self.joints])

@@ -21,7 +21,7 @@ import numpy as np
 from components.active_inference.descent import Descent
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.head_model import HeadModel
-from components.active_inference.params import HeadParams, model_joint_limits
+from components.active_inference.params import HeadParams, model_joint_limits, model_options
 from components.control.controller import Command, Inputs, Output, belief_message, fresh
 from kinematics import ICubModel, nominal_model
 
@@ -36,18 +36,8 @@ class ActiveInferenceHead:
         self.period = params.period
         self.joints = params.joint_ids()
         self.limits = params.step_limits(model_joint_limits(body))
-        self.model = HeadModel(
-            self.joints,
-            params.attractor_gain,
-            params.pinv_cutoff,
-            (self.limits.mu_min, self.limits.mu_max),
-            self.limits.mu_dot_max,
-            body,
-            params.camera(),
-        )
-        self.descent = Descent(
-            params.period, params.variances(), params.mu_dot_gain, params.gains(), self.limits
-        )
+        self.model = HeadModel(self.joints, **model_options(params, self.limits, body))
+        self.descent = Descent.from_params(params, self.limits)
 
     @property
     def state(self) -> State | None:
@@ -74,7 +64,6 @@ class ActiveInferenceHead:
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p, None, s_p_dot)
         step = self.descent.step(sensation, prediction, dt)
-        new, energy, errs = step.state, step.free_energy, step.errors
         predicted = None
         if point is not None:
             predicted, _ = self.model.object_pixel(state.mu, inputs.encoders, point)
@@ -83,19 +72,13 @@ class ActiveInferenceHead:
             self.name,
             "2d",
             self.joints,
-            energy,
-            mu=new.mu,
-            mu_dot=new.mu_dot,
-            action=new.action,
-            encoders=s_p,
-            error_proprio=errs.proprio,
-            error_dynamics=errs.dynamics,
+            step.free_energy,
+            **step.belief_vectors(s_p),
             hand_predicted=predicted,
             hand_seen=seen_pixel,
             attractor=self.model.camera.centre,
-            error_velocity=errs.velocity,
         )
-        return Output(Command("velocity", self.joints, new.action.copy()), belief)
+        return Output(Command("velocity", self.joints, step.state.action.copy()), belief)
 
     def _encoders(self, encoders: Mapping[str, float]) -> np.ndarray:
         return np.array([encoders.get(j, 0.0) for j in self.joints])
