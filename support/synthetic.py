@@ -8,7 +8,7 @@ controllers), as its records show them:
   Touch at 100 Hz; each eye's 320×240 rgb8 Image at 30 Hz;
 - vision (components/vision/service.py): an Observation of the right hand, the left hand and
   the object per image pair, 30 Hz each;
-- the arm and head controllers (components/arm/loop.py, period 20 ms): a velocity JointCommand
+- the arm and head controllers (components/control/loop.py, period 20 ms): a velocity JointCommand
   per controlled part (torso and right arm; head) and a Belief, 50 Hz each.
 
 The messages have the real types and about the real sizes (the arm's 3-D belief of 4 joints,
