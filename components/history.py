@@ -1,4 +1,4 @@
-"""Joint readings over the last second of simulation time, read back at any sim time (pure).
+"""Joint readings of the last second (by default) of sim time, read back at any sim time (pure).
 
 Vision and the controllers both set an image against the joints *of the image's time*, not the
 latest ones: an image arrives 30–70 ms after its render instant, and at 10 deg/s a state

@@ -19,6 +19,9 @@ A part's state time going backwards means the robot restarted: the stored states
 observations and contacts are dropped, and once a fresh set of states is in, the controller
 is reset to those encoders (the target, if any, stays). Bad input is counted and logged by
 the bus (wrong schema, unknown joints, a target in the wrong space) and otherwise ignored.
+
+A controller process (``aicub arm``, ``aicub head``) is :func:`run_controller` around its
+controller.
 """
 
 from __future__ import annotations
