@@ -300,8 +300,8 @@ def run_controller(
 ) -> int:
     """Run ``controller`` as the component ``name`` until stopped; returns the exit code.
 
-    ``lockstep``: the robot's lockstep clock drives the ticks (``--clock lockstep``), with no
-    lookahead, so that a tick never runs ahead of the robot. ``sources`` are
+    ``lockstep``: the robot's lockstep clock drives the ticks (``--clock lockstep``), with
+    λ = 0: the robot never runs ahead of the controller. ``sources`` are
     :class:`ControlLoop`'s keywords naming what it listens to (``hand_key``, ``object_key``,
     ``target_space``, ``touch_hand``). ``description`` (what controls which joints) is logged
     once it listens, the ticks and robot restarts when it stops.
