@@ -9,6 +9,7 @@ field of view outside (0, 180)°, or a joint without limits raises
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import sys
 from collections.abc import Mapping, Sequence
@@ -20,7 +21,7 @@ from typing import Any, Literal, get_type_hints
 import numpy as np
 
 from components.active_inference.free_energy import StepLimits, Variances
-from kinematics import PinholeCamera
+from kinematics import ICubModel, PinholeCamera
 from protocols.codec import ProtocolError, convert
 from protocols.joints import PARTS, joint_id
 
@@ -169,6 +170,30 @@ class HeadParams(CommonParams):
         return Variances(self.sigma_p, 1.0, self.sigma_mu, self.sigma_p_dot)
 
 
+def model_joint_limits(body: ICubModel) -> dict[str, tuple[float, float]]:
+    """Joint id → (min, max) rad from the body's DH tables (links driven by one joint): the
+    ``default_limits`` of :meth:`CommonParams.step_limits`."""
+    limits = {}
+    for chain in (*body.arms.values(), *body.eyes.values()):
+        for link in chain.links:
+            if len(link.coupling) == 1:
+                limits[link.name] = (link.min_angle, link.max_angle)
+    return limits
+
+
+def model_options(params: CommonParams, limits: StepLimits, body: ICubModel) -> dict[str, Any]:
+    """The keywords of the arm's and the head's model that the parameters set: ρ₄, the
+    pseudo-inverse cutoff, the belief limits and f's speed limit (``limits``), body and camera."""
+    return {
+        "attractor_gain": params.attractor_gain,
+        "pinv_cutoff": params.pinv_cutoff,
+        "limits": (limits.mu_min, limits.mu_max),
+        "speed_limit": limits.mu_dot_max,
+        "body": body,
+        "camera": params.camera(),
+    }
+
+
 SECTIONS: dict[str, type[CommonParams]] = {"arm": ArmParams, "head": HeadParams}
 
 
@@ -220,6 +245,29 @@ def load(
             nested = {k: nested}
         table = _merge(table, nested, f"--set {item}")
     return build(section, table)
+
+
+def add_arguments(
+    parser: argparse.ArgumentParser,
+    example: str,
+    flag: str = "--set",
+    dest: str = "overrides",
+    whose: str = "",
+    with_file: bool = True,
+) -> None:
+    """The command-line options :func:`load` takes: ``--params FILE`` (``with_file``) and a
+    repeatable ``flag KEY=VALUE`` collected into ``dest``; ``example`` is a KEY=VALUE for the
+    help, ``whose`` names the controller when a program takes more than one's overrides."""
+    if with_file:
+        parser.add_argument("--params", metavar="FILE", help="parameter file over the defaults")
+    parser.add_argument(
+        flag,
+        dest=dest,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"{whose}parameter override, TOML value (e.g. {example})",
+    )
 
 
 def build(section: str, table: Mapping[str, Any]) -> CommonParams:

@@ -1,106 +1,156 @@
-"""The controller interface shared by the arm and head processes (in the ros2_control spirit).
+"""The active inference arm controller: perception and action by descent on the free energy.
 
-A controller is a pure object: the process shell (:mod:`components.arm.loop`) hands it the
-latest inputs every period of simulation time and publishes what it returns. It never
-touches the bus or the clock itself, so it runs unchanged on a numpy plant in the tests.
+Each period it takes the encoders s_p of the belief's joints, the hand as vision sees it s_v
+(stereo xyz in 3-D, the left-eye pixel in 2-D) and the causal variable ρ (the object as vision
+sees it, or a target), evaluates the arm model at the belief, and takes one Euler step of
+μ, μ′ and a (:mod:`components.active_inference.free_energy`). The action a (rad/s) is the
+velocity command of the belief's joints.
 
-- ``reset(t, encoders)``: (re)initialise the internal state at the encoders (at start-up and
-  after a robot restart, when the state messages' sim time jumps back).
-- ``update(inputs) -> Output``: one control period: the joint command and a Belief message.
+- The visual term drops out while the hand is unseen or its observation is older than
+  ``max_observation_age``; the arm then runs on encoders and the forward model.
+- A hand observation is from its image's time, up to a few frames ago: it is carried to
+  the tick by the forward model's motion under the actions commanded since then (an
+  efference copy), s_v ← s_v + g_v(μ) − g_v(μ − Δ), Δ = ∫ a dt from the image's time, the
+  joints outside the belief at their encoders now and then. The visual error is then the
+  image's against the belief rewound by that motion, and does not lag the arm. Neither the
+  encoders (differencing two noisy readings adds their noise twice: at σ = 10° it swamped
+  the hand) nor the belief's own past (which moves ahead of the arm, and delayed feedback on
+  it oscillates) would do.
+- ρ keeps its last value while the object is unseen; a Target message, once received, takes
+  over from vision (``attractor="auto"``), or only one source is used.
+- Palm contact stops the action (a = 0) while it lasts, when the attractor is the object
+  (as touch did in the paper: the hand got what it reached for). Reaching for a target
+  point, touching the object is a collision on the way and does not stop the arm.
 """
 
 from __future__ import annotations
 
-import bisect
+import dataclasses
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Literal
 
 import numpy as np
 
-from protocols.messages import Belief, Observation, Target
+from components.active_inference.arm_model import ArmModel
+from components.active_inference.descent import Descent
+from components.active_inference.free_energy import Sensation, State
+from components.active_inference.params import ArmParams, model_joint_limits, model_options
+from components.control.controller import (
+    AttractorSource,
+    Command,
+    Inputs,
+    Output,
+    belief_message,
+    follows_target,
+    fresh,
+)
+from components.history import JointHistory
+from kinematics import ICubModel, nominal_model
+from protocols.messages import Observation
 
 
-@dataclass(frozen=True)
-class Inputs:
-    """What a controller sees at one tick. Observations are the latest received, any age."""
+class ActiveInferenceArm:
+    """One arm (and the torso joints in its belief) driven by active inference."""
 
-    t: float  #: sim time of the tick (s), from the state messages
-    encoders: Mapping[str, float]  #: joint id → rad, every part the shell listens to
-    velocities: Mapping[str, float] = field(default_factory=dict)  #: joint id → rad/s
-    hand: Observation | None = None
-    object: Observation | None = None
-    target: Target | None = None
-    touch: bool = False  #: palm contact of the controlled arm
-    history: EncoderHistory | None = None  #: recent encoders, for observations' times
+    def __init__(
+        self,
+        name: str,
+        arm: Literal["right", "left"],
+        params: ArmParams,
+        attractor: AttractorSource = "auto",
+        body: ICubModel | None = None,
+    ) -> None:
+        body = body or nominal_model()
+        self.name = name
+        self.params = params
+        self.attractor_source = attractor
+        self.joints = params.joint_ids(arm)
+        self.period = params.period
+        self.parts = ("torso", f"{arm}_arm") + (("head",) if params.space == "2d" else ())
+        self.limits = params.step_limits(model_joint_limits(body))
+        self.model = ArmModel(
+            arm, self.joints, params.space, **model_options(params, self.limits, body)
+        )
+        self.descent = Descent.from_params(params, self.limits)
+        self.rho: np.ndarray | None = None
+        #: Δ's integral: the commanded displacement ∫ a dt of the belief's joints, by sim time.
+        self._commanded = JointHistory(restart_gap=0.0)
+        self._displacement = np.zeros(len(self.joints))
 
+    @property
+    def state(self) -> State | None:
+        return self.descent.state
 
-@dataclass(frozen=True)
-class Command:
-    """A command to some joints (ids ``"<part>/<joint>"``), rad/s or rad (+ rad/s speeds)."""
+    def reset(self, t: float, encoders: Mapping[str, float]) -> None:
+        """Belief at rest at the encoders (clipped into the belief limits), no attractor."""
+        self.descent.reset(t, self._encoders(encoders))
+        self.rho = None
+        self._commanded.clear()
+        self._displacement = np.zeros(len(self.joints))
 
-    mode: Literal["velocity", "position"]
-    joints: tuple[str, ...]
-    values: np.ndarray
-    ref_speed: np.ndarray | None = None
+    def update(self, inputs: Inputs) -> Output:
+        if self.descent.state is None:
+            self.reset(inputs.t, inputs.encoders)
+        dt = self.descent.tick(inputs.t)
+        state = self.descent.state
+        self._displacement = self._displacement + state.action * dt
+        self._commanded.record(inputs.t, dict(zip(self.joints, self._displacement, strict=True)))
+        s_p = self._encoders(inputs.encoders)
+        s_v = self.seen_hand(inputs) if self.params.use_vision else None
+        self.rho = self._attractor(inputs)
+        prediction = self.model.predict(
+            state.mu, inputs.encoders, self.rho, self.params.exact_attractor_gradient
+        )
+        s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
+        sensation = Sensation(s_p if self.params.use_encoders else None, s_v, s_p_dot)
+        step = self.descent.step(sensation, prediction, dt)
+        if inputs.touch and not follows_target(self.attractor_source, inputs.target):
+            new = step.state
+            self.descent.state = State(new.mu, new.mu_dot, np.zeros_like(new.action))
+            step = dataclasses.replace(step, state=self.descent.state)
+        belief = belief_message(
+            inputs.t,
+            self.name,
+            self.params.space,
+            self.joints,
+            step.free_energy,
+            **step.belief_vectors(s_p),
+            hand_predicted=prediction.g_v,
+            hand_seen=s_v,
+            attractor=self.rho,
+        )
+        return Output(Command("velocity", self.joints, step.state.action.copy()), belief)
 
+    def _encoders(self, encoders: Mapping[str, float]) -> np.ndarray:
+        return np.array([encoders.get(j, 0.0) for j in self.joints])
 
-@dataclass(frozen=True)
-class Output:
-    command: Command
-    belief: Belief  #: ``seq`` is the shell's to set
-
-
-class Controller(Protocol):
-    """What the shell drives. ``parts`` are the parts whose states must be fresh to step."""
-
-    parts: tuple[str, ...]
-    period: float
-
-    def reset(self, t: float, encoders: Mapping[str, float]) -> None: ...
-
-    def update(self, inputs: Inputs) -> Output: ...
-
-
-@dataclass
-class EncoderHistory:
-    """The encoders over the last ``span`` seconds of sim time, to look up an image's time."""
-
-    span: float = 1.0
-    times: list[float] = field(default_factory=list)
-    values: list[dict[str, float]] = field(default_factory=list)
-
-    def append(self, t: float, encoders: Mapping[str, float]) -> None:
-        if self.times and t < self.times[-1]:
-            self.clear()
-        self.times.append(t)
-        self.values.append(dict(encoders))
-        cut = bisect.bisect_left(self.times, t - self.span)
-        if cut:
-            del self.times[:cut], self.values[:cut]
-
-    def at(self, t: float) -> dict[str, float] | None:
-        """The encoders nearest to sim time ``t`` (None if empty)."""
-        if not self.times:
+    def _feature(self, observation: Observation, whole: bool) -> np.ndarray | None:
+        """The observation in the model's visual space, or None if not seen there (or, with
+        ``whole``, not seen whole: a clipped blob's centroid is biased)."""
+        if self.params.space == "3d":
+            return None if observation.xyz is None else np.array(observation.xyz)
+        left = observation.left
+        if not left.visible or (whole and left.clipped):
             return None
-        i = bisect.bisect_left(self.times, t)
-        if i == len(self.times) or (i > 0 and t - self.times[i - 1] <= self.times[i] - t):
-            i -= 1
-        return self.values[i]
+        return np.array([left.u, left.v])
 
-    def clear(self) -> None:
-        self.times.clear()
-        self.values.clear()
+    def seen_hand(self, inputs: Inputs) -> np.ndarray | None:
+        """s_v: the fresh hand observation carried to the tick's time, or None."""
+        hand = fresh(inputs.hand, inputs.t, self.params.max_observation_age)
+        s_v = None if hand is None else self._feature(hand, whole=True)
+        if s_v is None or inputs.history is None:
+            return s_v
+        then = inputs.history.nearest(hand.t)
+        commanded_then = self._commanded.nearest(hand.t)
+        if then is None or commanded_then is None or self.state is None:
+            return s_v
+        moved = self._displacement - self._encoders(commanded_then)
+        now_g, _ = self.model.hand(self.state.mu, inputs.encoders)
+        then_g, _ = self.model.hand(self.state.mu - moved, then)
+        return s_v + now_g - then_g
 
-
-def fresh(observation: Observation | None, t: float, max_age: float) -> Observation | None:
-    """The observation if its time is within ``max_age`` s of ``t``, else None. An image a
-    little newer than the latest state is fresh; one far in the future is from before a
-    robot restart."""
-    if observation is None or abs(t - observation.t) > max_age:
-        return None
-    return observation
-
-
-def as_list(values: np.ndarray | None) -> list[float] | None:
-    return None if values is None else [float(x) for x in values]
+    def _attractor(self, inputs: Inputs) -> np.ndarray | None:
+        if follows_target(self.attractor_source, inputs.target):
+            return None if inputs.target is None else np.array(inputs.target.position)
+        seen = None if inputs.object is None else self._feature(inputs.object, whole=False)
+        return self.rho if seen is None else seen

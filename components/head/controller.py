@@ -21,11 +21,9 @@ import numpy as np
 from components.active_inference.descent import Descent
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.head_model import HeadModel
-from components.active_inference.params import HeadParams
-from components.arm.active_inference import model_joint_limits
-from components.arm.controller import Command, Inputs, Output, as_list, fresh
+from components.active_inference.params import HeadParams, model_joint_limits, model_options
+from components.control.controller import Command, Inputs, Output, belief_message, fresh
 from kinematics import ICubModel, nominal_model
-from protocols.messages import Belief
 
 
 class ActiveInferenceHead:
@@ -38,18 +36,8 @@ class ActiveInferenceHead:
         self.period = params.period
         self.joints = params.joint_ids()
         self.limits = params.step_limits(model_joint_limits(body))
-        self.model = HeadModel(
-            self.joints,
-            params.attractor_gain,
-            params.pinv_cutoff,
-            (self.limits.mu_min, self.limits.mu_max),
-            self.limits.mu_dot_max,
-            body,
-            params.camera(),
-        )
-        self.descent = Descent(
-            params.period, params.variances(), params.mu_dot_gain, params.gains(), self.limits
-        )
+        self.model = HeadModel(self.joints, **model_options(params, self.limits, body))
+        self.descent = Descent.from_params(params, self.limits)
 
     @property
     def state(self) -> State | None:
@@ -76,29 +64,21 @@ class ActiveInferenceHead:
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p, None, s_p_dot)
         step = self.descent.step(sensation, prediction, dt)
-        new, energy, errs = step.state, step.free_energy, step.errors
         predicted = None
         if point is not None:
             predicted, _ = self.model.object_pixel(state.mu, inputs.encoders, point)
-        belief = Belief(
-            t=inputs.t,
-            seq=0,
-            controller=self.name,
-            space="2d",
-            joints=list(self.joints),
-            mu=as_list(new.mu),
-            mu_dot=as_list(new.mu_dot),
-            action=as_list(new.action),
-            encoders=as_list(s_p),
-            free_energy=energy,
-            error_proprio=as_list(errs.proprio),
-            error_dynamics=as_list(errs.dynamics),
-            hand_predicted=as_list(predicted),
-            hand_seen=as_list(seen_pixel),
-            attractor=as_list(self.model.camera.centre),
-            error_velocity=as_list(errs.velocity),
+        belief = belief_message(
+            inputs.t,
+            self.name,
+            "2d",
+            self.joints,
+            step.free_energy,
+            **step.belief_vectors(s_p),
+            hand_predicted=predicted,
+            hand_seen=seen_pixel,
+            attractor=self.model.camera.centre,
         )
-        return Output(Command("velocity", self.joints, new.action.copy()), belief)
+        return Output(Command("velocity", self.joints, step.state.action.copy()), belief)
 
     def _encoders(self, encoders: Mapping[str, float]) -> np.ndarray:
         return np.array([encoders.get(j, 0.0) for j in self.joints])
@@ -113,6 +93,6 @@ class ActiveInferenceHead:
             return np.array(seen.xyz), pixel
         if pixel is None:
             return None, None
-        then = inputs.history.at(seen.t) if inputs.history is not None else None
+        then = inputs.history.nearest(seen.t) if inputs.history is not None else None
         encoders = inputs.encoders if then is None else then
         return self.model.locate(pixel, encoders, self.params.object_depth), pixel

@@ -19,6 +19,9 @@ A part's state time going backwards means the robot restarted: the stored states
 observations and contacts are dropped, and once a fresh set of states is in, the controller
 is reset to those encoders (the target, if any, stays). Bad input is counted and logged by
 the bus (wrong schema, unknown joints, a target in the wrong space) and otherwise ignored.
+
+A controller process (``aicub arm``, ``aicub head``) is :func:`run_controller` around its
+controller.
 """
 
 from __future__ import annotations
@@ -30,11 +33,12 @@ import time
 
 import numpy as np
 
-from components.arm.controller import Command, Controller, EncoderHistory, Inputs, Output
+from components.control.controller import Command, Controller, Inputs, Output
+from components.history import JointHistory
 from protocols import keys
-from protocols.bus import Bus
+from protocols.bus import Bus, BusOptions
 from protocols.codec import ProtocolError
-from protocols.component import Lifecycle
+from protocols.component import Lifecycle, run_component
 from protocols.joints import PARTS, joint_id, split_joint_id
 from protocols.lockstep import LatestVisible, Participant
 from protocols.messages import JointCommand, JointState, Observation, Target, Touch
@@ -112,7 +116,8 @@ class ControlLoop:
         self._object: LatestVisible[Observation] = LatestVisible(None)
         self._target: LatestVisible[Target] = LatestVisible(None)
         self._touch: Touch | None = None
-        self._history = EncoderHistory()
+        #: The encoders of each tick time; ticks only go back when the robot restarted.
+        self._history = JointHistory(restart_gap=0.0)
         self._last_tick: float | None = None
         self._seq = 0
         self.ticks = 0
@@ -225,8 +230,10 @@ class ControlLoop:
             return None
         t = min(self._states[p].t for p in self.controller.parts)
         encoders, velocities = self._encoders()
-        if not self._history.times or t != self._history.times[-1]:
-            self._history.append(t, encoders)  # a time going back clears it: a restart
+        # A tick time's encoders are those first seen at it; a time going back (a restart)
+        # clears the history.
+        if t != self._history.latest:
+            self._history.record(t, encoders)
         last = self._last_tick
         if last is None or t < last - 1e-9:
             if last is not None:
@@ -281,3 +288,31 @@ def _check_state(part: str, state: JointState) -> None:
     unknown = [n for n in state.names if n not in PARTS[part]]
     if unknown:
         raise ProtocolError(f"names: unknown joints of {part}: {unknown}")
+
+
+def run_controller(
+    name: str,
+    options: BusOptions,
+    controller: Controller,
+    description: str,
+    lockstep: bool = False,
+    **sources: str | None,
+) -> int:
+    """Run ``controller`` as the component ``name`` until stopped; returns the exit code.
+
+    ``lockstep``: the robot's lockstep clock drives the ticks (``--clock lockstep``), with
+    λ = 0: the robot never runs ahead of the controller. ``sources`` are
+    :class:`ControlLoop`'s keywords naming what it listens to (``hand_key``, ``object_key``,
+    ``target_space``, ``touch_hand``). ``description`` (what controls which joints) is logged
+    once it listens, the ticks and robot restarts when it stops.
+    """
+
+    def serve(bus: Bus, stop: Lifecycle) -> None:
+        clock = Participant(bus, name, 0.0) if lockstep else None
+        loop = ControlLoop(bus, controller, name, clock=clock, **sources)
+        loop.subscribe()
+        log.info("%s", description)
+        loop.run(stop)
+        log.info("%d ticks, %d robot restarts", loop.ticks, loop.restarts)
+
+    return run_component(name, options, serve)
