@@ -199,6 +199,7 @@ class Rerun:
                     t=tick.t,
                     seq=n,
                     members=[self.plan.member],
+                    due=[self.plan.member],
                     producers=[PRODUCER] * len(sent),
                     keys=sorted(sent),
                     counts=[sent[k] for k in sorted(sent)],

@@ -33,8 +33,10 @@ from protocols.rpc import RpcError, encode_request
 
 #: How long the whole deployment may take to come up on a loaded 2-core machine.
 START_TIMEOUT_S = 120.0
-#: The experiment's name on the lockstep clock.
+#: The experiment's name on the lockstep clock, and its instants: every joint state (10 ms).
 EXPERIMENT_MEMBER = "experiment"
+DRIVER_PERIOD = 0.01
+STATE_KEYS = f"{keys.DEFAULT_ROBOT}/*/state"
 
 
 def in_lockstep(spec: ComponentSpec) -> ComponentSpec:
@@ -90,7 +92,9 @@ class RunningStack(Deployed):
         if bad:
             raise StackError(f"components failed: {bad}")
         if self.clock == "lockstep":
-            member = Participant(self.bus(), EXPERIMENT_MEMBER, 0.0)
+            member = Participant(
+                self.bus(), EXPERIMENT_MEMBER, 0.0, period=DRIVER_PERIOD, keys=(STATE_KEYS,)
+            )
             member.join()
             self.hold = Hold(member, lambda: False)
             clock_call(self.bus(), "resume")

@@ -158,6 +158,7 @@ class ClockTick(Message):
     t: float = field(metadata={"unit": "s"})
     seq: int
     members: list[str]
+    due: list[str]  #: the members this instant is due to (the others skip it)
     producers: list[str]
     keys: list[str]
     counts: list[int]
@@ -175,19 +176,24 @@ class ClockTick(Message):
 @dataclass(frozen=True)
 class ClockDone(Message):
     """Participant ``name`` is done with instant ``t``: ``counts`` messages published so far on
-    each of ``keys``."""
+    each of ``keys``. With ``until``, also with every instant of its before ``until``: the
+    robot need not wait for it (nor tick it) there — a driver that only looks again at
+    ``until`` lets the world run to it in one go."""
 
     t: float = field(metadata={"unit": "s"})
     seq: int
     name: str
     keys: list[str]
     counts: list[int]
+    until: float | None = field(default=None, metadata={"unit": "s"})
 
     def _check(self) -> None:
         if len(self.keys) != len(self.counts):
             raise ProtocolError(f"lengths differ: keys={len(self.keys)}, counts={len(self.counts)}")
         if any(n < 0 for n in self.counts):
             raise ProtocolError("counts: must be ≥ 0")
+        if self.until is not None and self.until <= self.t:
+            raise ProtocolError(f"until: {self.until} s is not after t = {self.t} s")
 
 
 @dataclass(frozen=True)
@@ -351,7 +357,10 @@ class Participant:
     """A component's membership of the lockstep clock.
 
     ``lookahead`` is λ in sim seconds, or a function of the coordinator's
-    :class:`ClockModel`. Use::
+    :class:`ClockModel`. ``period`` and ``keys`` declare which instants are the member's:
+    multiples of ``period`` s (0: any) at which the robot published on one of ``keys`` (key
+    expressions; empty: on anything). The others it does not handle, and the robot does not
+    wait for it there. Use::
 
         member = Participant(bus, name, lookahead)
         member.join(stopping)                     # after subscribing to the inputs
@@ -365,10 +374,14 @@ class Participant:
         bus: Bus,
         name: str,
         lookahead: float | Callable[[ClockModel], float],
+        period: float = 0.0,
+        keys: tuple[str, ...] = (),
     ) -> None:
         self.bus = bus
         self.name = name
         self._lookahead = lookahead
+        self.period = period
+        self.keys = tuple(keys)
         self.model: ClockModel | None = None
         self.ledger = bus.lockstep(name)
         self._ticks: queue.SimpleQueue[ClockTick] = queue.SimpleQueue()
@@ -409,6 +422,8 @@ class Participant:
                     name=self.name,
                     session=str(self.bus.session.info.zid()),
                     lookahead=self.lookahead,
+                    period=self.period,
+                    keys=list(self.keys) or None,
                 )
             except RealtimeClockError:
                 raise
@@ -449,6 +464,8 @@ class Participant:
                 self.rejoins += 1
                 self.join(stopping)
                 continue
+            if self.name not in tick.due:
+                continue  # not one of its instants
             missing = self.ledger.wait(tick.watermark)
             if missing:
                 self.late_inputs += 1
@@ -461,8 +478,9 @@ class Participant:
             return tick
         return None
 
-    def done(self, t: float) -> None:
-        """Report instant ``t`` finished, with what this member has published so far."""
+    def done(self, t: float, until: float | None = None) -> None:
+        """Report instant ``t`` finished, with what this member has published so far (and,
+        with ``until``, every instant of its before ``until``)."""
         sent = self.ledger.sent()
         self._seq += 1
         self._last_done = t
@@ -474,6 +492,7 @@ class Participant:
                 name=self.name,
                 keys=sorted(sent),
                 counts=[sent[k] for k in sorted(sent)],
+                until=until,
             ),
         )
 
@@ -512,7 +531,8 @@ class Hold:
         if self.t is not None:
             if t <= self.t + 1e-9:
                 return self.t
-            self.member.done(self.t)
+            # Nothing to see before t: the robot runs there without asking.
+            self.member.done(self.t, until=t)
             self.t = None
         if self._paused_by_me:
             clock_call(self.member.bus, "resume")

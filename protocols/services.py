@@ -170,16 +170,22 @@ class ClockStep(Record):
 @dataclass(frozen=True)
 class ClockJoin(Record):
     """Take part in the lockstep clock as ``name`` from zenoh session ``session``, at most
-    ``lookahead`` s of sim time behind the robot."""
+    ``lookahead`` s of sim time behind the robot, at the instants it declares its own."""
 
     name: str
     session: str
     lookahead: float = field(metadata={"unit": "s"})
+    #: Its instants: multiples of ``period`` (0: any) at which the robot published on one of
+    #: ``keys`` (None: on anything).
+    period: float = field(default=0.0, metadata={"unit": "s"})
+    keys: list[str] | None = None
 
     def _check(self) -> None:
         _not_empty(self.session, "session")
         if self.lookahead < 0:
             raise ProtocolError(f"lookahead: {self.lookahead} must be ≥ 0 (s)")
+        if self.period < 0:
+            raise ProtocolError(f"period: {self.period} must be ≥ 0 (s)")
 
 
 @dataclass(frozen=True)

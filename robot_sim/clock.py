@@ -3,11 +3,12 @@
 No bus and no wall clock of its own (``clock`` is injectable): the server's physics thread
 feeds it and asks it. The protocol and the time model are :mod:`protocols.lockstep`'s.
 
-- :class:`Barrier` keeps the members (name, session, lookahead λ), the instants issued, which
-  instant each member finished, and the watermark of what they reported publishing. Physics
-  may step into ``(t, t + dt]`` when no member is :meth:`~Barrier.blocking` it: every member
-  finished every instant issued after it joined and before ``t + dt − λ`` (so a command of
-  tick τ is in before the step that starts at τ + λ). A member
+- :class:`Barrier` keeps the members (name, session, lookahead λ, which instants are theirs:
+  a period and the keys whose publication makes an instant theirs), the instants due to
+  each and not finished yet, and the watermark of what they reported publishing. Physics may
+  step into ``(t, t + dt]`` when no member is :meth:`~Barrier.blocking` it: every member
+  finished every instant of its before ``t + dt − λ`` (so a command of tick τ is in before
+  the step that starts at τ + λ). A member
   that blocks for longer than ``timeout`` wall seconds is dropped (:meth:`~Barrier.expire`).
 - :class:`CommandSchedule` holds commands until their application time (tick + latency).
 - :class:`StepBudget` is pause, resume and step N, in both clock modes.
@@ -15,13 +16,13 @@ feeds it and asks it. The protocol and the time model are :mod:`protocols.lockst
 
 from __future__ import annotations
 
-import bisect
 import heapq
 import itertools
 import math
 import time
+from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from protocols.codec import ProtocolError
 from protocols.lockstep import ClockDone, ClockError, Watermark
@@ -35,20 +36,45 @@ class Member:
     name: str
     session: str
     lookahead: float  #: λ, s of sim time
-    joined_t: float  #: instants at or before this are not its to finish
-    done_t: float  #: the latest instant it finished
+    joined_t: float  #: sim time it joined at
+    #: The instants that are its: multiples of ``period`` (s; 0: any) at which the robot
+    #: published on a key matching ``keys`` (none: every instant).
+    period: float = 0.0
+    keys: tuple[str, ...] = ()
+    done_t: float = -math.inf  #: the latest instant it finished
+    due: deque[float] = field(default_factory=deque)  #: its instants not finished yet
+    #: Its instants before this are finished in advance (a done's ``until``).
+    free_until: float = -math.inf
     blocked_since: float | None = None  #: wall time it started holding the world back
+
+    def __post_init__(self) -> None:
+        self.done_t = self.joined_t
+
+    def wants(self, t: float, published: tuple[str, ...], matches: Callable[[str, str], bool]):
+        """Whether instant ``t``, at which the robot published ``published``, is its."""
+        if self.period > 0:
+            phase = t / self.period
+            if abs(phase - round(phase)) > 1e-6:
+                return False
+        return not self.keys or any(matches(e, k) for e in self.keys for k in published)
 
 
 class Barrier:
-    """Who takes part, what they finished, and whether physics may step on."""
+    """Who takes part, which instants are whose, what they finished, and whether physics
+    may step on."""
 
-    def __init__(self, timeout: float, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        timeout: float,
+        clock: Callable[[], float] = time.monotonic,
+        matches: Callable[[str, str], bool] | None = None,
+    ) -> None:
         self.timeout = timeout
         self._clock = clock
+        self._matches = matches or _intersects
         self.members: dict[str, Member] = {}
         self.watermark: Watermark = {}
-        self._instants: list[float] = []
+        self.last_instant: float | None = None
         #: Members dropped for holding the world longer than ``timeout``, by name.
         self.timeouts: dict[str, int] = {}
         #: Members gone without leaving (their process died), by name.
@@ -57,18 +83,28 @@ class Barrier:
 
     # --- membership ------------------------------------------------------------------------
 
-    def join(self, name: str, session: str, lookahead: float, t: float) -> None:
+    def join(
+        self,
+        name: str,
+        session: str,
+        lookahead: float,
+        t: float,
+        period: float = 0.0,
+        keys: tuple[str, ...] = (),
+    ) -> None:
         """Admit ``name`` at sim time ``t``; raises ClockError naming what was wrong."""
         if not name or "/" in name or "*" in name:
             raise ClockError(f"join.name: {name!r} is not a participant name")
         if not (math.isfinite(lookahead) and lookahead >= 0):
             raise ClockError(f"join.lookahead: {lookahead!r} must be a finite number ≥ 0 (s)")
+        if not (math.isfinite(period) and period >= 0):
+            raise ClockError(f"join.period: {period!r} must be a finite number ≥ 0 (s)")
         held = self.members.get(name)
         if held is not None:
             if held.session == session:
                 raise ClockError(f"join: {name} has already joined (at t={held.joined_t:.3f} s)")
             raise ClockError(f"join: the name {name} is taken by another session")
-        self.members[name] = Member(name, session, lookahead, joined_t=t, done_t=t)
+        self.members[name] = Member(name, session, lookahead, t, period, tuple(keys))
         self.joins += 1
 
     def leave(self, name: str, session: str | None = None) -> bool:
@@ -88,18 +124,22 @@ class Barrier:
 
     # --- instants and acknowledgements -----------------------------------------------------
 
-    def issued(self, t: float) -> None:
-        """The robot published instant ``t`` (its tick)."""
-        self._instants.append(t)
-        self._trim()
-
-    @property
-    def last_instant(self) -> float | None:
-        return self._instants[-1] if self._instants else None
+    def issued(self, t: float, published: tuple[str, ...] = ()) -> list[str]:
+        """The robot published instant ``t`` (on the keys ``published``); returns the
+        members it is due to (its tick lists them)."""
+        self.last_instant = t
+        due = []
+        for member in self.members.values():
+            if t < member.free_until - EPS:
+                continue
+            if member.wants(t, published, self._matches):
+                member.due.append(t)
+                due.append(member.name)
+        return due
 
     def done(self, message: ClockDone) -> None:
         """Record a member's done; raises ProtocolError (counted by the caller) if it is not a
-        member's, or is for an instant already finished or not issued."""
+        member's, or is for an instant already finished or not due to it."""
         member = self.members.get(message.name)
         if member is None:
             raise ProtocolError(f"name: {message.name} is not a member of the clock (join first)")
@@ -108,31 +148,26 @@ class Barrier:
                 f"t: {message.t:.6f} s is a time already past for {message.name} "
                 f"(done up to {member.done_t:.6f} s)"
             )
-        last = self.last_instant
-        if last is None or message.t > last + EPS:
-            raise ProtocolError(f"t: {message.t:.6f} s is an instant not issued yet")
+        if not any(abs(t - message.t) <= EPS for t in member.due):
+            raise ProtocolError(
+                f"t: {message.t:.6f} s is not an instant of {message.name}'s (not issued yet, "
+                "or not one it takes part in)"
+            )
+        while member.due and member.due[0] <= message.t + EPS:
+            member.due.popleft()
         member.done_t = message.t
         member.blocked_since = None
+        if message.until is not None:
+            member.free_until = message.until
         for key, n in zip(message.keys, message.counts, strict=True):
             self.watermark[(message.name, key)] = n
-        self._trim()
-
-    def _required(self, member: Member, until: float) -> float | None:
-        """The latest instant ``member`` must have finished for physics to reach ``until``."""
-        i = bisect.bisect_left(self._instants, until - member.lookahead - EPS)
-        if i == 0:
-            return None
-        required = self._instants[i - 1]
-        return required if required > member.joined_t + EPS else None
 
     def blocking(self, until: float) -> list[str]:
-        """The members that must finish an instant before physics may reach ``until``."""
-        out = []
-        for member in self.members.values():
-            required = self._required(member, until)
-            if required is not None and member.done_t < required - EPS:
-                out.append(member.name)
-        return out
+        """The members that must finish an instant before physics may reach ``until``: one
+        of theirs before ``until − λ``."""
+        return [
+            m.name for m in self.members.values() if m.due and m.due[0] < until - m.lookahead - EPS
+        ]
 
     def expire(self, until: float) -> list[str]:
         """Drop (and count) the members that have held physics back from ``until`` for more
@@ -152,20 +187,16 @@ class Barrier:
                 dropped.append(member.name)
         return dropped
 
-    def _trim(self) -> None:
-        """Forget the instants every member finished (keeping the latest)."""
-        if not self.members:
-            del self._instants[:-1]
-            return
-        oldest = min(m.done_t for m in self.members.values())
-        i = bisect.bisect_right(self._instants, oldest + EPS)
-        if i > 1:
-            del self._instants[: i - 1]
-
     def status(self, until: float) -> dict[str, object]:
         return {
             "members": [
-                {"name": m.name, "lookahead": m.lookahead, "done_t": m.done_t}
+                {
+                    "name": m.name,
+                    "lookahead": m.lookahead,
+                    "period": m.period,
+                    "keys": list(m.keys),
+                    "done_t": m.done_t,
+                }
                 for m in self.members.values()
             ],
             "waiting_on": self.blocking(until),
@@ -173,6 +204,12 @@ class Barrier:
             "lost": dict(self.lost),
             "joins": self.joins,
         }
+
+
+def _intersects(expression: str, key: str) -> bool:
+    import zenoh  # here: the bookkeeping is tested without loading zenoh for most of it
+
+    return zenoh.KeyExpr(expression).intersects(zenoh.KeyExpr(key))
 
 
 class CommandSchedule:

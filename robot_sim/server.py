@@ -218,6 +218,7 @@ class SimServer:
         self.stale_commands = 0
         self._missing_since: float | None = None
         self._step_waiters: list[Future[dict[str, Any]]] = []
+        self._barrier_clear = False
 
     # --- bus side (zenoh threads) ----------------------------------------------------------
 
@@ -270,6 +271,7 @@ class SimServer:
             if key != clock_done(self.robot, done.name):
                 raise ProtocolError(f"name: {done.name!r} on another participant's key")
             self.barrier.done(done)
+            self._barrier_clear = False  # its commands must be here before they are due
         except ProtocolError as exc:
             self.bus.rejections.reject(key, str(exc))
 
@@ -376,9 +378,9 @@ class SimServer:
 
                 self._inbox.put(step_and_wait)
                 return done
-            case ClockJoin(name=name, session=session, lookahead=lookahead):
+            case ClockJoin() as join:
                 self._require_lockstep("join")
-                return self._in_physics(lambda: self._join(name, session, lookahead))
+                return self._in_physics(lambda: self._join(join))
             case ClockLeave(name=name, session=session):
                 self._require_lockstep("leave")
                 return self._in_physics(lambda: {"left": self.barrier.leave(name, session)})
@@ -395,9 +397,23 @@ class SimServer:
         if not self.clock.lockstep:
             raise ClockError(f"{op}: the robot's clock is realtime (start it --clock lockstep)")
 
-    def _join(self, name: str, session: str, lookahead: float) -> dict[str, Any]:
-        self.barrier.join(name, session, lookahead, self.sim.t)
-        log.info("%s joined the clock at t=%.3f s (lookahead %.3f s)", name, self.sim.t, lookahead)
+    def _join(self, join: ClockJoin) -> dict[str, Any]:
+        self.barrier.join(
+            join.name,
+            join.session,
+            join.lookahead,
+            self.sim.t,
+            join.period,
+            tuple(join.keys or ()),
+        )
+        log.info(
+            "%s joined the clock at t=%.3f s (lookahead %.3f s, instants: every %s on %s)",
+            join.name,
+            self.sim.t,
+            join.lookahead,
+            f"{join.period:g} s" if join.period else "instant",
+            ", ".join(join.keys or ()) or "anything",
+        )
         return self._watermark_fields()
 
     def _watermark_fields(self) -> dict[str, Any]:
@@ -487,15 +503,13 @@ class SimServer:
                 self.sim.step()
                 self.budget.took_step()
                 steps += 1
-                published = False
+                published: list[str] = []
                 if steps % STATE_EVERY == 0:
-                    self._publish_sensors()
-                    published = True
+                    published += self._publish_sensors()
                 if self.sim.t + 1e-9 >= self._frames / IMAGE_RATE:
-                    self._publish_images()
-                    published = True
+                    published += self._publish_images()
                 if published:
-                    self._instant_published()
+                    self._instant_published(tuple(published))
                 self.pacer.wait(self.sim.t)
         finally:
             self._outbox.close()
@@ -513,28 +527,34 @@ class SimServer:
             waiter.set_result(status)
         self._step_waiters.clear()
 
-    def _instant_published(self) -> None:
-        """Everything stamped now is queued: in lockstep, the tick that says so."""
+    def _instant_published(self, published: tuple[str, ...]) -> None:
+        """Everything stamped now is queued (on the keys ``published``): in lockstep, the tick
+        that says so, naming the members whose instant it is."""
         self._instants += 1
         if not self.clock.lockstep:
             return
+        due = self.barrier.issued(self.sim.t, published)
+        self._barrier_clear = False
         self._outbox.put_unnumbered(
             clock_tick(self.robot),
             ClockTick(
                 t=self.sim.t,
                 seq=self._instants,
                 members=sorted(self.barrier.members),
+                due=sorted(due),
                 **self._watermark_fields(),
                 command_latency=self.clock.command_latency,
                 observation_latency=self.clock.observation_latency,
             ),
         )
-        self.barrier.issued(self.sim.t)
 
     def _wait_barrier(self, stop: threading.Event) -> bool:
         """Lockstep: whether physics may take its next step (False: look at the inbox and
         the stop flag again). Waits while a member has not finished an instant it must, or
-        the commands the members reported have not all arrived here."""
+        the commands the members reported have not all arrived here. Once clear, it stays
+        clear until the next instant is issued or a done changes the watermark."""
+        if self._barrier_clear:
+            return True
         until = self.sim.t + self.sim.dt
         blocking = self.barrier.blocking(until)
         if blocking:
@@ -565,6 +585,7 @@ class SimServer:
             ledger.set_baseline(self.barrier.watermark)
         self._missing_since = None
         self._drain_inbox()  # the commands just counted in
+        self._barrier_clear = True
         return True
 
     def _wait_inbox(self, timeout: float) -> None:
@@ -582,20 +603,29 @@ class SimServer:
                 return
             job()
 
-    def _publish_sensors(self) -> None:
+    def _publish_sensors(self) -> list[str]:
+        """Queue the joint states, the truth and the contacts; returns their keys."""
         seq = self._ticks
         self._ticks += 1
-        for part, state in self.sim.joint_states(seq).items():
-            self._outbox.put(keys.state(self.robot, part), state)
-        self._outbox.put(keys.world_truth(self.robot), self.sim.truth(seq))
+        out = [
+            (keys.state(self.robot, part), state)
+            for part, state in self.sim.joint_states(seq).items()
+        ]
+        out.append((keys.world_truth(self.robot), self.sim.truth(seq)))
         for arm in ("right", "left"):
-            self._outbox.put(keys.skin(self.robot, f"{arm}_hand"), self.sim.touch(arm, seq))
+            out.append((keys.skin(self.robot, f"{arm}_hand"), self.sim.touch(arm, seq)))
+        for key, message in out:
+            self._outbox.put(key, message)
+        return [key for key, _ in out]
 
-    def _publish_images(self) -> None:
+    def _publish_images(self) -> list[str]:
+        """Queue both eyes' images; returns their keys."""
         seq = self._frames
         self._frames += 1
-        for eye in ("left", "right"):
-            self._outbox.put(keys.camera(self.robot, eye), self.sim.image(eye, seq))
+        eyes = [keys.camera(self.robot, eye) for eye in ("left", "right")]
+        for eye, key in zip(("left", "right"), eyes, strict=True):
+            self._outbox.put(key, self.sim.image(eye, seq))
+        return eyes
 
 
 # --- command line ----------------------------------------------------------------------------

@@ -22,6 +22,7 @@ def tick(t: float, *members: str) -> RawMessage:
         t=t,
         seq=0,
         members=list(members),
+        due=list(members),
         producers=[],
         keys=[],
         counts=[],

@@ -231,3 +231,45 @@ def test_ledger_numbers_messages_per_key():
         ledger.stamp("vision/object")
     assert first == b"\x92\xa6vision\x01"
     assert ledger.sent() == {"vision/hand": 2, "vision/object": 1}
+
+
+STATES = ("icubSim/torso/state", "icubSim/right_arm/state")
+IMAGES = ("icubSim/cam/left", "icubSim/cam/right")
+
+
+def test_a_member_takes_part_only_in_the_instants_it_declared():
+    barrier, _ = barrier_with()
+    barrier.join("arm", "s1", 0.0, 0.0, period=0.02, keys=("icubSim/*/state",))
+    barrier.join("vision", "s2", 0.0, 0.0, keys=("icubSim/cam/*",))
+    barrier.join("recorder", "s3", 0.2, 0.0, period=0.1)
+    assert barrier.issued(0.001, IMAGES) == ["vision"]
+    barrier.done(done("vision", 0.001))
+    assert barrier.issued(0.010, STATES) == []  # nobody's: physics goes on
+    assert barrier.blocking(0.011) == []
+    assert barrier.issued(0.020, STATES) == ["arm"]
+    assert barrier.blocking(0.021) == ["arm"]
+    with pytest.raises(ProtocolError, match="not an instant of vision's"):
+        barrier.done(done("vision", 0.020))
+    barrier.done(done("arm", 0.020))
+    assert barrier.issued(0.034, IMAGES) == ["vision"]
+    barrier.done(done("vision", 0.034))
+    assert barrier.issued(0.100, STATES + IMAGES) == ["arm", "vision", "recorder"]
+
+
+def test_a_done_until_a_horizon_lets_physics_run_there_without_ticking_the_member():
+    barrier, _ = barrier_with(("driver", 0.0))
+    barrier.issued(0.010, STATES)
+    message = ClockDone(t=0.010, seq=0, name="driver", keys=[], counts=[], until=0.050)
+    barrier.done(message)
+    assert barrier.issued(0.020, STATES) == []
+    assert barrier.issued(0.040, STATES) == []
+    assert barrier.blocking(0.050) == []
+    assert barrier.issued(0.050, STATES) == ["driver"]  # its horizon: held there
+    assert barrier.blocking(0.051) == ["driver"]
+
+
+def test_a_done_until_a_time_not_after_its_own_is_refused():
+    with pytest.raises(ProtocolError, match=r"until: 0\.01 s is not after"):
+        ClockDone.from_dict(
+            {"t": 0.01, "seq": 0, "name": "d", "keys": [], "counts": [], "until": 0.01}
+        )

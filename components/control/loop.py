@@ -11,9 +11,12 @@ part with ``source`` = the controller's name, and the Belief on ``controllers/<n
 
 In lockstep (``clock``, a :class:`~protocols.lockstep.Participant`) the robot's ticks drive the
 loop instead: at each one every input due has arrived, the controller steps if a period is
-due, and the tick is reported done after the command went out. Observations are then the
-newest whose images are older than the clock's observation latency, targets the newest
-stamped before the tick, so that what a tick sees does not depend on arrival order.
+due, and the tick is reported done after the command went out. The robot may run up to the
+command latency ahead (the controller's lookahead: its command of tick t is applied only at
+t + that), so what a tick sees is chosen by time, not by arrival: the robot's states and
+contacts stamped up to the tick (later ones wait for their tick), observations the newest
+whose images are older than the clock's observation latency, targets the newest stamped
+before the tick.
 
 A part's state time going backwards means the robot restarted: the stored states,
 observations and contacts are dropped, and once a fresh set of states is in, the controller
@@ -30,6 +33,7 @@ import dataclasses
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -116,6 +120,9 @@ class ControlLoop:
         self._object: LatestVisible[Observation] = LatestVisible(None)
         self._target: LatestVisible[Target] = LatestVisible(None)
         self._touch: Touch | None = None
+        #: Lockstep: the robot's messages stamped after the tick being handled, in arrival
+        #: order (stamp, the store to run at their tick).
+        self._early: list[tuple[float, Callable[[], None]]] = []
         #: The encoders of each tick time; ticks only go back when the robot restarted.
         self._history = JointHistory(restart_gap=0.0)
         self._last_tick: float | None = None
@@ -149,7 +156,7 @@ class ControlLoop:
             )
         if self.touch_hand is not None:
             self.bus.subscribe(
-                keys.skin(robot, self.touch_hand), Touch, lambda _k, m: self._store("_touch", m)
+                keys.skin(robot, self.touch_hand), Touch, lambda _k, m: self._on_touch(m)
             )
 
     def _check_target(self, _key: str, target: Target) -> None:
@@ -158,31 +165,51 @@ class ControlLoop:
                 f"space: a {target.space} target for a controller in {self.target_space}"
             )
 
-    def _store(self, attribute: str, message: object) -> None:
-        with self._cond:
-            setattr(self, attribute, message)
-
     def _add(self, stream: LatestVisible, message: object) -> None:
         with self._cond:
             stream.add(message)
 
+    def _on_touch(self, touch: Touch) -> None:
+        with self._cond:
+            if self.clock is not None:
+                self._early.append((touch.t, lambda: setattr(self, "_touch", touch)))
+            else:
+                self._touch = touch
+
     def _on_state(self, part: str, state: JointState) -> None:
         with self._cond:
-            previous = self._states.get(part)
-            if previous is not None and state.t < previous.t - 1e-9:
-                log.warning(
-                    "%s state time went back (%.3f → %.3f s): robot restarted",
-                    part,
-                    previous.t,
-                    state.t,
-                )
-                self._states.clear()
-                # Observations and contacts of the previous run describe another robot state.
-                self._hand.clear()
-                self._object.clear()
-                self._touch = None
-            self._states[part] = state
+            if self.clock is not None:
+                self._early.append((state.t, lambda: self._store_state(part, state)))
+            else:
+                self._store_state(part, state)
             self._cond.notify()
+
+    def _admit_until(self, t: float) -> None:
+        """Lockstep: store the robot's messages stamped up to tick ``t``, in arrival order.
+        Any stamped far beyond it are from before a robot restart (the robot is never more
+        than the command latency ahead): dropped."""
+        due = [store for stamp, store in self._early if stamp <= t + 1e-9]
+        self._early = [
+            (stamp, store) for stamp, store in self._early if t + 1e-9 < stamp <= t + 1.0
+        ]
+        for store in due:
+            store()
+
+    def _store_state(self, part: str, state: JointState) -> None:
+        previous = self._states.get(part)
+        if previous is not None and state.t < previous.t - 1e-9:
+            log.warning(
+                "%s state time went back (%.3f → %.3f s): robot restarted",
+                part,
+                previous.t,
+                state.t,
+            )
+            self._states.clear()
+            # Observations and contacts of the previous run describe another robot state.
+            self._hand.clear()
+            self._object.clear()
+            self._touch = None
+        self._states[part] = state
 
     # --- the loop ----------------------------------------------------------------------------
 
@@ -218,6 +245,7 @@ class ControlLoop:
             self._target.latency = 0.0
         while (tick := clock.next_tick(stop.is_set)) is not None:
             with self._cond:
+                self._admit_until(tick.t)
                 inputs = self._due_inputs(tick.t)
             if inputs is not None:
                 self._publish(inputs.t, self.controller.update(inputs))
@@ -300,15 +328,27 @@ def run_controller(
 ) -> int:
     """Run ``controller`` as the component ``name`` until stopped; returns the exit code.
 
-    ``lockstep``: the robot's lockstep clock drives the ticks (``--clock lockstep``), with
-    λ = 0: the robot never runs ahead of the controller. ``sources`` are
+    ``lockstep``: the robot's lockstep clock drives the ticks (``--clock lockstep``), with λ =
+    the command latency: the robot may run that far ahead of the controller, which needs its
+    command of tick t only at t + the latency. ``sources`` are
     :class:`ControlLoop`'s keywords naming what it listens to (``hand_key``, ``object_key``,
     ``target_space``, ``touch_hand``). ``description`` (what controls which joints) is logged
     once it listens, the ticks and robot restarts when it stops.
     """
 
     def serve(bus: Bus, stop: Lifecycle) -> None:
-        clock = Participant(bus, name, 0.0) if lockstep else None
+        # Its instants: one per period, when its parts' states are out.
+        clock = (
+            Participant(
+                bus,
+                name,
+                lambda model: model.command_latency,
+                period=controller.period,
+                keys=tuple(keys.state(bus.robot, part) for part in controller.parts),
+            )
+            if lockstep
+            else None
+        )
         loop = ControlLoop(bus, controller, name, clock=clock, **sources)
         loop.subscribe()
         log.info("%s", description)

@@ -39,6 +39,8 @@ MIB = 1024 * 1024
 #: Sim seconds the recorder may run behind the robot in lockstep: it publishes nothing that
 #: others wait for, so only its queue bounds how far.
 LOOKAHEAD = 0.2
+#: Sim seconds between the instants the recorder reports on (how often it says it kept up).
+INSTANTS_EVERY = 0.1
 
 
 def status_key(name: str) -> str:
@@ -171,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     def take_part(bus: Bus, stop: Lifecycle) -> None:
         """Lockstep: an instant is done once every message reported for it is queued for the
         file (and the queue has room), so that the record is whole at any speed."""
-        member = Participant(bus, args.name, LOOKAHEAD)
+        member = Participant(bus, args.name, LOOKAHEAD, period=INSTANTS_EVERY)
         member.join(stop.requested)
         while (tick := member.next_tick(stop.is_set)) is not None:
             while recorder.queue.queued_bytes > recorder.queue.capacity // 2 and not stop.is_set():

@@ -1,13 +1,13 @@
 """What a re-run feeds and expects: a record split into the instants of one clock member.
 
-A lockstep record has the robot's ticks (``<robot>/clock/tick``, each listing the members)
-and every message on the bus. For member ``m`` the plan is, for each tick that lists ``m``,
-the messages to publish before it — everything stamped after the previous such tick and at or
-before this one, except ``m``'s own outputs and the clock's traffic — and, per output key (the
-keys ``m`` reported in its dones), the payloads ``m`` published, in order. Fed in that order,
-a component sees at each tick what it saw in the run (the lockstep visibility rules hide the
-rest: :mod:`protocols.lockstep`), so the same component with the same parameters publishes the
-same bytes.
+A lockstep record has the robot's ticks (``<robot>/clock/tick``, each listing the members and
+those it is due to) and every message on the bus. For member ``m`` the plan is, for each tick
+due to ``m``, the messages to publish before it — everything stamped after the previous such
+tick and at or before this one, except ``m``'s own outputs and the clock's traffic — and, per
+output key (the keys ``m`` reported in its dones), the payloads ``m`` published, in order.
+Fed in that order, a component sees at each tick what it saw in the run (the lockstep
+visibility rules hide the rest: :mod:`protocols.lockstep`), so the same component with the
+same parameters publishes the same bytes.
 
 A member that joined mid-run is re-run from its first tick: what it had received before
 joining (a target held since earlier) is not sent again.
@@ -88,7 +88,7 @@ def make_plan(messages: Iterable[RawMessage], robot: str, member: str) -> Plan:
     ticks = [ClockTick.decode(m.payload) for m in recorded if m.key == tick_key]
     if not ticks:
         raise PlanError(f"no {tick_key} in the record: it was not recorded in lockstep")
-    mine = [tick for tick in ticks if member in tick.members]
+    mine = [tick for tick in ticks if member in tick.due]
     if not mine:
         seen = sorted({name for tick in ticks for name in tick.members})
         raise PlanError(f"{member} never took part in the clock (members: {', '.join(seen)})")

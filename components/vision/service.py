@@ -369,8 +369,8 @@ def main(argv: list[str] | None = None) -> int:
         service.subscribe()
         if args.clock == "lockstep":
             # λ = 0: the eye pose of a pair is the head state nearest its time, which must not
-            # depend on how far ahead the robot got.
-            member = Participant(bus, "vision", 0.0)
+            # depend on how far ahead the robot got. Its instants: the images'.
+            member = Participant(bus, "vision", 0.0, keys=(keys.camera(bus.robot, "*"),))
             service.run_lockstep(member, stop)
         else:
             service.run(stop)
