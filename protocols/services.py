@@ -10,6 +10,9 @@
 |                              |                  | ``swap``, ``down``                             |
 | ``<robot>/clock/rpc``        | the robot server | ``status``, ``pause``, ``resume``, ``step``,   |
 |                              | (or a re-run)    | ``join``, ``leave`` (:mod:`protocols.lockstep`)|
+| ``recorder/<name>/status``   | the recorder     | ``status``                                     |
+| ``replay/<name>/control``    | replay           | ``pause``, ``resume``, ``toggle``, ``step``,   |
+|                              |                  | ``seek``, ``rate``, ``status``                 |
 
 Units as on the rest of the wire: m, rad, s. A request's arguments are checked as strictly as
 a message (:meth:`protocols.rpc.Operations.parse`); extra fields are ignored.
@@ -212,6 +215,79 @@ class VisionInfo(Record):
 
 
 VISION = Operations("vision/rpc", {"info": VisionInfo})
+
+
+# --- recorder/<name>/status ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RecorderStatus(Record):
+    """The recorder's files, messages received, written (per key) and dropped, its queue,
+    and the bad status requests it refused."""
+
+
+RECORDER_STATUS = Operations("recorder/<name>/status", {"status": RecorderStatus})
+
+
+# --- replay/<name>/control -----------------------------------------------------------------------
+# Every reply is the player's status. The ranges (a positive rate, a count ≥ 1, an offset
+# ≥ 0) are the player's own checks, for its keyboard and Python callers as for the wire.
+
+
+@dataclass(frozen=True)
+class ReplayPause(Record):
+    """Stop publishing."""
+
+
+@dataclass(frozen=True)
+class ReplayResume(Record):
+    """Publish again from where the replay paused."""
+
+
+@dataclass(frozen=True)
+class ReplayToggle(Record):
+    """Pause if playing, resume if paused (the space bar)."""
+
+
+@dataclass(frozen=True)
+class ReplayStep(Record):
+    """Pause, then publish the next ``count`` messages at once."""
+
+    count: int = 1
+
+
+@dataclass(frozen=True)
+class ReplaySeek(Record):
+    """Continue from ``offset`` after the file's first message."""
+
+    offset: float = field(metadata={"unit": "s"})
+
+
+@dataclass(frozen=True)
+class ReplayRate(Record):
+    """Play at ``value`` times the recorded speed."""
+
+    value: float
+
+
+@dataclass(frozen=True)
+class ReplayStatus(Record):
+    """Paused or not, the rate, the offset reached, messages published and failed, loops,
+    done."""
+
+
+REPLAY_CONTROL = Operations(
+    "replay/<name>/control",
+    {
+        "pause": ReplayPause,
+        "resume": ReplayResume,
+        "toggle": ReplayToggle,
+        "step": ReplayStep,
+        "seek": ReplaySeek,
+        "rate": ReplayRate,
+        "status": ReplayStatus,
+    },
+)
 
 
 # --- supervisor/<deployment>/rpc -----------------------------------------------------------------

@@ -46,7 +46,15 @@ from protocols.messages import (
     WorldTruth,
 )
 from protocols.rpc import Request, decode_request, encode_request
-from protocols.services import PART_RPC, SUPERVISOR, VISION, WORLD_RPC, SetObject
+from protocols.services import (
+    PART_RPC,
+    RECORDER_STATUS,
+    REPLAY_CONTROL,
+    SUPERVISOR,
+    VISION,
+    WORLD_RPC,
+    SetObject,
+)
 from support.faults import mutated, mutations
 
 SETTINGS = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -373,6 +381,17 @@ def test_request_arguments_are_checked_and_named(value):
             "reset.pose.head/neck_yaw: expected",
         ),
         (VISION, "status", {}, "op: unknown operation 'status' (vision/rpc knows: info)"),
+        (
+            RECORDER_STATUS,
+            "flush",
+            {},
+            "op: unknown operation 'flush' (recorder/<name>/status knows: status)",
+        ),
+        (REPLAY_CONTROL, "rewind", {}, "op: unknown operation 'rewind' (replay/<name>/control"),
+        (REPLAY_CONTROL, "seek", {}, "seek.offset: missing field"),
+        (REPLAY_CONTROL, "seek", {"offset": "soon"}, "seek.offset: expected a number, got str"),
+        (REPLAY_CONTROL, "rate", {"value": float("nan")}, "rate.value: not finite"),
+        (REPLAY_CONTROL, "step", {"count": 1.5}, "step.count: expected an integer, got float"),
         (SUPERVISOR, "start", {"name": ""}, "start: name: must not be empty"),
         (
             SUPERVISOR,

@@ -1,9 +1,9 @@
 """``aicub record``: record everything on the bus (or the given keys) into an MCAP file.
 
 Subscribes to ``**`` (or ``--keys``) and to liveliness changes, hands every sample to the
-:class:`~components.recorder.recorder.Recorder`, and answers ``recorder/<name>/status`` with
-its counters and the bad status requests it refused, per key (declared after the
-subscriptions: a reply means the recorder is listening).
+:class:`~components.recorder.recorder.Recorder`, and answers ``recorder/<name>/status``
+(:data:`protocols.services.RECORDER_STATUS`) with its counters and the bad status requests it
+refused, per key (declared after the subscriptions: a reply means the recorder is listening).
 SIGINT/SIGTERM finish the file with its summary and index; SIGKILL loses at most about
 ``--flush-interval`` seconds. An existing record is never overwritten: a recorder restarted
 with the same ``-o`` writes ``<stem>-1.mcap`` (then ``-2``…) next to it.
@@ -33,7 +33,8 @@ from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.component import Lifecycle, run_component
 from protocols.lockstep import Participant, add_clock_argument
-from protocols.rpc import Request, RpcError
+from protocols.rpc import Request
+from protocols.services import RECORDER_STATUS
 
 MIB = 1024 * 1024
 #: Sim seconds the recorder may run behind the robot in lockstep: it publishes nothing that
@@ -196,8 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             recorder.liveliness(component, sample.kind == zenoh.SampleKind.PUT)
 
         def on_status(request: Request) -> dict:
-            if request.op != "status":
-                raise RpcError(f"unknown op {request.op!r} ({status_key(args.name)} knows: status)")
+            RECORDER_STATUS.parse(request)  # refuses any other op, naming the one it knows
             return {**recorder.status(), "rejected": bus.rejections.snapshot()}
 
         subscribers = [bus.subscribe_raw(e, on_sample_for(i)) for i, e in enumerate(expressions)]
