@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -19,8 +20,9 @@ from components.replay import process as replay_process
 from components.replay.player import Player, Remap
 from components.replay.process import control_key
 from deploy.harness import ROOT
+from protocols.codec import ProtocolError
 from protocols.messages import JointState
-from protocols.rpc import RpcError, encode_request
+from protocols.rpc import Request, RpcError, encode_request
 from support.synthetic import SystemTraffic
 
 T0 = 1_700_000_000 * 10**9
@@ -222,6 +224,21 @@ def test_player_rejects_bad_settings(irregular):
     for control, value in ((player.seek, -0.5), (player.set_rate, -2), (player.step, 0)):
         with pytest.raises(ValueError):
             control(value)
+
+
+def test_control_requests_drive_the_player_and_bad_ones_name_the_field(irregular):
+    player = Player(Recording(irregular[0]), print)
+    assert replay_process.handle(player, Request("step", {}))["paused"]
+    assert not replay_process.handle(player, Request("toggle", {}))["paused"]
+    assert replay_process.handle(player, Request("rate", {"value": 2}))["rate"] == 2.0
+    for op, args, needle in (
+        ("seek", {"offset": "soon"}, "seek.offset: expected a number"),
+        ("seek", {"offset": -0.5}, "seek -0.5: must be >= 0 s"),  # the player's range check
+        ("step", {"count": True}, "step.count: expected an integer, got bool"),
+        ("rewind", {}, "op: unknown operation 'rewind'"),
+    ):
+        with pytest.raises(ProtocolError, match=re.escape(needle)):
+            replay_process.handle(player, Request(op, args))
 
 
 # --- the process on a real bus ---------------------------------------------------------------

@@ -2,11 +2,11 @@
 
 Payloads go out exactly as recorded, on their recorded keys (or remapped with ``--remap
 OLD=NEW``, so that a replay can run beside a live robot). Control through the queryable
-``replay/<name>/control`` — requests ``{"op": ...}``: ``pause``, ``resume``, ``toggle``,
-``step`` (``count``), ``seek`` (``offset`` s from the file's first message), ``rate``
-(``value``), ``status``; every reply carries the status — and with the space bar when run in
-a terminal. Exits when the range has been played (never with ``--loop``). ``--reliable``
-makes delivery lossless for re-running a component on a record.
+``replay/<name>/control`` (operations declared in :data:`protocols.services.REPLAY_CONTROL`):
+``pause``, ``resume``, ``toggle``, ``step`` (``count``), ``seek`` (``offset`` s from the
+file's first message), ``rate`` (``value``), ``status``; every reply carries the status — and
+with the space bar when run in a terminal. Exits when the range has been played (never with
+``--loop``). ``--reliable`` makes delivery lossless for re-running a component on a record.
 """
 
 from __future__ import annotations
@@ -27,6 +27,15 @@ from protocols.bus import Bus, BusOptions, qos_for
 from protocols.codec import ProtocolError
 from protocols.component import run_component
 from protocols.rpc import Request
+from protocols.services import (
+    REPLAY_CONTROL,
+    ReplayPause,
+    ReplayRate,
+    ReplayResume,
+    ReplaySeek,
+    ReplayStep,
+    ReplayToggle,
+)
 
 #: Time given to zenoh to send the last messages before the session closes.
 LINGER = 0.3
@@ -98,39 +107,24 @@ class ReliablePublishers:
 
 def handle(player: Player, request: Request) -> dict[str, Any]:
     """One control request; raises ProtocolError on a bad one."""
+    command = REPLAY_CONTROL.parse(request)
     try:
-        if request.op == "pause":
-            player.pause()
-        elif request.op == "resume":
-            player.resume()
-        elif request.op == "toggle":
-            player.toggle()
-        elif request.op == "step":
-            count = request.optional("count")
-            player.step(1 if count is None else _integer(count, "step.count"))
-        elif request.op == "seek":
-            player.seek(_number(request.optional("offset"), "seek.offset"))
-        elif request.op == "rate":
-            player.set_rate(_number(request.optional("value"), "rate.value"))
-        elif request.op != "status":
-            raise ProtocolError(
-                f"unknown op {request.op!r} (pause, resume, toggle, step, seek, rate, status)"
-            )
+        match command:
+            case ReplayPause():
+                player.pause()
+            case ReplayResume():
+                player.resume()
+            case ReplayToggle():
+                player.toggle()
+            case ReplayStep(count=count):
+                player.step(count)
+            case ReplaySeek(offset=offset):
+                player.seek(offset)
+            case ReplayRate(value=value):
+                player.set_rate(value)
     except ValueError as exc:  # the player's own range checks
         raise ProtocolError(str(exc)) from None
-    return player.status()
-
-
-def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ProtocolError(f"{where}: expected a finite number, got {value!r}")
-    return float(value)
-
-
-def _integer(value: Any, where: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ProtocolError(f"{where}: expected an integer, got {value!r}")
-    return value
+    return player.status()  # every reply, ``status``'s included
 
 
 def main(argv: list[str] | None = None) -> int:
