@@ -27,10 +27,6 @@ class Request:
     op: str
     args: dict[str, Any]
 
-    def optional(self, name: str) -> Any:
-        """For the services without declared operations yet (replay)."""
-        return self.args.get(name)
-
 
 @dataclass(frozen=True)
 class Operations:
