@@ -231,6 +231,7 @@ def test_control_requests_drive_the_player_and_bad_ones_name_the_field(irregular
     assert replay_process.handle(player, Request("step", {}))["paused"]
     assert not replay_process.handle(player, Request("toggle", {}))["paused"]
     assert replay_process.handle(player, Request("rate", {"value": 2}))["rate"] == 2.0
+    assert replay_process.handle(player, Request("status", {})) == player.status()
     for op, args, needle in (
         ("seek", {"offset": "soon"}, "seek.offset: expected a number"),
         ("seek", {"offset": -0.5}, "seek -0.5: must be >= 0 s"),  # the player's range check

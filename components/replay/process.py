@@ -33,6 +33,7 @@ from protocols.services import (
     ReplayRate,
     ReplayResume,
     ReplaySeek,
+    ReplayStatus,
     ReplayStep,
     ReplayToggle,
 )
@@ -122,9 +123,13 @@ def handle(player: Player, request: Request) -> dict[str, Any]:
                 player.seek(offset)
             case ReplayRate(value=value):
                 player.set_rate(value)
+            case ReplayStatus():
+                pass  # every reply is the status
+            case _:
+                raise AssertionError(f"{request.op} is declared but not served")
     except ValueError as exc:  # the player's own range checks
         raise ProtocolError(str(exc)) from None
-    return player.status()  # every reply, ``status``'s included
+    return player.status()
 
 
 def main(argv: list[str] | None = None) -> int:
