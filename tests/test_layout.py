@@ -34,11 +34,11 @@ TOP_LEVEL = PRODUCT + OUTSIDE_THE_PRODUCT
 
 @dataclass(frozen=True)
 class Import:
-    """One project module importing another, as an import statement wrote it."""
+    """One import statement by which a project module imports another."""
 
     importer: str  # dotted module name, e.g. "components.arm.node"
     imported: str  # the project module the statement loads, e.g. "components.ik.controller"
-    statement: str  # the statement as written, e.g. "from components.ik import controller"
+    statement: str  # the statement (unparsed), e.g. "from components.ik import controller"
     where: str  # "components/arm/node.py:12"
     runs: bool  # False under `if TYPE_CHECKING:`
 
