@@ -169,6 +169,13 @@ class Barrier:
             m.name for m in self.members.values() if m.due and m.due[0] < until - m.lookahead - EPS
         ]
 
+    def horizon(self) -> float:
+        """The furthest physics may reach before a member blocks it (inf: nobody would)."""
+        return min(
+            (m.due[0] + m.lookahead + EPS for m in self.members.values() if m.due),
+            default=math.inf,
+        )
+
     def expire(self, until: float) -> list[str]:
         """Drop (and count) the members that have held physics back from ``until`` for more
         than ``timeout`` wall seconds; returns their names."""

@@ -218,7 +218,7 @@ class SimServer:
         self.stale_commands = 0
         self._missing_since: float | None = None
         self._step_waiters: list[Future[dict[str, Any]]] = []
-        self._barrier_clear = False
+        self._clear_until = -math.inf
 
     # --- bus side (zenoh threads) ----------------------------------------------------------
 
@@ -271,7 +271,7 @@ class SimServer:
             if key != clock_done(self.robot, done.name):
                 raise ProtocolError(f"name: {done.name!r} on another participant's key")
             self.barrier.done(done)
-            self._barrier_clear = False  # its commands must be here before they are due
+            self._clear_until = -math.inf  # its commands must be here before they are due
         except ProtocolError as exc:
             self.bus.rejections.reject(key, str(exc))
 
@@ -534,7 +534,7 @@ class SimServer:
         if not self.clock.lockstep:
             return
         due = self.barrier.issued(self.sim.t, published)
-        self._barrier_clear = False
+        self._clear_until = -math.inf
         self._outbox.put_unnumbered(
             clock_tick(self.robot),
             ClockTick(
@@ -551,11 +551,12 @@ class SimServer:
     def _wait_barrier(self, stop: threading.Event) -> bool:
         """Lockstep: whether physics may take its next step (False: look at the inbox and
         the stop flag again). Waits while a member has not finished an instant it must, or
-        the commands the members reported have not all arrived here. Once clear, it stays
-        clear until the next instant is issued or a done changes the watermark."""
-        if self._barrier_clear:
-            return True
+        the commands the members reported have not all arrived here. Once clear, physics
+        may run to the barrier's horizon until the next instant is issued or a done changes
+        the watermark."""
         until = self.sim.t + self.sim.dt
+        if until <= self._clear_until:
+            return True
         blocking = self.barrier.blocking(until)
         if blocking:
             for name in self.barrier.expire(until):
@@ -584,8 +585,8 @@ class SimServer:
             )
             ledger.set_baseline(self.barrier.watermark)
         self._missing_since = None
-        self._drain_inbox()  # the commands just counted in
-        self._barrier_clear = True
+        self._clear_until = self.barrier.horizon()
+        self._drain_inbox()  # the commands just counted in (a done among them clears it)
         return True
 
     def _wait_inbox(self, timeout: float) -> None:

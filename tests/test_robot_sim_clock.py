@@ -52,6 +52,7 @@ def test_lookahead_lets_physics_run_that_far_ahead():
     barrier.done(done("arm", 0.010))
     assert barrier.blocking(0.033) == []
     assert barrier.blocking(0.034) == ["arm"]  # tick 0.020's command applies at 0.033
+    assert barrier.horizon() == pytest.approx(0.033)
 
 
 def test_instants_before_joining_are_not_a_members_to_finish():
