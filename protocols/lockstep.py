@@ -544,7 +544,7 @@ class Hold:
             if tick.t >= t - 1e-9:
                 self.t = tick.t
                 return tick.t
-            self.member.done(tick.t)
+            self.member.done(tick.t, until=t)
 
     def paused_while(self, action: Callable[[], R]) -> R:
         """Run ``action`` with the clock paused where it is held and this member out of it,

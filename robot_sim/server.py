@@ -219,6 +219,8 @@ class SimServer:
         self._missing_since: float | None = None
         self._step_waiters: list[Future[dict[str, Any]]] = []
         self._clear_until = -math.inf
+        #: Wall seconds physics waited for each member (for ``status``: who slows the robot).
+        self.waited: dict[str, float] = {}
 
     # --- bus side (zenoh threads) ----------------------------------------------------------
 
@@ -447,6 +449,7 @@ class SimServer:
         }
         if self.clock.lockstep:
             out.update(self.barrier.status(self.sim.t + self.sim.dt))
+            out["waited_s"] = {name: round(s, 3) for name, s in sorted(self.waited.items())}
             out["stale_commands"] = self.stale_commands
             out["scheduled_commands"] = len(self.schedule)
         return out
@@ -567,7 +570,11 @@ class SimServer:
                     self.sim.t,
                     self.clock.participant_timeout,
                 )
+            started = time.monotonic()
             self._wait_inbox(0.05)
+            waited = time.monotonic() - started
+            for name in blocking:  # wall time the robot stood still for each
+                self.waited[name] = self.waited.get(name, 0.0) + waited
             return False
         ledger = self.bus.ledger
         assert ledger is not None  # lockstep declares it

@@ -133,6 +133,11 @@ class VisionService:
         self._lock = threading.Lock()
         self._ready = threading.Condition(self._lock)
         self._waiting: tuple[ImagePair, float] | None = None
+        #: Lockstep (:meth:`run_lockstep`): images and states stamped after the tick being
+        #: handled, in arrival order (stamp, what to do with it at its tick), and the pairs
+        #: completed at the tick, in order.
+        self._early: list[tuple[float, Callable[[], None]]] | None = None
+        self._pairs: list[tuple[ImagePair, float]] = []
         self._latencies: deque[float] = deque(maxlen=1000)
         self._warn_no_state = Throttle(5.0)
         self.pairs = 0
@@ -164,6 +169,9 @@ class VisionService:
         def on_image(_key: str, image: Image) -> None:
             arrival = time.perf_counter()
             with self._lock:
+                if self._early is not None:
+                    self._early.append((image.t, lambda: self._pair_in_order(eye, image, arrival)))
+                    return
                 pair = self.pairer.add(eye, image)
                 if pair is None:
                     return
@@ -174,10 +182,18 @@ class VisionService:
 
         return on_image
 
+    def _pair_in_order(self, eye: EyeName, image: Image, arrival: float) -> None:
+        pair = self.pairer.add(eye, image)
+        if pair is not None:
+            self._pairs.append((pair, arrival))
+
     def _state_handler(self, part: str) -> Callable[[str, JointState], None]:
         def on_state(_key: str, state: JointState) -> None:
             with self._lock:
-                self.history.add(part, state)
+                if self._early is not None:
+                    self._early.append((state.t, lambda: self.history.add(part, state)))
+                else:
+                    self.history.add(part, state)
 
         return on_state
 
@@ -216,11 +232,32 @@ class VisionService:
 
     def run_lockstep(self, member: Participant, stop: Lifecycle) -> None:
         """Process every pair of every instant of the lockstep clock until ``stop`` is set:
-        each tick's images are in when it is handled, so none is ever dropped."""
+        each tick's images are in when it is handled, so none is ever dropped. The robot may
+        run ahead by the member's lookahead, so the images and states a tick uses are chosen
+        by time, not arrival: those stamped up to the tick (the eye pose extrapolated from the
+        newest state at or before the image if none follows it yet), the later ones at their
+        tick."""
+        with self._lock:
+            self._early = []
         member.join(stop.requested)
         next_stats = time.monotonic() + self.stats_interval
         while (tick := member.next_tick(stop.is_set)) is not None:
-            self._process_waiting()
+            with self._lock:
+                due = [act for stamp, act in self._early if stamp <= tick.t + 1e-9]
+                # Stamps far beyond the tick are from before a robot restart: dropped.
+                self._early = [
+                    (stamp, act)
+                    for stamp, act in self._early
+                    if tick.t + 1e-9 < stamp <= tick.t + 1.0
+                ]
+                for act in due:
+                    act()
+                pairs, self._pairs = self._pairs, []
+                poses = [
+                    None if self.pairer.monocular else self.history.at(pair.t) for pair, _ in pairs
+                ]
+            for (pair, arrival), q in zip(pairs, poses, strict=True):
+                self._process(pair, arrival, q)
             member.done(tick.t)
             if time.monotonic() >= next_stats:
                 next_stats += self.stats_interval
@@ -368,9 +405,14 @@ def main(argv: list[str] | None = None) -> int:
         )
         service.subscribe()
         if args.clock == "lockstep":
-            # λ = 0: the eye pose of a pair is the head state nearest its time, which must not
-            # depend on how far ahead the robot got. Its instants: the images'.
-            member = Participant(bus, "vision", 0.0, keys=(keys.camera(bus.robot, "*"),))
+            # Its instants: the images'. λ = the observation latency: a controller uses an
+            # observation only once its images are that old, so vision may lag that much.
+            member = Participant(
+                bus,
+                "vision",
+                lambda model: model.observation_latency,
+                keys=(keys.camera(bus.robot, "*"),),
+            )
             service.run_lockstep(member, stop)
         else:
             service.run(stop)
