@@ -189,10 +189,24 @@ class Arbiter:
         finally:
             belief.undeclare()
         ready = time.monotonic()
-        switched = self._hand_over(list(new.spec.controls), old, new)
+        switched = self._hand_over(list(new.spec.controls), old, new, self._wait_switched)
         handed = time.monotonic()
         if old is not None:
             self.processes.stop(old)
+        return self._swapped(part, old, new, switched, t0, live, ready, handed)
+
+    def _swapped(
+        self,
+        part: str,
+        old: Unit | None,
+        new: Unit,
+        switched: list[str],
+        t0: float,
+        live: float,
+        ready: float,
+        handed: float,
+    ) -> SwapReply:
+        """Log a swap done and its reply (wall times: started, live, estimate, handed over)."""
         log.info(
             "swap %s: %s → %s (start %.2f s, estimate %.2f s, handover %.3f s)",
             part,
@@ -233,52 +247,26 @@ class Arbiter:
                 except StartError as exc:
                     raise RpcError(f"{_kept(old)}: {exc}") from None
             live = time.monotonic()
-            parts = list(new.spec.controls)
-            errors = self._set_active_sources(parts, new.name, handover=True)
-            if all(e is None for e in errors.values()):
-                errors = self._step_until_switched(parts, new.name)
-            switched = [p for p in parts if errors[p] is None]
-            refused = {p: e for p, e in errors.items() if e is not None}
-            if refused:
-                for p in parts:
-                    self._restore(p, old)
-                self.processes.stop(new)
-                detail = "; ".join(f"{p}: {e}" for p, e in refused.items())
-                raise RpcError(f"{_kept(old)}: set_active_source failed: {detail}")
-            for p in switched:
-                self.in_charge[p] = new.name
+            # No belief to wait for: the world stands still, and the handover itself proves
+            # the new controller commands.
+            switched = self._hand_over(list(new.spec.controls), old, new, self._step_until_switched)
             handed = time.monotonic()
             if old is not None:
                 self.processes.stop(old)
         finally:
             if not was_paused:
                 clock_call(self.bus, "resume")
-        log.info(
-            "swap %s on a tick: %s → %s (start %.2f s, handover %.3f s of wall time)",
-            part,
-            old.name if old else None,
-            new.name,
-            live - t0,
-            handed - live,
-        )
-        return SwapReply(
-            deployment=self.deployment,
-            previous=old.name if old else None,
-            to=new.name,
-            parts=switched,
-            start_s=live - t0,
-            estimate_s=0.0,
-            handover_s=handed - live,
-            stop_old_s=time.monotonic() - handed,
-        )
+        return self._swapped(part, old, new, switched, t0, live, live, handed)
 
-    def _step_until_switched(self, parts: list[str], source: str) -> dict[str, str | None]:
+    def _step_until_switched(
+        self, parts: list[str], source: str, timeout: float = HANDOVER_SIM_S
+    ) -> dict[str, str | None]:
         """Step the paused world a controller period at a time until ``source`` is active on
         every part (each step waits until every participant finished the instant reached, so
         what the parts say then is the same in every run); part → error (None: switched)."""
         assert self.bus is not None
         waiting = set(parts)
-        for _ in range(round(HANDOVER_SIM_S / HANDOVER_STEP_S)):
+        for _ in range(round(timeout / HANDOVER_STEP_S)):
             clock_call(self.bus, "step", seconds=HANDOVER_STEP_S, wait=True, timeout=30.0)
             for p in sorted(waiting):
                 info = self.bus.call(
@@ -289,13 +277,19 @@ class Arbiter:
             if not waiting:
                 break
         return {
-            p: f"{source} sent no command to {p} within {HANDOVER_SIM_S:g} s of sim time"
+            p: f"{source} sent no command to {p} within {timeout:g} s of sim time"
             if p in waiting
             else None
             for p in parts
         }
 
-    def _hand_over(self, parts: list[str], old: Unit | None, new: Unit) -> list[str]:
+    def _hand_over(
+        self,
+        parts: list[str],
+        old: Unit | None,
+        new: Unit,
+        wait_switched: Callable[[list[str], str], dict[str, str | None]],
+    ) -> list[str]:
         """Make ``new`` the active source of ``parts`` with the robot's handover: the old
         controller stays obeyed until the new one's first command, which switches the part
         (``set_active_source`` with ``handover``), so the handover adds no gap beyond the
@@ -305,7 +299,7 @@ class Arbiter:
         """
         errors = self._set_active_sources(parts, new.name, handover=True)
         if all(e is None for e in errors.values()):
-            errors = self._wait_switched(parts, new.name, timeout=HANDOVER_TIMEOUT_S)
+            errors = wait_switched(parts, new.name)
         switched = [p for p in parts if errors[p] is None]
         for p in switched:
             self.in_charge[p] = new.name
@@ -332,7 +326,7 @@ class Arbiter:
         }
 
     def _wait_switched(
-        self, parts: list[str], source: str, timeout: float
+        self, parts: list[str], source: str, timeout: float = HANDOVER_TIMEOUT_S
     ) -> dict[str, str | None]:
         """Poll the parts until ``source`` is active on each; part → error (None: switched)."""
         assert self.bus is not None

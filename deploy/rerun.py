@@ -49,7 +49,8 @@ from deploy.harness import aicub, free_port, stop_process
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.codec import ProtocolError
-from protocols.lockstep import ClockDone, ClockTick, clock_done, clock_rpc, clock_tick
+from protocols.keys import clock_done, clock_rpc, clock_tick
+from protocols.messages import ClockDone, ClockTick
 from protocols.rpc import Request
 from protocols.services import CLOCK_RPC, ClockJoin, ClockLeave, ClockStatus
 

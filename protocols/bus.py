@@ -25,7 +25,8 @@ import zenoh
 
 from protocols import keys
 from protocols.codec import Message, ProtocolError
-from protocols.lockstep import Ledger, is_clock_key
+from protocols.keys import is_clock_key
+from protocols.lockstep import Ledger
 from protocols.rpc import Request, RpcError, decode_reply, decode_request, encode_reply
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"

@@ -63,6 +63,29 @@ def skin(robot: str, hand: str) -> str:
     return f"{robot}/skin/{hand}"
 
 
+def clock_rpc(robot: str) -> str:
+    """The robot's clock: status, pause, resume, step, join, leave (protocols.lockstep)."""
+    return f"{robot}/clock/rpc"
+
+
+def clock_tick(robot: str) -> str:
+    return f"{robot}/clock/tick"
+
+
+def clock_done(robot: str, name: str) -> str:
+    return f"{robot}/clock/done/{name}"
+
+
+def clock_member(robot: str, name: str) -> str:
+    """Liveliness token of a lockstep participant (gone: the clock stops waiting for it)."""
+    return f"{robot}/clock/member/{name}"
+
+
+def is_clock_key(key: str) -> bool:
+    """The clock's own traffic, which the barrier carries and so does not number."""
+    return "/clock/" in f"/{key}"
+
+
 def belief(controller: str) -> str:
     return f"controllers/{controller}/belief"
 

@@ -49,12 +49,14 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import msgpack
 
-from protocols.codec import Message, ProtocolError
+from protocols.codec import Message
+from protocols.keys import clock_done, clock_member, clock_rpc, clock_tick
+from protocols.messages import ClockDone, ClockTick, Watermark, watermark_of
 from protocols.rpc import RpcError, encode_request
 
 if TYPE_CHECKING:
@@ -74,30 +76,8 @@ DEFAULT_PARTICIPANT_TIMEOUT = 2.0
 #: (a producer that died after reporting them; logged).
 DELIVERY_TIMEOUT = 2.0
 
-Watermark = dict[tuple[str, str], int]
 M = TypeVar("M", bound=Message)
 R = TypeVar("R")
-
-
-def clock_rpc(robot: str) -> str:
-    return f"{robot}/clock/rpc"
-
-
-def clock_tick(robot: str) -> str:
-    return f"{robot}/clock/tick"
-
-
-def clock_done(robot: str, name: str) -> str:
-    return f"{robot}/clock/done/{name}"
-
-
-def clock_member(robot: str, name: str) -> str:
-    return f"{robot}/clock/member/{name}"
-
-
-def is_clock_key(key: str) -> bool:
-    """The clock's own traffic, which the barrier carries and so does not number."""
-    return "/clock/" in f"/{key}"
 
 
 def visible(stamp: float, tick_t: float, latency: float = 0.0) -> bool:
@@ -130,72 +110,6 @@ class LatestVisible(Generic[M]):
         self._messages.clear()
 
 
-def _watermark_fields(watermark: Mapping[tuple[str, str], int]) -> dict[str, list]:
-    items = sorted(watermark.items())
-    return {
-        "producers": [p for (p, _k), _n in items],
-        "keys": [k for (_p, k), _n in items],
-        "counts": [n for _pk, n in items],
-    }
-
-
-def _watermark_of(producers: list[str], keys: list[str], counts: list[int]) -> Watermark:
-    if not len(producers) == len(keys) == len(counts):
-        raise ProtocolError(
-            f"lengths differ: producers={len(producers)}, keys={len(keys)}, counts={len(counts)}"
-        )
-    if any(n < 0 for n in counts):
-        raise ProtocolError("counts: must be ≥ 0")
-    return {(p, k): n for p, k, n in zip(producers, keys, counts, strict=True)}
-
-
-@dataclass(frozen=True)
-class ClockTick(Message):
-    """The robot has published everything stamped ``t``; the watermark says which messages of
-    the participants have been reported so far, ``members`` who takes part, and the time
-    model is the clock's (so that a record says which one it ran with)."""
-
-    t: float = field(metadata={"unit": "s"})
-    seq: int
-    members: list[str]
-    due: list[str]  #: the members this instant is due to (the others skip it)
-    producers: list[str]
-    keys: list[str]
-    counts: list[int]
-    command_latency: float = field(metadata={"unit": "s"})
-    observation_latency: float = field(metadata={"unit": "s"})
-
-    def _check(self) -> None:
-        _watermark_of(self.producers, self.keys, self.counts)
-
-    @property
-    def watermark(self) -> Watermark:
-        return _watermark_of(self.producers, self.keys, self.counts)
-
-
-@dataclass(frozen=True)
-class ClockDone(Message):
-    """Participant ``name`` is done with instant ``t``: ``counts`` messages published so far on
-    each of ``keys``. With ``until``, also with every instant of its before ``until``: the
-    robot need not wait for it (nor tick it) there — a driver that only looks again at
-    ``until`` lets the world run to it in one go."""
-
-    t: float = field(metadata={"unit": "s"})
-    seq: int
-    name: str
-    keys: list[str]
-    counts: list[int]
-    until: float | None = field(default=None, metadata={"unit": "s"})
-
-    def _check(self) -> None:
-        if len(self.keys) != len(self.counts):
-            raise ProtocolError(f"lengths differ: keys={len(self.keys)}, counts={len(self.counts)}")
-        if any(n < 0 for n in self.counts):
-            raise ProtocolError("counts: must be ≥ 0")
-        if self.until is not None and self.until <= self.t:
-            raise ProtocolError(f"until: {self.until} s is not after t = {self.t} s")
-
-
 @dataclass(frozen=True)
 class ClockModel:
     """The coordinator's time model (s of sim time): see the module docstring."""
@@ -214,7 +128,7 @@ class ClockModel:
 
 
 def watermark_of_reply(reply: Mapping[str, Any]) -> Watermark:
-    return _watermark_of(reply["producers"], reply["keys"], reply["counts"])
+    return watermark_of(reply["producers"], reply["keys"], reply["counts"])
 
 
 class Ledger:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -249,3 +250,77 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         ExperimentEvent,
     )
 }
+
+
+# --- the lockstep clock (protocols/lockstep.py) -------------------------------------------------
+
+#: (producer, key) → how many messages it published on it (a lockstep watermark).
+Watermark = dict[tuple[str, str], int]
+
+
+def watermark_fields(watermark: Mapping[tuple[str, str], int]) -> dict[str, list]:
+    """A watermark as a tick's (or a join reply's) three parallel lists, sorted."""
+    items = sorted(watermark.items())
+    return {
+        "producers": [p for (p, _k), _n in items],
+        "keys": [k for (_p, k), _n in items],
+        "counts": [n for _pk, n in items],
+    }
+
+
+def watermark_of(producers: list[str], keys: list[str], counts: list[int]) -> Watermark:
+    """The watermark of three parallel lists; raises ProtocolError if they do not match."""
+    if not len(producers) == len(keys) == len(counts):
+        raise ProtocolError(
+            f"lengths differ: producers={len(producers)}, keys={len(keys)}, counts={len(counts)}"
+        )
+    if any(n < 0 for n in counts):
+        raise ProtocolError("counts: must be ≥ 0")
+    return {(p, k): n for p, k, n in zip(producers, keys, counts, strict=True)}
+
+
+@dataclass(frozen=True)
+class ClockTick(Message):
+    """The robot has published everything stamped ``t``; the watermark says which messages of
+    the participants have been reported so far, ``members`` who takes part, and the time
+    model is the clock's (so that a record says which one it ran with)."""
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    members: list[str]
+    due: list[str]  #: the members this instant is due to (the others skip it)
+    producers: list[str]
+    keys: list[str]
+    counts: list[int]
+    command_latency: float = field(metadata={"unit": "s"})
+    observation_latency: float = field(metadata={"unit": "s"})
+
+    def _check(self) -> None:
+        watermark_of(self.producers, self.keys, self.counts)
+
+    @property
+    def watermark(self) -> Watermark:
+        return watermark_of(self.producers, self.keys, self.counts)
+
+
+@dataclass(frozen=True)
+class ClockDone(Message):
+    """Participant ``name`` is done with instant ``t``: ``counts`` messages published so far on
+    each of ``keys``. With ``until``, also with every instant of its before ``until``: the
+    robot need not wait for it (nor tick it) there — a driver that only looks again at
+    ``until`` lets the world run to it in one go."""
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    name: str
+    keys: list[str]
+    counts: list[int]
+    until: float | None = field(default=None, metadata={"unit": "s"})
+
+    def _check(self) -> None:
+        if len(self.keys) != len(self.counts):
+            raise ProtocolError(f"lengths differ: keys={len(self.keys)}, counts={len(self.counts)}")
+        if any(n < 0 for n in self.counts):
+            raise ProtocolError("counts: must be ≥ 0")
+        if self.until is not None and self.until <= self.t:
+            raise ProtocolError(f"until: {self.until} s is not after t = {self.t} s")

@@ -25,7 +25,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from protocols.codec import ProtocolError
-from protocols.lockstep import ClockDone, ClockError, Watermark
+from protocols.lockstep import ClockError
+from protocols.messages import ClockDone, Watermark
 
 #: Sim seconds of slack when comparing instants (physics steps are 1 ms).
 EPS = 1e-9

@@ -37,18 +37,9 @@ from protocols.bus import Bus, BusOptions
 from protocols.codec import Message, ProtocolError
 from protocols.component import run_component
 from protocols.joints import ALL_JOINT_IDS, PARTS
-from protocols.lockstep import (
-    CLOCK_MODES,
-    DEFAULT_PARTICIPANT_TIMEOUT,
-    ClockDone,
-    ClockError,
-    ClockTick,
-    clock_done,
-    clock_member,
-    clock_rpc,
-    clock_tick,
-)
-from protocols.messages import JointCommand
+from protocols.keys import clock_done, clock_member, clock_rpc, clock_tick
+from protocols.lockstep import CLOCK_MODES, DEFAULT_PARTICIPANT_TIMEOUT, ClockError
+from protocols.messages import ClockDone, ClockTick, JointCommand, watermark_fields
 from protocols.rpc import Request
 from protocols.services import (
     CLOCK_RPC,
@@ -424,12 +415,7 @@ class SimServer:
         ledger = self.bus.ledger
         if ledger is not None:
             watermark.update({("sim", key): n for key, n in ledger.sent().items()})
-        items = sorted(watermark.items())
-        return {
-            "producers": [p for (p, _k), _n in items],
-            "keys": [k for (_p, k), _n in items],
-            "counts": [n for _pk, n in items],
-        }
+        return watermark_fields(watermark)
 
     def _clock_status(self) -> dict[str, Any]:
         out: dict[str, Any] = {

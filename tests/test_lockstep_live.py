@@ -19,14 +19,9 @@ import pytest
 from components.records.digest import channel_digests, record_digest
 from components.records.reader import Recording
 from deploy.harness import RouterStack as Stack
-from protocols.lockstep import (
-    ClockDone,
-    ClockError,
-    Hold,
-    Participant,
-    clock_call,
-    clock_done,
-)
+from protocols.keys import clock_done
+from protocols.lockstep import ClockError, Hold, Participant, clock_call
+from protocols.messages import ClockDone
 from protocols.rpc import RpcError, encode_request
 
 pytestmark = pytest.mark.slow

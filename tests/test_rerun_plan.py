@@ -10,7 +10,7 @@ import pytest
 from components.records.reader import RawMessage
 from components.rerun.divergence import compare, largest_difference
 from components.rerun.plan import PlanError, make_plan
-from protocols.lockstep import ClockDone, ClockTick
+from protocols.messages import ClockDone, ClockTick
 
 
 def raw(key: str, payload: bytes) -> RawMessage:

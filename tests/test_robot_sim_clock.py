@@ -8,7 +8,8 @@ from __future__ import annotations
 import pytest
 
 from protocols.codec import ProtocolError
-from protocols.lockstep import ClockDone, ClockError, Ledger, visible
+from protocols.lockstep import ClockError, Ledger, visible
+from protocols.messages import ClockDone
 from robot_sim.clock import Barrier, CommandSchedule, StepBudget
 
 

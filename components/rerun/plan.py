@@ -23,7 +23,8 @@ from typing import Any
 import msgpack
 
 from components.records.reader import RawMessage
-from protocols.lockstep import ClockTick, is_clock_key
+from protocols.keys import is_clock_key
+from protocols.messages import ClockTick
 
 
 class PlanError(ValueError):
