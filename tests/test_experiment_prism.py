@@ -95,4 +95,17 @@ def test_prism_run_reaches_with_active_inference_then_ik(tmp_path):
     assert ik["mean_true_error_cm"] > 0.3
     # the metrics come from the record alone: recomputing them gives the same numbers
     again = prism.summarize(results["record"], results["seed"], results["discrepancy"])
+    ticks = {c: results[c].pop("ticks_per_sim_s") for c in ("active-inference", "ik", "head")}
     assert again["active-inference"] == ai and again["ik"] == ik
+    # the experiment ran in lockstep (the default): every controller ticked every period,
+    # vision saw every pair, and the results name the record's digest
+    assert results["clock"] == "lockstep" and results["rtf"] > 0
+    assert ticks == pytest.approx({"active-inference": 50.0, "ik": 50.0, "head": 50.0}, abs=0.1)
+    assert results["vision"] == {"skipped_pairs": 0}
+    done = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "info", "--digest", results["record"]],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert done.stdout.splitlines()[-1] == f"digest {results['digest']}"
