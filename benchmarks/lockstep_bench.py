@@ -26,6 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from components.records.digest import channel_digests, record_digest
+from components.records.reader import Recording
 from deploy.harness import ROOT, ComponentSpec, start_deployment
 from protocols.lockstep import ClockError, clock_call
 
@@ -67,6 +69,8 @@ def prism(out: Path, vertices: Path, clock: str, rtf: str) -> dict:
         raise SystemExit(f"prism run failed:\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
     results = json.loads((out / "prism-seed0" / "results.json").read_text())
     results["wall_total_s"] = time.monotonic() - started
+    # The record's own digest, as aicub info --digest computes it now.
+    results["digest"] = record_digest(channel_digests(Recording(results["record"])))
     return results
 
 

@@ -1,8 +1,11 @@
 """Digests of a record: one SHA-256 per channel over its payloads in order, and one over all.
 
 Two runs of the same deployment, seed and experiment in lockstep publish the same payloads on
-every deterministic channel, in the same order per channel (a channel has one sender per
-key, and zenoh keeps a sender's order), so their digests match whatever the machine did.
+every deterministic channel, so their digests match whatever the machine did. A channel's
+payloads are taken in the order of their sim time ``t``, those of one time in the order of
+their bytes: zenoh keeps each sender's order, but a channel that two senders share (a part's
+command key while a swap hands it over) interleaves them as they arrive, which is the
+scheduler's doing, not the run's. (A payload without ``t`` counts as the latest.)
 Kept out of the overall digest: the channels under ``aicub/`` — the recorder's liveliness
 events, which say when in wall time a process came and went — and the clock's own traffic
 under ``<robot>/clock/`` (a tick's watermark is what had been reported when it went out,
@@ -12,7 +15,10 @@ which depends on who was quicker). No message on the other channels carries wall
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass
+
+import msgpack
 
 from components.records.reader import KeyFilter, Recording
 
@@ -28,23 +34,31 @@ class ChannelDigest:
     deterministic: bool
 
 
+def _stamp(payload: bytes) -> float:
+    try:
+        t = msgpack.unpackb(payload, raw=False).get("t")
+    except Exception:  # not a msgpack map
+        return math.inf
+    return float(t) if isinstance(t, (int, float)) and not isinstance(t, bool) else math.inf
+
+
 def channel_digests(recording: Recording) -> list[ChannelDigest]:
-    """Per channel, by key: the SHA-256 of its payloads (each prefixed by its length)."""
-    hashes: dict[str, hashlib._Hash] = {}
-    counts: dict[str, int] = {}
+    """Per channel, by key: the SHA-256 of its payloads (each prefixed by its length), in
+    the order of the module docstring."""
+    payloads: dict[str, list[tuple[float, bytes]]] = {}
     for message in recording.raw():
-        digest = hashes.get(message.key)
-        if digest is None:
-            digest = hashes[message.key] = hashlib.sha256()
-            counts[message.key] = 0
-        digest.update(len(message.payload).to_bytes(8, "little"))
-        digest.update(message.payload)
-        counts[message.key] += 1
+        payloads.setdefault(message.key, []).append((_stamp(message.payload), message.payload))
     undetermined = KeyFilter(UNDETERMINED_CHANNELS)
-    return [
-        ChannelDigest(key, counts[key], hashes[key].hexdigest(), not undetermined(key))
-        for key in sorted(hashes)
-    ]
+    out = []
+    for key in sorted(payloads):
+        digest = hashlib.sha256()
+        for _t, payload in sorted(payloads[key]):
+            digest.update(len(payload).to_bytes(8, "little"))
+            digest.update(payload)
+        out.append(
+            ChannelDigest(key, len(payloads[key]), digest.hexdigest(), not undetermined(key))
+        )
+    return out
 
 
 def record_digest(channels: list[ChannelDigest]) -> str:
