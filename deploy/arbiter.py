@@ -166,11 +166,7 @@ class Arbiter:
             keys.belief(new.name), Belief, lambda _k, _m: self.processes.call_soon(seen.set)
         )
         try:
-            if new.child is None:
-                try:
-                    self.processes.start(new)
-                except StartError as exc:
-                    raise RpcError(f"{_kept(old)}: {exc}") from None
+            self._start_new(new, old)
             live = time.monotonic()
             seen.clear()
             if not self.processes.wait_until(
@@ -227,6 +223,15 @@ class Arbiter:
             stop_old_s=time.monotonic() - handed,
         )
 
+    def _start_new(self, new: Unit, old: Unit | None) -> None:
+        """Start the new controller unless it runs already; RpcError (the old one kept) if it
+        does not come up."""
+        if new.child is None:
+            try:
+                self.processes.start(new)
+            except StartError as exc:
+                raise RpcError(f"{_kept(old)}: {exc}") from None
+
     def _lockstep(self) -> bool:
         assert self.bus is not None
         try:
@@ -241,11 +246,7 @@ class Arbiter:
         t0 = time.monotonic()
         was_paused = clock_call(self.bus, "pause")["paused_before"]
         try:
-            if new.child is None:
-                try:
-                    self.processes.start(new)
-                except StartError as exc:
-                    raise RpcError(f"{_kept(old)}: {exc}") from None
+            self._start_new(new, old)
             live = time.monotonic()
             # No belief to wait for: the world stands still, and the handover itself proves
             # the new controller commands.
