@@ -302,8 +302,7 @@ class Participant:
         self._token: Any = None
         self._seq = 0
         self._last_done = -math.inf
-        self.late_inputs = 0  #: ticks handled without every input (a producer died)
-        self.rejoins = 0
+        self._last_tick = -math.inf  #: the newest tick's time (going back: the robot restarted)
         bus.subscribe(clock_tick(bus.robot), ClockTick, lambda _k, tick: self._ticks.put(tick))
 
     @property
@@ -369,20 +368,24 @@ class Participant:
                 tick = self._ticks.get(timeout=poll)
             except queue.Empty:
                 continue
+            if tick.t < self._last_tick - 1e-9:  # sim time went back: a new robot
+                log.warning("%s: the robot restarted (t=%.3f s): joining again", self.name, tick.t)
+                self._last_tick = tick.t
+                self.join(stopping)
+                continue
+            self._last_tick = tick.t
             if tick.t <= self._last_done + 1e-9:
                 continue  # from before this member joined
             if self.name not in tick.members:
                 log.warning(
                     "%s: the clock no longer lists it at t=%.3f s: joining again", self.name, tick.t
                 )
-                self.rejoins += 1
                 self.join(stopping)
                 continue
             if self.name not in tick.due:
                 continue  # not one of its instants
             missing = self.ledger.wait(tick.watermark)
             if missing:
-                self.late_inputs += 1
                 log.warning(
                     "%s: tick t=%.3f s handled without %s",
                     self.name,

@@ -237,3 +237,26 @@ def test_clock_requests_and_dones_that_are_wrong_are_refused_counted_and_change_
         }
     finally:
         stack.close()
+
+
+def test_a_restarted_robot_is_joined_again_and_its_clock_goes_on(tmp_path):
+    stack = Stack(tmp_path)
+    try:
+        start_loop(stack, None)
+        bus = stack.bus()
+        wait_members(stack, bus, {"vision", "right_arm_ai", "head"})
+        clock_call(bus, "resume")
+        os.kill(stack.procs["sim"].pid, signal.SIGKILL)
+        stack.procs["sim"].wait()
+        # A new robot, time from 0 again, running: the members see time go back and join it.
+        stack.start("sim", ["sim", "--clock", "lockstep", "--rtf", "max"])
+        status = wait_members(stack, bus, {"vision", "right_arm_ai", "head"})
+        assert status["joins"] == 3
+        deadline = time.monotonic() + 30.0
+        while clock_call(bus, "status")["t"] < 1.0:
+            assert time.monotonic() < deadline, "the new robot's clock did not go on"
+            time.sleep(0.1)
+        ticks = bus.call("icubSim/right_arm/rpc", encode_request("info"))["obeyed"]
+        assert ticks.get("right_arm_ai", 0) > 20  # the arm commands the new robot
+    finally:
+        stack.close()
