@@ -21,7 +21,7 @@ from components.records.reader import Recording
 from deploy.harness import RouterStack as Stack
 from protocols.keys import clock_done
 from protocols.lockstep import ClockError, Hold, Participant, clock_call
-from protocols.messages import ClockDone
+from protocols.messages import ClockDone, JointCommand
 from protocols.rpc import RpcError, encode_request
 
 pytestmark = pytest.mark.slow
@@ -235,6 +235,33 @@ def test_clock_requests_and_dones_that_are_wrong_are_refused_counted_and_change_
             "icubSim/clock/rpc": len(bad) + 2,
             "icubSim/clock/done/probe": 2,
         }
+        # A command stamped for a time already past (applied 13 ms after t = 0, the robot is
+        # at 25 ms) is refused and counted; the board obeys nothing.
+        late = JointCommand(
+            t=0.0, seq=1, source="late", mode="velocity", names=["torso_yaw"], values=[0.1]
+        )
+        bus.publish("icubSim/torso/command", late)
+        clock_call(bus, "step", steps=10, wait=True, timeout=10.0)
+        torso = bus.call("icubSim/torso/rpc", encode_request("info"))
+        assert torso["rejections"] == {"icubSim/torso/command": 1}
+        assert torso["obeyed"] == {}
+        assert clock_call(bus, "status")["stale_commands"] == 1
+    finally:
+        stack.close()
+
+
+def test_rtf_paces_a_lockstep_robot_that_nobody_holds_back(tmp_path):
+    stack = Stack(tmp_path)
+    try:
+        stack.start("sim", ["sim", "--clock", "lockstep", "--rtf", "0.5", "--paused"])
+        bus = stack.bus()
+        wait_members(stack, bus, set())
+        clock_call(bus, "resume")
+        started = time.monotonic()
+        time.sleep(2.0)
+        t = clock_call(bus, "status")["t"]
+        assert t <= 0.5 * (time.monotonic() - started) + 0.05  # never ahead of R × wall time
+        assert t > 0.5  # and it does run
     finally:
         stack.close()
 
