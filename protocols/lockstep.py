@@ -5,11 +5,12 @@ declares itself — vision, the controllers, the experiment driver, the recorder
 The coordinator keeps no list of them: a participant joins by rpc and says how far behind it
 may run. All keys are under ``<robot>/clock/``:
 
-- ``rpc``: ``join``, ``leave``, ``status``, ``pause``, ``resume``, ``step`` (:data:`CLOCK_OPS`);
-- ``tick``: a :class:`ClockTick` once the robot has published everything stamped ``t`` (its
-  states, images, truth and contacts of that instant);
-- ``done/<name>``: a :class:`ClockDone` when ``<name>`` has handled every input due by ``t``
-  and published its outputs for ``t``;
+- ``rpc``: ``join``, ``leave``, ``status``, ``pause``, ``resume``, ``step``
+  (``protocols.services.CLOCK_RPC``);
+- ``tick``: a :class:`~protocols.messages.ClockTick` once the robot has published everything
+  stamped ``t`` (its states, images, truth and contacts of that instant);
+- ``done/<name>``: a :class:`~protocols.messages.ClockDone` when ``<name>`` has handled every
+  input due by ``t`` and published its outputs for ``t``;
 - ``member/<name>``: the participant's liveliness token (gone: it died, stop waiting for it).
 
 **Delivery is part of the barrier.** In lockstep every message a participant publishes carries
@@ -20,12 +21,20 @@ received, on every key it subscribes to, each producer's messages up to the wate
 (:meth:`Ledger.wait`). So what a participant sees at t does not depend on what the OS
 scheduler did with the messages in flight.
 
+**Its instants.** A participant declares which instants are its own: multiples of a period
+at which the robot published on some keys (a controller: its period, when its parts' states
+are out; vision: the images'; the recorder: every 0.1 s; the experiment: every state). The
+robot ticks it only there (a tick lists whose instant it is, ``due``) and waits for it only
+there. A done may also free it until a horizon (``until``): the experiment, which looks at
+the world only where it waits, lets it run there in one go.
+
 **Lookahead.** A participant declares λ (s) when it joins: the coordinator steps physics into
-``(t, t + dt]`` only once that participant has finished every instant before ``t + dt − λ``.
-With λ = 0 the robot never runs ahead of it, so the robot's newest data it holds at tick t
-is that of t (vision takes the head state nearest an image, a controller the newest
-encoders): vision, the controllers and the experiment driver declare 0. A participant that
-only consumes (the recorder) may run behind by its λ.
+``(t, t + dt]`` only once that participant has finished every instant of its before
+``t + dt − λ``. A controller declares the command latency (its command of tick t is needed
+only at t + that), vision the observation latency (its observations are used only that long
+after their images), the recorder 0.2 s, the experiment 0. One that lags picks what a tick
+sees by time, not by arrival: the robot's messages stamped up to the tick (later ones wait for
+their own tick).
 
 **Visibility.** A message stamped τ by another participant is used at tick t only if
 ``τ + latency < t`` (:func:`visible`; latency 0 but for vision's observations): what was
@@ -68,8 +77,6 @@ log = logging.getLogger("aicub.lockstep")
 
 #: The clock modes of the robot server.
 CLOCK_MODES = ("realtime", "lockstep")
-#: Operations of ``<robot>/clock/rpc``.
-CLOCK_OPS = ("status", "pause", "resume", "step", "join", "leave")
 #: Wall seconds the coordinator waits for a participant before it stops waiting for it.
 DEFAULT_PARTICIPANT_TIMEOUT = 2.0
 #: Wall seconds a participant waits for its inputs of a tick before it goes on without them
