@@ -32,28 +32,27 @@ class Pace:
         return self.sim_s / self.wall_s if self.wall_s > 0 else None
 
 
-def _stamps(recording: Recording, key: str) -> list[float]:
-    out = []
-    for message in recording.raw([key]):
+def _stamps(recording: Recording, keys_wanted: list[str]) -> dict[str, list[float]]:
+    """The sim times of the messages on each of ``keys_wanted``, in one pass over the record."""
+    out: dict[str, list[float]] = {key: [] for key in keys_wanted}
+    for message in recording.raw(keys_wanted):
         t = msgpack.unpackb(message.payload, raw=False).get("t")
         if isinstance(t, (int, float)):
-            out.append(float(t))
+            out[message.key].append(float(t))
     return out
 
 
-def ticks_per_sim_s(recording: Recording, controller: str, start: float, end: float) -> float:
-    """Beliefs of ``controller`` per sim second over ``[start, end)`` (one per tick)."""
+def ticks_per_sim_s(beliefs: list[float], start: float, end: float) -> float:
+    """Beliefs (their sim times) per sim second over ``[start, end)``: one per tick."""
     if end <= start:
         return 0.0
-    beliefs = [t for t in _stamps(recording, keys.belief(controller)) if start <= t < end]
-    return len(beliefs) / (end - start)
+    return sum(1 for t in beliefs if start <= t < end) / (end - start)
 
 
-def skipped_pairs(recording: Recording, robot: str = keys.DEFAULT_ROBOT) -> int:
-    """Image pairs the robot published that vision published no observation of."""
-    images = set(_stamps(recording, keys.camera(robot, "left")))
-    seen = set(_stamps(recording, keys.VISION_HAND))
-    return len(images - seen)
+def skipped_pairs(images: list[float], observations: list[float]) -> int:
+    """Image pairs the robot published (left images' times) that vision published no
+    observation of."""
+    return len(set(images) - set(observations))
 
 
 def clock_line(results: Mapping[str, object]) -> str:
@@ -82,14 +81,18 @@ def clock_results(
     ``skipped_pairs`` and, per entry of ``controllers`` (entry → (component, start, end) in
     sim seconds), ``ticks_per_sim_s``."""
     recording = Recording(record)
+    images, seen = keys.camera(keys.DEFAULT_ROBOT, "left"), keys.VISION_HAND
+    beliefs = {component: keys.belief(component) for component, _, _ in controllers.values()}
+    stamps = _stamps(recording, [images, seen, *beliefs.values()])
     out: dict[str, object] = {
         "clock": pace.clock,
         "rtf": pace.rtf,
         "sim_s": pace.sim_s,
         "wall_s": pace.wall_s,
         "digest": record_digest(channel_digests(recording)),
-        "vision": {"skipped_pairs": skipped_pairs(recording)},
+        "vision": {"skipped_pairs": skipped_pairs(stamps[images], stamps[seen])},
     }
     for entry, (component, start, end) in controllers.items():
-        out[entry] = {"ticks_per_sim_s": ticks_per_sim_s(recording, component, start, end)}
+        rate = ticks_per_sim_s(stamps[beliefs[component]], start, end)
+        out[entry] = {"ticks_per_sim_s": rate}
     return out
