@@ -17,6 +17,7 @@ import dataclasses
 import math
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, TypeVar, get_args, get_origin
 
@@ -48,33 +49,14 @@ class Record:
         """Cross-field validation; raise ProtocolError. Called after field decoding."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {_wire_name(f): _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        """The record as msgpack data: a map by wire name, nested records as maps (its lists
+        are the record's own, not copies)."""
+        return {wire: encode(getattr(self, name)) for wire, name, encode in _layout(type(self))}
 
     @classmethod
     def from_dict(cls: type[M], data: Any, where: str = "") -> M:
         """Validate a decoded map into an instance; raises ProtocolError."""
-        if not isinstance(data, dict):
-            raise ProtocolError(f"{where or cls.__name__}: expected a map, got {_kind(data)}")
-        hints = _hints(cls)
-        values: dict[str, Any] = {}
-        for f in dataclasses.fields(cls):
-            name = _wire_name(f)
-            path = f"{where}.{name}" if where else name
-            if name not in data:
-                if f.default is not dataclasses.MISSING:
-                    values[f.name] = f.default
-                    continue
-                raise ProtocolError(f"{path}: missing field")
-            values[f.name] = convert(data[name], hints[f.name], path, f.metadata)
-        try:
-            obj = cls(**values)
-        except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
-            raise ProtocolError(f"{where or cls.__name__}: {exc}") from exc
-        try:
-            obj._check()
-        except ProtocolError as exc:
-            raise ProtocolError(f"{where}: {exc}" if where else str(exc)) from None
-        return obj
+        return _record_decoder(cls)(data, where)
 
     @classmethod
     def json_schema(cls) -> dict[str, Any]:
@@ -100,7 +82,10 @@ class Message(Record):
 
     def encode(self) -> bytes:
         """The msgpack bytes of this message, with ``v``."""
-        return msgpack.packb({"v": self.version, **self.to_dict()}, use_bin_type=True)
+        data: dict[str, Any] = {"v": self.version}
+        for wire, name, encode in _layout(type(self)):
+            data[wire] = encode(getattr(self, name))
+        return msgpack.packb(data, use_bin_type=True)
 
     @classmethod
     def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
@@ -162,15 +147,6 @@ def _wire_name(f: dataclasses.Field) -> str:
     return f.metadata.get("wire", f.name)
 
 
-def _plain(value: Any) -> Any:
-    """A field's value as msgpack data: records (also in lists) as maps."""
-    if isinstance(value, Record):
-        return value.to_dict()
-    if isinstance(value, list):
-        return [_plain(x) for x in value]
-    return value
-
-
 def _kind(value: Any) -> str:
     return type(value).__name__
 
@@ -204,6 +180,14 @@ def _number(value: Any, path: str) -> float:
 #: What a value must be, as said in an error (``got`` follows).
 _EXPECTED = {bool: "true or false", int: "an integer", str: "a string", bytes: "bytes"}
 
+#: The check of one annotation, compiled: (value, path) → the checked value, or ProtocolError
+#: naming ``path``. Built once per annotation, so that decoding walks no type hints.
+Decoder = Callable[[Any, str], Any]
+_DECODERS: dict[tuple[Any, int | None], Decoder] = {}
+_RECORD_DECODERS: dict[type, Decoder] = {}
+#: Per record type: (wire name, attribute, how its value becomes msgpack data) of each field.
+_LAYOUTS: dict[type, tuple[tuple[str, str, Callable[[Any], Any]], ...]] = {}
+
 
 def convert(value: Any, tp: Any, path: str, meta: typing.Mapping[str, Any] | None = None) -> Any:
     """``value`` checked against the annotation ``tp``; raises ProtocolError naming ``path``.
@@ -214,60 +198,225 @@ def convert(value: Any, tp: Any, path: str, meta: typing.Mapping[str, Any] | Non
     ``tuple[X, ...]`` and ``tuple[A, B, …]`` (from lists), ``dict[str, X]``, a :class:`Record`,
     and ``X | None``.
     """
-    meta = meta or {}
+    return decoder(tp, meta)(value, path)
+
+
+def decoder(tp: Any, meta: typing.Mapping[str, Any] | None = None) -> Decoder:
+    """The compiled check of ``tp`` with ``meta``'s ``length`` (see :func:`convert`)."""
+    length = meta.get("length") if meta else None
+    found = _DECODERS.get((tp, length))
+    if found is None:
+        found = _DECODERS[tp, length] = _compile(tp, length)
+    return found
+
+
+def _compile(tp: Any, length: int | None) -> Decoder:
     optional, tp = _is_optional(tp)
-    if value is None:
-        if optional:
-            return None
-        raise ProtocolError(f"{path}: must not be null")
+    check = _compile_value(tp, length)
+    if optional:
+
+        def maybe(value: Any, path: str) -> Any:
+            return None if value is None else check(value, path)
+
+        return maybe
+
+    def required(value: Any, path: str) -> Any:
+        if value is None:
+            raise ProtocolError(f"{path}: must not be null")
+        return check(value, path)
+
+    return required
+
+
+def _compile_value(tp: Any, length: int | None) -> Decoder:
+    """The check of a value that is not None."""
     origin = get_origin(tp)
     if tp is float:
-        return _number(value, path)
+        return _number
     if tp in _EXPECTED:
-        ok = isinstance(value, tp) and not (tp is int and isinstance(value, bool))
-        if not ok:
-            raise ProtocolError(f"{path}: expected {_EXPECTED[tp]}, got {_kind(value)}")
-        return value
+        return _exactly(tp)
     if origin is Literal:
-        if value not in get_args(tp):
-            choices = ", ".join(repr(a) for a in get_args(tp))
-            raise ProtocolError(f"{path}: {value!r} is not one of {choices}")
-        return value
+        return _one_of(get_args(tp))
     if origin is list:
-        if not isinstance(value, list):
-            raise ProtocolError(f"{path}: expected a list, got {_kind(value)}")
-        length = meta.get("length")
-        if length is not None and len(value) != length:
-            raise ProtocolError(f"{path}: expected {length} items, got {len(value)}")
-        (item,) = get_args(tp)
-        return [convert(x, item, f"{path}[{i}]") for i, x in enumerate(value)]
+        return _list_of(get_args(tp)[0], length)
     if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ProtocolError(f"{path}: expected a list, got {_kind(value)}")
-        items = get_args(tp)
-        if len(items) == 2 and items[1] is Ellipsis:
-            items = (items[0],) * len(value)
-        elif len(value) != len(items):
-            raise ProtocolError(f"{path}: expected {len(items)} values, got {len(value)}")
-        return tuple(
-            convert(x, item, f"{path}[{i}]")
-            for i, (x, item) in enumerate(zip(value, items, strict=True))
-        )
+        return _tuple_of(get_args(tp))
     if origin is dict:
-        if not isinstance(value, dict):
-            raise ProtocolError(f"{path}: expected a map, got {_kind(value)}")
         key_type, item = get_args(tp)
         if key_type is not str:  # pragma: no cover - a bug in a declaration
-            raise TypeError(f"map keys must be str at {path}")
+            raise TypeError(f"map keys must be str in {tp!r}")
+        return _map_of(decoder(item))
+    if isinstance(tp, type) and issubclass(tp, Record):
+        # Looked up when used, not now: a record may contain itself.
+        return lambda value, path: tp.from_dict(value, path)
+    raise TypeError(f"unsupported annotation {tp!r}")  # a bug in a declaration
+
+
+def _number(value: Any, path: str) -> float:
+    if type(value) is float and math.isfinite(value):
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProtocolError(f"{path}: expected a number, got {_kind(value)}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ProtocolError(f"{path}: not finite ({value})")
+    return x
+
+
+def _exactly(tp: type) -> Decoder:
+    def check(value: Any, path: str) -> Any:
+        if isinstance(value, tp) and not (tp is int and isinstance(value, bool)):
+            return value
+        raise ProtocolError(f"{path}: expected {_EXPECTED[tp]}, got {_kind(value)}")
+
+    return check
+
+
+def _one_of(choices: tuple[Any, ...]) -> Decoder:
+    def check(value: Any, path: str) -> Any:
+        if value not in choices:
+            listed = ", ".join(repr(a) for a in choices)
+            raise ProtocolError(f"{path}: {value!r} is not one of {listed}")
+        return value
+
+    return check
+
+
+def _each(check: Decoder, values: Any, path: str) -> list[Any]:
+    """Every item checked; an item's path (``path[i]``) is only spelt out for the one that
+    fails (the check runs again on it)."""
+    try:
+        return [check(x, "") for x in values]
+    except ProtocolError:
+        for i, x in enumerate(values):
+            check(x, f"{path}[{i}]")
+        raise
+
+
+#: Per item type, whether a decoded list needs no conversion: every item already of that
+#: exact type (and finite, for floats), the common case, checked at C speed.
+_GOOD_AS_IS: dict[Any, Callable[[list[Any]], bool]] = {
+    float: lambda v: all(type(x) is float for x in v) and all(map(math.isfinite, v)),
+    str: lambda v: all(type(x) is str for x in v),
+    int: lambda v: all(type(x) is int for x in v),
+}
+
+
+def _list_of(item: Any, length: int | None) -> Decoder:
+    check = decoder(item)
+    good_as_is = _GOOD_AS_IS.get(item)
+
+    def check_list(value: Any, path: str) -> list[Any]:
+        if not isinstance(value, list):
+            raise ProtocolError(f"{path}: expected a list, got {_kind(value)}")
+        if length is not None and len(value) != length:
+            raise ProtocolError(f"{path}: expected {length} items, got {len(value)}")
+        if good_as_is is not None and good_as_is(value):
+            return value
+        return _each(check, value, path)
+
+    return check_list
+
+
+def _tuple_of(items: tuple[Any, ...]) -> Decoder:
+    repeated = len(items) == 2 and items[1] is Ellipsis
+    checks = [decoder(item) for item in items[: 1 if repeated else len(items)]]
+
+    def check_tuple(value: Any, path: str) -> tuple[Any, ...]:
+        if not isinstance(value, (list, tuple)):
+            raise ProtocolError(f"{path}: expected a list, got {_kind(value)}")
+        if repeated:
+            return tuple(_each(checks[0], value, path))
+        if len(value) != len(checks):
+            raise ProtocolError(f"{path}: expected {len(checks)} values, got {len(value)}")
+        pairs = enumerate(zip(value, checks, strict=True))
+        return tuple(check(x, f"{path}[{i}]") for i, (x, check) in pairs)
+
+    return check_tuple
+
+
+def _map_of(check: Decoder) -> Decoder:
+    def check_map(value: Any, path: str) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise ProtocolError(f"{path}: expected a map, got {_kind(value)}")
         out = {}
         for key, x in value.items():
             if not isinstance(key, str):
                 raise ProtocolError(f"{path}: expected string keys, got {_kind(key)}")
-            out[key] = convert(x, item, f"{path}.{key}")
+            out[key] = check(x, f"{path}.{key}")
         return out
+
+    return check_map
+
+
+def _record_decoder(cls: type[M]) -> Callable[[Any, str], M]:
+    found = _RECORD_DECODERS.get(cls)
+    if found is None:
+        found = _RECORD_DECODERS[cls] = _compile_record(cls)
+    return found
+
+
+def _compile_record(cls: type[M]) -> Callable[[Any, str], M]:
+    hints = typing.get_type_hints(cls)
+    fields = [
+        (_wire_name(f), f.name, f.default, decoder(hints[f.name], f.metadata))
+        for f in dataclasses.fields(cls)
+    ]
+
+    def decode(data: Any, where: str) -> M:
+        if not isinstance(data, dict):
+            raise ProtocolError(f"{where or cls.__name__}: expected a map, got {_kind(data)}")
+        values: dict[str, Any] = {}
+        for wire, name, default, check in fields:
+            path = f"{where}.{wire}" if where else wire
+            if wire in data:
+                values[name] = check(data[wire], path)
+            elif default is not dataclasses.MISSING:
+                values[name] = default
+            else:
+                raise ProtocolError(f"{path}: missing field")
+        try:
+            obj = cls(**values)
+        except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
+            raise ProtocolError(f"{where or cls.__name__}: {exc}") from exc
+        try:
+            obj._check()
+        except ProtocolError as exc:
+            raise ProtocolError(f"{where}: {exc}" if where else str(exc)) from None
+        return obj
+
+    return decode
+
+
+def _layout(cls: type) -> tuple[tuple[str, str, Callable[[Any], Any]], ...]:
+    found = _LAYOUTS.get(cls)
+    if found is None:
+        hints = typing.get_type_hints(cls)
+        found = _LAYOUTS[cls] = tuple(
+            (_wire_name(f), f.name, _as_data if _may_hold_record(hints[f.name]) else _as_is)
+            for f in dataclasses.fields(cls)
+        )
+    return found
+
+
+def _may_hold_record(tp: Any) -> bool:
+    """Whether a value of annotation ``tp`` may contain a record (then it needs converting)."""
     if isinstance(tp, type) and issubclass(tp, Record):
-        return tp.from_dict(value, path)
-    raise TypeError(f"unsupported annotation {tp!r} at {path}")  # a bug in a declaration
+        return True
+    return any(_may_hold_record(arg) for arg in get_args(tp))
+
+
+def _as_is(value: Any) -> Any:
+    return value
+
+
+def _as_data(value: Any) -> Any:
+    """A value as msgpack data: records (also in lists) as maps."""
+    if isinstance(value, Record):
+        return value.to_dict()
+    if isinstance(value, list):
+        return [_as_data(x) for x in value]
+    return value
 
 
 def _schema_of(tp: Any, meta: typing.Mapping[str, Any]) -> dict[str, Any]:

@@ -103,6 +103,15 @@ def encode_raw(**fields) -> bytes:
 
 
 STATE = {"t": 0.0, "seq": 0, "names": ["a"], "position": [0.0], "velocity": [0.0]}
+THREE = {**STATE, "names": ["a", "b", "c"], "position": [0.0] * 3, "velocity": [0.0] * 3}
+
+
+def test_decoding_converts_what_it_accepts():
+    # Integers are numbers; a list of them comes back as floats, a list of floats as it is.
+    state = JointState.decode(encode_raw(**(THREE | {"position": [0, 1.5, 2]})))
+    assert state.position == [0.0, 1.5, 2.0]
+    assert all(type(x) is float for x in state.position)
+    assert JointState.decode(JointState(**THREE).encode()) == JointState(**THREE)
 
 
 @pytest.mark.parametrize(
@@ -112,6 +121,10 @@ STATE = {"t": 0.0, "seq": 0, "names": ["a"], "position": [0.0], "velocity": [0.0
         ({**STATE, "position": ["x"]}, "position[0]"),
         ({**STATE, "position": [math.nan]}, "position[0]: not finite"),
         ({**STATE, "velocity": [math.inf]}, "velocity[0]: not finite"),
+        # Only the item that fails is named, wherever it is in the list.
+        (THREE | {"position": [0.0, 1.0, math.nan]}, "position[2]: not finite"),
+        (THREE | {"names": ["a", "b", 3]}, "names[2]: expected a string, got int"),
+        (THREE | {"velocity": [0.0, True, 0.0]}, "velocity[1]: expected a number, got bool"),
         ({k: v for k, v in STATE.items() if k != "names"}, "names: missing"),
         ({**STATE, "seq": 1.5}, "seq: expected an integer"),
         ({**STATE, "seq": True}, "seq: expected an integer"),
