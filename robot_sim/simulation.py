@@ -23,7 +23,7 @@ from protocols.joints import PARTS
 from protocols.messages import Image, JointCommand, JointState, Touch, WorldTruth
 from robot_sim import mjcf
 from robot_sim.discrepancy import Discrepancy
-from robot_sim.joint_control import PartController, PartLimits
+from robot_sim.joint_control import Boards, PartLimits
 from robot_sim.layout import JointLayout
 from robot_sim.poses import SEED_START_POSE_DEG, radians
 from robot_sim.world import World
@@ -85,25 +85,22 @@ class Simulation:
         self.world = World(np.array(self.config.object_position), self.body.marker_offset)
         start = self.layout.motor_vector(self.config.start_pose)
         self.start_positions = start
-        self.controllers = {
-            part: PartController(
-                part,
-                names,
-                PartLimits(
+        self.boards = Boards(
+            {part: (self.layout.part_slices[part], names) for part, names in PARTS.items()},
+            {
+                part: PartLimits(
                     lower=self.layout.motor_lower[s],
                     upper=self.layout.motor_upper[s],
                     velocity=self.config.velocity_limit,
                     ref_speed=self.config.ref_speed_limit,
                     default_ref_speed=self.config.default_ref_speed,
-                ),
-                start[s],
-            )
-            for part, names in PARTS.items()
-            for s in (self.layout.part_slices[part],)
-        }
-        self._boards = [(self.layout.part_slices[p], b) for p, b in self.controllers.items()]
-        self._motor_ref = np.zeros(len(self.layout.motor_ids))
-        self._motor_rate = np.zeros(len(self.layout.motor_ids))
+                )
+                for part in PARTS
+                for s in (self.layout.part_slices[part],)
+            },
+            start,
+        )
+        self.controllers = self.boards.parts
         self.reset()
 
     @property
@@ -156,13 +153,12 @@ class Simulation:
 
     def _apply_references(self, force: bool = False) -> None:
         """Servo ctrl from the boards' references; skipped when no board can change them."""
-        if not force and not any(board.active for board in self.controllers.values()):
+        boards = self.boards
+        if boards.active:
+            boards.step(self.t, self.dt)
+        elif not force:
             return
-        t, ref, rate = self.t, self._motor_ref, self._motor_rate
-        for s, board in self._boards:
-            if board.active:
-                ref[s], rate[s] = board.step(t, self.dt)
-        layout = self.layout
+        layout, ref, rate = self.layout, boards.joints.reference, boards.joints.rate
         hinge_ref = np.minimum(
             np.maximum(layout.hinges(ref), layout.hinge_lower), layout.hinge_upper
         )

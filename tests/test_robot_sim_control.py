@@ -11,7 +11,7 @@ import pytest
 from kinematics import nominal_model
 from protocols.codec import ProtocolError
 from protocols.messages import JointCommand, JointState, Touch, WorldTruth
-from robot_sim.joint_control import PartController, PartLimits
+from robot_sim.joint_control import Boards, PartController, PartLimits
 from robot_sim.simulation import SimConfig, Simulation
 from robot_sim.world import ObjectPath, World
 
@@ -51,6 +51,36 @@ def run(b: PartController, t0: float, seconds: float, every: float | None = None
         b.step(t, DT)
         t += DT
     return t
+
+
+def test_all_boards_in_one_step_equal_each_board_alone():
+    """The motor-wide step gives, bit for bit, what stepping each part's board alone does (the
+    moving ones only), watchdog stops included."""
+    limits = board().limits
+    alone = {"p": board(), "q": board()}
+    together = Boards(
+        {"p": (slice(0, 2), ["a", "b"]), "q": (slice(2, 4), ["a", "b"])},
+        {"p": limits, "q": limits},
+        np.zeros(4),
+    )
+    t = 0.0
+    for k in range(3000):
+        for boards in (alone, together.parts):
+            if k % 20 == 0 and k < 600:  # p in velocity mode, then its watchdog stops it
+                boards["p"].command(t, cmd(values=(7 * DEG,)))
+            if k == 900:  # q to a position, p still at rest
+                boards["q"].command(t, cmd("position", names=("b",), values=(0.3,)))
+        for b in alone.values():
+            b.step(t, DT)
+        if together.active:
+            together.step(t, DT)
+        reference = np.concatenate([alone["p"].reference, alone["q"].reference])
+        assert np.array_equal(together.joints.reference, reference)
+        t += DT
+    assert together.parts["q"].reference[1] == 0.3
+    assert [b.watchdog_stops for b in together.parts.values()] == [1, 0]
+    assert alone["p"].watchdog_stops == 1
+    assert not together.active
 
 
 def test_velocity_mode_integrates_and_clamps_the_command():
