@@ -128,45 +128,48 @@ class Pacer:
 
 
 class Outbox:
-    """Publishes from a thread of its own; a full queue drops (and counts) messages, except
-    in lockstep, where it waits for room (the clock waits for the subscribers anyway) and
-    numbers each message as it is queued, so that a tick can count what went before it."""
+    """Publishes from a thread of its own, one instant's messages at a time; a full queue
+    drops (and counts) them, except in lockstep, where it waits for room (the clock waits for
+    the subscribers anyway) and numbers each message as it is queued, so that a tick can
+    count what went before it."""
 
-    def __init__(self, bus: Bus, size: int = 256) -> None:
+    def __init__(self, bus: Bus, size: int = 64) -> None:
         self.bus = bus
         self.dropped = 0
-        self._queue: queue.Queue[tuple[str, Message, bytes | None] | None] = queue.Queue(
+        #: Batches of (key, message, its lockstep number or None), None to stop.
+        self._queue: queue.Queue[list[tuple[str, Message, bytes | None]] | None] = queue.Queue(
             maxsize=size
         )
         self._thread = threading.Thread(target=self._run, name="sim-outbox", daemon=True)
         self._thread.start()
 
-    def put(self, key: str, message: Message) -> None:
+    def put(self, messages: list[tuple[str, Message]]) -> None:
+        """Queue (key, message) pairs, published in this order."""
         ledger = self.bus.ledger
         if ledger is not None:
             with ledger.send_lock:
-                self._queue.put((key, message, ledger.stamp(key)))
+                self._queue.put([(key, m, ledger.stamp(key)) for key, m in messages])
             return
         try:
-            self._queue.put_nowait((key, message, None))
+            self._queue.put_nowait([(key, m, None) for key, m in messages])
         except queue.Full:
-            self.dropped += 1
+            self.dropped += len(messages)
 
     def put_unnumbered(self, key: str, message: Message) -> None:
         """Queue the clock's own traffic (a tick), after everything queued so far."""
-        self._queue.put((key, message, None))
+        self._queue.put([(key, message, None)])
 
     def close(self) -> None:
         self._queue.put(None)
         self._thread.join(timeout=5.0)
 
     def _run(self) -> None:
-        while (item := self._queue.get()) is not None:
-            key, message, attachment = item
-            try:
-                self.bus.publish(key, message, attachment)
-            except Exception:  # a closing session must not kill the thread silently
-                log.exception("publishing on %s failed", key)
+        while (batch := self._queue.get()) is not None:
+            for key, message, attachment in batch:
+                try:
+                    self.bus.publish(key, message, attachment)
+                except Exception:  # a closing session must not kill the thread silently
+                    log.exception("publishing on %s failed", key)
 
 
 @dataclass(frozen=True)
@@ -608,8 +611,7 @@ class SimServer:
         out.append((keys.world_truth(self.robot), self.sim.truth(seq)))
         for arm in ("right", "left"):
             out.append((keys.skin(self.robot, f"{arm}_hand"), self.sim.touch(arm, seq)))
-        for key, message in out:
-            self._outbox.put(key, message)
+        self._outbox.put(out)
         return [key for key, _ in out]
 
     def _publish_images(self) -> list[str]:
@@ -617,8 +619,12 @@ class SimServer:
         seq = self._frames
         self._frames += 1
         eyes = [keys.camera(self.robot, eye) for eye in ("left", "right")]
-        for eye, key in zip(("left", "right"), eyes, strict=True):
-            self._outbox.put(key, self.sim.image(eye, seq))
+        self._outbox.put(
+            [
+                (key, self.sim.image(eye, seq))
+                for eye, key in zip(("left", "right"), eyes, strict=True)
+            ]
+        )
         return eyes
 
 
