@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> tuple[Counters, Counters, tuple[float, floa
             ) as stack,
         ):
             ticks: collections.Counter[str] = collections.Counter()
-            stack.subscribe(keys.belief("*"), Belief, lambda _k, b: ticks.update((b.source,)))
+            stack.subscribe(keys.belief("*"), Belief, lambda _k, b: ticks.update((b.controller,)))
             pids = {u["name"]: u["pid"] for u in stack.supervisor("status")["units"] if u["pid"]}
             pids["supervisor"] = stack.proc.pid
             watcher = stack.watcher()

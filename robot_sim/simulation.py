@@ -26,7 +26,7 @@ from robot_sim.discrepancy import Discrepancy
 from robot_sim.joint_control import Boards, PartLimits
 from robot_sim.layout import JointLayout
 from robot_sim.poses import SEED_START_POSE_DEG, radians
-from robot_sim.world import World
+from robot_sim.world import ObjectPath, World
 
 #: Where the object starts: in both eyes' view at the seed's start pose, left of the hand.
 DEFAULT_OBJECT_POSITION = (-0.30, 0.04, 0.10)
@@ -81,6 +81,9 @@ class Simulation:
         self._noise = np.random.default_rng(self.config.noise_seed)
         self._noisy = noisy_joints(self.layout.motor_ids, self.config.encoder_noise_on)
         self._renderer: mujoco.Renderer | None = None
+        #: The path the object was last placed on, and whether it stays put on it.
+        self._placed_path: ObjectPath | None = None
+        self._object_settled = False
         self._ids = _ElementIds(self.model)
         self.world = World(np.array(self.config.object_position), self.body.marker_offset)
         start = self.layout.motor_vector(self.config.start_pose)
@@ -119,7 +122,7 @@ class Simulation:
         for arm, offset in self.world.markers.items():
             self._apply_marker(arm, offset)
         self.layout.set_positions(self.data, motor)
-        self.data.mocap_pos[self._ids.object_mocap] = self.world.path.position(self.t)
+        self._place_object(self.t)
         for part, board in self.controllers.items():
             board.hold(motor[self.layout.part_slices[part]])
         self._apply_references(force=True)
@@ -148,8 +151,16 @@ class Simulation:
     def step(self) -> None:
         """Advance one physics step (dt = 1 ms)."""
         self._apply_references()
-        self.data.mocap_pos[self._ids.object_mocap] = self.world.path.position(self.t + self.dt)
+        self._place_object(self.t + self.dt)
         mujoco.mj_step(self.model, self.data)
+
+    def _place_object(self, t: float) -> None:
+        """The object where its path has it at ``t``; once it stays put, left there."""
+        path = self.world.path
+        if path is self._placed_path and self._object_settled:
+            return
+        self.data.mocap_pos[self._ids.object_mocap] = path.position(t)
+        self._placed_path, self._object_settled = path, path.settled(t)
 
     def _apply_references(self, force: bool = False) -> None:
         """Servo ctrl from the boards' references; skipped when no board can change them."""

@@ -58,6 +58,10 @@ class ObjectPath:
             )
         return cls(points, stamps, float(start))
 
+    def settled(self, t: float) -> bool:
+        """Whether the object stays where it is from sim time ``t`` on."""
+        return len(self.times) == 1 or t - self.start >= self.times[-1]
+
     def position(self, t: float) -> np.ndarray:
         """The object's centre (m, root frame) at sim time ``t``."""
         if len(self.times) == 1:

@@ -284,6 +284,23 @@ def test_palm_touch_reports_the_object_pressing_the_hand(sim):
     sim.reset()
 
 
+def test_the_object_follows_its_path_then_stays_at_its_end(sim):
+    sim.reset()
+    t0 = sim.t
+    sim.set_object_path([[-0.3, 0.1, 0.1], [-0.3, 0.2, 0.1]], [0.0, 0.05])
+    seen = []
+    for _ in range(100):
+        sim.step()
+        seen.append((sim.t, sim.truth(0).object))
+    for t, where in seen:  # the truth (MuJoCo's body) against the path's own formula
+        y = 0.1 + 0.1 * min(max((t - t0) / 0.05, 0.0), 1.0)
+        np.testing.assert_allclose(where, [-0.3, y, 0.1], atol=1e-9)
+    sim.set_object([-0.3, 0.0, 0.2])  # a new static point, after a path that had settled
+    sim.step()
+    np.testing.assert_allclose(sim.truth(0).object, [-0.3, 0.0, 0.2], atol=1e-12)
+    sim.reset()
+
+
 def test_encoder_noise_goes_only_on_the_chosen_encoders():
     """Noise on one part and one joint of another: every other encoder reads the truth."""
     chosen = ("right_arm", "torso/torso_yaw")
