@@ -66,6 +66,7 @@ class Counters:
     ticks: dict[str, int]
     pairs: int
     recorder: dict[str, Any]
+    sim_threads: dict[str, float]  # the robot server's own CPU account (s per activity)
 
 
 def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) -> Counters:
@@ -74,7 +75,15 @@ def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) ->
         with contextlib.suppress(OSError):
             cpu[name] = cpu_seconds(pid)
     vision = stack.bus().call(keys.VISION_RPC, encode_request("info"), timeout=5.0)
-    return Counters(time.monotonic(), t, cpu, dict(ticks), vision["pairs"], stack.recorder_status())
+    return Counters(
+        time.monotonic(),
+        t,
+        cpu,
+        dict(ticks),
+        vision["pairs"],
+        stack.recorder_status(),
+        stack.world("info")["cpu_s"],
+    )
 
 
 def start_profiles(pids: dict[str, int], seconds: float, out: Path) -> list[subprocess.Popen]:
@@ -198,9 +207,19 @@ def report(args: argparse.Namespace, b: Counters, a: Counters, load: tuple[float
             f"≤ 5 % at rtf 1), {dropped} dropped"
         )
     if "sim" in cpu:
+        print(f"  {'sim':<12} its threads, core-seconds per simulated second:")
+        accounted = 0.0
+        for activity, seconds in a.sim_threads.items():
+            spent = seconds - b.sim_threads.get(activity, 0.0)
+            accounted += spent
+            print(f"    {activity:<36} {spent / sim_s:6.3f}")
+        rest = (cpu["sim"] - accounted) / sim_s
+        print(f"    {'the rest (renderer, zenoh threads)':<36} {rest:6.3f}")
+        render = "physics thread: rendering"
+        rendering = a.sim_threads.get(render, 0.0) - b.sim_threads.get(render, 0.0)
         print(
-            f"  {'sim':<12} {1e3 * cpu['sim'] / (sim_s * IMAGES_PER_SIM_S):6.2f} ms of CPU "
-            "per rendered image, everything included"
+            f"    rendering: {1e3 * rendering / (sim_s * IMAGES_PER_SIM_S):.2f} ms per image in "
+            "the physics thread, beside the renderer's own threads"
         )
     if args.profile:
         for path in sorted(Path(args.profile).glob("*.txt")):

@@ -127,6 +127,22 @@ class Pacer:
             self._window = (now, sim_t)
 
 
+class CpuAccount:
+    """CPU seconds of one thread by activity (``time.thread_time``: this thread only, not the
+    renderer's own threads), charged as each activity ends."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self._mark: float | None = None
+
+    def charge(self, activity: str) -> None:
+        """The thread's CPU since the previous charge goes to ``activity``."""
+        now = time.thread_time()
+        if self._mark is not None:
+            self.seconds[activity] = self.seconds.get(activity, 0.0) + now - self._mark
+        self._mark = now
+
+
 class Outbox:
     """Publishes from a thread of its own, one instant's messages at a time; a full queue
     drops (and counts) them, except in lockstep, where it waits for room (the clock waits for
@@ -136,6 +152,7 @@ class Outbox:
     def __init__(self, bus: Bus, size: int = 64) -> None:
         self.bus = bus
         self.dropped = 0
+        self.cpu = CpuAccount()
         #: Batches of (key, message, its lockstep number or None), None to stop.
         self._queue: queue.Queue[list[tuple[str, Message, bytes | None]] | None] = queue.Queue(
             maxsize=size
@@ -165,11 +182,13 @@ class Outbox:
 
     def _run(self) -> None:
         while (batch := self._queue.get()) is not None:
+            self.cpu.charge("waiting")
             for key, message, attachment in batch:
                 try:
                     self.bus.publish(key, message, attachment)
                 except Exception:  # a closing session must not kill the thread silently
                     log.exception("publishing on %s failed", key)
+            self.cpu.charge("publishing")
 
 
 @dataclass(frozen=True)
@@ -215,6 +234,9 @@ class SimServer:
         self._clear_until = -math.inf
         #: Wall seconds physics waited for each member (for ``status``: who slows the robot).
         self.waited: dict[str, float] = {}
+        #: The physics thread's CPU: stepping, rendering, sensors, and the rest (requests,
+        #: commands, the clock, pacing).
+        self.cpu = CpuAccount()
 
     # --- bus side (zenoh threads) ----------------------------------------------------------
 
@@ -459,6 +481,10 @@ class SimServer:
             "rtf_achieved": self.pacer.achieved,
             "pacer_resets": self.pacer.resets,
             "dropped_messages": self._outbox.dropped,
+            "cpu_s": {
+                **{f"physics thread: {k}": v for k, v in self.cpu.seconds.items()},
+                **{f"publishing thread: {k}": v for k, v in dict(self._outbox.cpu.seconds).items()},
+            },
             "clock": self._clock_status(),
             "rejections": {
                 k: n for k, n in self.bus.rejections.snapshot().items() if "/world/" in k
@@ -483,6 +509,7 @@ class SimServer:
         steps = 0
         try:
             while not stop.is_set():
+                self.cpu.charge("requests and clock")
                 self._drain_inbox()
                 if not self.budget.allows():
                     self._answer_step_waiters()
@@ -492,14 +519,18 @@ class SimServer:
                     if not self._wait_barrier(stop):
                         continue
                     self.schedule.run_due(self.sim.t)
+                self.cpu.charge("requests and clock")
                 self.sim.step()
                 self.budget.took_step()
                 steps += 1
+                self.cpu.charge("physics")
                 published: list[str] = []
                 if steps % STATE_EVERY == 0:
                     published += self._publish_sensors()
+                    self.cpu.charge("sensors")
                 if self.sim.t + 1e-9 >= self._frames / IMAGE_RATE:
                     published += self._publish_images()
+                    self.cpu.charge("rendering")
                 if published:
                     self._instant_published(tuple(published))
                 self.pacer.wait(self.sim.t)

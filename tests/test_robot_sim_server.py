@@ -13,7 +13,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from deploy.harness import RouterStack
+from deploy.harness import RouterStack, cpu_seconds
 from kinematics import PinholeCamera, nominal_model
 from protocols import keys
 from protocols.bus import Bus
@@ -229,6 +229,19 @@ def test_rates_are_100_hz_for_states_and_30_hz_for_images_in_sim_and_wall_time(r
     rights = {m.seq: m.t for m in robot.seen.get(keys.camera(ROBOT, "right"))}
     common = set(lefts) & set(rights)
     assert len(common) > 30 and all(lefts[s] == rights[s] for s in common)
+
+
+def test_the_server_accounts_for_its_cpu_by_activity(robot):
+    """``info`` splits the physics and publishing threads' CPU by activity: each is charged,
+    and together they are at most the whole process's (the renderer's and zenoh's threads
+    are the rest)."""
+    robot.seen.wait(keys.camera(ROBOT, "left"), n=10, timeout=60.0)
+    account = robot.world("info")["cpu_s"]
+    whole = cpu_seconds(robot.stack.procs["sim"].pid)
+    for activity in ("physics", "rendering", "sensors", "requests and clock"):
+        assert account[f"physics thread: {activity}"] > 0.0, activity
+    assert account["publishing thread: publishing"] > 0.0
+    assert sum(account.values()) <= whole + 0.05  # /proc counts in clock ticks of 10 ms
 
 
 def test_right_marker_is_seen_by_both_eyes_at_the_start_pose(robot):
