@@ -81,6 +81,7 @@ class Simulation:
         self._noise = np.random.default_rng(self.config.noise_seed)
         self._noisy = noisy_joints(self.layout.motor_ids, self.config.encoder_noise_on)
         self._renderer: mujoco.Renderer | None = None
+        self._pixels: np.ndarray | None = None  # the renderer's output, reused
         #: The path the object was last placed on, and whether it stays put on it.
         self._placed_path: ObjectPath | None = None
         self._object_settled = False
@@ -227,13 +228,15 @@ class Simulation:
         return Touch(t=self.t, seq=seq, force=force, contact=force > 0.0)
 
     def render(self, eye: str) -> np.ndarray:
-        """The eye's image now: (height, width, 3) uint8 RGB. The renderer is created on the
-        first call, so call this from the thread that steps the simulation."""
+        """The eye's image now: (height, width, 3) uint8 RGB, in a buffer the next render
+        overwrites. The renderer is created on the first call, so call this from the thread
+        that steps the simulation."""
         if self._renderer is None:
             cam = self.config.camera
             self._renderer = mujoco.Renderer(self.model, cam.height, cam.width)
+            self._pixels = np.empty((cam.height, cam.width, 3), np.uint8)
         self._renderer.update_scene(self.data, camera=mjcf.CAMERAS[eye])
-        return self._renderer.render()
+        return self._renderer.render(out=self._pixels)
 
     def image(self, eye: str, seq: int) -> Image:
         pixels = self.render(eye)
