@@ -67,6 +67,7 @@ class Counters:
     pairs: int
     recorder: dict[str, Any]
     sim_threads: dict[str, float]  # the robot server's own CPU account (s per activity)
+    waited: dict[str, float]  # lockstep: wall seconds the robot stood still for each member
 
 
 def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) -> Counters:
@@ -74,6 +75,7 @@ def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) ->
     for name, pid in pids.items():
         with contextlib.suppress(OSError):
             cpu[name] = cpu_seconds(pid)
+    world = stack.world("info")
     vision = stack.bus().call(keys.VISION_RPC, encode_request("info"), timeout=5.0)
     return Counters(
         time.monotonic(),
@@ -82,7 +84,8 @@ def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) ->
         dict(ticks),
         vision["pairs"],
         stack.recorder_status(),
-        stack.world("info")["cpu_s"],
+        world["cpu_s"],
+        world["clock"].get("waited_s", {}),
     )
 
 
@@ -221,6 +224,10 @@ def report(args: argparse.Namespace, b: Counters, a: Counters, load: tuple[float
             f"    rendering: {1e3 * rendering / (sim_s * IMAGES_PER_SIM_S):.2f} ms per image in "
             "the physics thread, beside the renderer's own threads"
         )
+    if a.waited:
+        print("the robot stood still for, wall seconds per simulated second:")
+        for name, seconds in sorted(a.waited.items(), key=lambda x: -x[1]):
+            print(f"  {name:<12} {(seconds - b.waited.get(name, 0.0)) / sim_s:6.3f}")
     if args.profile:
         for path in sorted(Path(args.profile).glob("*.txt")):
             top = profile_top(path)
