@@ -125,6 +125,7 @@ class ControlLoop:
         self._early: list[tuple[float, Callable[[], None]]] = []
         #: The encoders of each tick time; ticks only go back when the robot restarted.
         self._history = JointHistory(restart_gap=0.0)
+        self._ids: dict[str, tuple[list[str], tuple[str, ...]]] = {}
         self._last_tick: float | None = None
         self._seq = 0
         self.ticks = 0
@@ -257,12 +258,19 @@ class ControlLoop:
         if any(p not in self._states for p in self.controller.parts):
             return None
         t = min(self._states[p].t for p in self.controller.parts)
-        encoders, velocities = self._encoders()
         # A tick time's encoders are those first seen at it; a time going back (a restart)
         # clears the history.
-        if t != self._history.latest:
-            self._history.record(t, encoders)
+        new_time = t != self._history.latest
         last = self._last_tick
+        if (
+            not new_time
+            and last is not None
+            and last - 1e-9 <= t < last + self.controller.period - TICK_TOLERANCE
+        ):
+            return None  # nothing to record, no tick due
+        encoders, velocities = self._encoders()
+        if new_time:
+            self._history.record(t, encoders)
         if last is None or t < last - 1e-9:
             if last is not None:
                 self.restarts += 1
@@ -293,10 +301,18 @@ class ControlLoop:
         positions: dict[str, float] = {}
         velocities: dict[str, float] = {}
         for part, state in self._states.items():
-            for name, p, v in zip(state.names, state.position, state.velocity, strict=True):
-                positions[joint_id(part, name)] = p
-                velocities[joint_id(part, name)] = v
+            ids = self._joint_ids(part, state.names)
+            positions.update(zip(ids, state.position, strict=True))
+            velocities.update(zip(ids, state.velocity, strict=True))
         return positions, velocities
+
+    def _joint_ids(self, part: str, names: list[str]) -> tuple[str, ...]:
+        """The joint ids of ``part``'s ``names`` (remembered: a part's states name the same
+        joints every time)."""
+        known = self._ids.get(part)
+        if known is None or known[0] != names:
+            known = self._ids[part] = (list(names), tuple(joint_id(part, n) for n in names))
+        return known[1]
 
     # --- output ------------------------------------------------------------------------------
 
