@@ -84,7 +84,7 @@ def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) ->
         dict(ticks),
         vision["pairs"],
         stack.recorder_status(),
-        world["cpu_s"],
+        world.get("cpu_s", {}),  # (not in the robot before #14)
         world["clock"].get("waited_s", {}),
     )
 
