@@ -1,12 +1,18 @@
 """Serial kinematic chains: forward kinematics and analytic positional Jacobians.
 
 A chain is T = Hbase · H_0(q) · … · H_{N-1}(q) · Hend. Frame k (k = 0…N) is the frame after
-the first k links, in the root frame; joint i rotates about the z axis of frame i. For a point
-p rigidly attached to frame k, the positional Jacobian column of motor joint j is
+the first k links, in the root frame; joint i rotates about the z axis of frame i. Link i's
+angle is θ_i = Σ_j c_ij q_j over the motor joints q (rad), C = (c_ij) the coupling matrix,
+and H_i = Rz(θ_i) · F_i with F_i the link's fixed part (:meth:`DHLink.fixed_transform`).
+For a point p rigidly attached to frame k, the positional Jacobian column of motor joint j is
 
     ∂p/∂q_j = Σ_{i<k} c_ij · z_i × (p − o_i)
 
-with z_i, o_i the axis and origin of frame i and c_ij the coupling of link i to joint j.
+with z_i, o_i the axis and origin of frame i.
+
+Everything that does not depend on q (C, the fixed parts) is set up once per chain, so that a
+pose costs one batched construction of the N link transforms and N 4×4 products, and a
+Jacobian one contraction over the links: the controllers evaluate these every tick.
 """
 
 from __future__ import annotations
@@ -16,7 +22,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from kinematics.dh import H0, DHLink, rot_z
+from kinematics.dh import H0, DHLink
+
+#: Phases φ that turn cos(θ + φ) into the 2×2 block [[cos θ, −sin θ], [sin θ, cos θ]] of
+#: Rz(θ), row-major: cos(θ + π/2) = −sin θ and cos(θ − π/2) = sin θ.
+_RZ_PHASE = np.array([0.0, np.pi / 2, -np.pi / 2, 0.0])
+
+#: The Levi-Civita symbol ε_ijk: (a × b)_i = ε_ijk a_j b_k, for cross products of many levers.
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
+_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
 
 
 @dataclass(frozen=True)
@@ -26,25 +46,70 @@ class Chain:
     links: tuple[DHLink, ...]
     base: np.ndarray = field(default_factory=H0.copy)
     end: np.ndarray = field(default_factory=lambda: np.eye(4))
+    #: Motor joint ids that drive this chain, in link order, without repeats.
+    joints: tuple[str, ...] = field(init=False, compare=False)
+    #: C (N × len(joints)): link i's angle is Σ_j C[i, j] · q[joints[j]].
+    coupling_matrix: np.ndarray = field(init=False, repr=False, compare=False)
+    #: The fixed parts F_i (N × 4 × 4).
+    _fixed: np.ndarray = field(init=False, repr=False, compare=False)
+    #: C with each row repeated 4 times and the phases of Rz's block: cos(C4 q + Φ) is every
+    #: link's Rz(θ_i) block in one product and one np.cos.
+    _rz_coupling: np.ndarray = field(init=False, repr=False, compare=False)
+    _rz_phase: np.ndarray = field(init=False, repr=False, compare=False)
+    #: Columns of C for the joint tuples Jacobians were asked for (zero for a joint that
+    #: drives no link): built on first use, a handful per chain.
+    _columns: dict[tuple[str, ...], np.ndarray] = field(
+        init=False, repr=False, compare=False, default_factory=dict
+    )
 
-    @property
-    def joints(self) -> tuple[str, ...]:
-        """Motor joint ids that drive this chain, in link order, without repeats."""
-        seen: dict[str, None] = {}
-        for link in self.links:
-            for j in link.coupling:
-                seen.setdefault(j)
-        return tuple(seen)
+    def __post_init__(self) -> None:
+        joints = tuple(dict.fromkeys(j for link in self.links for j in link.coupling))
+        index = {j: k for k, j in enumerate(joints)}
+        coupling = np.zeros((len(self.links), len(joints)))
+        for i, link in enumerate(self.links):
+            for j, c in link.coupling.items():
+                coupling[i, index[j]] = c
+        fixed = np.array([link.fixed_transform() for link in self.links]).reshape(-1, 4, 4)
+        object.__setattr__(self, "joints", joints)
+        object.__setattr__(self, "coupling_matrix", _read_only(coupling))
+        object.__setattr__(self, "_fixed", _read_only(fixed))
+        object.__setattr__(self, "_rz_coupling", _read_only(np.repeat(coupling, 4, axis=0)))
+        object.__setattr__(self, "_rz_phase", _read_only(np.tile(_RZ_PHASE, len(self.links))))
+
+    def motor_angles(self, q: Mapping[str, float]) -> np.ndarray:
+        """The angles (rad) of :attr:`joints` in ``q``, in that order; missing joints are 0."""
+        return np.array([q.get(j, 0.0) for j in self.joints], dtype=float)
 
     def pose(self, q: Mapping[str, float]) -> ChainPose:
         """Every frame of the chain at motor joint angles ``q`` (rad; missing joints are 0)."""
+        return self.pose_at(self.motor_angles(q))
+
+    def pose_at(self, motors: np.ndarray) -> ChainPose:
+        """Every frame of the chain at the angles ``motors`` (rad) of :attr:`joints`."""
+        rz = np.cos(self._rz_coupling.dot(motors) + self._rz_phase).reshape(-1, 2, 2)
+        # Rz(θ) · F only mixes the first two rows of F: all N links in one batched product.
+        links = self._fixed.copy()
+        links[:, :2] = rz @ self._fixed[:, :2]
         frames = np.empty((len(self.links) + 1, 4, 4))
-        current = self.base.copy()
-        frames[0] = current
-        for i, link in enumerate(self.links):
-            current = current @ rot_z(link.angle(q)) @ link.fixed_transform()
-            frames[i + 1] = current
+        frames[0] = self.base
+        for i in range(len(self.links)):
+            # ndarray.dot with out=: half the call overhead of matmul for one 4×4 product.
+            frames[i].dot(links[i], out=frames[i + 1])
         return ChainPose(self, frames)
+
+    def columns(self, joints: Sequence[str]) -> np.ndarray:
+        """C restricted to the motor joints ``joints`` (N × len(joints), read-only): ∂θ/∂q of
+        those joints; a joint that drives no link of the chain has a zero column."""
+        key = tuple(joints)
+        found = self._columns.get(key)
+        if found is None:
+            index = {j: k for k, j in enumerate(self.joints)}
+            found = np.zeros((len(self.links), len(key)))
+            for column, j in enumerate(key):
+                if j in index:
+                    found[:, column] = self.coupling_matrix[:, index[j]]
+            found = self._columns.setdefault(key, _read_only(found))
+        return found
 
 
 @dataclass(frozen=True)
@@ -57,12 +122,14 @@ class ChainPose:
     @property
     def end(self) -> np.ndarray:
         """Root-frame pose (4×4) of the chain's end frame (frame N · Hend)."""
-        return self.frames[-1] @ self.chain.end
+        return self.frames[-1].dot(self.chain.end)
 
     def point(self, local: Sequence[float], frame: int | None = None) -> np.ndarray:
         """Root-frame position (m) of a point given in frame ``frame`` (default: the end frame)."""
-        pose = self.end if frame is None else self.frames[frame]
-        return pose[:3, :3] @ np.asarray(local, dtype=float) + pose[:3, 3]
+        homogeneous = np.array((*local, 1.0))
+        if frame is None:
+            homogeneous, frame = self.chain.end.dot(homogeneous), len(self.chain.links)
+        return self.frames[frame].dot(homogeneous)[:3]
 
     def point_jacobian(
         self, point: Sequence[float], joints: Sequence[str], frame: int | None = None
@@ -71,15 +138,9 @@ class ChainPose:
 
         Joints that do not drive a link before ``frame`` get a zero column.
         """
-        p = np.asarray(point, dtype=float)
         n_links = len(self.chain.links) if frame is None else frame
-        column = {j: k for k, j in enumerate(joints)}
-        jac = np.zeros((3, len(joints)))
-        for i in range(n_links):
-            z = self.frames[i, :3, 2]
-            lever = np.cross(z, p - self.frames[i, :3, 3])
-            for j, c in self.chain.links[i].coupling.items():
-                k = column.get(j)
-                if k is not None:
-                    jac[:, k] += c * lever
-        return jac
+        axes = self.frames[:n_links, :3, 2]
+        levers = np.asarray(point, dtype=float) - self.frames[:n_links, :3, 3]
+        # z_i × (p − o_i) for every link in one call (3 × n), then Σ_i c_ij over the links.
+        moments = np.einsum("ajk,ij,ik->ai", _LEVI_CIVITA, axes, levers)
+        return moments.dot(self.chain.columns(joints)[:n_links])

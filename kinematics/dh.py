@@ -44,21 +44,9 @@ class DHLink:
         """The id of the (first) motor joint that drives this link."""
         return next(iter(self.coupling))
 
-    def angle(self, q: Mapping[str, float]) -> float:
-        """Link angle (rad) from motor joint angles (rad); missing joints count as 0."""
-        return float(sum(c * q.get(j, 0.0) for j, c in self.coupling.items()))
-
     def fixed_transform(self) -> np.ndarray:
         """Rz(θ₀) · Tz(d) · Tx(a) · Rx(α): the part of H that does not depend on q."""
         return dh_transform(self.offset, self.d, self.a, self.alpha)
-
-
-def rot_z(theta: float) -> np.ndarray:
-    """4×4 homogeneous rotation by ``theta`` (rad) about z."""
-    c, s = np.cos(theta), np.sin(theta)
-    out = np.eye(4)
-    out[0, 0], out[0, 1], out[1, 0], out[1, 1] = c, -s, s, c
-    return out
 
 
 def dh_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
