@@ -12,6 +12,7 @@ from components.active_inference.free_energy import (
     Sensation,
     State,
     Variances,
+    errors,
     free_energy,
     gradients,
 )
@@ -67,11 +68,14 @@ def assert_gradients_are_central_differences(predict, state, sensation, variance
     """
     mu, mu_dot = state.mu, state.mu_dot
 
+    def energy(state, sensation, prediction):
+        return free_energy(errors(state, sensation, prediction), variances)
+
     def energy_of_mu(m):
-        return free_energy(State(m, mu_dot, state.action), sensation, predict(m, False), variances)
+        return energy(State(m, mu_dot, state.action), sensation, predict(m, False))
 
     def energy_of_mu_dot(md):
-        return free_energy(State(mu, md, state.action), sensation, predict(mu, False), variances)
+        return energy(State(mu, md, state.action), sensation, predict(mu, False))
 
     def energy_of_action(a):
         # The sensory consequences of holding a for one period: s_p + aT, s_v + J a T, and
@@ -81,9 +85,10 @@ def assert_gradients_are_central_differences(predict, state, sensation, variance
             None if sensation.s_v is None else sensation.s_v + jac @ a * T,
             None if sensation.s_p_dot is None else sensation.s_p_dot + a,
         )
-        return free_energy(state, moved, predict(mu, False), variances)
+        return energy(state, moved, predict(mu, False))
 
-    grads = gradients(state, sensation, predict(mu, True), variances, T)
+    prediction = predict(mu, True)
+    grads = gradients(errors(state, sensation, prediction), prediction, variances, T)
     np.testing.assert_allclose(grads.mu, numeric_gradient(energy_of_mu, mu), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(
         grads.mu_dot, numeric_gradient(energy_of_mu_dot, mu_dot), rtol=1e-6, atol=1e-6
@@ -151,7 +156,8 @@ def test_minus_identity_replaces_the_attractor_jacobian():
     variances = Variances(0.1, 0.005, 0.1)
     state = State(np.zeros(4), np.full(4, 0.2), np.zeros(4))
     f = np.array([0.1, -0.1, 0.3, 0.0])
-    grads = gradients(state, Sensation(None), Prediction(f), variances, T)
+    prediction = Prediction(f)
+    grads = gradients(errors(state, Sensation(None), prediction), prediction, variances, T)
     np.testing.assert_allclose(grads.mu, (state.mu_dot - f) / 0.1)
     np.testing.assert_allclose(grads.action, 0.0)
 

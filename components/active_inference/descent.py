@@ -94,8 +94,8 @@ class Descent:
         state = self.state
         if state is None:
             raise RuntimeError("Descent.step before reset")
-        grads = gradients(state, sensation, prediction, self.variances, self.period)
+        e = errors(state, sensation, prediction)
+        grads = gradients(e, prediction, self.variances, self.period)
         new = euler_step(state, grads, dt, self.mu_dot_gain, self.action_gain, self.limits)
         self.state = new
-        energy = free_energy(state, sensation, prediction, self.variances)
-        return Step(new, energy, errors(state, sensation, prediction))
+        return Step(new, free_energy(e, self.variances), e)

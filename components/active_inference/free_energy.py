@@ -126,49 +126,46 @@ def errors(state: State, sensation: Sensation, prediction: Prediction) -> Errors
     return Errors(proprio, visual, state.mu_dot - prediction.f, velocity)
 
 
-def free_energy(
-    state: State, sensation: Sensation, prediction: Prediction, variances: Variances
-) -> float:
-    """F (dimensionless): the precision-weighted squared prediction errors, halved."""
-    e = errors(state, sensation, prediction)
-    total = 0.5 * float(e.dynamics @ e.dynamics) / variances.dynamics
+def free_energy(e: Errors, variances: Variances) -> float:
+    """F (dimensionless) of the prediction errors ``e``: each present term's ½ |e|² / Σ."""
+    total = 0.5 * float(e.dynamics.dot(e.dynamics)) / variances.dynamics
     if e.proprio is not None:
-        total += 0.5 * float(e.proprio @ e.proprio) / variances.proprio
+        total += 0.5 * float(e.proprio.dot(e.proprio)) / variances.proprio
     if e.visual is not None:
-        total += 0.5 * float(e.visual @ e.visual) / variances.visual
+        total += 0.5 * float(e.visual.dot(e.visual)) / variances.visual
     if e.velocity is not None:
-        total += 0.5 * float(e.velocity @ e.velocity) / variances.velocity
+        total += 0.5 * float(e.velocity.dot(e.velocity)) / variances.velocity
     return total
 
 
-def gradients(
-    state: State,
-    sensation: Sensation,
-    prediction: Prediction,
-    variances: Variances,
-    period: float,
-) -> Gradients:
-    """∂F/∂μ, ∂F/∂μ′, ∂F/∂a (the module docstring's equations); ``period`` is T (s)."""
-    e = errors(state, sensation, prediction)
+def gradients(e: Errors, prediction: Prediction, variances: Variances, period: float) -> Gradients:
+    """∂F/∂μ, ∂F/∂μ′, ∂F/∂a (the module docstring's equations) at the prediction errors ``e``
+    of ``prediction``; ``period`` is T (s).
+
+    The sensory terms share their weighted errors: with w = (s_p − μ)/Σ_p + Jᵀ (s_v − g_v)/Σ_v,
+    ∂F/∂μ = −w − (∂f/∂μ)ᵀ (μ′ − f)/Σ_μ and ∂F/∂a = T·w (+ the velocity term).
+    """
     weighted_dynamics = e.dynamics / variances.dynamics
     if prediction.df_dmu is None:
-        d_mu = weighted_dynamics.copy()  # −(−I)ᵀ (μ′ − f)/Σ_μ
+        d_mu = weighted_dynamics  # −(−I)ᵀ (μ′ − f)/Σ_μ
     else:
-        d_mu = -prediction.df_dmu.T @ weighted_dynamics
-    d_action = np.zeros_like(state.mu)
+        d_mu = -prediction.df_dmu.T.dot(weighted_dynamics)
+    sensory = None
     if e.proprio is not None:
-        weighted = e.proprio / variances.proprio
-        d_mu -= weighted
-        d_action += period * weighted
+        sensory = e.proprio / variances.proprio
     if e.visual is not None:
-        weighted = prediction.dg_v.T @ (e.visual / variances.visual)
-        d_mu -= weighted
-        d_action += period * weighted
+        weighted = prediction.dg_v.T.dot(e.visual / variances.visual)
+        sensory = weighted if sensory is None else sensory + weighted
+    if sensory is None:
+        d_action = np.zeros_like(weighted_dynamics)
+    else:
+        d_mu = d_mu - sensory
+        d_action = period * sensory
     d_mu_dot = weighted_dynamics
     if e.velocity is not None:
         weighted = e.velocity / variances.velocity
         d_mu_dot = d_mu_dot - weighted
-        d_action += weighted
+        d_action = d_action + weighted
     return Gradients(d_mu, d_mu_dot, d_action)
 
 
@@ -195,7 +192,13 @@ def euler_step(
     mu_dot = state.mu_dot - dt * mu_dot_gain * grads.mu_dot
     action = state.action - dt * action_gain * grads.action
     return State(
-        np.clip(mu, limits.mu_min, limits.mu_max),
-        np.clip(mu_dot, -limits.mu_dot_max, limits.mu_dot_max),
-        np.clip(action, -limits.action_max, limits.action_max),
+        _clip(mu, limits.mu_min, limits.mu_max),
+        _clip(mu_dot, -limits.mu_dot_max, limits.mu_dot_max),
+        _clip(action, -limits.action_max, limits.action_max),
     )
+
+
+def _clip(x: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
+    """np.clip(x, lo, hi), which is min(max(x, lo), hi), without its Python wrapper: that costs
+    more than the two ufuncs on a 4-vector."""
+    return np.minimum(np.maximum(x, lo), hi)
