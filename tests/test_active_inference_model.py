@@ -17,7 +17,11 @@ from components.active_inference.free_energy import (
     gradients,
 )
 from components.active_inference.head_model import HeadModel
-from components.active_inference.numerics import pseudo_inverse, resolved_pull
+from components.active_inference.numerics import (
+    pseudo_inverse,
+    pseudo_inverse_times,
+    resolved_pull,
+)
 from components.arm.controller import ActiveInferenceArm
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
@@ -197,6 +201,32 @@ def test_pseudo_inverse_zeroes_small_singular_values():
     nearly_singular = u @ np.diag([1.0, 0.5, 1e-6]) @ vt
     expected = vt[:2].T @ np.diag([1.0, 2.0]) @ u[:, :2].T
     np.testing.assert_allclose(pseudo_inverse(nearly_singular, 1e-4), expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("shape", [(2, 3), (2, 4), (3, 4), (3, 3), (4, 3)])
+def test_pseudo_inverse_times_is_the_svd_pseudo_inverse_applied(shape):
+    """The closed form Jᵀ (J Jᵀ)⁻¹ v where it applies, the SVD elsewhere: J⁺ v either way,
+    with the cutoff's semantics (a singular value below it gives no motion)."""
+    rng = np.random.default_rng(5)
+    rows = shape[0]
+    for _ in range(50):
+        jac, v = rng.normal(size=shape), rng.normal(size=rows)
+        expected = pseudo_inverse(jac, 1e-4) @ v
+        np.testing.assert_allclose(pseudo_inverse_times(jac, v, 1e-4), expected, atol=1e-10)
+        if rows <= shape[1]:  # wide: the closed form's case, when well conditioned
+            closed = jac.T @ np.linalg.solve(jac @ jac.T, v)
+            if np.linalg.cond(jac) < 30:
+                np.testing.assert_allclose(pseudo_inverse_times(jac, v, 1e-4), closed, atol=1e-13)
+        u, s, vt = np.linalg.svd(jac, full_matrices=False)
+        for smallest in (1e-6, 2e-4):  # below and just above the cutoff
+            near = u @ np.diag([*s[:-1], smallest]) @ vt
+            np.testing.assert_allclose(
+                pseudo_inverse_times(near, v, 1e-4), pseudo_inverse(near, 1e-4) @ v, atol=1e-8
+            )
+        blocked = jac * (np.arange(shape[1]) != 1)  # a joint taken out, as resolved_pull does
+        np.testing.assert_allclose(
+            pseudo_inverse_times(blocked, v, 1e-4), pseudo_inverse(blocked, 1e-4) @ v, atol=1e-10
+        )
 
 
 def test_resolved_pull_hands_a_blocked_joint_share_to_the_others():

@@ -6,6 +6,9 @@ these, and differentiate their attractors numerically.
 
 - :func:`pseudo_inverse`: J⁺ = V Σ⁺ Uᵀ from the SVD J = U Σ Vᵀ, with singular values below an
   absolute cutoff (m/rad or px/rad) treated as zero.
+- :func:`pseudo_inverse_times`: J⁺ v without the SVD where that is the same: for a wide J of
+  2 or 3 rows whose singular values provably all clear the cutoff, J⁺ = Jᵀ (J Jᵀ)⁻¹ and
+  (J Jᵀ)⁻¹ v is the adjugate's closed form.
 - :func:`resolved_pull`: the joint velocities q̇ = J⁺ v (rad/s) for a task-space velocity v
   (m/s or px/s), with the joints that a belief limit blocks taken out of J.
 - :func:`central_difference`: the Jacobian ∂fn/∂μ ≈ (fn(μ + h eᵢ) − fn(μ − h eᵢ)) / 2h column
@@ -35,6 +38,57 @@ def pseudo_inverse(jacobian: np.ndarray, cutoff: float) -> np.ndarray:
     return (vt.T * inverse) @ u.T
 
 
+def pseudo_inverse_times(jacobian: np.ndarray, vector: np.ndarray, cutoff: float) -> np.ndarray:
+    """J⁺ v, J⁺ as :func:`pseudo_inverse` has it (singular values < ``cutoff`` zeroed).
+
+    For a J of m = 2 or 3 rows and at least m columns with Gram matrix A = J Jᵀ: every
+    eigenvalue of A is at most tr A, so λ_min(A) = σ_min(J)² ≥ det A / (tr A)^(m−1). When that
+    bound proves σ_min ≥ cutoff, no singular value is cut and J⁺ v = Jᵀ A⁻¹ v, with A⁻¹ v in
+    the adjugate's closed form: a few dozen flops instead of an SVD (the controllers'
+    Jacobians are 3×4, 2×4 and 2×3). Going through A costs κ(J)² ε of relative precision, so
+    the bound must also prove κ(J)² ≤ 1/:data:`GRAM_CONDITION` (det A ≥ GRAM_CONDITION ·
+    (tr A)^m). Anything else takes the SVD.
+    """
+    rows, columns = jacobian.shape
+    if rows in (2, 3) and rows <= columns:
+        solved = _solve_gram(jacobian.dot(jacobian.T).tolist(), vector.tolist(), cutoff)
+        if solved is not None:
+            return jacobian.T.dot(solved)
+    return pseudo_inverse(jacobian, cutoff).dot(vector)
+
+
+#: The least λ_min/λ_max of J Jᵀ (1/κ(J)²) the closed form of :func:`pseudo_inverse_times`
+#: accepts: its result is then within about κ² ε ≈ 2e-10 (relative) of the SVD's. The arm's
+#: 3-D Jacobian has κ ≈ 3–10 over the prism; the 2-D one reaches 10⁴ near the belief limits.
+GRAM_CONDITION = 1e-6
+
+
+def _solve_gram(gram: list[list[float]], v: list[float], cutoff: float) -> list[float] | None:
+    """A⁻¹ v for a symmetric positive semi-definite 2×2 or 3×3 A (its upper triangle is read),
+    or None unless det A ≥ (tr A)^(m−1) · max(cutoff², GRAM_CONDITION · tr A) > 0."""
+    floor = cutoff * cutoff
+    if len(gram) == 2:
+        (a, b), (_, d) = gram
+        det = a * d - b * b
+        trace = a + d
+        if not (det > 0.0 and det >= max(floor, GRAM_CONDITION * trace) * trace):
+            return None
+        return [(d * v[0] - b * v[1]) / det, (a * v[1] - b * v[0]) / det]
+    (a, b, c), (_, d, e), (_, _, f) = gram
+    # The adjugate's entries (A symmetric, so is its adjugate).
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    det = a * c00 + b * c01 + c * c02
+    trace = a + d + f
+    if not (det > 0.0 and det >= max(floor, GRAM_CONDITION * trace) * trace * trace):
+        return None
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    return [
+        (c00 * v[0] + c01 * v[1] + c02 * v[2]) / det,
+        (c01 * v[0] + c11 * v[1] + c12 * v[2]) / det,
+        (c02 * v[0] + c12 * v[1] + c22 * v[2]) / det,
+    ]
+
+
 def resolved_pull(
     jacobian: np.ndarray,
     pull: np.ndarray,
@@ -48,17 +102,20 @@ def resolved_pull(
     share (its column of J is zeroed and J⁺ recomputed), so the other joints take over
     instead of the pull being lost against the limit.
     """
-    velocity = pseudo_inverse(jacobian, cutoff) @ pull
+    velocity = pseudo_inverse_times(jacobian, pull, cutoff)
     if limits is None:
         return velocity
     lo, hi = limits
+    at_lower, at_upper = mu <= lo, mu >= hi
+    if not (at_lower | at_upper).any():
+        return velocity  # no joint at a limit (the usual case): nothing can be blocked
     free = np.ones(mu.size, dtype=bool)
     for _ in range(mu.size):
-        blocked = free & (((mu <= lo) & (velocity < 0.0)) | ((mu >= hi) & (velocity > 0.0)))
+        blocked = free & ((at_lower & (velocity < 0.0)) | (at_upper & (velocity > 0.0)))
         if not blocked.any():
             break
         free &= ~blocked
-        velocity = pseudo_inverse(jacobian * free, cutoff) @ pull
+        velocity = pseudo_inverse_times(jacobian * free, pull, cutoff)
         velocity[~free] = 0.0  # exactly: rounding must not nudge a blocked joint outwards
     return velocity
 
@@ -76,7 +133,9 @@ def central_difference(fn: Callable[[np.ndarray], np.ndarray], mu: np.ndarray) -
 
 def scale_to_limit(velocity: np.ndarray, limit: float | None) -> np.ndarray:
     """``velocity`` scaled down as a whole (direction kept) so that no entry exceeds ``limit``."""
-    peak = float(np.max(np.abs(velocity), initial=0.0))
+    peak = max(
+        map(abs, velocity.tolist()), default=0.0
+    )  # on floats: a 4-vector's numpy max costs more
     if limit is None or peak <= limit:
         return velocity
     return velocity * (limit / peak)
