@@ -78,6 +78,12 @@ class ArmModel:
             return p, dp
         return self.body.pixel_jacobian(self.eye, self.camera, q, p, self.joints, dp)
 
+    def g_v(self, mu: np.ndarray, encoders: Mapping[str, float]) -> np.ndarray:
+        """g_v(μ) alone, without the Jacobian :meth:`hand` also computes."""
+        q = self.configuration(mu, encoders)
+        p = self.body.marker_position(self.arm, q)
+        return p if self.space == "3d" else self.body.pixel(self.eye, self.camera, q, p)
+
     def attractor(
         self, mu: np.ndarray, encoders: Mapping[str, float], rho: Sequence[float]
     ) -> np.ndarray:

@@ -96,11 +96,11 @@ class ActiveInferenceArm:
         self._displacement = self._displacement + state.action * dt
         self._commanded.record(inputs.t, dict(zip(self.joints, self._displacement, strict=True)))
         s_p = self._encoders(inputs.encoders)
-        s_v = self.seen_hand(inputs) if self.params.use_vision else None
         self.rho = self._attractor(inputs)
         prediction = self.model.predict(
             state.mu, inputs.encoders, self.rho, self.params.exact_attractor_gradient
         )
+        s_v = self.seen_hand(inputs, prediction.g_v) if self.params.use_vision else None
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p if self.params.use_encoders else None, s_v, s_p_dot)
         step = self.descent.step(sensation, prediction, dt)
@@ -134,8 +134,9 @@ class ActiveInferenceArm:
             return None
         return np.array([left.u, left.v])
 
-    def seen_hand(self, inputs: Inputs) -> np.ndarray | None:
-        """s_v: the fresh hand observation carried to the tick's time, or None."""
+    def seen_hand(self, inputs: Inputs, predicted: np.ndarray) -> np.ndarray | None:
+        """s_v: the fresh hand observation carried to the tick's time, or None; ``predicted``
+        is g_v(μ) at the tick's encoders (the tick's prediction has it)."""
         hand = fresh(inputs.hand, inputs.t, self.params.max_observation_age)
         s_v = None if hand is None else self._feature(hand, whole=True)
         if s_v is None or inputs.history is None:
@@ -145,9 +146,7 @@ class ActiveInferenceArm:
         if then is None or commanded_then is None or self.state is None:
             return s_v
         moved = self._displacement - self._encoders(commanded_then)
-        now_g, _ = self.model.hand(self.state.mu, inputs.encoders)
-        then_g, _ = self.model.hand(self.state.mu - moved, then)
-        return s_v + now_g - then_g
+        return s_v + predicted - self.model.g_v(self.state.mu - moved, then)
 
     def _attractor(self, inputs: Inputs) -> np.ndarray | None:
         if follows_target(self.attractor_source, inputs.target):
