@@ -41,6 +41,14 @@ EYE = "left"
 
 
 @dataclass(frozen=True)
+class HeadPrediction(Prediction):
+    """The head's :class:`Prediction` and the object's predicted pixel y(μ_e) (px; None
+    without an object), which F does not use (no visual term) but the Belief reports."""
+
+    pixel: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
 class HeadModel:
     """y(μ_e) and f_e for the head; ``joints`` are the belief's joint ids, in belief order."""
 
@@ -112,12 +120,13 @@ class HeadModel:
         point: Sequence[float] | None,
         exact_attractor_gradient: bool,
         velocities: Mapping[str, float] | None = None,
-    ) -> Prediction:
-        """f_e (and ∂f_e/∂μ_e if exact) at μ_e; without an object (None) there is no pull."""
+    ) -> HeadPrediction:
+        """f_e (and ∂f_e/∂μ_e if exact) and y at μ_e; without an object (None) there is no
+        pull and no pixel."""
         mu = np.asarray(mu, dtype=float)
         n = mu.size
         if point is None:
-            return Prediction(
+            return HeadPrediction(
                 np.zeros(n), df_dmu=np.zeros((n, n)) if exact_attractor_gradient else None
             )
         y, jac, carried = self._pixel(mu, encoders, point)
@@ -125,7 +134,7 @@ class HeadModel:
         df = None
         if exact_attractor_gradient:
             df = central_difference(lambda m: self.attractor(m, encoders, point, velocities), mu)
-        return Prediction(f, df_dmu=df)
+        return HeadPrediction(f, df_dmu=df, pixel=y)
 
     def locate(
         self, pixel: Sequence[float], encoders: Mapping[str, float], depth: float

@@ -64,9 +64,6 @@ class ActiveInferenceHead:
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p, None, s_p_dot)
         step = self.descent.step(sensation, prediction, dt)
-        predicted = None
-        if point is not None:
-            predicted, _ = self.model.object_pixel(state.mu, inputs.encoders, point)
         belief = belief_message(
             inputs.t,
             self.name,
@@ -74,7 +71,7 @@ class ActiveInferenceHead:
             self.joints,
             step.free_energy,
             **step.belief_vectors(s_p),
-            hand_predicted=predicted,
+            hand_predicted=prediction.pixel,
             hand_seen=seen_pixel,
             attractor=self.model.camera.centre,
         )
