@@ -24,9 +24,9 @@ import numpy as np
 
 from kinematics.dh import H0, DHLink
 
-#: Phases φ that turn cos(θ + φ) into the 2×2 block [[cos θ, −sin θ], [sin θ, cos θ]] of
-#: Rz(θ), row-major: cos(θ + π/2) = −sin θ and cos(θ − π/2) = sin θ.
-_RZ_PHASE = np.array([0.0, np.pi / 2, -np.pi / 2, 0.0])
+#: Phases φ for which cos(c θ + φ) is (cos θ, sin θ, 1) with c = (1, 1, 0): cos(θ − π/2) is
+#: sin θ and cos(0) is 1, so one np.cos gives what every link transform is linear in.
+_TRIG_PHASE = np.array([0.0, -np.pi / 2, 0.0])
 
 #: The Levi-Civita symbol ε_ijk: (a × b)_i = ε_ijk a_j b_k, for cross products of many levers.
 _LEVI_CIVITA = np.zeros((3, 3, 3))
@@ -50,12 +50,13 @@ class Chain:
     joints: tuple[str, ...] = field(init=False, compare=False)
     #: C (N × len(joints)): link i's angle is Σ_j C[i, j] · q[joints[j]].
     coupling_matrix: np.ndarray = field(init=False, repr=False, compare=False)
-    #: The fixed parts F_i (N × 4 × 4).
-    _fixed: np.ndarray = field(init=False, repr=False, compare=False)
-    #: C with each row repeated 4 times and the phases of Rz's block: cos(C4 q + Φ) is every
-    #: link's Rz(θ_i) block in one product and one np.cos.
-    _rz_coupling: np.ndarray = field(init=False, repr=False, compare=False)
-    _rz_phase: np.ndarray = field(init=False, repr=False, compare=False)
+    #: H_i = Rz(θ_i) F_i = cos θ_i · A_i + sin θ_i · B_i + C_i, with A_i, B_i, C_i the rows
+    #: of F_i that Rz's cos and sin terms pick and the ones it leaves alone (N × 3 × 16).
+    _link_basis: np.ndarray = field(init=False, repr=False, compare=False)
+    #: The coefficients and phases that make cos(· q + ·) each link's (cos θ, sin θ, 1): C's
+    #: rows in triples (3N × len(joints)) and :data:`_TRIG_PHASE` tiled.
+    _trig_coupling: np.ndarray = field(init=False, repr=False, compare=False)
+    _trig_phase: np.ndarray = field(init=False, repr=False, compare=False)
     #: Columns of C for the joint tuples Jacobians were asked for (zero for a joint that
     #: drives no link): built on first use, a handful per chain.
     _columns: dict[tuple[str, ...], np.ndarray] = field(
@@ -70,11 +71,18 @@ class Chain:
             for j, c in link.coupling.items():
                 coupling[i, index[j]] = c
         fixed = np.array([link.fixed_transform() for link in self.links]).reshape(-1, 4, 4)
+        # Rz(θ) F = [c F₀ − s F₁; s F₀ + c F₁; F₂; F₃] with F_r the rows of F.
+        basis = np.zeros((len(self.links), 3, 4, 4))
+        basis[:, 0, :2] = fixed[:, :2]
+        basis[:, 1, 0], basis[:, 1, 1] = -fixed[:, 1], fixed[:, 0]
+        basis[:, 2, 2:] = fixed[:, 2:]
+        trig = np.zeros((len(self.links), 3, len(joints)))
+        trig[:, :2] = coupling[:, None, :]
         object.__setattr__(self, "joints", joints)
         object.__setattr__(self, "coupling_matrix", _read_only(coupling))
-        object.__setattr__(self, "_fixed", _read_only(fixed))
-        object.__setattr__(self, "_rz_coupling", _read_only(np.repeat(coupling, 4, axis=0)))
-        object.__setattr__(self, "_rz_phase", _read_only(np.tile(_RZ_PHASE, len(self.links))))
+        object.__setattr__(self, "_link_basis", _read_only(basis.reshape(-1, 3, 16)))
+        object.__setattr__(self, "_trig_coupling", _read_only(trig.reshape(-1, len(joints))))
+        object.__setattr__(self, "_trig_phase", _read_only(np.tile(_TRIG_PHASE, len(self.links))))
 
     def motor_angles(self, q: Mapping[str, float]) -> np.ndarray:
         """The angles (rad) of :attr:`joints` in ``q``, in that order; missing joints are 0."""
@@ -86,10 +94,8 @@ class Chain:
 
     def pose_at(self, motors: np.ndarray) -> ChainPose:
         """Every frame of the chain at the angles ``motors`` (rad) of :attr:`joints`."""
-        rz = np.cos(self._rz_coupling.dot(motors) + self._rz_phase).reshape(-1, 2, 2)
-        # Rz(θ) · F only mixes the first two rows of F: all N links in one batched product.
-        links = self._fixed.copy()
-        links[:, :2] = rz @ self._fixed[:, :2]
+        trig = np.cos(self._trig_coupling.dot(motors) + self._trig_phase).reshape(-1, 1, 3)
+        links = (trig @ self._link_basis).reshape(-1, 4, 4)  # all N link transforms at once
         frames = np.empty((len(self.links) + 1, 4, 4))
         frames[0] = self.base
         for i in range(len(self.links)):
