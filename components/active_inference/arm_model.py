@@ -67,7 +67,7 @@ class ArmModel:
     def configuration(self, mu: np.ndarray, encoders: Mapping[str, float]) -> dict[str, float]:
         """Encoders (rad) with the belief's joints replaced by μ."""
         q = dict(encoders)
-        q.update(zip(self.joints, (float(x) for x in mu), strict=True))
+        q.update(zip(self.joints, mu.tolist(), strict=True))
         return q
 
     def hand(self, mu: np.ndarray, encoders: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:

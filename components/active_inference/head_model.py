@@ -67,7 +67,7 @@ class HeadModel:
     def configuration(self, mu: np.ndarray, encoders: Mapping[str, float]) -> dict[str, float]:
         """Encoders (rad) with the belief's joints replaced by μ_e."""
         q = dict(encoders)
-        q.update(zip(self.joints, (float(x) for x in mu), strict=True))
+        q.update(zip(self.joints, mu.tolist(), strict=True))
         return q
 
     def object_pixel(

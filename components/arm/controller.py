@@ -94,7 +94,8 @@ class ActiveInferenceArm:
         dt = self.descent.tick(inputs.t)
         state = self.descent.state
         self._displacement = self._displacement + state.action * dt
-        self._commanded.record(inputs.t, dict(zip(self.joints, self._displacement, strict=True)))
+        displacement = dict(zip(self.joints, self._displacement.tolist(), strict=True))
+        self._commanded.record(inputs.t, displacement)
         s_p = self._encoders(inputs.encoders)
         self.rho = self._attractor(inputs)
         prediction = self.model.predict(

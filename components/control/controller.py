@@ -103,4 +103,6 @@ def belief_message(
 
 
 def _as_list(values: np.ndarray | Sequence[float] | None) -> list[float] | None:
+    if isinstance(values, np.ndarray):
+        return values.tolist()  # Python floats, as below, at a fraction of the cost
     return None if values is None else [float(x) for x in values]
