@@ -2,41 +2,56 @@
 
 A chain is T = Hbase · H_0(q) · … · H_{N-1}(q) · Hend. Frame k (k = 0…N) is the frame after
 the first k links, in the root frame; joint i rotates about the z axis of frame i. Link i's
-angle is θ_i = Σ_j c_ij q_j over the motor joints q (rad), C = (c_ij) the coupling matrix,
-and H_i = Rz(θ_i) · F_i with F_i the link's fixed part (:meth:`DHLink.fixed_transform`).
+angle is θ_i = θ₀_i + Σ_j c_ij q_j over the motor joints q (rad), c_ij its coupling.
 For a point p rigidly attached to frame k, the positional Jacobian column of motor joint j is
 
     ∂p/∂q_j = Σ_{i<k} c_ij · z_i × (p − o_i)
 
 with z_i, o_i the axis and origin of frame i.
 
-Everything that does not depend on q (C, the fixed parts) is set up once per chain, so that a
-pose costs one batched construction of the N link transforms and N 4×4 products, and a
-Jacobian one contraction over the links: the controllers evaluate these every tick.
+A frame is computed from the one before by the DH step in closed form: with x, y, z, o its
+axes and origin, H = Rz(θ) Tz(d) Tx(a) Rx(α) turns x, y about z by θ (x ← c x + s y,
+y ← c y − s x), moves o by d z + a x, then turns y, z about the new x by α (y ← cα y + sα z,
+z ← cα z − sα y). On Python floats this is a few dozen flops a link; the same as 4×4
+products in numpy costs several times more, in call overhead alone, for matrices this
+small, and the controllers evaluate a chain two to nine times a tick.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from kinematics.dh import H0, DHLink
 
-#: Phases φ for which cos(c θ + φ) is (cos θ, sin θ, 1) with c = (1, 1, 0): cos(θ − π/2) is
-#: sin θ and cos(0) is 1, so one np.cos gives what every link transform is linear in.
-_TRIG_PHASE = np.array([0.0, -np.pi / 2, 0.0])
-
-#: The Levi-Civita symbol ε_ijk: (a × b)_i = ε_ijk a_j b_k, for cross products of many levers.
-_LEVI_CIVITA = np.zeros((3, 3, 3))
-_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
-_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
+#: A frame in the root frame as floats: its axes x, y, z (unit vectors) and origin o (m),
+#: (x₀, x₁, x₂, y₀, y₁, y₂, z₀, z₁, z₂, o₀, o₁, o₂).
+Frame = tuple[float, ...]
 
 
-def _read_only(array: np.ndarray) -> np.ndarray:
-    array.setflags(write=False)
-    return array
+def _frame(matrix: np.ndarray) -> Frame:
+    """A 4×4 homogeneous transform as a :data:`Frame`."""
+    return tuple(matrix[:3].T.ravel().tolist())
+
+
+def _matrix(frame: Frame) -> np.ndarray:
+    """A :data:`Frame` as a 4×4 homogeneous transform."""
+    x0, x1, x2, y0, y1, y2, z0, z1, z2, o0, o1, o2 = frame
+    return np.array([[x0, y0, z0, o0], [x1, y1, z1, o1], [x2, y2, z2, o2], [0.0, 0.0, 0.0, 1.0]])
+
+
+def _apply(frame: Frame, l0: float, l1: float, l2: float) -> tuple[float, float, float]:
+    """The root-frame position of the point (l0, l1, l2) given in ``frame``: o + R l."""
+    x0, x1, x2, y0, y1, y2, z0, z1, z2, o0, o1, o2 = frame
+    return (
+        o0 + x0 * l0 + y0 * l1 + z0 * l2,
+        o1 + x1 * l0 + y1 * l1 + z1 * l2,
+        o2 + x2 * l0 + y2 * l1 + z2 * l2,
+    )
 
 
 @dataclass(frozen=True)
@@ -48,18 +63,18 @@ class Chain:
     end: np.ndarray = field(default_factory=lambda: np.eye(4))
     #: Motor joint ids that drive this chain, in link order, without repeats.
     joints: tuple[str, ...] = field(init=False, compare=False)
-    #: C (N × len(joints)): link i's angle is Σ_j C[i, j] · q[joints[j]].
-    coupling_matrix: np.ndarray = field(init=False, repr=False, compare=False)
-    #: H_i = Rz(θ_i) F_i = cos θ_i · A_i + sin θ_i · B_i + C_i, with A_i, B_i, C_i the rows
-    #: of F_i that Rz's cos and sin terms pick and the ones it leaves alone (N × 3 × 16).
-    _link_basis: np.ndarray = field(init=False, repr=False, compare=False)
-    #: The coefficients and phases that make cos(· q + ·) each link's (cos θ, sin θ, 1): C's
-    #: rows in triples (3N × len(joints)) and :data:`_TRIG_PHASE` tiled.
-    _trig_coupling: np.ndarray = field(init=False, repr=False, compare=False)
-    _trig_phase: np.ndarray = field(init=False, repr=False, compare=False)
-    #: Columns of C for the joint tuples Jacobians were asked for (zero for a joint that
-    #: drives no link): built on first use, a handful per chain.
-    _columns: dict[tuple[str, ...], np.ndarray] = field(
+    # What a pose needs of the links, set up once: the coupling matrix (N × len(joints)),
+    # the offsets θ₀ (N), each link's (d, a, cos α, sin α), and base and end as frames.
+    _coupling: np.ndarray = field(init=False, repr=False, compare=False)
+    _offsets: np.ndarray = field(init=False, repr=False, compare=False)
+    _steps: tuple[tuple[float, float, float, float], ...] = field(
+        init=False, repr=False, compare=False
+    )
+    _base: Frame = field(init=False, repr=False, compare=False)
+    _end: Frame = field(init=False, repr=False, compare=False)
+    #: The (link, column, c_ij) terms of Jacobians for the joint tuples asked for: built on
+    #: first use, a handful per chain.
+    _terms: dict[tuple[str, ...], tuple[tuple[int, int, float], ...]] = field(
         init=False, repr=False, compare=False, default_factory=dict
     )
 
@@ -70,52 +85,66 @@ class Chain:
         for i, link in enumerate(self.links):
             for j, c in link.coupling.items():
                 coupling[i, index[j]] = c
-        fixed = np.array([link.fixed_transform() for link in self.links]).reshape(-1, 4, 4)
-        # Rz(θ) F = [c F₀ − s F₁; s F₀ + c F₁; F₂; F₃] with F_r the rows of F.
-        basis = np.zeros((len(self.links), 3, 4, 4))
-        basis[:, 0, :2] = fixed[:, :2]
-        basis[:, 1, 0], basis[:, 1, 1] = -fixed[:, 1], fixed[:, 0]
-        basis[:, 2, 2:] = fixed[:, 2:]
-        trig = np.zeros((len(self.links), 3, len(joints)))
-        trig[:, :2] = coupling[:, None, :]
+        steps = tuple(
+            (float(link.d), float(link.a), math.cos(link.alpha), math.sin(link.alpha))
+            for link in self.links
+        )
+        offsets = np.array([link.offset for link in self.links], dtype=float)
         object.__setattr__(self, "joints", joints)
-        object.__setattr__(self, "coupling_matrix", _read_only(coupling))
-        object.__setattr__(self, "_link_basis", _read_only(basis.reshape(-1, 3, 16)))
-        object.__setattr__(self, "_trig_coupling", _read_only(trig.reshape(-1, len(joints))))
-        object.__setattr__(self, "_trig_phase", _read_only(np.tile(_TRIG_PHASE, len(self.links))))
-
-    def motor_angles(self, q: Mapping[str, float]) -> np.ndarray:
-        """The angles (rad) of :attr:`joints` in ``q``, in that order; missing joints are 0."""
-        return np.array([q.get(j, 0.0) for j in self.joints], dtype=float)
+        object.__setattr__(self, "_coupling", coupling)
+        object.__setattr__(self, "_offsets", offsets)
+        object.__setattr__(self, "_steps", steps)
+        object.__setattr__(self, "_base", _frame(self.base))
+        object.__setattr__(self, "_end", _frame(self.end))
 
     def pose(self, q: Mapping[str, float]) -> ChainPose:
         """Every frame of the chain at motor joint angles ``q`` (rad; missing joints are 0)."""
-        return self.pose_at(self.motor_angles(q))
+        return self.pose_at([q.get(j, 0.0) for j in self.joints])
 
-    def pose_at(self, motors: np.ndarray) -> ChainPose:
+    def pose_at(self, motors: Sequence[float]) -> ChainPose:
         """Every frame of the chain at the angles ``motors`` (rad) of :attr:`joints`."""
-        trig = np.cos(self._trig_coupling.dot(motors) + self._trig_phase).reshape(-1, 1, 3)
-        links = (trig @ self._link_basis).reshape(-1, 4, 4)  # all N link transforms at once
-        frames = np.empty((len(self.links) + 1, 4, 4))
-        frames[0] = self.base
-        for i in range(len(self.links)):
-            # ndarray.dot with out=: half the call overhead of matmul for one 4×4 product.
-            frames[i].dot(links[i], out=frames[i + 1])
-        return ChainPose(self, frames)
+        angles = (self._coupling.dot(motors) + self._offsets).tolist()
+        x0, x1, x2, y0, y1, y2, z0, z1, z2, o0, o1, o2 = self._base
+        frames = [self._base]
+        for (d, a, ca, sa), theta in zip(self._steps, angles, strict=True):
+            c, s = math.cos(theta), math.sin(theta)
+            # Rz(θ): x and y turn about z.
+            x0, x1, x2, y0, y1, y2 = (
+                c * x0 + s * y0,
+                c * x1 + s * y1,
+                c * x2 + s * y2,
+                c * y0 - s * x0,
+                c * y1 - s * x1,
+                c * y2 - s * x2,
+            )
+            # Tz(d) Tx(a): the origin moves along z, then along the new x.
+            o0, o1, o2 = o0 + d * z0 + a * x0, o1 + d * z1 + a * x1, o2 + d * z2 + a * x2
+            # Rx(α): y and z turn about the new x.
+            y0, y1, y2, z0, z1, z2 = (
+                ca * y0 + sa * z0,
+                ca * y1 + sa * z1,
+                ca * y2 + sa * z2,
+                ca * z0 - sa * y0,
+                ca * z1 - sa * y1,
+                ca * z2 - sa * y2,
+            )
+            frames.append((x0, x1, x2, y0, y1, y2, z0, z1, z2, o0, o1, o2))
+        return ChainPose(self, tuple(frames))
 
-    def columns(self, joints: Sequence[str]) -> np.ndarray:
-        """C restricted to the motor joints ``joints`` (N × len(joints), read-only): ∂θ/∂q of
-        those joints; a joint that drives no link of the chain has a zero column."""
+    def jacobian_terms(self, joints: Sequence[str]) -> tuple[tuple[int, int, float], ...]:
+        """The non-zero couplings (link i, column k, c_ij) of the motor joints ``joints``
+        (column k is ``joints[k]``), in link order; a joint that drives no link has none."""
         key = tuple(joints)
-        found = self._columns.get(key)
-        if found is None:
-            index = {j: k for k, j in enumerate(self.joints)}
-            found = np.zeros((len(self.links), len(key)))
-            for column, j in enumerate(key):
-                if j in index:
-                    found[:, column] = self.coupling_matrix[:, index[j]]
-            found = self._columns.setdefault(key, _read_only(found))
-        return found
+        terms = self._terms.get(key)
+        if terms is None:
+            terms = tuple(
+                (i, k, float(c))
+                for i, link in enumerate(self.links)
+                for k, j in enumerate(key)
+                if (c := link.coupling.get(j, 0.0)) != 0.0
+            )
+            terms = self._terms.setdefault(key, terms)
+        return terms
 
 
 @dataclass(frozen=True)
@@ -123,19 +152,26 @@ class ChainPose:
     """A chain evaluated at one joint configuration."""
 
     chain: Chain
-    frames: np.ndarray  # (N + 1, 4, 4) root-frame poses of DH frames 0…N
+    #: DH frames 0…N in the root frame, as :data:`Frame` floats.
+    frame_axes: tuple[Frame, ...]
+
+    @cached_property
+    def frames(self) -> np.ndarray:
+        """(N + 1, 4, 4) root-frame poses of DH frames 0…N."""
+        return np.array([_matrix(f) for f in self.frame_axes])
 
     @property
     def end(self) -> np.ndarray:
         """Root-frame pose (4×4) of the chain's end frame (frame N · Hend)."""
-        return self.frames[-1].dot(self.chain.end)
+        return _matrix(self.frame_axes[-1]).dot(self.chain.end)
 
     def point(self, local: Sequence[float], frame: int | None = None) -> np.ndarray:
         """Root-frame position (m) of a point given in frame ``frame`` (default: the end frame)."""
-        homogeneous = np.array((*local, 1.0))
+        l0, l1, l2 = map(float, local)
         if frame is None:
-            homogeneous, frame = self.chain.end.dot(homogeneous), len(self.chain.links)
-        return self.frames[frame].dot(homogeneous)[:3]
+            l0, l1, l2 = _apply(self.chain._end, l0, l1, l2)
+            frame = len(self.chain.links)
+        return np.array(_apply(self.frame_axes[frame], l0, l1, l2))
 
     def point_jacobian(
         self, point: Sequence[float], joints: Sequence[str], frame: int | None = None
@@ -144,9 +180,15 @@ class ChainPose:
 
         Joints that do not drive a link before ``frame`` get a zero column.
         """
+        p0, p1, p2 = map(float, point)
         n_links = len(self.chain.links) if frame is None else frame
-        axes = self.frames[:n_links, :3, 2]
-        levers = np.asarray(point, dtype=float) - self.frames[:n_links, :3, 3]
-        # z_i × (p − o_i) for every link in one call (3 × n), then Σ_i c_ij over the links.
-        moments = np.einsum("ajk,ij,ik->ai", _LEVI_CIVITA, axes, levers)
-        return moments.dot(self.chain.columns(joints)[:n_links])
+        rows = ([0.0] * len(joints), [0.0] * len(joints), [0.0] * len(joints))
+        for i, k, c in self.chain.jacobian_terms(joints):
+            if i >= n_links:
+                break
+            *_, z0, z1, z2, o0, o1, o2 = self.frame_axes[i]
+            r0, r1, r2 = p0 - o0, p1 - o1, p2 - o2
+            rows[0][k] += c * (z1 * r2 - z2 * r1)  # c_ij · z_i × (p − o_i)
+            rows[1][k] += c * (z2 * r0 - z0 * r2)
+            rows[2][k] += c * (z0 * r1 - z1 * r0)
+        return np.array(rows)

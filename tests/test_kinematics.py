@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinematics import nominal_model
+from kinematics import Chain, DHLink, dh_transform, nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA, PinholeCamera
 from kinematics.icub import arm_joint_ids
 
@@ -109,6 +109,50 @@ def numeric_jacobian(fun, q: dict[str, float], joints: list[str], h: float = 1e-
         minus[j] = q.get(j, 0.0) - h
         columns.append((fun(plus) - fun(minus)) / (2 * h))
     return np.stack(columns, axis=1)
+
+
+def random_rigid(rng: np.random.Generator) -> np.ndarray:
+    rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = rotation * np.sign(np.linalg.det(rotation)), rng.normal(0, 0.1, 3)
+    return pose
+
+
+def test_frames_are_the_products_of_the_dh_matrices():
+    """The chain's closed-form DH step against H = Rz(θ)·Tz(d)·Tx(a)·Rx(α) as 4×4 products
+    (θ = θ₀ + Σ c_j q_j), on the iCub chains and on random links: any α and offset, a link
+    coupled to two joints, a random base and end."""
+    rng = np.random.default_rng(6)
+    links = tuple(
+        DHLink(
+            *rng.normal(0, 0.1, 2),
+            *rng.uniform(-np.pi, np.pi, 2),
+            -np.pi,
+            np.pi,
+            {"a/q0": 0.5, "a/q1": -1.5} if i == 3 else {f"a/q{i}": 1.0},
+        )
+        for i in range(6)
+    )
+    chains = [
+        *MODEL.arms.values(),
+        *MODEL.eyes.values(),
+        Chain(links, random_rigid(rng), random_rigid(rng)),
+    ]
+    local = np.array([0.03, -0.02, 0.05])
+    for chain in chains:
+        for _ in range(5):
+            q = {j: rng.uniform(-np.pi, np.pi) for j in chain.joints}
+            pose = chain.pose(q)
+            expected = [chain.base]
+            for link in chain.links:
+                theta = link.offset + sum(c * q[j] for j, c in link.coupling.items())
+                expected.append(expected[-1] @ dh_transform(theta, link.d, link.a, link.alpha))
+            np.testing.assert_allclose(pose.frames, np.array(expected), atol=1e-14)
+            end = expected[-1] @ chain.end
+            np.testing.assert_allclose(pose.end, end, atol=1e-14)
+            np.testing.assert_allclose(
+                pose.point(local), end[:3, :3] @ local + end[:3, 3], atol=1e-14
+            )
 
 
 #: px/rad, absolute (not relative to the Jacobian's size, so that it can fail). Entries reach
