@@ -152,11 +152,16 @@ class JointHistory:
         return series.positions[edge] + series.velocities[edge] * (t - times[edge])
 
 
-def _nearest(series: _Series, t: float) -> np.ndarray | None:
-    times = series.times
-    if not times:
-        return None
+def nearest_index(times: Sequence[float], t: float) -> int:
+    """The index of the time in ``times`` (ascending, not empty) nearest to ``t``; the earlier
+    one of a tie."""
     i = bisect.bisect_left(times, t)
     if i == len(times) or (i > 0 and t - times[i - 1] <= times[i] - t):
         i -= 1
-    return series.positions[i]
+    return i
+
+
+def _nearest(series: _Series, t: float) -> np.ndarray | None:
+    if not series.times:
+        return None
+    return series.positions[nearest_index(series.times, t)]

@@ -25,6 +25,7 @@ velocity command of the belief's joints.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 from collections.abc import Mapping
 from typing import Literal
@@ -44,9 +45,58 @@ from components.control.controller import (
     follows_target,
     fresh,
 )
-from components.history import JointHistory
+from components.history import nearest_index
 from kinematics import ICubModel, nominal_model
 from protocols.messages import Observation
+
+
+class CommandedMotion:
+    """The efference copy: the displacement D(t) = ∫ a dt (rad) commanded to the belief's
+    joints, at each tick of the last ``horizon`` s of sim time.
+
+    :meth:`since` is Δ = D(now) − D(tₖ) for the tick tₖ nearest to a time, picked as
+    :meth:`components.history.JointHistory.nearest` picks the encoders of a tick, so that both
+    are of one tick.
+    One vector per tick: a JointHistory would split each by part and into dicts, some ten
+    times the cost.
+    """
+
+    def __init__(self, size: int, horizon: float = 1.0) -> None:
+        self.horizon = horizon
+        self.total = np.zeros(size)
+        self._times: list[float] = []
+        self._totals: list[np.ndarray] = []
+
+    def clear(self) -> None:
+        """Nothing commanded yet: D = 0, no ticks."""
+        self.total = np.zeros_like(self.total)
+        self._times.clear()
+        self._totals.clear()
+
+    def add(self, t: float, step: np.ndarray) -> None:
+        """The tick at sim time ``t`` moved the joints by ``step`` = a·dt (rad). A tick of a
+        time already stored replaces it; one before the newest starts over (the robot
+        restarted)."""
+        self.total = self.total + step
+        if self._times and t <= self._times[-1]:
+            if t < self._times[-1]:
+                self._times.clear()
+                self._totals.clear()
+            else:
+                self._times.pop()
+                self._totals.pop()
+        self._times.append(t)
+        self._totals.append(self.total)
+        cut = bisect.bisect_left(self._times, t - self.horizon)
+        if cut:
+            del self._times[:cut], self._totals[:cut]
+
+    def since(self, t: float) -> np.ndarray | None:
+        """Δ (rad): what was commanded after the tick nearest to sim time ``t``; None before
+        the first tick."""
+        if not self._times:
+            return None
+        return self.total - self._totals[nearest_index(self._times, t)]
 
 
 class ActiveInferenceArm:
@@ -73,9 +123,7 @@ class ActiveInferenceArm:
         )
         self.descent = Descent.from_params(params, self.limits)
         self.rho: np.ndarray | None = None
-        #: Δ's integral: the commanded displacement ∫ a dt of the belief's joints, by sim time.
-        self._commanded = JointHistory(restart_gap=0.0)
-        self._displacement = np.zeros(len(self.joints))
+        self._commanded = CommandedMotion(len(self.joints))
 
     @property
     def state(self) -> State | None:
@@ -86,16 +134,13 @@ class ActiveInferenceArm:
         self.descent.reset(t, self._encoders(encoders))
         self.rho = None
         self._commanded.clear()
-        self._displacement = np.zeros(len(self.joints))
 
     def update(self, inputs: Inputs) -> Output:
         if self.descent.state is None:
             self.reset(inputs.t, inputs.encoders)
         dt = self.descent.tick(inputs.t)
         state = self.descent.state
-        self._displacement = self._displacement + state.action * dt
-        displacement = dict(zip(self.joints, self._displacement.tolist(), strict=True))
-        self._commanded.record(inputs.t, displacement)
+        self._commanded.add(inputs.t, state.action * dt)
         s_p = self._encoders(inputs.encoders)
         self.rho = self._attractor(inputs)
         prediction = self.model.predict(
@@ -143,10 +188,9 @@ class ActiveInferenceArm:
         if s_v is None or inputs.history is None:
             return s_v
         then = inputs.history.nearest(hand.t)
-        commanded_then = self._commanded.nearest(hand.t)
-        if then is None or commanded_then is None or self.state is None:
+        moved = self._commanded.since(hand.t)
+        if then is None or moved is None or self.state is None:
             return s_v
-        moved = self._displacement - self._encoders(commanded_then)
         return s_v + predicted - self.model.g_v(self.state.mu - moved, then)
 
     def _attractor(self, inputs: Inputs) -> np.ndarray | None:
