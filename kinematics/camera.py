@@ -57,13 +57,13 @@ ICUB_SIM_CAMERA = PinholeCamera.from_fovy(320, 240, 50.0)
 
 def project(camera: PinholeCamera, p_cam: Sequence[float]) -> np.ndarray:
     """Pixel (u, v) of a point given in the camera frame (m). Z must be positive."""
-    x, y, z = p_cam
+    x, y, z = map(float, p_cam)  # Python floats: numpy scalars' arithmetic costs more
     return np.array([camera.fx * x / z + camera.cx, camera.fy * y / z + camera.cy])
 
 
 def projection_jacobian(camera: PinholeCamera, p_cam: Sequence[float]) -> np.ndarray:
     """∂(u, v)/∂P (2×3, px/m) of the projection at a camera-frame point P."""
-    x, y, z = p_cam
+    x, y, z = map(float, p_cam)
     return np.array(
         [
             [camera.fx / z, 0.0, -camera.fx * x / z**2],

@@ -180,14 +180,14 @@ class ICubModel:
         the world); the camera moves with its own chain. With R, o the camera's root pose,
         ∂P/∂q_j = Rᵀ (∂p/∂q_j − ∂p_rigid/∂q_j), where p_rigid is p carried along by the camera.
         """
-        p = np.asarray(p_root, dtype=float)
         eye_pose: ChainPose = self.eyes[eye].pose(q)
-        cam = eye_pose.end @ self.camera_mount[eye]
-        p_cam = cam[:3, :3].T @ (p - cam[:3, 3])
-        carried = eye_pose.point_jacobian(p, joints)
-        moving = np.zeros_like(carried) if point_jacobian is None else point_jacobian
-        d_cam = cam[:3, :3].T @ (moving - carried)
-        return project(camera, p_cam), projection_jacobian(camera, p_cam) @ d_cam
+        cam = eye_pose.end.dot(self.camera_mount[eye])
+        to_camera = cam[:3, :3].T
+        p_cam = to_camera.dot(np.subtract(p_root, cam[:3, 3]))
+        carried = eye_pose.point_jacobian(p_root, joints)
+        relative = -carried if point_jacobian is None else point_jacobian - carried
+        d_pixel = projection_jacobian(camera, p_cam).dot(to_camera).dot(relative)
+        return project(camera, p_cam), d_pixel
 
 
 def nominal_model() -> ICubModel:
