@@ -5,8 +5,10 @@
 
 1. In-process, no bus: the time of one ``update()`` of the active inference arm (3-D with the
    authors' −I, 3-D with the exact ∂f/∂μ, 2-D) and head, over a closed-loop reach on the
-   numpy plant (median and p99, ms), and the IK solve time for each vertex of the paper's
-   prism from the seed's pose.
+   numpy plant (median and p99, µs, wall clock and the thread's CPU time: on a shared
+   machine the difference is time spent preempted), beside the targets of the two the
+   reach deployment runs, and the IK solve time for each vertex of the paper's prism from
+   the seed's pose.
 2. ``--live``: router + ``aicub sim`` + ``aicub vision`` (+ ``aicub head --track hand`` in
    3-D) + ``aicub arm`` as processes. Each controller reaches a handful of targets in turn:
    3-D points with active inference and with IK (``--duration`` 6 s), and left-eye pixels
@@ -56,28 +58,38 @@ OBJECT = (-0.52, 0.05, 0.125)
 POINTS_2D = [(-0.30, 0.15, 0.05), (-0.35, 0.12, 0.10), (-0.28, 0.10, 0.0), (-0.33, 0.06, 0.02)]
 
 
+#: update() targets (median, p99; µs) of the controllers the reach deployment runs (issue #14).
+TARGETS_US = {"arm 3-D (−I)": (100.0, 300.0), "head": (100.0, 300.0)}
+
+
 class Timed:
-    """A controller whose ``update`` wall time is recorded."""
+    """A controller whose ``update`` wall and thread CPU times (ns) are recorded."""
 
     def __init__(self, controller) -> None:
         self.inner = controller
         self.parts, self.period = controller.parts, controller.period
-        self.seconds: list[float] = []
+        self.wall_ns: list[int] = []
+        self.cpu_ns: list[int] = []
 
     def reset(self, t, encoders) -> None:
         self.inner.reset(t, encoders)
 
     def update(self, inputs):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter_ns(), time.thread_time_ns()
         out = self.inner.update(inputs)
-        self.seconds.append(time.perf_counter() - start)
+        self.cpu_ns.append(time.thread_time_ns() - cpu)
+        self.wall_ns.append(time.perf_counter_ns() - wall)
         return out
 
 
 def cycle_times(cycles: int) -> None:
     duration = cycles * 0.02
     limits = model_joint_limits(NOMINAL)
-    print(f"update() per control cycle over a {duration:.0f} s closed-loop reach (ms):")
+    print(
+        f"update() per control cycle over a {duration:.0f} s closed-loop reach ({cycles} cycles; "
+        "µs, wall clock and the thread's CPU):"
+    )
+    print(f"  {'':<22}  median     p99   target  CPU med     p99      max")
     cases = {
         "arm 3-D (−I)": ([], "3d"),
         "arm 3-D (exact ∂f/∂μ)": (["exact_attractor_gradient=true"], "3d"),
@@ -90,18 +102,20 @@ def cycle_times(cycles: int) -> None:
         target = Target(t=0.0, seq=1, space=space, position=[float(x) for x in position])
         plant = KinematicPlant(NOMINAL, dict(SEED), limits, field_of_view=False)
         run_closed_loop(ctl, plant, duration, target=target, vision_delay=0.06)
-        print_times(label, ctl.seconds)
+        print_times(label, ctl)
     head = Timed(ActiveInferenceHead("bench", params.load("head")))
     plant = KinematicPlant(NOMINAL, dict(SEED), limits)
     run_closed_loop(head, plant, duration, object_point=(-0.35, 0.0, 0.15), vision_delay=0.06)
-    print_times("head", head.seconds)
+    print_times("head", head)
 
 
-def print_times(label: str, seconds: list[float]) -> None:
-    ms = 1000.0 * np.array(seconds)
+def print_times(label: str, timed: Timed) -> None:
+    wall, cpu = np.array(timed.wall_ns) / 1e3, np.array(timed.cpu_ns) / 1e3
+    target = TARGETS_US.get(label)
+    beside = "" if target is None else f"{target[0]:.0f}/{target[1]:.0f}"
     print(
-        f"  {label:<24} median {np.median(ms):6.3f}  p99 {np.percentile(ms, 99):6.3f}"
-        f"  max {ms.max():6.2f}  ({ms.size} cycles)"
+        f"  {label:<22} {np.median(wall):7.1f} {np.percentile(wall, 99):7.1f} {beside:>8}"
+        f"  {np.median(cpu):7.1f} {np.percentile(cpu, 99):7.1f} {wall.max():8.1f}"
     )
 
 
