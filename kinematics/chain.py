@@ -27,32 +27,7 @@ from functools import cached_property
 import numpy as np
 
 from kinematics.dh import H0, DHLink
-
-#: A frame in the root frame as floats: its axes x, y, z (unit vectors) and origin o (m),
-#: (x₀, x₁, x₂, y₀, y₁, y₂, z₀, z₁, z₂, o₀, o₁, o₂).
-Frame = tuple[float, ...]
-
-
-def _frame(matrix: np.ndarray) -> Frame:
-    """A 4×4 homogeneous transform as a :data:`Frame`."""
-    return tuple(matrix[:3].T.ravel().tolist())
-
-
-def _matrix(frame: Frame) -> np.ndarray:
-    """A :data:`Frame` as a 4×4 homogeneous transform."""
-    x0, x1, x2, y0, y1, y2, z0, z1, z2, o0, o1, o2 = frame
-    rows = (x0, y0, z0, o0, x1, y1, z1, o1, x2, y2, z2, o2, 0.0, 0.0, 0.0, 1.0)
-    return np.array(rows).reshape(4, 4)  # flat: a third cheaper than nested lists
-
-
-def _apply(frame: Frame, l0: float, l1: float, l2: float) -> tuple[float, float, float]:
-    """The root-frame position of the point (l0, l1, l2) given in ``frame``: o + R l."""
-    x0, x1, x2, y0, y1, y2, z0, z1, z2, o0, o1, o2 = frame
-    return (
-        o0 + x0 * l0 + y0 * l1 + z0 * l2,
-        o1 + x1 * l0 + y1 * l1 + z1 * l2,
-        o2 + x2 * l0 + y2 * l1 + z2 * l2,
-    )
+from kinematics.frames import Frame, apply, compose, from_matrix, to_matrix
 
 
 @dataclass(frozen=True)
@@ -95,8 +70,8 @@ class Chain:
         object.__setattr__(self, "_coupling", coupling)
         object.__setattr__(self, "_offsets", offsets)
         object.__setattr__(self, "_steps", steps)
-        object.__setattr__(self, "_base", _frame(self.base))
-        object.__setattr__(self, "_end", _frame(self.end))
+        object.__setattr__(self, "_base", from_matrix(self.base))
+        object.__setattr__(self, "_end", from_matrix(self.end))
 
     def pose(self, q: Mapping[str, float]) -> ChainPose:
         """Every frame of the chain at motor joint angles ``q`` (rad; missing joints are 0)."""
@@ -154,26 +129,31 @@ class ChainPose:
     """A chain evaluated at one joint configuration."""
 
     chain: Chain
-    #: DH frames 0…N in the root frame, as :data:`Frame` floats.
+    #: DH frames 0…N in the root frame, as :data:`~kinematics.frames.Frame` floats.
     frame_axes: tuple[Frame, ...]
 
     @cached_property
     def frames(self) -> np.ndarray:
         """(N + 1, 4, 4) root-frame poses of DH frames 0…N."""
-        return np.array([_matrix(f) for f in self.frame_axes])
+        return np.array([to_matrix(f) for f in self.frame_axes])
+
+    @property
+    def end_frame(self) -> Frame:
+        """The chain's end frame (frame N · Hend) in the root frame."""
+        return compose(self.frame_axes[-1], self.chain._end)
 
     @property
     def end(self) -> np.ndarray:
         """Root-frame pose (4×4) of the chain's end frame (frame N · Hend)."""
-        return _matrix(self.frame_axes[-1]).dot(self.chain.end)
+        return to_matrix(self.end_frame)
 
     def point(self, local: Sequence[float], frame: int | None = None) -> np.ndarray:
         """Root-frame position (m) of a point given in frame ``frame`` (default: the end frame)."""
         l0, l1, l2 = map(float, local)
         if frame is None:
-            l0, l1, l2 = _apply(self.chain._end, l0, l1, l2)
+            l0, l1, l2 = apply(self.chain._end, l0, l1, l2)
             frame = len(self.chain.links)
-        return np.array(_apply(self.frame_axes[frame], l0, l1, l2))
+        return np.array(apply(self.frame_axes[frame], l0, l1, l2))
 
     def point_jacobian(
         self, point: Sequence[float], joints: Sequence[str], frame: int | None = None

@@ -15,6 +15,14 @@ import numpy as np
 from kinematics.camera import PinholeCamera, project, projection_jacobian
 from kinematics.chain import Chain, ChainPose
 from kinematics.dh import DHLink
+from kinematics.frames import (
+    Frame,
+    apply_inverse,
+    compose,
+    from_matrix,
+    inverse_rotation,
+    to_matrix,
+)
 from protocols.joints import PARTS
 
 Arm = Literal["right", "left"]
@@ -123,6 +131,12 @@ class ICubModel:
     camera_mount: Mapping[Eye, np.ndarray] = field(
         default_factory=lambda: {"left": np.eye(4), "right": np.eye(4)}
     )
+    #: ``camera_mount`` as frames, for the per-tick camera poses.
+    _mounts: Mapping[Eye, Frame] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        mounts = {eye: from_matrix(mount) for eye, mount in self.camera_mount.items()}
+        object.__setattr__(self, "_mounts", mounts)
 
     def with_marker_offset(self, arm: Arm, offset: Sequence[float]) -> ICubModel:
         """A copy with one hand marker moved (palm frame, m)."""
@@ -152,12 +166,16 @@ class ICubModel:
 
     def camera_pose(self, eye: Eye, q: Mapping[str, float]) -> np.ndarray:
         """Root-frame pose (4×4) of an eye camera frame (z forward, x = u, y = v)."""
-        return self.eyes[eye].pose(q).end @ self.camera_mount[eye]
+        return to_matrix(self._camera(eye, self.eyes[eye].pose(q)))
 
     def to_camera(self, eye: Eye, q: Mapping[str, float], p_root: Sequence[float]) -> np.ndarray:
         """A root-frame point (m) expressed in the eye camera frame (m)."""
-        pose = self.camera_pose(eye, q)
-        return pose[:3, :3].T @ (np.asarray(p_root, dtype=float) - pose[:3, 3])
+        camera = self._camera(eye, self.eyes[eye].pose(q))
+        return np.array(apply_inverse(camera, *map(float, p_root)))
+
+    def _camera(self, eye: Eye, eye_pose: ChainPose) -> Frame:
+        """The camera frame of an eye whose chain is at ``eye_pose``, in the root frame."""
+        return compose(eye_pose.end_frame, self._mounts[eye])
 
     def pixel(
         self, eye: Eye, camera: PinholeCamera, q: Mapping[str, float], p_root: Sequence[float]
@@ -180,13 +198,12 @@ class ICubModel:
         the world); the camera moves with its own chain. With R, o the camera's root pose,
         ∂P/∂q_j = Rᵀ (∂p/∂q_j − ∂p_rigid/∂q_j), where p_rigid is p carried along by the camera.
         """
-        eye_pose: ChainPose = self.eyes[eye].pose(q)
-        cam = eye_pose.end.dot(self.camera_mount[eye])
-        to_camera = cam[:3, :3].T
-        p_cam = to_camera.dot(np.subtract(p_root, cam[:3, 3]))
+        eye_pose = self.eyes[eye].pose(q)
+        frame = self._camera(eye, eye_pose)
+        p_cam = apply_inverse(frame, *map(float, p_root))
         carried = eye_pose.point_jacobian(p_root, joints)
         relative = -carried if point_jacobian is None else point_jacobian - carried
-        d_pixel = projection_jacobian(camera, p_cam).dot(to_camera).dot(relative)
+        d_pixel = projection_jacobian(camera, p_cam).dot(inverse_rotation(frame)).dot(relative)
         return project(camera, p_cam), d_pixel
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinematics import Chain, DHLink, dh_transform, nominal_model
+from kinematics import Chain, DHLink, dh_transform, frames, nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA, PinholeCamera
 from kinematics.icub import arm_joint_ids
 
@@ -116,6 +116,21 @@ def random_rigid(rng: np.random.Generator) -> np.ndarray:
     pose = np.eye(4)
     pose[:3, :3], pose[:3, 3] = rotation * np.sign(np.linalg.det(rotation)), rng.normal(0, 0.1, 3)
     return pose
+
+
+def test_float_frames_are_the_homogeneous_transforms():
+    """kinematics.frames on floats against the same 4×4 products in numpy."""
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        a, b = random_rigid(rng), random_rigid(rng)
+        fa, fb = frames.from_matrix(a), frames.from_matrix(b)
+        p = rng.normal(size=3)
+        np.testing.assert_array_equal(frames.to_matrix(fa), a)
+        np.testing.assert_allclose(frames.to_matrix(frames.compose(fa, fb)), a @ b, atol=1e-15)
+        np.testing.assert_allclose(frames.apply(fa, *p), a[:3, :3] @ p + a[:3, 3], atol=1e-15)
+        inverse = a[:3, :3].T @ (p - a[:3, 3])
+        np.testing.assert_allclose(frames.apply_inverse(fa, *p), inverse, atol=1e-15)
+        np.testing.assert_array_equal(frames.inverse_rotation(fa), a[:3, :3].T)
 
 
 def test_frames_are_the_products_of_the_dh_matrices():
