@@ -12,9 +12,9 @@ with z_i, o_i the axis and origin of frame i.
 A frame is computed from the one before by the DH step in closed form: with x, y, z, o its
 axes and origin, H = Rz(θ) Tz(d) Tx(a) Rx(α) turns x, y about z by θ (x ← c x + s y,
 y ← c y − s x), moves o by d z + a x, then turns y, z about the new x by α (y ← cα y + sα z,
-z ← cα z − sα y). On Python floats this is a few dozen flops a link; the same as 4×4
-products in numpy costs several times more, in call overhead alone, for matrices this
-small, and the controllers evaluate a chain two to nine times a tick.
+z ← cα z − sα y). On Python floats (:mod:`kinematics.frames`) that is a few dozen flops a
+link, about half of what the same 4×4 products cost in numpy, whose per-call overhead is
+most of the cost at this size; the controllers evaluate a chain two to nine times a tick.
 """
 
 from __future__ import annotations
@@ -75,10 +75,7 @@ class Chain:
 
     def pose(self, q: Mapping[str, float]) -> ChainPose:
         """Every frame of the chain at motor joint angles ``q`` (rad; missing joints are 0)."""
-        return self.pose_at([q.get(j, 0.0) for j in self.joints])
-
-    def pose_at(self, motors: Sequence[float]) -> ChainPose:
-        """Every frame of the chain at the angles ``motors`` (rad) of :attr:`joints`."""
+        motors = [q.get(j, 0.0) for j in self.joints]
         angles = (self._coupling.dot(motors) + self._offsets).tolist()
         x0, x1, x2, y0, y1, y2, z0, z1, z2, o0, o1, o2 = self._base
         frames = [self._base]
@@ -108,7 +105,7 @@ class Chain:
             frames.append((x0, x1, x2, y0, y1, y2, z0, z1, z2, o0, o1, o2))
         return ChainPose(self, tuple(frames))
 
-    def jacobian_terms(self, joints: Sequence[str]) -> tuple[tuple[int, int, float], ...]:
+    def _jacobian_terms(self, joints: Sequence[str]) -> tuple[tuple[int, int, float], ...]:
         """The non-zero couplings (link i, column k, c_ij) of the motor joints ``joints``
         (column k is ``joints[k]``), in link order; a joint that drives no link has none."""
         key = tuple(joints)
@@ -166,7 +163,7 @@ class ChainPose:
         n_links = len(self.chain.links) if frame is None else frame
         m = len(joints)
         jac = [0.0] * (3 * m)  # row-major
-        for i, k, c in self.chain.jacobian_terms(joints):
+        for i, k, c in self.chain._jacobian_terms(joints):
             if i >= n_links:
                 break
             z0, z1, z2, o0, o1, o2 = self.frame_axes[i][6:]

@@ -2,8 +2,10 @@
 
 A :data:`Frame` is the 12 floats (x₀, x₁, x₂, y₀, y₁, y₂, z₀, z₁, z₂, o₀, o₁, o₂): the unit
 axes x, y, z and the origin o (m) of a frame in its parent frame, i.e. the homogeneous
-transform [x y z o; 0 0 0 1]. Composing and applying such transforms is a few dozen flops;
-as 4×4 numpy products it costs several times more in call overhead alone.
+transform [x y z o; 0 0 0 1]. Composing and applying such transforms is a few dozen flops.
+Kept on floats from a chain's frames to a camera's pixel, the per-tick kinematics spends no
+numpy call (about a microsecond each, most of the cost at this size) on a 3-vector or a
+4×4 product; numpy comes in for the results (points, Jacobians) the models use.
 """
 
 from __future__ import annotations
