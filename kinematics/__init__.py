@@ -1,9 +1,10 @@
 """The iCub's nominal body model: DH chains, forward kinematics, Jacobians and cameras.
 
-Pure numpy, no I/O. The simulator builds its MuJoCo model from these tables (perturbed when a
-discrepancy is configured); the vision service and the controllers compute with the nominal
-tables. Joints are named ``"<part>/<joint>"`` (e.g. ``"right_arm/elbow"``), parts and joint
-order as the iCub motor boards (see :mod:`protocols.joints`).
+Pure (numpy, and Python floats for the per-tick frames), no I/O. The simulator builds its
+MuJoCo model from these tables (perturbed when a discrepancy is configured); the vision
+service and the controllers compute with the nominal tables. Joints are named
+``"<part>/<joint>"`` (e.g. ``"right_arm/elbow"``), parts and joint order as the iCub motor
+boards (see :mod:`protocols.joints`).
 """
 
 from kinematics.camera import PinholeCamera, project, projection_jacobian
