@@ -67,7 +67,7 @@ class ArmModel:
     def configuration(self, mu: np.ndarray, encoders: Mapping[str, float]) -> dict[str, float]:
         """Encoders (rad) with the belief's joints replaced by μ."""
         q = dict(encoders)
-        q.update(zip(self.joints, (float(x) for x in mu), strict=True))
+        q.update(zip(self.joints, mu.tolist(), strict=True))
         return q
 
     def hand(self, mu: np.ndarray, encoders: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -77,6 +77,12 @@ class ArmModel:
         if self.space == "3d":
             return p, dp
         return self.body.pixel_jacobian(self.eye, self.camera, q, p, self.joints, dp)
+
+    def g_v(self, mu: np.ndarray, encoders: Mapping[str, float]) -> np.ndarray:
+        """g_v(μ) alone, without the Jacobian :meth:`hand` also computes."""
+        q = self.configuration(mu, encoders)
+        p = self.body.marker_position(self.arm, q)
+        return p if self.space == "3d" else self.body.pixel(self.eye, self.camera, q, p)
 
     def attractor(
         self, mu: np.ndarray, encoders: Mapping[str, float], rho: Sequence[float]
