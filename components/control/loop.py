@@ -183,7 +183,8 @@ class ControlLoop:
                 self._early.append((state.t, lambda: self._store_state(part, state)))
             else:
                 self._store_state(part, state)
-            self._cond.notify()
+                if self._due_time() is not None:  # wake the loop only when there is work
+                    self._cond.notify()
 
     def _admit_until(self, t: float) -> None:
         """Lockstep: store the robot's messages stamped up to tick ``t``, in arrival order.
@@ -255,29 +256,20 @@ class ControlLoop:
 
     def _due_inputs(self, now: float | None = None) -> Inputs | None:
         """The inputs of a due tick (resetting the controller first if needed), else None."""
-        if any(p not in self._states for p in self.controller.parts):
+        t = self._due_time()
+        if t is None:
             return None
-        t = min(self._states[p].t for p in self.controller.parts)
+        encoders, velocities = self._encoders()
         # A tick time's encoders are those first seen at it; a time going back (a restart)
         # clears the history.
-        new_time = t != self._history.latest
-        last = self._last_tick
-        if (
-            not new_time
-            and last is not None
-            and last - 1e-9 <= t < last + self.controller.period - TICK_TOLERANCE
-        ):
-            return None  # nothing to record, no tick due
-        encoders, velocities = self._encoders()
-        if new_time:
+        if t != self._history.latest:
             self._history.record(t, encoders)
+        last = self._last_tick
         if last is None or t < last - 1e-9:
             if last is not None:
                 self.restarts += 1
             self.controller.reset(t, encoders)
             self._last_tick = t
-        elif t < last + self.controller.period - TICK_TOLERANCE:
-            return None
         else:
             behind = t - last >= 2.0 * self.controller.period - TICK_TOLERANCE
             self._last_tick = t if behind else last + self.controller.period
@@ -296,6 +288,18 @@ class ControlLoop:
             touch=touching,
             history=self._history,
         )
+
+    def _due_time(self) -> float | None:
+        """The robot's time if it calls for a tick (every part's state at least a period after
+        the last tick, or before it: a restart) or a first reset, else None."""
+        states = self._states
+        if any(p not in states for p in self.controller.parts):
+            return None
+        t = min(states[p].t for p in self.controller.parts)
+        last = self._last_tick
+        if last is not None and last - 1e-9 <= t < last + self.controller.period - TICK_TOLERANCE:
+            return None
+        return t
 
     def _encoders(self) -> tuple[dict[str, float], dict[str, float]]:
         positions: dict[str, float] = {}
