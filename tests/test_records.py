@@ -311,10 +311,10 @@ def test_receive_queue_is_bounded_in_bytes():
     assert not queue.put("b", b"x" * 500)  # would overflow: dropped and counted
     assert queue.put("c", b"x" * 400)
     assert queue.dropped == {"b": 1} and queue.received == 3 and queue.peak_bytes == 1000
-    items = queue.take(timeout=0)
+    items = queue.take()
     assert [(i.key, i.log_time) for i in items] == [("a", 100), ("c", 102)]
     assert queue.queued_bytes == 0 and queue.put("b", b"x" * 900)
-    assert queue.take(timeout=0)[0].key == "b" and queue.take(timeout=0.01) == []
+    assert queue.take()[0].key == "b" and queue.take() == []
 
 
 @pytest.mark.parametrize(

@@ -2,6 +2,9 @@
 
 A zenoh callback must return quickly (it runs on zenoh's own threads), so it only stamps the
 arrival time and appends to this queue; compression and file I/O happen on the writer thread.
+The writer takes what is queued on a timer rather than being woken by every sample: at a
+thousand samples a second, a wake-up (and a GIL hand-over) per sample would cost more than
+the writing itself.
 The queue is bounded in payload bytes, not in items: images and joint states differ 2000-fold in
 size. A sample that would overflow the bound is dropped and counted per key — a full queue
 means the disk or the compressor cannot keep up, and dropping keeps memory bounded.
@@ -11,7 +14,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -45,12 +47,12 @@ class ReceiveQueue:
         self.peak_bytes = 0
         self.received = 0
         self.dropped: dict[str, int] = {}
-        self._items: deque[Received] = deque()
-        self._ready = threading.Condition(threading.Lock())
+        self._items: list[Received] = []
+        self._lock = threading.Lock()
 
     def put(self, key: str, payload: bytes) -> bool:
         """Stamp and enqueue one sample; False (and counted) when it would overflow."""
-        with self._ready:
+        with self._lock:
             # Stamped under the lock so that log times increase in queue (= file) order.
             log_time = self.clock()
             self.received += 1
@@ -59,21 +61,18 @@ class ReceiveQueue:
                 return False
             self._items.append(Received(key, log_time, payload))
             self.queued_bytes += len(payload)
-            self.peak_bytes = max(self.peak_bytes, self.queued_bytes)
-            self._ready.notify()
+            if self.queued_bytes > self.peak_bytes:
+                self.peak_bytes = self.queued_bytes
         return True
 
-    def take(self, timeout: float) -> list[Received]:
-        """Everything queued, waiting up to ``timeout`` seconds for the first item."""
-        with self._ready:
-            if not self._items:
-                self._ready.wait(timeout)
-            items = list(self._items)
-            self._items.clear()
+    def take(self) -> list[Received]:
+        """Everything queued (oldest first), without waiting."""
+        with self._lock:
+            items, self._items = self._items, []
             self.queued_bytes = 0
         return items
 
     @property
     def total_dropped(self) -> int:
-        with self._ready:
+        with self._lock:
             return sum(self.dropped.values())

@@ -1,9 +1,11 @@
 """The recorder's core: a receive queue drained by one writer thread into rotating MCAP files.
 
 Bus callbacks call :meth:`Recorder.submit` (enqueue only). The writer thread takes everything
-queued, writes it, and every ``flush_interval`` seconds closes the chunk and flushes the file,
-so that a killed recorder loses at most about that long. :meth:`Recorder.close` drains the
-queue and writes the summary. No bus here: the process wraps this around a zenoh session.
+queued every :data:`TAKE_INTERVAL` seconds, writes it, and every ``flush_interval`` seconds
+closes the chunk and flushes the file, so that a killed recorder loses at most about that long
+(what is taken but not flushed is in memory either way, so the take interval adds nothing).
+:meth:`Recorder.close` drains the queue and writes the summary. No bus here: the process
+wraps this around a zenoh session.
 """
 
 from __future__ import annotations
@@ -19,6 +21,10 @@ from components.recorder.writer import RotatingWriter, liveliness_payload
 from components.records.layout import LIVELINESS_TOPIC, META_RECORDER
 
 log = logging.getLogger("aicub.recorder")
+
+#: Seconds between the writer thread's takes from the queue: a batch of about a hundred
+#: messages at the system's rate, and 1.4 MB of queue, instead of a wake-up per message.
+TAKE_INTERVAL = 0.1
 
 
 class Recorder:
@@ -64,8 +70,11 @@ class Recorder:
         next_flush = time.monotonic() + self.flush_interval
         try:
             while True:
-                closing = self._closing.is_set()
-                items = self.queue.take(timeout=max(0.0, next_flush - time.monotonic()))
+                # Read before the take: once close() has set it, an empty take means that
+                # everything submitted before is written.
+                until_flush = max(0.0, next_flush - time.monotonic())
+                closing = self._closing.wait(min(TAKE_INTERVAL, until_flush))
+                items = self.queue.take()
                 for item in items:
                     self.files.write(item.key, item.log_time, item.payload)
                 now = time.monotonic()
