@@ -68,7 +68,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--meta", action="append", default=[], metavar="KEY=VALUE", help="run metadata"
     )
     parser.add_argument("--deployment", type=Path, help="deployment file to store in the record")
-    parser.add_argument("--compression", choices=sorted(COMPRESSIONS), default="zstd")
+    parser.add_argument("--compression", choices=COMPRESSIONS, default="zstd")
     parser.add_argument(
         "--flush-interval",
         type=float,

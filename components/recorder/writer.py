@@ -1,9 +1,10 @@
 """Writing a run into MCAP files: channels on first use, chunks closed on a timer, rotation.
 
-The mcap ``Writer`` keeps the open chunk in memory until it reaches ``chunk_size``; a process
-killed with SIGKILL loses that chunk. :meth:`RecordWriter.flush` closes the chunk whatever its
-size and hands it to the OS, so calling it every ``flush_interval`` seconds bounds the loss of a
-kill -9 to that interval (plus what is still queued). The OS page cache survives the process,
+The file (:class:`~components.recorder.mcap_file.McapFile`) keeps the open chunk in memory
+until it reaches ``chunk_size``; a process killed with SIGKILL loses that chunk.
+:meth:`RecordWriter.flush` closes the chunk whatever its size and hands it to the OS, so calling
+it every ``flush_interval`` seconds bounds the loss of a kill -9 to that interval (plus what is
+still queued). The OS page cache survives the process,
 so no fsync is needed for that guarantee (only against a power cut, which is not the case here).
 :meth:`RecordWriter.close` writes the summary and indexes that make the file seekable.
 """
@@ -16,8 +17,8 @@ from importlib.metadata import version
 from pathlib import Path
 
 import msgpack
-from mcap.writer import CompressionType, Writer
 
+from components.recorder.mcap_file import COMPRESSIONS, McapFile
 from components.records.layout import (
     LIVELINESS_SCHEMA,
     LIVELINESS_SCHEMA_NAME,
@@ -29,11 +30,6 @@ from components.records.layout import (
 )
 from protocols.keys import message_type_for
 
-COMPRESSIONS = {
-    "zstd": CompressionType.ZSTD,
-    "lz4": CompressionType.LZ4,
-    "none": CompressionType.NONE,
-}
 #: Large enough that chunks are normally closed by the flush timer, not by size.
 DEFAULT_CHUNK_SIZE = 16 * 1024 * 1024
 
@@ -55,13 +51,12 @@ class RecordWriter:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
     ) -> None:
         if compression not in COMPRESSIONS:
-            raise ValueError(f"compression {compression!r}: expected one of {sorted(COMPRESSIONS)}")
+            raise ValueError(f"compression {compression!r}: expected one of {list(COMPRESSIONS)}")
         self.path = Path(path)
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._mcap = Writer(
-            self._file, chunk_size=chunk_size, compression=COMPRESSIONS[compression]
+        self._mcap = McapFile(
+            self._file, f"aicub-recorder/{version('aicub')}", compression, chunk_size
         )
-        self._mcap.start(library=f"aicub-recorder/{version('aicub')}")
         for name, data in (metadata or {}).items():
             self._mcap.add_metadata(name, dict(data))
         self.flush()  # a file killed from here on is a readable (if empty) record
@@ -80,30 +75,20 @@ class RecordWriter:
                 return 0  # schema-less channel
             name, schema = message_type.__name__, message_type.json_schema()
         if name not in self._schemas:
-            self._schemas[name] = self._mcap.register_schema(
-                name=name, encoding=SCHEMA_ENCODING, data=schema_bytes(schema)
-            )
+            self._schemas[name] = self._mcap.add_schema(name, SCHEMA_ENCODING, schema_bytes(schema))
         return self._schemas[name]
 
     def _channel_id(self, key: str) -> int:
         channel = self._channels.get(key)
         if channel is None:
-            channel = self._mcap.register_channel(
-                topic=key, message_encoding=MESSAGE_ENCODING, schema_id=self._schema_id(key)
-            )
+            channel = self._mcap.add_channel(key, MESSAGE_ENCODING, self._schema_id(key))
             self._channels[key] = channel
         return channel
 
     def write(self, key: str, log_time: int, payload: bytes) -> None:
         """Append one message: the payload as received, publish time from its ``t``."""
         publish_time, sequence = message_times(payload, log_time)
-        self._mcap.add_message(
-            channel_id=self._channel_id(key),
-            log_time=log_time,
-            data=payload,
-            publish_time=publish_time,
-            sequence=sequence,
-        )
+        self._mcap.add_message(self._channel_id(key), log_time, publish_time, sequence, payload)
         self.counts[key] = self.counts.get(key, 0) + 1
         if self.first_log_time is None:
             self.first_log_time = log_time
