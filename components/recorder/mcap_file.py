@@ -3,10 +3,13 @@
 The mcap library's ``Writer`` makes every message a dataclass, writes it field by field into
 a ``BytesIO`` and updates its statistics and index message by message: about 10 µs a message,
 1 % of a core at the system's thousand messages a second. Here a message is one
-``struct.pack`` of its record header, its payload kept as received, and two numbers appended
-to its channel's index. When the chunk closes, its records are joined once, checked (CRC-32)
-and compressed; each channel's message index is one ``struct.pack``; the chunk's times and the
-per-channel counts come from those indexes.
+``struct.pack`` of its record header, copied with its payload into the chunk's buffer, and
+two numbers appended to its channel's index. When the chunk closes, the buffer is checked
+(CRC-32) and compressed as it is; each channel's message index is one ``struct.pack``; the
+chunk's times and the per-channel counts come from those indexes. The buffer is kept from
+chunk to chunk: a new one of several megabytes per chunk (what joining the records or a
+``BytesIO`` makes) is fresh memory that the kernel faults in and zeroes page by page, some
+3,500 page faults a second at the system's rate.
 
 Every other record (header, metadata, schemas, channels, chunk, chunk and metadata indexes,
 statistics, summary offsets, footer) is written by the mcap library's own record classes, in
@@ -59,7 +62,7 @@ _OPCODE_MESSAGE = int(Opcode.MESSAGE)
 _OPCODE_MESSAGE_INDEX = int(Opcode.MESSAGE_INDEX)
 
 
-def _compressor(compression: str) -> Callable[[bytes], bytes]:
+def _compressor(compression: str) -> Callable[[memoryview], bytes]:
     if compression == "zstd":
         # Level 3, as the mcap library's Writer: on rendered images the faster levels save
         # a fifth of the compression time for half as large a file again.
@@ -91,9 +94,10 @@ class McapFile:
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._message_counts: dict[int, int] = {}
-        # The open chunk: its records, their length, and per channel the flat list
-        # [log time, offset, log time, offset…] of its messages (its message index).
-        self._records: list[bytes] = []
+        # The open chunk: its records (the first _records_size bytes of the buffer), and per
+        # channel the flat list [log time, offset, log time, offset…] of its messages (its
+        # message index).
+        self._records = bytearray()
         self._records_size = 0
         self._index: dict[int, list[int]] = {}
         stream.write(MCAP0_MAGIC)
@@ -127,31 +131,35 @@ class McapFile:
 
     def _add_record(self, record: McapRecord) -> None:
         data = _record_bytes(record)
-        self._records.append(data)
-        self._records_size += len(data)
+        end = self._records_size + len(data)
+        self._records[self._records_size : end] = data
+        self._records_size = end
 
     def add_message(
         self, channel_id: int, log_time: int, publish_time: int, sequence: int, data: bytes
     ) -> None:
         """Append one message to the open chunk (closed here once it exceeds the chunk
-        size). ``data`` is kept, not copied, until then."""
-        self._records.append(
-            _MESSAGE.pack(
-                _OPCODE_MESSAGE,
-                _MESSAGE.size - 9 + len(data),  # the length excludes opcode and length
-                channel_id,
-                sequence,
-                log_time,
-                publish_time,
-            )
+        size)."""
+        start = self._records_size
+        header_end = start + _MESSAGE.size
+        end = header_end + len(data)
+        # Within the buffer's length these overwrite in place; past it they extend it (what
+        # lies beyond _records_size is a previous chunk's and is overwritten or ignored).
+        self._records[start:header_end] = _MESSAGE.pack(
+            _OPCODE_MESSAGE,
+            _MESSAGE.size - 9 + len(data),  # the length excludes opcode and length
+            channel_id,
+            sequence,
+            log_time,
+            publish_time,
         )
-        self._records.append(data)
+        self._records[header_end:end] = data
+        self._records_size = end
         index = self._index.get(channel_id)
         if index is None:
             index = self._index[channel_id] = []
-        index += (log_time, self._records_size)
-        self._records_size += _MESSAGE.size + len(data)
-        if self._records_size > self._chunk_size:
+        index += (log_time, start)
+        if end > self._chunk_size:
             self._close_chunk()
 
     def _close_chunk(self) -> None:
@@ -159,8 +167,11 @@ class McapFile:
         the schemas and channels in it wait for their first message)."""
         if not self._index:
             return
-        data = b"".join(self._records)
-        compressed = self._compress(data)
+        # The views are released before the buffer may grow again (a bytearray with a view
+        # on it cannot be resized).
+        with memoryview(self._records) as buffer, buffer[: self._records_size] as records:
+            crc = zlib.crc32(records)
+            compressed = self._compress(records)
         start = min(min(index[0::2]) for index in self._index.values())
         end = max(max(index[0::2]) for index in self._index.values())
         chunk_offset = self._stream.tell()
@@ -170,8 +181,8 @@ class McapFile:
                 data=compressed,
                 message_start_time=start,
                 message_end_time=end,
-                uncompressed_crc=zlib.crc32(data),
-                uncompressed_size=len(data),
+                uncompressed_crc=crc,
+                uncompressed_size=self._records_size,
             )
         )
         self._stream.write(chunk)
@@ -204,10 +215,10 @@ class McapFile:
                 message_index_length=indexes_size,
                 compression=self._compression,
                 compressed_size=len(compressed),
-                uncompressed_size=len(data),
+                uncompressed_size=self._records_size,
             )
         )
-        self._records, self._records_size, self._index = [], 0, {}
+        self._records_size, self._index = 0, {}
 
     def flush(self) -> None:
         """Close the open chunk (if it has messages) and hand the bytes to the OS."""
