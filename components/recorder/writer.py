@@ -62,7 +62,6 @@ class RecordWriter:
         self.flush()  # a file killed from here on is a readable (if empty) record
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self.counts: dict[str, int] = {}
         self.first_log_time: int | None = None
         self.closed = False
 
@@ -89,7 +88,6 @@ class RecordWriter:
         """Append one message: the payload as received, publish time from its ``t``."""
         publish_time, sequence = message_times(payload, log_time)
         self._mcap.add_message(self._channel_id(key), log_time, publish_time, sequence, payload)
-        self.counts[key] = self.counts.get(key, 0) + 1
         if self.first_log_time is None:
             self.first_log_time = log_time
 
