@@ -9,7 +9,7 @@ two numbers appended to its channel's index. When the chunk closes, the buffer i
 chunk's times and the per-channel counts come from those indexes. The buffer is kept from
 chunk to chunk: a new one of several megabytes per chunk (what joining the records or a
 ``BytesIO`` makes) is fresh memory that the kernel faults in and zeroes page by page, some
-3,500 page faults a second at the system's rate.
+3,000 page faults a second at the system's rate.
 
 Every other record (header, metadata, schemas, channels, chunk, chunk and metadata indexes,
 statistics, summary offsets, footer) is written by the mcap library's own record classes, in
