@@ -13,9 +13,12 @@ from components.vision.detection import (
     SIM_HAND,
     SIM_OBJECT,
     HsvRange,
+    TargetColour,
     detect,
+    detect_all,
     is_whole,
     largest_blob,
+    search_rows,
     to_hsv,
 )
 from components.vision.observe import camera_of, ideal_pixel
@@ -126,6 +129,51 @@ def test_the_authors_thresholds_lose_the_shaded_side():
     hsv = to_hsv(rgb)
     assert detect(hsv, SIM_HAND).v == pytest.approx(120.0, abs=0.3)
     assert detect(hsv, AUTHORS_HAND).v < 117.0
+
+
+def test_the_searched_rows_meet_every_kernel():
+    """Every three consecutive rows hold a searched one, and so do the top two and the bottom
+    two (a kernel centred on the border row has pixels in those two only)."""
+    for height in range(1, 30):
+        searched = set(range(height)[search_rows(height)])
+        for top in range(max(height - 2, 1)):
+            assert searched & set(range(top, min(top + 3, height))), (height, top)
+        assert searched & {0, 1} and searched & {height - 2, height - 1}, height
+
+
+#: A red target whose hue wraps around 0 (two ranges, united).
+RED = TargetColour(
+    "red", (HsvRange((0, 100, 50), (8, 255, 255)), HsvRange((170, 100, 50), (179, 255, 255)))
+)
+#: Every blob counts, specks included.
+ANY_SIZE = TargetColour("any size", SIM_HAND.ranges, min_area=0.0)
+
+
+def test_the_windowed_search_finds_exactly_the_full_image_blobs():
+    """Specks, lines and clumps in the targets' colours (and shades outside them) scattered
+    over small images of every size, against the border too: :func:`detect_all` gives the
+    blobs of the full-image pipeline, bit for bit. OpenCV's ellipse fit perturbs degenerate
+    point sets with its random generator, seeded alike for both."""
+    rng = np.random.default_rng(0)
+    colours = [YELLOW, BLUE, (230, 30, 20), (200, 20, 120), (120, 110, 40)]
+    targets = [SIM_HAND, SIM_OBJECT, RED, ANY_SIZE]
+    found = 0
+    for trial in range(1500):
+        height, width = (int(n) for n in rng.integers(1, 48, size=2))
+        rgb = np.full((height, width, 3), GREY, np.uint8)
+        for _ in range(rng.integers(0, 7)):
+            size = int(rng.integers(1, 10))
+            ys, xs = np.nonzero(rng.random((size, size)) < rng.uniform(0.3, 1.0))
+            ys, xs = ys + rng.integers(-4, height), xs + rng.integers(-4, width)
+            inside = (ys >= 0) & (ys < height) & (xs >= 0) & (xs < width)
+            rgb[ys[inside], xs[inside]] = colours[rng.integers(len(colours))]
+        hsv = to_hsv(rgb)
+        cv2.setRNGSeed(trial)
+        expected = [detect(hsv, target) for target in targets]
+        cv2.setRNGSeed(trial)
+        assert detect_all(rgb, targets) == expected, (trial, height, width)
+        found += sum(blob is not None for blob in expected)
+    assert found > 900
 
 
 def test_hsv_ranges_parse_and_reject_nonsense():

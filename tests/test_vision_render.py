@@ -14,10 +14,14 @@ import pytest
 
 from components.history import JointHistory
 from components.vision.detection import (
+    AUTHORS_HAND,
+    AUTHORS_OBJECT,
     SIM_HAND,
     SIM_HAND_LEFT,
     SIM_OBJECT,
     colour_mask,
+    detect,
+    detect_all,
     is_whole,
     to_hsv,
 )
@@ -78,6 +82,33 @@ def assert_sweep_meets_the_accuracy_figures(renderer: TruthRenderer, scenes: int
 
 def test_sweep_of_poses_meets_the_accuracy_figures(renderer):
     assert_sweep_meets_the_accuracy_figures(renderer, 30, seed=11)
+
+
+def test_the_windowed_search_finds_exactly_the_full_image_blobs_on_renders(renderer):
+    """On renders of every kind of scene (targets whole, partly hidden by links or one
+    another, cut by the image border or out of view; both hands in view), at both camera
+    sizes: :func:`detect_all` gives the full-image pipeline's blobs, bit for bit, for the
+    simulator's targets and the authors' thresholds."""
+    targets = (SIM_HAND, SIM_HAND_LEFT, SIM_OBJECT, AUTHORS_HAND, AUTHORS_OBJECT)
+    rng = np.random.default_rng(17)
+    camera = renderer.spec.pinhole
+    scenes = [sample_scene(rng, MODEL, camera, margin=-30.0) for _ in range(24)]
+    scenes += [sample_clear_scene(rng, renderer, MODEL, **BOTH_HANDS)[0] for _ in range(4)]
+    big = TruthRenderer(MODEL, CameraSpec.named("640x480"))
+    seen = clipped = 0
+    try:
+        for scene in scenes:
+            for r in (renderer, big):
+                r.pose(scene)
+                for image in r.images().values():
+                    rgb = image.array()
+                    expected = [detect(to_hsv(rgb), target) for target in targets]
+                    assert detect_all(rgb, targets) == expected
+                    seen += sum(blob is not None for blob in expected)
+                    clipped += sum(blob is not None and blob.clipped for blob in expected)
+    finally:
+        big.close()
+    assert seen > 300 and clipped > 10
 
 
 def test_at_640x480_the_intrinsics_come_from_the_images():

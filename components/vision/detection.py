@@ -25,6 +25,27 @@ centre of pixel (row i, column j) is at (u, v) = (j + ½, i + ½). That is the c
 which a MuJoCo camera (and the ideal pinhole ``u = fx·X/Z + cx`` with cx = width/2) puts its
 principal point at the image centre; OpenCV's moments count pixel centres at integers, hence
 the ½ added below.
+
+:func:`detect` runs that pipeline on the whole image; :func:`detect_all`, which the service
+uses, gives exactly the same blobs and touches most pixels only once, to look for the targets'
+colours in every third row. Why nothing can be missed so (the cleaned mask and its contours are
+the full image's, bit for bit):
+
+- the opening keeps a pixel only if the raw (``inRange``) mask holds a whole kernel, a plus of
+  five pixels, within L1 distance 1 of it (the erosion treats pixels beyond the image border
+  as set); the closing adds pixels only within L1 distance 1 of the opened mask. A plus spans
+  three consecutive rows in its column and so has a pixel in a searched row, within 1 of its
+  centre; near the top or bottom border, where the plus may stick out of the image, the
+  searched rows are chosen to include row 0 or 1 and row H−2 or H−1. So every pixel of the
+  cleaned mask lies within L1 distance :data:`SEARCH_REACH` = 3 of a raw pixel in a searched
+  row: inside the *region*, the bounding box of those hits grown by 3 px;
+- a pixel of the cleaned mask depends only on the raw mask within L1 distance
+  :data:`MORPHOLOGY_REACH` = 4 (erosion, dilation, dilation, erosion, one pixel each). The
+  pipeline runs on the *window*, the region grown by 4 px (both cut at the image border,
+  where the window's border handling is the full image's), so it is exact in the region; the
+  mask is zeroed outside the region, where the full image's mask is zero as well. The window
+  then holds the whole image's mask, and its contours (found with the window's offset, in
+  image coordinates and in the same raster order) are the full image's.
 """
 
 from __future__ import annotations
@@ -131,22 +152,34 @@ def to_hsv(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
 
 
-def colour_mask(hsv: np.ndarray, ranges: Sequence[HsvRange]) -> np.ndarray:
-    """The cleaned binary mask (uint8, 0/255) of pixels inside any of ``ranges``."""
+def colour_hits(hsv: np.ndarray, ranges: Sequence[HsvRange]) -> np.ndarray:
+    """The raw binary mask (uint8, 0/255) of pixels inside any of ``ranges``."""
     mask = cv2.inRange(hsv, ranges[0].lower, ranges[0].upper)
     for r in ranges[1:]:
         mask |= cv2.inRange(hsv, r.lower, r.upper)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _KERNEL)
+    return mask
+
+
+def colour_mask(hsv: np.ndarray, ranges: Sequence[HsvRange]) -> np.ndarray:
+    """The cleaned binary mask (uint8, 0/255) of pixels inside any of ``ranges``."""
+    mask = cv2.morphologyEx(colour_hits(hsv, ranges), cv2.MORPH_OPEN, _KERNEL)
     return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _KERNEL)
 
 
-def largest_blob(mask: np.ndarray, min_area: float) -> Blob | None:
+def largest_blob(
+    mask: np.ndarray,
+    min_area: float,
+    origin: tuple[int, int] = (0, 0),
+    image_size: tuple[int, int] | None = None,
+) -> Blob | None:
     """The largest external contour of ``mask`` whose filled area is ≥ ``min_area`` px², or None.
 
     The centroid (m10/m00, m01/m00) is taken over the pixels of the filled contour, so holes
-    (highlights, a thin occluder crossing the blob) do not pull it.
+    (highlights, a thin occluder crossing the blob) do not pull it. ``mask`` may be a window
+    of the image: ``origin`` is its top-left pixel (x, y) in the image and ``image_size`` the
+    image's (width, height) (default: the mask is the whole image).
     """
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=origin)
     if not contours:
         return None
     best = max(contours, key=cv2.contourArea)
@@ -157,7 +190,7 @@ def largest_blob(mask: np.ndarray, min_area: float) -> Blob | None:
     area = m["m00"]
     if area < min_area:
         return None
-    height, width = mask.shape
+    width, height = image_size or mask.shape[::-1]
     _, enclosing = cv2.minEnclosingCircle(best)  # through pixel centres: ½ px inside the edge
     u, v = x + m["m10"] / area + 0.5, y + m["m01"] / area + 0.5
     return Blob(
@@ -194,3 +227,49 @@ def is_whole(blob: Blob, target: TargetColour) -> bool:
 def detect(hsv: np.ndarray, target: TargetColour) -> Blob | None:
     """The target's blob in an HSV image (see :func:`to_hsv`), or None when it is not seen."""
     return largest_blob(colour_mask(hsv, target.ranges), target.min_area)
+
+
+#: Every pixel of a cleaned mask lies within this L1 distance (px) of a raw-mask pixel in a
+#: searched row (see the module docstring).
+SEARCH_REACH = 3
+#: A pixel of a cleaned mask depends on the raw mask within this L1 distance (px): the four
+#: one-pixel steps of the opening and the closing.
+MORPHOLOGY_REACH = 4
+
+
+def search_rows(height: int) -> slice:
+    """The rows :func:`detect_all` looks at first: every third, from row 0 or 1 so that row 0
+    or 1 and row H−2 or H−1 are among them (a kernel centred on the top or bottom row has
+    pixels in those two rows only)."""
+    return slice(1 if height % 3 == 0 else 0, None, 3)
+
+
+def detect_all(rgb: np.ndarray, targets: Sequence[TargetColour]) -> list[Blob | None]:
+    """Each target's blob in an (H, W, 3) uint8 RGB image, or None: exactly
+    ``detect(to_hsv(rgb), target)`` for each, found by a search of every third row and the
+    pipeline run in a window around the hits only (the module docstring says why it is exact).
+    """
+    height, width = rgb.shape[:2]
+    rows = search_rows(height)
+    searched = to_hsv(rgb[rows])
+    blobs: list[Blob | None] = []
+    for target in targets:
+        hits = colour_hits(searched, target.ranges)
+        if not cv2.hasNonZero(hits):
+            blobs.append(None)
+            continue
+        x, k, w, n = cv2.boundingRect(hits)  # columns x..x+w-1, searched rows k..k+n-1
+        top, bottom = rows.start + 3 * k, rows.start + 3 * (k + n - 1)
+        # the region (where the cleaned mask can be set), then the window around it
+        rx0, ry0 = max(x - SEARCH_REACH, 0), max(top - SEARCH_REACH, 0)
+        rx1 = min(x + w - 1 + SEARCH_REACH, width - 1) + 1
+        ry1 = min(bottom + SEARCH_REACH, height - 1) + 1
+        wx0, wy0 = max(rx0 - MORPHOLOGY_REACH, 0), max(ry0 - MORPHOLOGY_REACH, 0)
+        wx1, wy1 = min(rx1 + MORPHOLOGY_REACH, width), min(ry1 + MORPHOLOGY_REACH, height)
+        mask = colour_mask(to_hsv(rgb[wy0:wy1, wx0:wx1]), target.ranges)
+        mask[: ry0 - wy0] = 0
+        mask[ry1 - wy0 :] = 0
+        mask[:, : rx0 - wx0] = 0
+        mask[:, rx1 - wx0 :] = 0
+        blobs.append(largest_blob(mask, target.min_area, (wx0, wy0), (width, height)))
+    return blobs

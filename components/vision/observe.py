@@ -29,7 +29,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from components.vision.detection import Blob, TargetColour, detect, is_whole, to_hsv
+from components.vision.detection import Blob, TargetColour, detect_all, is_whole
 from components.vision.sphere import ball_view
 from components.vision.stereo import StereoView, triangulate
 from components.vision.sync import ImagePair
@@ -100,10 +100,10 @@ class Observer:
             if image is None:
                 continue
             cameras[eye] = camera_of(image)
-            hsv = to_hsv(image.array())
+            blobs = detect_all(image.array(), self.targets)
             detections[eye] = {
-                target.name: self._eye_detection(image, cameras[eye], target, detect(hsv, target))
-                for target in self.targets
+                target.name: self._eye_detection(image, cameras[eye], target, blob)
+                for target, blob in zip(self.targets, blobs, strict=True)
             }
         view = None
         if q is not None and len(cameras) == 2:
