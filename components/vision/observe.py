@@ -23,6 +23,8 @@ eye only looks smaller there: when |ln(R_left / R_right)| exceeds the target's
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
@@ -43,14 +45,25 @@ DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
 
 def camera_of(image: Image) -> PinholeCamera:
     """The pinhole intrinsics an Image was taken with; ProtocolError if K is not one, or if
-    its distortion D has a length OpenCV cannot use."""
-    k = np.asarray(image.K).reshape(3, 3)
+    its distortion D has a length OpenCV cannot use. Checked once per distinct (size, K, D):
+    a camera sends the same ones with every image, and each image is checked twice (on
+    arrival and when its pair is processed)."""
+    D = None if image.D is None else tuple(image.D)
+    return _camera(image.width, image.height, tuple(image.K), D)
+
+
+@functools.lru_cache(maxsize=16)
+def _camera(
+    width: int, height: int, K: tuple[float, ...], D: tuple[float, ...] | None
+) -> PinholeCamera:
+    """:func:`camera_of` of an image's size, K and D (refusals are not cached)."""
+    k = np.asarray(K).reshape(3, 3)
     fx, fy = k[0, 0], k[1, 1]
     if not (fx > 0 and fy > 0) or np.any(k[[0, 1, 2, 2], [1, 0, 0, 1]] != 0) or k[2, 2] != 1:
-        raise ProtocolError(f"K: not a pinhole intrinsics matrix: {image.K}")
-    if image.D is not None and len(image.D) not in DISTORTION_LENGTHS:
-        raise ProtocolError(f"D: {len(image.D)} coefficients, expected 4, 5, 8, 12 or 14")
-    return PinholeCamera.from_matrix(image.width, image.height, image.K)
+        raise ProtocolError(f"K: not a pinhole intrinsics matrix: {list(K)}")
+    if D is not None and len(D) not in DISTORTION_LENGTHS:
+        raise ProtocolError(f"D: {len(D)} coefficients, expected 4, 5, 8, 12 or 14")
+    return PinholeCamera.from_matrix(width, height, K)
 
 
 def ideal_pixel(image: Image, camera: PinholeCamera, u: float, v: float) -> tuple[float, float]:
@@ -134,7 +147,7 @@ class Observer:
         if target.ball and whole:  # a partial blob's area says nothing of the ball's size
             ball = ball_view(camera, u, v, blob.area)
             u, v, sin_alpha = ball.u, ball.v, ball.sin_alpha
-        if not (np.isfinite(u) and np.isfinite(v)):  # K or D far from any real camera
+        if not (math.isfinite(u) and math.isfinite(v)):  # K or D far from any real camera
             raise ProtocolError(
                 f"K, D: the blob at ({blob.u:.1f}, {blob.v:.1f}) px maps to {u}, {v}"
             )

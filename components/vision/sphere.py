@@ -24,6 +24,7 @@ from the eye to the centre is the ball's radius, which both eyes must agree on.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,28 +41,34 @@ class BallView:
     sin_alpha: float
 
 
-def ball_view(camera: PinholeCamera, u: float, v: float, area_px: float, rounds: int = 4):
+def ball_view(
+    camera: PinholeCamera, u: float, v: float, area_px: float, rounds: int = 4
+) -> BallView:
     """The ball seen with silhouette centroid (u, v) and area (px²), both in the ideal pinhole
-    image of ``camera``: its centre's pixel and angular radius (:class:`BallView`)."""
-    x = np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy])
-    rho = float(np.hypot(*x))
+    image of ``camera``: its centre's pixel and angular radius (:class:`BallView`).
+
+    Scalar maths on Python floats (a few µs; numpy's per-call overhead was most of the cost):
+    the same IEEE operations in the same order, and numpy's hypot, which ``math.hypot`` does
+    not always match to the last bit."""
+    x, y = (u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy
+    rho = float(np.hypot(x, y))
     area = area_px / (camera.fx * camera.fy)
     if area <= 0.0:
         return BallView(u, v, 0.0)
     t = rho
-    sin2_alpha = area / np.pi  # on the axis: A = π tan²α ≈ π sin²α
+    sin2_alpha = area / math.pi  # on the axis: A = π tan²α ≈ π sin²α
     for _ in range(rounds):
         # θ from ρ given α: ρ = 2t / (2cos²α − 2sin²α·t²), solved for t without cancellation
         a, b = 2.0 * (1.0 - sin2_alpha), 2.0 * sin2_alpha
-        t = rho * a / (1.0 + np.sqrt(1.0 + rho * rho * a * b))
+        t = rho * a / (1.0 + math.sqrt(1.0 + rho * rho * a * b))
         # α from A given θ: sin²α = (A/π)(cos²θ − sin²α)^{3/2} / cos α, a contraction
         cos2_theta = 1.0 / (1.0 + t * t)
         for _ in range(3):
             gap = max(cos2_theta - sin2_alpha, 1e-12)
-            sin2_alpha = area / np.pi * gap**1.5 / np.sqrt(1.0 - sin2_alpha)
-    centre = x * (t / rho) if rho > 0.0 else x
+            sin2_alpha = area / math.pi * gap**1.5 / math.sqrt(1.0 - sin2_alpha)
+    scale = t / rho if rho > 0.0 else 1.0
     return BallView(
-        float(camera.fx * centre[0] + camera.cx),
-        float(camera.fy * centre[1] + camera.cy),
-        float(np.sqrt(sin2_alpha)),
+        float(camera.fx * (x * scale) + camera.cx),
+        float(camera.fy * (y * scale) + camera.cy),
+        math.sqrt(sin2_alpha),
     )
