@@ -42,14 +42,15 @@ the full image's, bit for bit):
 - a pixel of the cleaned mask depends only on the raw mask within L1 distance
   :data:`MORPHOLOGY_REACH` = 4 (erosion, dilation, dilation, erosion, one pixel each). The
   pipeline runs on the *window*, the region grown by 4 px (both cut at the image border,
-  where the window's border handling is the full image's), so it is exact in the region; the
-  mask is zeroed outside the region, where the full image's mask is zero as well. The window
-  then holds the whole image's mask, and its contours (found with the window's offset, in
+  where the window's border handling is the full image's), so it is exact in the region.
+  Outside the region the full image's mask is zero, and ``findContours`` takes what lies
+  beyond an image's edge for background: the region's contours (found with its offset, in
   image coordinates and in the same raster order) are the full image's.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -248,28 +249,41 @@ def detect_all(rgb: np.ndarray, targets: Sequence[TargetColour]) -> list[Blob | 
     """Each target's blob in an (H, W, 3) uint8 RGB image, or None: exactly
     ``detect(to_hsv(rgb), target)`` for each, found by a search of every third row and the
     pipeline run in a window around the hits only (the module docstring says why it is exact).
-    """
+
+    The search first bounds the pixels inside the box spanning every range of every target (one
+    ``inRange``; the scene's greys and skin are outside it), then each target's hits within
+    those bounds."""
     height, width = rgb.shape[:2]
     rows = search_rows(height)
     searched = to_hsv(rgb[rows])
+    x, k, w, n = cv2.boundingRect(cv2.inRange(searched, *_hull(tuple(targets))))
+    if not w:
+        return [None] * len(targets)
+    near = searched[k : k + n, x : x + w]
     blobs: list[Blob | None] = []
     for target in targets:
-        hits = colour_hits(searched, target.ranges)
-        if not cv2.hasNonZero(hits):
+        # columns x + dx … x + dx + dw − 1 and searched rows k + dk … k + dk + dn − 1
+        dx, dk, dw, dn = cv2.boundingRect(colour_hits(near, target.ranges))
+        if not dw:
             blobs.append(None)
             continue
-        x, k, w, n = cv2.boundingRect(hits)  # columns x..x+w-1, searched rows k..k+n-1
-        top, bottom = rows.start + 3 * k, rows.start + 3 * (k + n - 1)
+        top, bottom = rows.start + 3 * (k + dk), rows.start + 3 * (k + dk + dn - 1)
         # the region (where the cleaned mask can be set), then the window around it
-        rx0, ry0 = max(x - SEARCH_REACH, 0), max(top - SEARCH_REACH, 0)
-        rx1 = min(x + w - 1 + SEARCH_REACH, width - 1) + 1
+        rx0, ry0 = max(x + dx - SEARCH_REACH, 0), max(top - SEARCH_REACH, 0)
+        rx1 = min(x + dx + dw - 1 + SEARCH_REACH, width - 1) + 1
         ry1 = min(bottom + SEARCH_REACH, height - 1) + 1
         wx0, wy0 = max(rx0 - MORPHOLOGY_REACH, 0), max(ry0 - MORPHOLOGY_REACH, 0)
         wx1, wy1 = min(rx1 + MORPHOLOGY_REACH, width), min(ry1 + MORPHOLOGY_REACH, height)
         mask = colour_mask(to_hsv(rgb[wy0:wy1, wx0:wx1]), target.ranges)
-        mask[: ry0 - wy0] = 0
-        mask[ry1 - wy0 :] = 0
-        mask[:, : rx0 - wx0] = 0
-        mask[:, rx1 - wx0 :] = 0
-        blobs.append(largest_blob(mask, target.min_area, (wx0, wy0), (width, height)))
+        region = mask[ry0 - wy0 : ry1 - wy0, rx0 - wx0 : rx1 - wx0]
+        blobs.append(largest_blob(region, target.min_area, (rx0, ry0), (width, height)))
     return blobs
+
+
+@functools.lru_cache(maxsize=8)
+def _hull(targets: tuple[TargetColour, ...]) -> tuple[HsvTriple, HsvTriple]:
+    """The smallest HSV box holding every range of ``targets`` (lower, upper)."""
+    ranges = [r for target in targets for r in target.ranges]
+    lower = tuple(min(r.lower[i] for r in ranges) for i in range(3))
+    upper = tuple(max(r.upper[i] for r in ranges) for i in range(3))
+    return lower, upper  # type: ignore[return-value]
