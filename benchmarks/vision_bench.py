@@ -1,9 +1,17 @@
 """Vision service figures: processing time, latency on the wire, and the accuracy sweep.
 
     MUJOCO_GL=egl .venv/bin/python -m benchmarks.vision_bench [--scenes 200] [--no-live]
+        [--cpu-only]
 
+0. CPU per image pair of the service process (the issue's budget: ≤ 1 ms at 320×240 with
+   every target on): a router and ``aicub vision`` as processes, this process publishing
+   rendered pairs at 30 Hz with head and torso states at 100 Hz over the bus, as the robot
+   server does; utime + stime of the whole vision process over its pairs processed, the
+   median of ``--cpu-repeats`` runs, with the share of its threads.
 1. Processing time of one 320×240 (and 640×480) pair in-process: detection of every target
-   the service runs (hand, hand_left, object) in both eyes and triangulation.
+   the service runs (hand, hand_left, object) in both eyes and triangulation, as thread CPU
+   time, back to back and paced at 30 Hz (each pair then starts on cold caches, as in the
+   service).
 2. Accuracy sweep on MuJoCo renders of the simulator's robot (zero discrepancy), in-process,
    with every target the service runs: random arm and head poses with the hand marker and the
    object in view at 0.25–0.5 m, sampled until ``--scenes`` of them are clear (nothing in front
@@ -23,10 +31,12 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,14 +45,15 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from components.history import JointHistory
 from components.vision.observe import Observer
-from components.vision.service import SIM_TARGETS
+from components.vision.service import EYE_PARTS, SIM_TARGETS
 from components.vision.sync import ImagePair
 from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys
+from protocols.bus import Bus
 from protocols.joints import PARTS
 from protocols.keys import VISION_RPC
-from protocols.messages import JointCommand, JointState, Observation
+from protocols.messages import Image, JointCommand, JointState, Observation
 from protocols.rpc import encode_request
 from robot_sim.mjcf import CameraSpec
 from support.evaluation import (
@@ -85,22 +96,153 @@ HEADER = (
 )
 
 
-def processing_time(size: str, pairs: int) -> tuple[float, float]:
-    """Median and p95 (ms) of Observer.observe on rendered pairs of one camera size."""
+def rendered_scenes(size: str, n: int, seed: int) -> list[tuple[Scene, dict[str, Image]]]:
+    """``n`` clear scenes (the hand marker and the object in view) and their image pairs."""
     renderer = TruthRenderer(MODEL, CameraSpec.named(size))
-    rng = np.random.default_rng(0)
-    scene, _ = sample_clear_scene(rng, renderer, MODEL)
-    images = renderer.images()
+    rng = np.random.default_rng(seed)
+    scenes = []
+    for _ in range(n):
+        scene, _ = sample_clear_scene(rng, renderer, MODEL)
+        scenes.append((scene, renderer.images()))
     renderer.close()
-    pair = ImagePair(0.0, images["left"], images["right"])
+    return scenes
+
+
+def processing_time(size: str, pairs: int, period: float) -> tuple[float, float]:
+    """Median and p95 (ms) of the thread CPU time of Observer.observe on rendered pairs of one
+    camera size, one every ``period`` s (0: back to back)."""
+    scenes = rendered_scenes(size, 8, seed=0)
     observer = service_observer()
     times = []
-    for _ in range(pairs):
-        start = time.perf_counter()
+    for k in range(pairs):
+        scene, images = scenes[k % len(scenes)]
+        pair = ImagePair(0.0, images["left"], images["right"])
+        time.sleep(period)
+        start = time.thread_time()
         observer.observe(pair, scene.q)
-        times.append(time.perf_counter() - start)
+        times.append(time.thread_time() - start)
     ms = np.array(times) * 1e3
     return float(np.median(ms)), float(np.percentile(ms, 95))
+
+
+class PairPublisher:
+    """Plays the robot server's part for the vision service: the image pairs of ``scenes`` in
+    turn at 30 Hz of sim time and head and torso states at 100 Hz (each scene's joints), in
+    real time, on a sim time that runs on across :meth:`run` calls."""
+
+    def __init__(self, bus: Bus, scenes: list[tuple[Scene, dict[str, Image]]]) -> None:
+        self.bus = bus
+        self.scenes = scenes
+        self.sim_t = 0.0
+        self.states = 0
+        self.pairs = 0  # the next pair's number (its sim time × 30)
+        self.published = 0
+
+    def run(self, seconds: float, images: bool = True) -> None:
+        """Publish for ``seconds`` (states only when ``images`` is false)."""
+        origin = time.monotonic() - self.sim_t
+        end = self.sim_t + seconds
+        self.pairs = max(self.pairs, math.ceil(self.sim_t * 30.0))
+        while (now := time.monotonic() - origin) < end:
+            t_state, t_pair = self.states / 100.0, self.pairs / 30.0
+            if now >= t_state:
+                scene, _ = self.scenes[round(t_state * 30.0) % len(self.scenes)]
+                self._publish_states(t_state, scene.q)
+                self.states += 1
+            elif images and now >= t_pair:
+                _, pair = self.scenes[self.pairs % len(self.scenes)]
+                for eye, image in pair.items():
+                    retimed = replace(image, t=round(t_pair, 6), seq=self.pairs)
+                    self.bus.publish(keys.camera(keys.DEFAULT_ROBOT, eye), retimed)
+                self.pairs += 1
+                self.published += 1
+            else:
+                time.sleep(max(0.0, min(t_state, t_pair if images else end) - now))
+        self.sim_t = end
+
+    def _publish_states(self, t: float, q: dict[str, float]) -> None:
+        for part in EYE_PARTS:
+            names = list(PARTS[part])
+            position = [q.get(f"{part}/{n}", 0.0) for n in names]
+            state = JointState(round(t, 6), self.states, names, position, [0.0] * len(names))
+            self.bus.publish(keys.state(keys.DEFAULT_ROBOT, part), state)
+
+
+#: How :func:`thread_cpu` groups a process's threads.
+THREAD_KINDS = ("worker (main thread)", "callback threads (Python)", "zenoh runtime threads")
+
+
+def thread_cpu(pid: int) -> dict[str, float]:
+    """CPU time (s) of each of a process's threads by kind: its main thread (the vision
+    worker), the others named ``python`` (zenoh's callback threads, which decode, validate
+    and pair; OpenCV's and OpenBLAS's pools), and zenoh's runtime threads (rx, tx, app, …)."""
+    out = dict.fromkeys(THREAD_KINDS, 0.0)
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+        except OSError:  # the thread ended meanwhile
+            continue
+        name, fields = stat[stat.index("(") + 1 : stat.rindex(")")], stat.split(")")[-1].split()
+        kind = THREAD_KINDS[0] if int(tid) == pid else THREAD_KINDS[1 if name == "python" else 2]
+        out[kind] += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return out
+
+
+def service_cpu(seconds: float, repeats: int) -> float:
+    """Print the vision service's CPU per pair (the median of ``repeats`` runs of ``seconds``)
+    and its parts; returns the median (ms)."""
+    from deploy.harness import RouterStack, cpu_seconds
+
+    scenes = rendered_scenes("320x240", 12, seed=3)
+    per_pair, idle, states_only = [], [], []
+    threads = {kind: [] for kind in THREAD_KINDS}
+    with tempfile.TemporaryDirectory() as logs:
+        stack = RouterStack(Path(logs))
+        try:
+            stack.start("vision", ["vision", "--stats-interval", "3600"])
+            stack.wait_alive("vision")
+            pid = stack.procs["vision"].pid
+            bus = stack.bus()
+            publisher = PairPublisher(bus, scenes)
+            publisher.run(2.0)  # warm-up: first pairs, imports, caches
+            for _ in range(repeats):
+                cpu = cpu_seconds(pid)
+                time.sleep(2.0)
+                idle.append((cpu_seconds(pid) - cpu) / 2.0)
+                cpu = cpu_seconds(pid)
+                publisher.run(2.0, images=False)
+                states_only.append((cpu_seconds(pid) - cpu) / 2.0)
+                cpu, parts = cpu_seconds(pid), thread_cpu(pid)
+                pairs = bus.call(VISION_RPC, encode_request("info"))["pairs"]
+                publisher.run(seconds)
+                time.sleep(0.2)  # the last pair processed
+                pairs = bus.call(VISION_RPC, encode_request("info"))["pairs"] - pairs
+                per_pair.append((cpu_seconds(pid) - cpu) / pairs)
+                for kind, used in thread_cpu(pid).items():
+                    threads[kind].append((used - parts[kind]) / pairs)
+            stats = bus.call(VISION_RPC, encode_request("info"))
+        finally:
+            stack.close()
+    median = float(np.median(per_pair)) * 1e3
+    print(
+        "\n## CPU of the service process (router + aicub vision, 320×240 pairs at 30 Hz and "
+        "head/torso states at 100 Hz published over the bus, every target on)\n"
+    )
+    print(f"CPU per pair in the service: {median:.2f} ms (target ≤ 1 ms)")
+    runs = ", ".join(f"{1e3 * x:.2f}" for x in per_pair)
+    print(f"  runs of {seconds:g} s: {runs} ms per pair")
+    for kind, values in threads.items():
+        print(f"  {kind}: {1e3 * float(np.median(values)):.2f} ms per pair")
+    print(
+        f"  idle: {1e3 * float(np.median(idle)):.1f} ms of CPU per s; states alone (200 messages "
+        f"per s, no images): {1e3 * float(np.median(states_only)):.1f} ms per s"
+    )
+    print(
+        f"  pairs {stats['pairs']} of {publisher.published} sent, dropped while busy "
+        f"{stats['dropped_busy']}, stale {stats['stale_images']}, unmatched "
+        f"{stats['unmatched_images']}, rays missed {stats['rays_missed']}"
+    )
+    return median
 
 
 def moving_head_q(scene: Scene, t_image: float, speed: float) -> dict[str, float]:
@@ -358,7 +500,14 @@ def main() -> int:
     )
     parser.add_argument("--live-poses", type=int, default=5)
     parser.add_argument("--live-seconds", type=float, default=5.0, help="sim s of static poses")
-    parser.add_argument("--no-live", action="store_true", help="skip the multi-process part")
+    parser.add_argument(
+        "--no-live", action="store_true", help="skip the multi-process parts (0 and 3)"
+    )
+    parser.add_argument(
+        "--cpu-only", action="store_true", help="the service's CPU and processing time only"
+    )
+    parser.add_argument("--cpu-seconds", type=float, default=10.0, help="s of pairs per run")
+    parser.add_argument("--cpu-repeats", type=int, default=3, help="runs (their median)")
     parser.add_argument(
         "--discrepancy",
         default="none",
@@ -366,12 +515,18 @@ def main() -> int:
     )
     args = parser.parse_args()
 
+    if not args.no_live:
+        service_cpu(args.cpu_seconds, args.cpu_repeats)
     print(
-        "## Processing time per image pair (in-process, every target of the service, both eyes)\n"
+        "\n## Processing time per image pair (in-process thread CPU, every target of the "
+        "service, both eyes)\n"
     )
     for size in ("320x240", "640x480"):
-        median, p95 = processing_time(size, 300)
-        print(f"{size}: median {median:.2f} ms, p95 {p95:.2f} ms")
+        for period, label in ((0.0, "back to back"), (1.0 / 30.0, "one every 33 ms")):
+            median, p95 = processing_time(size, 150, period)
+            print(f"{size}, {label}: median {median:.2f} ms, p95 {p95:.2f} ms")
+    if args.cpu_only:
+        return 0
     sweep(args.scenes, args.seed)
     both_hands(args.both_hands_scenes, args.seed)
     if not args.no_live:
