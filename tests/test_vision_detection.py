@@ -174,6 +174,7 @@ def test_the_windowed_search_finds_exactly_the_full_image_blobs():
         assert detect_all(rgb, targets) == expected, (trial, height, width)
         found += sum(blob is not None for blob in expected)
     assert found > 900
+    assert detect_all(canvas(), []) == []
 
 
 def test_hsv_ranges_parse_and_reject_nonsense():

@@ -251,8 +251,10 @@ def detect_all(rgb: np.ndarray, targets: Sequence[TargetColour]) -> list[Blob | 
     pipeline run in a window around the hits only (the module docstring says why it is exact).
 
     The search first bounds the pixels inside the box spanning every range of every target (one
-    ``inRange``; the scene's greys and skin are outside it), then each target's hits within
-    those bounds."""
+    ``inRange``: most of an image is in none of the targets' colours), then each target's hits
+    within those bounds."""
+    if not targets:
+        return []
     height, width = rgb.shape[:2]
     rows = search_rows(height)
     searched = to_hsv(rgb[rows])
@@ -270,8 +272,8 @@ def detect_all(rgb: np.ndarray, targets: Sequence[TargetColour]) -> list[Blob | 
         top, bottom = rows.start + 3 * (k + dk), rows.start + 3 * (k + dk + dn - 1)
         # the region (where the cleaned mask can be set), then the window around it
         rx0, ry0 = max(x + dx - SEARCH_REACH, 0), max(top - SEARCH_REACH, 0)
-        rx1 = min(x + dx + dw - 1 + SEARCH_REACH, width - 1) + 1
-        ry1 = min(bottom + SEARCH_REACH, height - 1) + 1
+        rx1 = min(x + dx + dw + SEARCH_REACH, width)
+        ry1 = min(bottom + 1 + SEARCH_REACH, height)
         wx0, wy0 = max(rx0 - MORPHOLOGY_REACH, 0), max(ry0 - MORPHOLOGY_REACH, 0)
         wx1, wy1 = min(rx1 + MORPHOLOGY_REACH, width), min(ry1 + MORPHOLOGY_REACH, height)
         mask = colour_mask(to_hsv(rgb[wy0:wy1, wx0:wx1]), target.ranges)
