@@ -286,6 +286,7 @@ def detect_all(rgb: np.ndarray, targets: Sequence[TargetColour]) -> list[Blob | 
 def _hull(targets: tuple[TargetColour, ...]) -> tuple[HsvTriple, HsvTriple]:
     """The smallest HSV box holding every range of ``targets`` (lower, upper)."""
     ranges = [r for target in targets for r in target.ranges]
-    lower = tuple(min(r.lower[i] for r in ranges) for i in range(3))
-    upper = tuple(max(r.upper[i] for r in ranges) for i in range(3))
-    return lower, upper  # type: ignore[return-value]
+    h, s, v = zip(*(r.lower for r in ranges), strict=True)
+    lower = (min(h), min(s), min(v))
+    h, s, v = zip(*(r.upper for r in ranges), strict=True)
+    return lower, (max(h), max(s), max(v))
