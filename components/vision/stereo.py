@@ -26,8 +26,9 @@ from kinematics import ICubModel, PinholeCamera
 
 def projection_matrix(camera: PinholeCamera, camera_pose: np.ndarray) -> np.ndarray:
     """The 3×4 matrix K·[Rᵀ | −Rᵀ·o] of a camera at root-frame pose ``camera_pose`` (4×4)."""
-    R, o = camera_pose[:3, :3], camera_pose[:3, 3]
-    return camera.matrix @ np.hstack([R.T, (-R.T @ o)[:, None]])
+    rotation = camera_pose[:3, :3].T
+    translation = -rotation @ camera_pose[:3, 3]
+    return camera.matrix @ np.concatenate((rotation, translation[:, None]), axis=1)
 
 
 @dataclass(frozen=True)
