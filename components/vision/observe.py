@@ -23,13 +23,15 @@ eye only looks smaller there: when |ln(R_left / R_right)| exceeds the target's
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
-from components.vision.detection import Blob, TargetColour, detect, is_whole, to_hsv
+from components.vision.detection import Blob, TargetColour, detect_all, is_whole
 from components.vision.sphere import ball_view
 from components.vision.stereo import StereoView, triangulate
 from components.vision.sync import ImagePair
@@ -43,14 +45,25 @@ DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
 
 def camera_of(image: Image) -> PinholeCamera:
     """The pinhole intrinsics an Image was taken with; ProtocolError if K is not one, or if
-    its distortion D has a length OpenCV cannot use."""
-    k = np.asarray(image.K).reshape(3, 3)
+    its distortion D has a length OpenCV cannot use. Checked once per distinct (size, K, D):
+    a camera sends the same ones with every image, and each image is checked twice (on
+    arrival and when its pair is processed)."""
+    D = None if image.D is None else tuple(image.D)
+    return _camera(image.width, image.height, tuple(image.K), D)
+
+
+@functools.lru_cache(maxsize=16)
+def _camera(
+    width: int, height: int, K: tuple[float, ...], D: tuple[float, ...] | None
+) -> PinholeCamera:
+    """:func:`camera_of` of an image's size, K and D (refusals are not cached)."""
+    k = np.asarray(K).reshape(3, 3)
     fx, fy = k[0, 0], k[1, 1]
     if not (fx > 0 and fy > 0) or np.any(k[[0, 1, 2, 2], [1, 0, 0, 1]] != 0) or k[2, 2] != 1:
-        raise ProtocolError(f"K: not a pinhole intrinsics matrix: {image.K}")
-    if image.D is not None and len(image.D) not in DISTORTION_LENGTHS:
-        raise ProtocolError(f"D: {len(image.D)} coefficients, expected 4, 5, 8, 12 or 14")
-    return PinholeCamera.from_matrix(image.width, image.height, image.K)
+        raise ProtocolError(f"K: not a pinhole intrinsics matrix: {list(K)}")
+    if D is not None and len(D) not in DISTORTION_LENGTHS:
+        raise ProtocolError(f"D: {len(D)} coefficients, expected 4, 5, 8, 12 or 14")
+    return PinholeCamera.from_matrix(width, height, K)
 
 
 def ideal_pixel(image: Image, camera: PinholeCamera, u: float, v: float) -> tuple[float, float]:
@@ -100,10 +113,10 @@ class Observer:
             if image is None:
                 continue
             cameras[eye] = camera_of(image)
-            hsv = to_hsv(image.array())
+            blobs = detect_all(image.array(), self.targets)
             detections[eye] = {
-                target.name: self._eye_detection(image, cameras[eye], target, detect(hsv, target))
-                for target in self.targets
+                target.name: self._eye_detection(image, cameras[eye], target, blob)
+                for target, blob in zip(self.targets, blobs, strict=True)
             }
         view = None
         if q is not None and len(cameras) == 2:
@@ -134,7 +147,7 @@ class Observer:
         if target.ball and whole:  # a partial blob's area says nothing of the ball's size
             ball = ball_view(camera, u, v, blob.area)
             u, v, sin_alpha = ball.u, ball.v, ball.sin_alpha
-        if not (np.isfinite(u) and np.isfinite(v)):  # K or D far from any real camera
+        if not (math.isfinite(u) and math.isfinite(v)):  # K or D far from any real camera
             raise ProtocolError(
                 f"K, D: the blob at ({blob.u:.1f}, {blob.v:.1f}) px maps to {u}, {v}"
             )
