@@ -219,6 +219,7 @@ def test_intrinsics_that_are_not_a_pinhole_are_refused():
     good = ICUB_SIM_CAMERA.matrix.flatten().tolist()
     assert camera_of(_image(good)).fx == pytest.approx(257.34, abs=0.01)
     skewed = [good[0], 0.5, *good[2:]]
-    for bad in ([0.0, *good[1:]], skewed, [*good[:6], 0.0, 1.0, 1.0], [*good[:8], 2.0]):
+    tiny = [1e-300, *good[1:4], 1e-300, *good[5:]]  # its fx·fy underflows to 0
+    for bad in ([0.0, *good[1:]], skewed, [*good[:6], 0.0, 1.0, 1.0], [*good[:8], 2.0], tiny):
         with pytest.raises(ProtocolError, match="K"):
             camera_of(_image(bad))

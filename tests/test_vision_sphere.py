@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from components.vision.sphere import BallView, ball_view
@@ -62,3 +64,12 @@ def test_on_the_axis_nothing_moves():
     assert np.allclose((ball.u, ball.v), (CAMERA.cx, CAMERA.cy), atol=1e-6)
     assert np.isclose(ball.sin_alpha, 0.02 / 0.3, rtol=1e-4)
     assert ball_view(CAMERA, 10.0, 20.0, 0.0) == BallView(10.0, 20.0, 0.0)
+
+
+def test_figures_no_ball_could_give_come_out_nan_not_an_exception():
+    """A camera of absurd focal length (a decodable Image may carry any K) makes the ball's
+    area larger than the whole view: its figures are NaN, as numpy's were, and the caller's
+    checks refuse them; nothing raises."""
+    absurd = dataclasses.replace(ICUB_SIM_CAMERA, fx=1e-150, fy=1e-150)
+    seen = ball_view(absurd, 200.0, 100.0, 50.0)
+    assert np.isnan(seen.sin_alpha)

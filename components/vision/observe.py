@@ -43,6 +43,11 @@ from protocols.messages import EyeDetection, Image, Observation
 DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
 
 
+#: The least focal length (px) a K may give: real cameras have hundreds; below this the
+#: intrinsics are garbage, and the ball's maths on them (area / (fx·fy)) would underflow.
+MIN_FOCAL_PX = 1e-3
+
+
 def camera_of(image: Image) -> PinholeCamera:
     """The pinhole intrinsics an Image was taken with; ProtocolError if K is not one, or if
     its distortion D has a length OpenCV cannot use. Checked once per distinct (size, K, D):
@@ -59,7 +64,8 @@ def _camera(
     """:func:`camera_of` of an image's size, K and D (refusals are not cached)."""
     k = np.asarray(K).reshape(3, 3)
     fx, fy = k[0, 0], k[1, 1]
-    if not (fx > 0 and fy > 0) or np.any(k[[0, 1, 2, 2], [1, 0, 0, 1]] != 0) or k[2, 2] != 1:
+    focal = fx >= MIN_FOCAL_PX and fy >= MIN_FOCAL_PX
+    if not focal or np.any(k[[0, 1, 2, 2], [1, 0, 0, 1]] != 0) or k[2, 2] != 1:
         raise ProtocolError(f"K: not a pinhole intrinsics matrix: {list(K)}")
     if D is not None and len(D) not in DISTORTION_LENGTHS:
         raise ProtocolError(f"D: {len(D)} coefficients, expected 4, 5, 8, 12 or 14")

@@ -48,8 +48,8 @@ def ball_view(
     image of ``camera``: its centre's pixel and angular radius (:class:`BallView`).
 
     Scalar maths on Python floats (a few µs; numpy's per-call overhead was most of the cost):
-    the same IEEE operations in the same order, and numpy's hypot, which ``math.hypot`` does
-    not always match to the last bit."""
+    the same IEEE operations in the same order, numpy's hypot, which ``math.hypot`` does not
+    always match to the last bit, and numpy's NaN for the root of a negative number."""
     x, y = (u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy
     rho = float(np.hypot(x, y))
     area = area_px / (camera.fx * camera.fy)
@@ -60,15 +60,21 @@ def ball_view(
     for _ in range(rounds):
         # θ from ρ given α: ρ = 2t / (2cos²α − 2sin²α·t²), solved for t without cancellation
         a, b = 2.0 * (1.0 - sin2_alpha), 2.0 * sin2_alpha
-        t = rho * a / (1.0 + math.sqrt(1.0 + rho * rho * a * b))
+        t = rho * a / (1.0 + _sqrt(1.0 + rho * rho * a * b))
         # α from A given θ: sin²α = (A/π)(cos²θ − sin²α)^{3/2} / cos α, a contraction
         cos2_theta = 1.0 / (1.0 + t * t)
         for _ in range(3):
             gap = max(cos2_theta - sin2_alpha, 1e-12)
-            sin2_alpha = area / math.pi * gap**1.5 / math.sqrt(1.0 - sin2_alpha)
+            sin2_alpha = area / math.pi * gap**1.5 / _sqrt(1.0 - sin2_alpha)
     scale = t / rho if rho > 0.0 else 1.0
     return BallView(
         float(camera.fx * (x * scale) + camera.cx),
         float(camera.fy * (y * scale) + camera.cy),
-        math.sqrt(sin2_alpha),
+        _sqrt(sin2_alpha),
     )
+
+
+def _sqrt(x: float) -> float:
+    """√x, and NaN below 0 as numpy's: figures no ball could give (a camera of absurd focal
+    length, say) come out NaN, which the observation's checks refuse, instead of raising."""
+    return math.sqrt(x) if x >= 0.0 else math.nan
