@@ -168,15 +168,6 @@ def _is_optional(tp: Any) -> tuple[bool, Any]:
     return False, tp
 
 
-def _number(value: Any, path: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProtocolError(f"{path}: expected a number, got {_kind(value)}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise ProtocolError(f"{path}: not finite ({value})")
-    return x
-
-
 #: What a value must be, as said in an error (``got`` follows).
 _EXPECTED = {bool: "true or false", int: "an integer", str: "a string", bytes: "bytes"}
 
@@ -312,7 +303,7 @@ def _list_of(item: Any, length: int | None) -> Decoder:
         if length is not None and len(value) != length:
             raise ProtocolError(f"{path}: expected {length} items, got {len(value)}")
         if good_as_is is not None and good_as_is(value):
-            return value
+            return list(value)  # the record's own list, as the item-by-item way gives
         return _each(check, value, path)
 
     return check_list
@@ -357,7 +348,7 @@ def _record_decoder(cls: type[M]) -> Callable[[Any, str], M]:
 
 
 def _compile_record(cls: type[M]) -> Callable[[Any, str], M]:
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     fields = [
         (_wire_name(f), f.name, f.default, decoder(hints[f.name], f.metadata))
         for f in dataclasses.fields(cls)
@@ -391,7 +382,7 @@ def _compile_record(cls: type[M]) -> Callable[[Any, str], M]:
 def _layout(cls: type) -> tuple[tuple[str, str, Callable[[Any], Any]], ...]:
     found = _LAYOUTS.get(cls)
     if found is None:
-        hints = typing.get_type_hints(cls)
+        hints = _hints(cls)
         found = _LAYOUTS[cls] = tuple(
             (_wire_name(f), f.name, _as_data if _may_hold_record(hints[f.name]) else _as_is)
             for f in dataclasses.fields(cls)

@@ -21,6 +21,7 @@ from components.active_inference.numerics import (
     pseudo_inverse,
     pseudo_inverse_times,
     resolved_pull,
+    scale_to_limit,
 )
 from components.arm.controller import ActiveInferenceArm
 from kinematics import nominal_model
@@ -277,3 +278,11 @@ def test_head_attractor_vanishes_at_the_image_centre_and_points_there():
     # The pull moves the pixel straight towards the centre (J f = ρ₄ (c − y)).
     f = model.attractor(head_mu(), SEED_POSE, off)
     np.testing.assert_allclose(jac @ f, 2.0 * (ICUB_SIM_CAMERA.centre - pixel), rtol=1e-9)
+
+
+def test_scale_to_limit_keeps_the_direction_and_spreads_a_nan():
+    np.testing.assert_allclose(scale_to_limit(np.array([0.4, -0.2]), 0.1), [0.1, -0.05])
+    small = np.array([0.05, -0.02])
+    assert scale_to_limit(small, 0.1) is small and scale_to_limit(small, None) is small
+    for bad in ([5.0, np.nan], [np.nan, 5.0]):  # wherever it is: all NaN, as numpy's max gave
+        assert np.isnan(scale_to_limit(np.array(bad), 1.0)).all()

@@ -51,20 +51,38 @@ def state(part: str, t: float, position: dict[str, float] | None = None) -> Join
 
 
 def feed(loop: ControlLoop, t: float, parts=("torso", "head"), head=HEAD) -> Inputs | None:
-    """One state per part at sim time ``t`` (s); the loop steps after each, as ``run`` wakes."""
+    """One state per part at sim time ``t`` (s); the loop steps only when a state woke it,
+    as ``run`` does (its timed waits aside)."""
     due = None
     for part in parts:
+        woken = loop.wakeups
         loop._on_state(part, state(part, t, head if part == "head" else None))
         inputs = loop._due_inputs()
+        assert (inputs is not None) == (loop.wakeups > woken)  # woken exactly for a tick
         if inputs is not None:
             loop.controller.update(inputs)
             due = inputs
     return due
 
 
+class CountingLoop(ControlLoop):
+    """The loop, counting how often a state wakes it."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.wakeups = 0
+        notify = self._cond.notify
+
+        def counted(n: int = 1) -> None:
+            self.wakeups += 1
+            notify(n)
+
+        self._cond.notify = counted
+
+
 def new_loop() -> tuple[ControlLoop, RecordingHead]:
     controller = RecordingHead()
-    return ControlLoop(None, controller, "head"), controller
+    return CountingLoop(None, controller, "head"), controller
 
 
 def at_100_hz(start: float, stop: float) -> list[float]:
@@ -79,6 +97,10 @@ def test_ticks_every_period_of_sim_time_at_100_hz_states():
     np.testing.assert_allclose(ctl.ticks, np.arange(5.0, 6.0 + 1e-9, 0.02), atol=1e-9)
     np.testing.assert_allclose(ctl.steps[1:], 0.02, atol=1e-9)  # the first: its own period
     assert loop.restarts == 0
+    assert loop.wakeups == len(ctl.ticks)  # one wakeup a tick, not one a state
+    # The encoders it keeps for the ticks' observations are those of the ticks' times.
+    history = loop._history._series["head"].times
+    np.testing.assert_allclose(history, ctl.ticks[-len(history) :], atol=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -73,3 +73,12 @@ def test_figures_no_ball_could_give_come_out_nan_not_an_exception():
     absurd = dataclasses.replace(ICUB_SIM_CAMERA, fx=1e-150, fy=1e-150)
     seen = ball_view(absurd, 200.0, 100.0, 50.0)
     assert np.isnan(seen.sin_alpha)
+
+
+def test_a_ball_as_wide_as_the_view_gives_nan_on_python_floats_too():
+    """sin²α reaching exactly 1 (a focal length near 1 px) divides by √0: inf then NaN, as
+    numpy gave, with the camera's figures as Python floats, not an exception."""
+    f = 0.7978845608028654
+    camera = dataclasses.replace(ICUB_SIM_CAMERA, fx=f, fy=f, cx=160.0, cy=120.0)
+    assert type(camera.fx) is float
+    assert np.isnan(ball_view(camera, 160.0, 120.0, 2.0).sin_alpha)

@@ -135,7 +135,10 @@ def central_difference(fn: Callable[[np.ndarray], np.ndarray], mu: np.ndarray) -
 def scale_to_limit(velocity: np.ndarray, limit: float | None) -> np.ndarray:
     """``velocity`` scaled down as a whole (direction kept) so that no entry exceeds ``limit``."""
     # On Python floats: numpy's max of |v| costs several times more for a 4-vector.
-    peak = max(map(abs, velocity.tolist()), default=0.0)
+    values = velocity.tolist()
+    if any(x != x for x in values):
+        return np.full_like(velocity, np.nan)  # NaN anywhere: all NaN, as numpy's max gave
+    peak = max(map(abs, values), default=0.0)
     if limit is None or peak <= limit:
         return velocity
     return velocity * (limit / peak)

@@ -49,7 +49,8 @@ def ball_view(
 
     Scalar maths on Python floats (a few µs; numpy's per-call overhead was most of the cost):
     the same IEEE operations in the same order, numpy's hypot, which ``math.hypot`` does not
-    always match to the last bit, and numpy's NaN for the root of a negative number."""
+    always match to the last bit, and numpy's NaN and inf for a negative root or a division by
+    zero (the camera's figures may be numpy's or Python's floats)."""
     x, y = (u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy
     rho = float(np.hypot(x, y))
     area = area_px / (camera.fx * camera.fy)
@@ -65,7 +66,7 @@ def ball_view(
         cos2_theta = 1.0 / (1.0 + t * t)
         for _ in range(3):
             gap = max(cos2_theta - sin2_alpha, 1e-12)
-            sin2_alpha = area / math.pi * gap**1.5 / _sqrt(1.0 - sin2_alpha)
+            sin2_alpha = _divide(area / math.pi * gap**1.5, _sqrt(1.0 - sin2_alpha))
     scale = t / rho if rho > 0.0 else 1.0
     return BallView(
         float(camera.fx * (x * scale) + camera.cx),
@@ -74,7 +75,14 @@ def ball_view(
     )
 
 
+def _divide(a: float, b: float) -> float:
+    """a / b, and ±inf or NaN for b = 0 as numpy's."""
+    if b != 0.0:
+        return a / b
+    return math.copysign(math.inf, a) if a != 0.0 else math.nan
+
+
 def _sqrt(x: float) -> float:
-    """√x, and NaN below 0 as numpy's: figures no ball could give (a camera of absurd focal
-    length, say) come out NaN, which the observation's checks refuse, instead of raising."""
+    """√x, and NaN below 0 as numpy's: figures no ball could give (a ball wider than the
+    view, say) come out NaN, which the observation's checks refuse, instead of raising."""
     return math.sqrt(x) if x >= 0.0 else math.nan
