@@ -90,6 +90,8 @@ def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) ->
 
 
 def start_profiles(pids: dict[str, int], seconds: float, out: Path) -> list[subprocess.Popen]:
+    if not PY_SPY.exists():
+        raise SystemExit(f"--profile needs py-spy beside {sys.executable}: pip install py-spy")
     out.mkdir(parents=True, exist_ok=True)
     return [
         subprocess.Popen(
