@@ -90,8 +90,6 @@ def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) ->
 
 
 def start_profiles(pids: dict[str, int], seconds: float, out: Path) -> list[subprocess.Popen]:
-    if not PY_SPY.exists():
-        raise SystemExit(f"--profile needs py-spy beside {sys.executable}: pip install py-spy")
     out.mkdir(parents=True, exist_ok=True)
     return [
         subprocess.Popen(
@@ -246,6 +244,8 @@ def main() -> int:
     parser.add_argument("--busy", type=int, default=0, help="spinning processes meanwhile")
     parser.add_argument("--profile", metavar="DIR", help="py-spy every process into DIR")
     args = parser.parse_args()
+    if args.profile and not PY_SPY.exists():  # py-spy is not a project dependency
+        parser.error(f"--profile needs py-spy beside {sys.executable}: pip install py-spy")
     before, after, load = run(args)
     report(args, before, after, load)
     return 0
