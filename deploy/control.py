@@ -2,7 +2,7 @@
 
 Each command sends one request to ``supervisor/<deployment>/rpc`` (every running supervisor
 on the bus unless ``--deployment`` names one) and prints the answer. Bus options as for any
-component (``--connect``, ``--user``, ``--password``, ``--tls-root-ca``), or ``-f FILE`` to
+component (``--connect``, ``--user``, ``--password-file``, ``--tls-root-ca``), or ``-f FILE`` to
 take the router endpoint, TLS files and (with ``--user``) the password from a deployment,
 and to address that deployment's supervisor only (unless ``--deployment`` says otherwise).
 """
@@ -18,7 +18,7 @@ from deploy import security
 from deploy.clock import one_line
 from deploy.deployment import DeploymentError, load, resolve
 from protocols import keys
-from protocols.bus import Bus, BusOptions, RouterUnreachableError, connect_within
+from protocols.bus import Bus, BusOptions, RouterUnreachableError, connect_within, password_of
 from protocols.codec import ProtocolError
 from protocols.lockstep import ClockError, clock_call
 from protocols.rpc import RpcError, encode_request
@@ -59,10 +59,10 @@ def _options(args: argparse.Namespace) -> tuple[BusOptions, str | None]:
     except DeploymentError as exc:
         raise SystemExit(f"aicub: {exc}") from None
     options = security.client_options(d, args.user, args.connect or d.router.client_endpoints())
-    if args.password is not None:
-        options.password = args.password
-    if args.user and options.password is None:
-        raise SystemExit(f"aicub: no password for user {args.user!r} (give --password)")
+    if args.password_file is not None or (args.user and options.password is None):
+        # Not in the deployment's users file (or another one asked for): --password-file or
+        # the terminal.
+        options.password = password_of(args.user, args.password_file)
     return options, args.deployment or d.name
 
 

@@ -67,7 +67,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from deploy import security
-from protocols import keys
+from protocols import keys, secrets
 from protocols.bus import endpoint_problem
 from protocols.codec import ProtocolError, convert
 from protocols.joints import PARTS
@@ -544,11 +544,15 @@ def _check_security(d: Deployment) -> None:
 
 
 def read_users_file(path: Path) -> dict[str, str]:
-    """A zenoh usrpwd dictionary: one ``user:password`` per line; raises DeploymentError."""
+    """A zenoh usrpwd dictionary: one ``user:password`` per line, readable by its owner only;
+    raises DeploymentError."""
     try:
+        problem = secrets.loose_permissions(path)
         text = path.read_text()
     except OSError as exc:
         raise DeploymentError(f"{path}: cannot read users file ({exc.strerror})") from None
+    if problem is not None:
+        raise DeploymentError(f"users file {problem}")
     users: dict[str, str] = {}
     for number, line in enumerate(text.splitlines(), 1):
         if not line.strip():

@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             connect=[],
             robot="",
             user=None,
-            password=None,
+            password_file=None,
             tls_root_ca=None,
             zenoh_config=args.zenoh_config,
         )

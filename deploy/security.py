@@ -40,6 +40,7 @@ list has no such hole: a wildcard put is included in none of the allowed keys an
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from protocols import keys
@@ -262,14 +263,18 @@ def client_options(d: Deployment, user: str | None, connect: list[str]) -> BusOp
     )
 
 
-def command_line(options: BusOptions) -> list[str]:
-    """``options`` as the bus arguments every aicub component accepts (BusOptions)."""
+def command_line(options: BusOptions, password_file: Path | None = None) -> list[str]:
+    """``options`` as the bus arguments every aicub component accepts (BusOptions), the
+    password as ``password_file`` (which must hold it: see :mod:`protocols.secrets`), never
+    itself."""
     args: list[str] = []
     for endpoint in options.connect:
         args += ["--connect", endpoint]
     args += ["--robot", options.robot]
     if options.user is not None:
-        args += ["--user", options.user, "--password", options.password or ""]
+        if password_file is None:
+            raise ValueError(f"user {options.user!r} needs a password file")
+        args += ["--user", options.user, "--password-file", str(password_file)]
     if options.tls_root_ca is not None:
         args += ["--tls-root-ca", options.tls_root_ca]
     for path, value in options.extra.items():

@@ -51,7 +51,7 @@ from deploy.arbiter import Arbiter
 from deploy.deployment import Deployment, DeploymentError, load, resolve
 from deploy.processes import Child, Console, describe_exit, stop_all
 from deploy.units import StartError, Unit
-from protocols import keys
+from protocols import keys, secrets
 from protocols.bus import Bus, RouterUnreachableError, connect_within, endpoint_argument
 from protocols.codec import ProtocolError, Record
 from protocols.component import setup_logging
@@ -163,6 +163,7 @@ class Supervisor:
             if router.child:
                 stop_all([router.child], self.d.supervisor.stop_timeout_s, 2.0)
             self._reap(router)
+        shutil.rmtree(self.credentials, ignore_errors=True)
         log.info("deployment %s stopped", self.d.name)
 
     def _open_bus(self) -> None:
@@ -292,7 +293,16 @@ class Supervisor:
         connect = list(c.connect) or self.d.router.client_endpoints()
         options = security.client_options(self.d, self.d.user_of(c), connect)
         argv = c.argv(self.run_dir, self.d.directory, self.d.clock)
-        return base + argv + security.command_line(options)
+        password_file = None
+        if options.user is not None:  # the password in a file of the run, never in argv
+            password_file = self.credentials / c.name
+            secrets.write_password_file(password_file, options.password or "")
+        return base + argv + security.command_line(options, password_file)
+
+    @property
+    def credentials(self) -> Path:
+        """The folder (0700) of the components' password files (0600), removed at stop."""
+        return self.run_dir / "credentials"
 
     def _spawn(self, unit: Unit) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", **(unit.spec.env if unit.spec else {})}

@@ -23,7 +23,7 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from protocols import keys
+from protocols import keys, secrets
 from protocols.codec import Message, ProtocolError
 from protocols.keys import is_clock_key
 from protocols.lockstep import Ledger
@@ -105,7 +105,16 @@ class BusOptions:
         )
         parser.add_argument("--robot", default=keys.DEFAULT_ROBOT, help="robot key prefix")
         parser.add_argument("--user", help="zenoh user name (usrpwd authentication)")
-        parser.add_argument("--password", help="zenoh password (usrpwd authentication)")
+        parser.add_argument(
+            "--password-file",
+            metavar="FILE",
+            help="file holding --user's zenoh password, readable by its owner only (mode 0600);"
+            " without it the password is asked on the terminal (never give it as an argument:"
+            " every local user can read a command line)",
+        )
+        # Declared so that it is refused as itself (argparse would take it as an abbreviation
+        # of --password-file), without echoing the password.
+        parser.add_argument("--password", action=_RefusedPassword, help=argparse.SUPPRESS)
         parser.add_argument("--tls-root-ca", help="root CA certificate for tls/ endpoints")
         parser.add_argument(
             "--zenoh-config",
@@ -130,11 +139,16 @@ class BusOptions:
                 zenoh.Config().insert_json5(path, json.dumps(extra[path]))
             except zenoh.ZError as exc:
                 raise SystemExit(f"--zenoh-config {item!r}: {zenoh_reason(exc)}") from None
+        if "transport/auth/usrpwd/password" in extra:
+            raise SystemExit(
+                "--zenoh-config transport/auth/usrpwd/password: a password on the command line"
+                " is readable by every local user; give --password-file FILE"
+            )
         return cls(
             connect=args.connect or [DEFAULT_ENDPOINT],
             robot=args.robot,
             user=args.user,
-            password=args.password,
+            password=password_of(args.user, args.password_file),
             tls_root_ca=args.tls_root_ca,
             extra=extra,
         )
@@ -166,6 +180,25 @@ class BusOptions:
         for path, value in self.extra.items():
             conf.insert_json5(path, json.dumps(value))
         return conf
+
+
+class _RefusedPassword(argparse.Action):
+    def __call__(self, parser: argparse.ArgumentParser, *_args: object, **_kw: object) -> None:
+        parser.error(
+            "--password is not accepted (every local user can read a command line):"
+            " give --password-file FILE, or none to be asked on the terminal"
+        )
+
+
+def password_of(user: str | None, password_file: str | None) -> str | None:
+    """``user``'s password from ``password_file``, else asked on the terminal (None without a
+    user); SystemExit naming the file or the user when there is none to be had."""
+    try:
+        if password_file is not None:
+            return secrets.read_password_file(password_file)
+        return None if user is None else secrets.ask_password(user)
+    except secrets.SecretFileError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 class Rejections:

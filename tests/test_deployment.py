@@ -10,6 +10,7 @@ import pytest
 from deploy import security, supervisor
 from deploy.deployment import DeploymentError, RestartPolicy, load, parse, shipped
 from protocols.bus import BusOptions
+from protocols.secrets import write_password_file, write_secret_file
 
 try:
     import tomllib
@@ -260,7 +261,7 @@ def test_wildcard_listen_is_reached_on_loopback():
 
 
 def secured(tmp_path: Path, extra: str = "") -> str:
-    (tmp_path / "users.txt").write_text("supervisor:s\nsim:p1\narm:p2\nop:p3\n")
+    write_secret_file(tmp_path / "users.txt", "supervisor:s\nsim:p1\narm:p2\nop:p3\n")
     return f"""
 [security]
 users_file = "users.txt"
@@ -309,7 +310,7 @@ def test_users_file_must_list_every_user(tmp_path):
     text = secured(tmp_path).replace('command = "sim"', 'command = "sim"\nuser = "robot"')
     message = error_of(text, tmp_path / "s.toml")
     assert "has no entry for user 'robot' (component 'sim')" in message
-    (tmp_path / "users.txt").write_text("sim\n")
+    write_secret_file(tmp_path / "users.txt", "sim\n")
     assert "users.txt:1: expected user:password" in error_of(text, tmp_path / "s.toml")
 
 
@@ -344,10 +345,16 @@ def test_client_command_line_round_trips_through_bus_options(tmp_path):
     options = security.client_options(d, "arm", ["tcp/127.0.0.1:9000", "tcp/127.0.0.1:9001"])
     parser = argparse.ArgumentParser()
     BusOptions.add_arguments(parser)
-    again = BusOptions.from_args(parser.parse_args(security.command_line(options)))
+    password_file = tmp_path / "credentials" / "arm"
+    write_password_file(password_file, options.password)
+    argv = security.command_line(options, password_file)
+    assert "p2" not in argv  # the password travels in its file only
+    again = BusOptions.from_args(parser.parse_args(argv))
     assert again == options
     assert again.password == "p2"
     assert again.extra == {"transport/link/tx/lease": 1000}
+    with pytest.raises(ValueError, match="needs a password file"):
+        security.command_line(options)
 
 
 def test_shipped_deployments_are_valid():

@@ -36,6 +36,7 @@ from protocols.messages import (
     WorldTruth,
 )
 from protocols.rpc import RpcError, encode_request
+from protocols.secrets import write_secret_file
 
 pytestmark = pytest.mark.slow
 
@@ -80,7 +81,7 @@ def session(endpoint: str, user: str | None, password: str | None) -> Bus:
 @pytest.fixture(scope="module")
 def secured(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("intrusion")
-    (tmp / "users.txt").write_text("".join(f"{u}:{p}\n" for u, p in USERS.items()))
+    write_secret_file(tmp / "users.txt", "".join(f"{u}:{p}\n" for u, p in USERS.items()))
     d = start_deployment(
         tmp,
         "intrusion",

@@ -16,6 +16,7 @@ from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.messages import JointCommand, JointState
 from protocols.rpc import RpcError, encode_request
+from protocols.secrets import write_password_file, write_secret_file
 
 pytestmark = pytest.mark.slow
 
@@ -78,7 +79,7 @@ def arm_info(operator: Bus) -> dict:
 
 @pytest.fixture
 def secured(tmp_path):
-    (tmp_path / "users.txt").write_text(USERS)
+    write_secret_file(tmp_path / "users.txt", USERS)
     operator = {"user": "op", "password": "op-pw"}
     d = start_deployment(tmp_path, "secure", SECURED_COMPONENTS, login=operator, security=SECURITY)
     buses: list[Bus] = []
@@ -107,6 +108,34 @@ def test_wrong_or_no_credentials_are_refused(secured):
     assert ps.returncode == 1 and "no supervisor answered" in ps.stderr
     ps = d.cli("ps")
     assert ps.returncode == 1 and "cannot reach the router" in ps.stderr
+
+
+def test_no_process_has_a_password_in_its_command_line_or_environment(secured, tmp_path):
+    d, _ = secured
+    passwords = [line.partition(":")[2] for line in USERS.splitlines()]
+    status = d.status()
+    pids = {u["pid"] for u in status["units"] if u["pid"]} | {d.proc.pid}
+    assert len(pids) == 3  # the supervisor, the router and the sim (the arm is a standby)
+    for pid in pids:
+        for what in ("cmdline", "environ"):
+            text = Path(f"/proc/{pid}/{what}").read_bytes().decode(errors="replace")
+            leaked = [pw for pw in passwords if pw in text]
+            assert not leaked, f"pid {pid}'s {what} holds {leaked}"
+    # The sim logged in with its password from a file of the run only its owner can read.
+    credentials = d.run_dir / "credentials"
+    assert oct(credentials.stat().st_mode & 0o777) == "0o700"
+    assert sorted(p.name for p in credentials.iterdir()) == ["sim"]
+    assert oct((credentials / "sim").stat().st_mode & 0o777) == "0o600"
+    # A person gives a password file of their own, or is told why it is refused.
+    own = tmp_path / "op.pw"
+    write_password_file(own, "op-pw")
+    ps = d.cli("ps", "--user", "op", "--password-file", str(own))
+    assert ps.returncode == 0 and "sim" in ps.stdout, ps.stderr
+    own.chmod(0o644)
+    ps = d.cli("ps", "--user", "op", "--password-file", str(own))
+    assert ps.returncode == 1 and "readable by other users (mode 0644)" in ps.stderr
+    d.close()  # stopping the deployment removes the password files
+    assert not credentials.exists()
 
 
 def test_a_client_without_permission_cannot_move_the_robot(secured):
@@ -186,7 +215,7 @@ TLS = {"certificate": "router.pem", "private_key": "router.key", "root_ca": "ca.
 
 def test_tls_router_is_reached_only_with_its_certificate_authority(tmp_path):
     certs = make_certificates(tmp_path)
-    (tmp_path / "users.txt").write_text(USERS)
+    write_secret_file(tmp_path / "users.txt", USERS)
     operator = {"user": "op", "password": "op-pw", "tls_root_ca": str(certs["ca"])}
     d = start_deployment(
         tmp_path,
@@ -221,7 +250,7 @@ def test_tls_router_is_reached_only_with_its_certificate_authority(tmp_path):
 
 def test_mutual_tls_refuses_a_client_without_a_certificate(tmp_path):
     certs = make_certificates(tmp_path)
-    (tmp_path / "users.txt").write_text(USERS)
+    write_secret_file(tmp_path / "users.txt", USERS)
     mtls = {"mtls": True, "client_certificate": "client.pem", "client_private_key": "client.key"}
     ca = {"transport/link/tls/root_ca_certificate": str(certs["ca"])}
     with_certificate = {

@@ -25,6 +25,7 @@ from deploy.deployment import DeploymentError
 from deploy.harness import ROOT, ComponentSpec, free_port, listening, wait_until, write_deployment
 from deploy.router import DenialLog
 from protocols.bus import Bus, BusOptions
+from protocols.secrets import write_secret_file
 
 USERS = ("supervisor", "sim", "vision", "arm", "head", "recorder", "replay", "op", "viewer")
 COMPONENTS = [
@@ -66,7 +67,7 @@ EXPECTED: dict[str, set[str]] = {
 
 
 def load(tmp_path: Path, grants: dict[str, Any] = GRANTS) -> deployment.Deployment:
-    (tmp_path / "users.txt").write_text("".join(f"{u}:{u}-pw\n" for u in USERS))
+    write_secret_file(tmp_path / "users.txt", "".join(f"{u}:{u}-pw\n" for u in USERS))
     access_control = {"command_publishers": ["arm", "head"], "operators": ["op"], **grants}
     security = {"users_file": "users.txt", "access_control": access_control}
     return deployment.load(
