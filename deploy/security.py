@@ -11,13 +11,19 @@ the certificate). With ``mtls`` the router checks the clients' certificates too.
 Access control (zenoh ``access_control``, enforced by the router on what it receives): the
 default is *deny*, and explicit *allow* rules grant
 
-- to every authenticated user: declaring subscribers, queryables, liveliness tokens and
-  replies anywhere; queries on the robot's data keys and the components' services
+- to every authenticated user: declaring subscribers and liveliness subscribers and
+  queries anywhere; queries on the robot's data keys and the components' services
   (``vision/rpc``, ``recorder/<name>/status``, ``replay/<name>/control``: ``SERVICE_KEYS``);
   put, delete and query on ``open_keys`` (none by default);
 - to each publishing component's user: put and delete on what that component publishes
   (``component_publications``: the robot server on the robot's data keys, vision on
   ``vision/**``, each controller on its own ``controllers/<name>/**``), nowhere else;
+- to each component's user: queryables and replies on the keys that component serves only
+  (``component_services``: the robot server on ``<robot>/**``, vision on ``vision/**``, a
+  controller on ``controllers/<name>/**``, a recorder or replayer on its own key), and the
+  liveliness token ``aicub/alive/<name>`` of that component only; to the supervisor's user
+  its rpc and every token. So no one else answers ``info``, ``set_active_source`` or ``home``
+  in the robot's place, nor makes the supervisor believe a component is alive;
 - to the operators (the supervisor's user included): put on ``controllers/*/target`` and
   ``experiments/**`` (the experiment runner's targets and marks), query ``<robot>/**`` and
   ``supervisor/**``;
@@ -49,16 +55,11 @@ from protocols.bus import BusOptions, key_expression_problem
 if TYPE_CHECKING:  # deploy.deployment checks a deployment's security with this module
     from deploy.deployment import Component, Deployment
 
-#: Zenoh ACL message kinds.
-DECLARATIONS = [
-    "declare_subscriber",
-    "declare_queryable",
-    "reply",
-    "liveliness_token",
-    "liveliness_query",
-    "declare_liveliness_subscriber",
-]
-ALL_MESSAGES = [*DECLARATIONS, "put", "delete", "query"]
+#: Zenoh ACL message kinds: what anyone may declare (listening harms no one) ...
+OPEN_DECLARATIONS = ["declare_subscriber", "liveliness_query", "declare_liveliness_subscriber"]
+#: ... and what only a key's server may: answering its queries, and a component's token.
+SERVING = ["declare_queryable", "reply"]
+ALL_MESSAGES = [*OPEN_DECLARATIONS, *SERVING, "liveliness_token", "put", "delete", "query"]
 
 
 #: Queryables every user may ask: vision's ``info``, the recorders' ``status``, replay control.
@@ -83,6 +84,45 @@ def component_publications(robot: str, component: Component) -> list[str]:
         # waits for the liveliness token aicub/alive/<name>).
         return [f"controllers/{component.name}/**"]
     return []  # the recorder puts nothing; a replayer is named in `publishers`
+
+
+def component_services(robot: str, component: Component) -> list[str]:
+    """The key expressions a component answers queries on, by its command."""
+    if component.command == "sim":
+        return [f"{robot}/**"]  # its parts', world's and clock's rpc
+    if component.command == "vision":
+        return ["vision/**"]
+    if component.command in ("arm", "head"):
+        return [f"controllers/{component.name}/**"]
+    if component.command == "record":
+        return [f"recorder/{component.name}/**"]
+    if component.command == "replay":
+        return [f"replay/{component.name}/**"]
+    return []
+
+
+def declarations(d: Deployment) -> dict[str, tuple[list[str], list[str]]]:
+    """User → (the key expressions it may serve, the liveliness tokens it may declare): each
+    component's user its own services and ``aicub/alive/<name>``, the supervisor's user its
+    rpc and every token (it speaks for the deployment).
+
+    zenoh checks a reply against the query's key expression, not the replier's: the
+    supervisor's grant is all of ``supervisor/**`` so that it may answer ``aicub ps``'s
+    ``supervisor/*/rpc``, and a component's reply to a wildcard query reaching outside its
+    own keys is dropped.
+    """
+    grants: dict[str, tuple[list[str], list[str]]] = {}
+
+    def grant(user: str, services: list[str], tokens: list[str]) -> None:
+        served, declared = grants.setdefault(user, ([], []))
+        served += [k for k in services if k not in served]
+        declared += [k for k in tokens if k not in declared]
+
+    for component in d.components:
+        user = d.user_of(component) or component.name
+        grant(user, component_services(d.robot, component), [keys.alive(component.name)])
+    grant(d.supervisor.user, ["supervisor/**"], [keys.ALIVE_ALL])
+    return dict(sorted(grants.items()))
 
 
 def operators(d: Deployment) -> list[str]:
@@ -119,7 +159,7 @@ def access_control(d: Deployment) -> dict[str, Any]:
     open_query = [*robot_data_keys(d.robot), *SERVICE_KEYS, *acl.open_keys]
     rules = [
         _rule("forward", ALL_MESSAGES, ["**"], "egress"),
-        _rule("declare", DECLARATIONS, ["**"]),
+        _rule("declare", OPEN_DECLARATIONS, ["**"]),
         _rule("open", ["query"], open_query),
         _rule("command", ["put", "delete"], [f"{d.robot}/*/command"]),
         _rule("robot_rpc", ["query"], [f"{d.robot}/**"]),
@@ -138,16 +178,19 @@ def access_control(d: Deployment) -> dict[str, Any]:
     if acl.open_keys:  # zenoh refuses a rule without key expressions
         rules.append(_rule("open_publish", ["put", "delete"], list(acl.open_keys)))
         policies[0]["rules"].append("open_publish")
+    own: dict[str, list[str]] = {}  # user → the ids of the rules granted to that user only
     for user, key_exprs in publications(d).items():
         rules.append(_rule(f"publish:{user}", ["put", "delete"], key_exprs))
-        subjects.append({"id": f"publisher:{user}", "usernames": [user]})
-        policies.append(
-            {
-                "id": f"publish:{user}",
-                "rules": [f"publish:{user}"],
-                "subjects": [f"publisher:{user}"],
-            }
-        )
+        own.setdefault(user, []).append(f"publish:{user}")
+    for user, (services, tokens) in declarations(d).items():
+        if services:
+            rules.append(_rule(f"serve:{user}", SERVING, services))
+            own.setdefault(user, []).append(f"serve:{user}")
+        rules.append(_rule(f"token:{user}", ["liveliness_token"], tokens))
+        own.setdefault(user, []).append(f"token:{user}")
+    for user, granted in sorted(own.items()):
+        subjects.append({"id": f"user:{user}", "usernames": [user]})
+        policies.append({"id": f"user:{user}", "rules": granted, "subjects": [f"user:{user}"]})
     return {
         "enabled": True,
         "default_permission": "deny",

@@ -292,16 +292,22 @@ def test_security_users_passwords_and_access_control(tmp_path):
         "everyone": None,
         "command_publishers": ["arm"],
         "operators": ["op", "supervisor"],
-        "publisher:arm": ["arm"],
-        "publisher:op": ["op"],
-        "publisher:sim": ["sim"],
-        "publisher:supervisor": ["supervisor"],
+        "user:arm": ["arm"],
+        "user:op": ["op"],
+        "user:sim": ["sim"],
+        "user:supervisor": ["supervisor"],
     }
     rules = {r["id"]: r for r in acl["rules"]}
     assert rules["command"]["key_exprs"] == ["icubSim/*/command"]
     assert rules["command"]["messages"] == ["put", "delete"]
     policies = {p["id"]: (p["rules"], p["subjects"]) for p in acl["policies"]}
     assert policies["commands"] == (["command", "robot_rpc"], ["command_publishers"])
+    # Each user its own rules: what it publishes, serves, and the token it announces.
+    assert policies["user:sim"] == (["publish:sim", "serve:sim", "token:sim"], ["user:sim"])
+    assert policies["user:op"] == (["publish:op"], ["user:op"])
+    assert rules["serve:sim"]["messages"] == ["declare_queryable", "reply"]
+    assert rules["token:arm"]["key_exprs"] == ["aicub/alive/arm"]
+    assert "declare_queryable" not in rules["declare"]["messages"]
     # Nobody gets put on command keys through the open rules.
     assert not any(k.endswith("/command") for k in rules["open"]["key_exprs"])
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import zenoh
 
 from deploy import deployment, security
 from deploy.deployment import DeploymentError
@@ -313,3 +314,90 @@ def test_each_key_family_reaches_subscribers_only_from_its_publishers(router):
     proc.send_signal(signal.SIGINT)
     assert proc.wait(20) == 0
     assert "listening on" in log_path.read_text()
+
+
+def test_each_user_serves_and_announces_only_its_own_components_keys(tmp_path):
+    d = load(tmp_path)
+    declared = security.declarations(d)
+    assert declared["sim"] == (["icubSim/**"], ["aicub/alive/sim"])
+    assert declared["arm"] == (["controllers/arm/**"], ["aicub/alive/arm"])
+    assert declared["recorder"] == (["recorder/recorder/**"], ["aicub/alive/recorder"])
+    assert declared["supervisor"] == (["supervisor/**"], ["aicub/alive/**"])
+    assert "op" not in declared and "viewer" not in declared
+
+
+#: Keys every user serves → the users whose replies an operator's query gets.
+SERVED: dict[str, set[str]] = {
+    "icubSim/right_arm/rpc": {"sim"},
+    "icubSim/world/rpc": {"sim"},
+    "vision/rpc": {"vision"},
+    "controllers/arm/param": {"arm"},
+    "recorder/recorder/status": {"recorder"},
+    "supervisor/acl/rpc": {"supervisor"},
+}
+#: Liveliness tokens every user declares → the users whose token a liveliness subscriber sees.
+TOKENS: dict[str, set[str]] = {
+    "aicub/alive/sim": {"sim", "supervisor"},
+    "aicub/alive/arm": {"arm", "supervisor"},
+    "aicub/alive/head": {"head", "supervisor"},
+    "aicub/alive/intruder": {"supervisor"},
+}
+
+
+@pytest.mark.slow
+def test_only_a_keys_server_answers_and_only_a_component_announces_itself(router):
+    endpoint, buses, _proc, log_path = router
+    sessions = {user: login(endpoint, user) for user in USERS}
+    buses += sessions.values()
+    asked: dict[str, set[str]] = {}  # key → the users whose queryable a query reached
+    for user, bus in sessions.items():
+        for key in SERVED:
+
+            def answer(query: zenoh.Query, user: str = user, key: str = key) -> None:
+                asked.setdefault(key, set()).add(user)
+                query.reply(key, user.encode())
+
+            bus.session.declare_queryable(key, answer)
+    watcher = login(endpoint, "op")
+    buses.append(watcher)
+    alive: set[str] = set()
+
+    def on_token(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            alive.add(str(sample.key_expr))
+        else:
+            alive.discard(str(sample.key_expr))
+
+    watcher.session.liveliness().declare_subscriber("aicub/alive/**", on_token, history=True)
+    time.sleep(1.0)  # the declarations reach the router
+    replies = {}
+    for key in SERVED:
+        got = watcher.session.get(key, timeout=3)
+        replies[key] = {r.ok.payload.to_bytes().decode() for r in got if r.ok is not None}
+    assert replies == SERVED, "replies from users who do not serve the key"
+    assert asked == SERVED, "queries reached an intruder's queryable"
+
+    # A token names no user: each user declares all of them in turn, alone.
+    seen: set[tuple[str, str]] = set()
+    for user, bus in sessions.items():
+        tokens = [bus.session.liveliness().declare_token(key) for key in TOKENS]
+        granted = {key for key, users in TOKENS.items() if user in users}
+        wait_until(f"{user}'s granted tokens", lambda: granted <= alive, 10.0)  # noqa: B023
+        time.sleep(0.3)  # a token that should not arrive has had its chance
+        seen |= {(key, user) for key in alive}
+        for token in tokens:
+            token.undeclare()
+        wait_until(f"{user}'s tokens gone", lambda: not alive, 10.0)
+    expected = {(key, user) for key, users in TOKENS.items() for user in users}
+    assert seen == expected, "tokens of users who are not that component"
+
+    tried = len(USERS) * (len(SERVED) + len(TOKENS))
+    granted_count = sum(map(len, SERVED.values())) + len(expected)
+    print(
+        f"{tried} queryables and tokens declared: {granted_count} granted, "
+        f"{tried - granted_count} refused"
+    )
+    text = log_path.read_text(errors="replace")
+    for key in ("icubSim/right_arm/rpc", "aicub/alive/sim"):
+        line = f"rejected message on {key} from user 'viewer': access control denies"
+        assert line in text, line
