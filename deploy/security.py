@@ -27,9 +27,10 @@ default is *deny*, and explicit *allow* rules grant
 - to the operators (the supervisor's user included): put on ``controllers/*/target`` and
   ``experiments/**`` (the experiment runner's targets and marks), query ``<robot>/**`` and
   ``supervisor/**``;
-- to the command publishers' users: put on ``<robot>/*/command``, and query ``<robot>/**``
-  (the part and world rpc: ``set_active_source``, ``home``, ``reset`` move the robot or
-  choose who moves it);
+- to each command publisher's user: put on ``<robot>/<part>/command`` of the parts its
+  component ``controls`` only (``commands``: the head's user cannot drive the arm), and
+  query ``<robot>/**`` (the part and world rpc: ``set_active_source``, ``home``, ``reset``
+  move the robot or choose who moves it);
 - to the users named in ``publishers``: put and delete on the key expressions they are named
   for (e.g. a replayer's recorded robot keys, or its ``--remap`` prefix);
 - everything the router forwards to a client (egress) is allowed: the check is at ingress.
@@ -125,6 +126,20 @@ def declarations(d: Deployment) -> dict[str, tuple[list[str], list[str]]]:
     return dict(sorted(grants.items()))
 
 
+def commands(d: Deployment) -> dict[str, list[str]]:
+    """User → the command keys it may put on: ``<robot>/<part>/command`` of each part that a
+    command publisher it logs in for ``controls`` (a standby's too, so that a swap to it
+    works), no other part's."""
+    acl = d.security.access_control
+    assert acl is not None
+    grants: dict[str, list[str]] = {}
+    for name in acl.command_publishers:
+        component = d.component(name)
+        mine = grants.setdefault(d.user_of(component) or name, [])
+        mine += [k for p in component.controls if (k := keys.command(d.robot, p)) not in mine]
+    return dict(sorted(grants.items()))
+
+
 def operators(d: Deployment) -> list[str]:
     acl = d.security.access_control
     assert acl is not None
@@ -161,7 +176,6 @@ def access_control(d: Deployment) -> dict[str, Any]:
         _rule("forward", ALL_MESSAGES, ["**"], "egress"),
         _rule("declare", OPEN_DECLARATIONS, ["**"]),
         _rule("open", ["query"], open_query),
-        _rule("command", ["put", "delete"], [f"{d.robot}/*/command"]),
         _rule("robot_rpc", ["query"], [f"{d.robot}/**"]),
         _rule("supervise", ["query"], ["supervisor/**"]),
     ]
@@ -172,13 +186,16 @@ def access_control(d: Deployment) -> dict[str, Any]:
     ]
     policies = [
         {"id": "everyone", "rules": ["forward", "declare", "open"], "subjects": ["everyone"]},
-        {"id": "commands", "rules": ["command", "robot_rpc"], "subjects": ["command_publishers"]},
+        {"id": "commands", "rules": ["robot_rpc"], "subjects": ["command_publishers"]},
         {"id": "operators", "rules": ["robot_rpc", "supervise"], "subjects": ["operators"]},
     ]
     if acl.open_keys:  # zenoh refuses a rule without key expressions
         rules.append(_rule("open_publish", ["put", "delete"], list(acl.open_keys)))
         policies[0]["rules"].append("open_publish")
     own: dict[str, list[str]] = {}  # user → the ids of the rules granted to that user only
+    for user, key_exprs in commands(d).items():
+        rules.append(_rule(f"command:{user}", ["put", "delete"], key_exprs))
+        own.setdefault(user, []).append(f"command:{user}")
     for user, key_exprs in publications(d).items():
         rules.append(_rule(f"publish:{user}", ["put", "delete"], key_exprs))
         own.setdefault(user, []).append(f"publish:{user}")
@@ -220,6 +237,11 @@ def deployment_problem(d: Deployment) -> str | None:
         for name in acl.command_publishers:
             if name not in names:
                 return f"{where} [access_control]: command_publishers: {name!r} is not a component"
+            if not d.component(name).controls:
+                return (
+                    f"{where} [access_control]: command_publishers: {name!r} controls no part "
+                    "(its `controls` names the parts whose commands it may put)"
+                )
         granted = [("open_keys", key) for key in acl.open_keys]
         granted += [(f"publishers {key!r}", key) for key in acl.publishers]
         for field_name, key in granted:

@@ -298,12 +298,16 @@ def test_security_users_passwords_and_access_control(tmp_path):
         "user:supervisor": ["supervisor"],
     }
     rules = {r["id"]: r for r in acl["rules"]}
-    assert rules["command"]["key_exprs"] == ["icubSim/*/command"]
-    assert rules["command"]["messages"] == ["put", "delete"]
+    assert rules["command:arm"]["key_exprs"] == [
+        "icubSim/torso/command",
+        "icubSim/right_arm/command",
+    ]
+    assert rules["command:arm"]["messages"] == ["put", "delete"]
     policies = {p["id"]: (p["rules"], p["subjects"]) for p in acl["policies"]}
-    assert policies["commands"] == (["command", "robot_rpc"], ["command_publishers"])
+    assert policies["commands"] == (["robot_rpc"], ["command_publishers"])
     # Each user its own rules: what it publishes, serves, and the token it announces.
     assert policies["user:sim"] == (["publish:sim", "serve:sim", "token:sim"], ["user:sim"])
+    assert policies["user:arm"][0][0] == "command:arm"
     assert policies["user:op"] == (["publish:op"], ["user:op"])
     assert rules["serve:sim"]["messages"] == ["declare_queryable", "reply"]
     assert rules["token:arm"]["key_exprs"] == ["aicub/alive/arm"]

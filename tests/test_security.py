@@ -25,7 +25,7 @@ USERS = "supervisor:sup-pw\nsim:sim-pw\narm:arm-pw\nviewer:view-pw\nop:op-pw\n"
 SECURED_COMPONENTS = [
     ComponentSpec("sim", "sim"),
     # A standby: the test logs in with its user to command the robot.
-    ComponentSpec("arm", "arm", autostart=False),
+    ComponentSpec("arm", "arm", autostart=False, controls=["torso", "right_arm"]),
 ]
 SECURITY = {
     "users_file": "users.txt",

@@ -49,7 +49,10 @@ EXPECTED: dict[str, set[str]] = {
     "icubSim/cam/left": {"sim"},
     "icubSim/world/truth": {"sim"},
     "icubSim/skin/right_hand": {"sim"},
-    "icubSim/right_arm/command": {"arm", "head"},
+    "icubSim/right_arm/command": {"arm"},  # the head's user may not drive the arm
+    "icubSim/torso/command": {"arm"},
+    "icubSim/head/command": {"head"},
+    "icubSim/*/command": set(),
     "vision/object": {"vision"},
     "vision/debug/cam/left": {"vision"},
     "vision/*": {"vision"},
@@ -109,6 +112,7 @@ def test_each_component_user_publishes_only_what_its_component_does(tmp_path):
         ({"publishers": {"a//b": ["op"]}}, "'a//b' is not a zenoh key expression (Invalid"),
         ({"publishers": {"x/**": ["nobody"]}}, "user 'nobody' is not in users_file"),
         ({"publishers": {"x/**": "op"}}, "field 'x/**': expected a list, got str"),
+        ({"command_publishers": ["recorder"]}, "'recorder' controls no part (its `controls`"),
     ],
 )
 def test_granted_keys_and_users_are_checked(tmp_path, grants, problem):
