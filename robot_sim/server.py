@@ -21,6 +21,7 @@ slow subscriber never stalls physics (messages beyond a bounded queue are droppe
 from __future__ import annotations
 
 import argparse
+import collections
 import logging
 import math
 import queue
@@ -143,20 +144,36 @@ class CpuAccount:
         self._mark = now
 
 
+#: One instant's messages: (key, message, its lockstep number or None).
+Batch = list[tuple[str, Message, bytes | None]]
+
+
 class Outbox:
     """Publishes from a thread of its own, one instant's messages at a time; a full queue
     drops (and counts) them, except in lockstep, where it waits for room (the clock waits for
     the subscribers anyway) and numbers each message as it is queued, so that a tick can
-    count what went before it."""
+    count what went before it.
 
-    def __init__(self, bus: Bus, size: int = 64) -> None:
+    **After a cut, the present, not the backlog.** A put that blocks for ``cut_after`` wall
+    seconds or more means the link is gone (a pulled cable, a router away): zenoh's queue is
+    full and so, soon, is this one. In realtime, once the put returns (the link is back), the
+    rest of that instant and every queued instant older than ``STALE_INSTANTS`` state periods
+    before the newest are dropped and counted in ``stale_dropped``, so that the controllers
+    resume on current states instead of stepping through a second-old backlog. Under load a
+    put never blocks that long, and nothing is dropped.
+    """
+
+    #: Queued instants (10 ms of sim time apart) kept after a cut: the newest two.
+    STALE_INSTANTS = 2
+
+    def __init__(self, bus: Bus, size: int = 64, cut_after: float = 0.5) -> None:
         self.bus = bus
+        self.cut_after = cut_after
         self.dropped = 0
+        self.stale_dropped = 0
         self.cpu = CpuAccount()
-        #: Batches of (key, message, its lockstep number or None), None to stop.
-        self._queue: queue.Queue[list[tuple[str, Message, bytes | None]] | None] = queue.Queue(
-            maxsize=size
-        )
+        #: Instants to publish, None to stop.
+        self._queue: queue.Queue[Batch | None] = queue.Queue(maxsize=size)
         self._thread = threading.Thread(target=self._run, name="sim-outbox", daemon=True)
         self._thread.start()
 
@@ -181,14 +198,50 @@ class Outbox:
         self._thread.join(timeout=5.0)
 
     def _run(self) -> None:
-        while (batch := self._queue.get()) is not None:
+        pending: collections.deque[Batch | None] = collections.deque()
+        while (batch := pending.popleft() if pending else self._queue.get()) is not None:
             self.cpu.charge("waiting")
-            for key, message, attachment in batch:
+            for i, (key, message, attachment) in enumerate(batch):
+                blocked = time.monotonic()
                 try:
                     self.bus.publish(key, message, attachment)
                 except Exception:  # a closing session must not kill the thread silently
                     log.exception("publishing on %s failed", key)
+                blocked = time.monotonic() - blocked
+                if blocked >= self.cut_after and self.bus.ledger is None:
+                    pending.extend(self._after_cut(blocked, batch[i + 1 :]))
+                    break
             self.cpu.charge("publishing")
+
+    def _after_cut(self, blocked: float, rest: Batch) -> list[Batch | None]:
+        """After a put blocked ``blocked`` s with ``rest`` of its instant unsent: what to send
+        next, the newest :attr:`STALE_INSTANTS` instants of ``rest`` and the queue (then None
+        if the outbox is closing); the older ones are dropped and counted."""
+        instants = [rest] if rest else []
+        closing = False
+        while not closing:
+            try:
+                batch = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if batch is None:
+                closing = True
+            else:
+                instants.append(batch)
+        stale, kept = instants[: -self.STALE_INSTANTS], instants[-self.STALE_INSTANTS :]
+        if stale:
+            count = sum(len(b) for b in stale)
+            self.stale_dropped += count
+            log.warning(
+                "a put blocked %.2f s (the link was cut): dropped %d messages of sim t %.3f to "
+                "%.3f s, publishing on from %.3f s",
+                blocked,
+                count,
+                stale[0][0][1].t,
+                stale[-1][0][1].t,
+                kept[0][0][1].t,
+            )
+        return [*kept, None] if closing else list(kept)
 
 
 @dataclass(frozen=True)
@@ -481,6 +534,7 @@ class SimServer:
             "rtf_achieved": self.pacer.achieved,
             "pacer_resets": self.pacer.resets,
             "dropped_messages": self._outbox.dropped,
+            "stale_dropped": self._outbox.stale_dropped,
             "cpu_s": {
                 **{f"physics thread: {k}": v for k, v in self.cpu.seconds.items()},
                 **{f"publishing thread: {k}": v for k, v in dict(self._outbox.cpu.seconds).items()},

@@ -182,6 +182,11 @@ def _listening(host: str, port: int) -> bool:
         return s.connect_ex((host, port)) == 0
 
 
+#: How old the first state after a cut may be, against the robot's present (s of sim time):
+#: the robot server keeps its two newest instants (10 ms apart), and one may be on its way.
+STALE_MAX_S = 0.035
+
+
 def pulled_cable_episode(split: SplitStack, cut: float) -> Outcome:
     """Pull the robot's cable for ``cut`` s while the arm moves, plug it back: no command is
     obeyed meanwhile, the watchdog stops the arm, the robot's session expires and comes back
@@ -240,6 +245,14 @@ def pulled_cable_episode(split: SplitStack, cut: float) -> Outcome:
     resumed = min(t for t, s in after["obeyed_log"] if t > before_cut.t + 0.1)
     stood = max((s for _, s in watch.since(arm_key, pulled) if s.t < resumed), key=lambda s: s.t)
     outcome.figures["stale_first_state_s"] = stood.t - state[1].t
+    # What the robot had queued while the link was out went, not to the controllers: they
+    # resume on states at most two periods older than the robot's present.
+    outcome.check(
+        stood.t - state[1].t <= STALE_MAX_S,
+        f"the first state after the cut was {stood.t - state[1].t:.3f} s old",
+    )
+    world = bus.call(keys.world_rpc(ROBOT), encode_request("info"), 5.0)
+    outcome.figures["stale_dropped"] = world["stale_dropped"]
     moved = float(np.max(np.abs(np.subtract(stood.position, before_cut.position))))
     outcome.figures["moved_while_cut_deg"] = np.degrees(moved)
     limit = info["velocity_limit"][0] * WATCHDOG_SETTLE
