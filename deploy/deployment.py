@@ -43,6 +43,7 @@ A deployment is a TOML file (``deploy/reach.toml`` is the reference)::
     connect = []                   # its own router endpoint(s) instead of the deployment's
     env = { MUJOCO_GL = "egl" }
     controls = ["torso", "right_arm"]   # parts it commands: it becomes their active source
+                                        # (one started component per part; a standby too)
     controller = "active-inference"     # its kind, for `aicub swap right_arm active-inference`
     user = "arm"                   # zenoh user (default: the component name)
 
@@ -339,6 +340,7 @@ def parse(data: Mapping[str, Any], path: Path, known_commands: set[str]) -> Depl
         components.append(component)
     if not components:
         raise DeploymentError(f"{path}: no [[component]] tables")
+    _check_controls(components, path)
 
     security = _security(security_table, path.parent)
     deployment = Deployment(path, name, robot, router, supervisor, security, tuple(components))
@@ -536,6 +538,23 @@ def _publishers(t: _Table) -> dict[str, tuple[str, ...]]:
     out = {key: tuple(t.strings(key)) for key in t.data}
     t.finish()
     return out
+
+
+def _check_controls(components: list[Component], path: Path) -> None:
+    """Two components started together may not command the same part: the second is a swap
+    standby (``autostart = false``), else the part would obey whichever spoke last."""
+    owner: dict[str, str] = {}
+    for c in components:
+        if not c.autostart:
+            continue
+        for part in c.controls:
+            if part in owner:
+                raise DeploymentError(
+                    f"{path} [component {c.name!r}]: field 'controls': part {part!r} is "
+                    f"already controlled by {owner[part]!r}, started too (make one a swap "
+                    "standby: autostart = false)"
+                )
+            owner[part] = c.name
 
 
 def _check_security(d: Deployment) -> None:

@@ -384,3 +384,31 @@ def test_up_with_a_listen_that_is_no_endpoint_says_so(capsys):
     err = capsys.readouterr().err
     assert "argument --listen: 'localhost' is not a zenoh endpoint like tcp/" in err
     assert "Traceback" not in err
+
+
+def test_two_started_controllers_of_one_part_are_refused(tmp_path):
+    text = (
+        MINIMAL
+        + """
+[[component]]
+name = "arm_ai"
+command = "arm"
+controls = ["torso", "right_arm"]
+
+[[component]]
+name = "arm_ik"
+command = "arm"
+controls = ["right_arm"]
+"""
+    )
+    assert error_of(text, tmp_path / "d.toml") == (
+        f"{tmp_path / 'd.toml'} [component 'arm_ik']: field 'controls': part 'right_arm' is "
+        "already controlled by 'arm_ai', started too (make one a swap standby: autostart = false)"
+    )
+    standby = text.replace(
+        'controls = ["right_arm"]', 'controls = ["right_arm"]\nautostart = false'
+    )
+    assert [c.name for c in parsed(standby, tmp_path / "d.toml").components][-2:] == [
+        "arm_ai",
+        "arm_ik",
+    ]
