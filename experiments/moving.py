@@ -482,9 +482,12 @@ def run(opts: MovingOptions) -> list[dict[str, Any]]:
         for space in opts.spaces:
             progress = Progress(f"{NAME} {space} seed {seed}", opts.quiet)
             progress(f"starting the deployment (discrepancy {opts.discrepancy}, seed {seed})")
-            with RunningStack(NAME, components(opts, seed, space), folder, space) as stack:
-                progress(f"all components live; record {stack.record}")
+            with RunningStack(
+                NAME, components(opts, seed, space), folder, space, clock=opts.clock
+            ) as stack:
+                progress(f"all components live ({opts.clock} clock); record {stack.record}")
                 drive(stack, opts, space, seed, progress)
+                stack.end_of_run()
             records.append(stack.record)
             figures.append(
                 figure([stack.record], folder / f"moving_{space}.png", f"Experiment 5, {space}")
