@@ -10,7 +10,9 @@ paper. Two deployments (``--spaces``):
 
 - ``3d``: stereo vision, the right arm and the torso (the seed's 4-joint belief);
 - ``2d``: the left eye alone (pixels), the torso locked, both arms (each its own controller,
-  each seeing its own marker: ``vision/hand``, ``vision/hand_left``).
+  each seeing its own marker: ``vision/hand``, ``vision/hand_left``), the left hand starting
+  as far out of view to the left as the right hand to the right, and the object handed back
+  in front of the chest, where both hands reach it without the torso (``WAYPOINTS_2D``).
 
 From the record, over the run's trial:
 
@@ -76,6 +78,11 @@ WAYPOINTS = (
     (-0.42, 0.12, 0.22),
     (-0.34, 0.10, 0.02),
 )
+#: 2-D, both arms with the torso locked: the same path handed back in front of the chest
+#: instead, where both hands reach it. The 3-D place, 10 cm right of the midline, is out of the
+#: left hand's reach without the torso: its marker comes no closer than 12 cm (9 cm at the
+#: joints' hardware limits) on the nominal body.
+WAYPOINTS_2D = (*WAYPOINTS[:3], (-0.28, -0.05, 0.06))
 TIMES = (0.0, 2.0, 12.0, 20.0)
 #: The start pose (deg; other joints at the seed's start pose, the left arm at zero): the right
 #: hand out to the right of both eyes' views, the head looking at the object's first place.
@@ -86,6 +93,16 @@ START_POSE_DEG = {
     "head/neck_pitch": -30.0,
     "head/neck_yaw": -23.1,
     "head/eyes_tilt": -17.8,
+}
+#: 2-D: the left hand as far out to the left of the left eye's view (62 px) as the right hand
+#: is to its right, inside the belief's limits. At zero it hung 430 px below the view with the
+#: shoulder roll and elbow under their belief limits, so its belief started off its encoders.
+LEFT_START_POSE_DEG = {
+    "left_arm/shoulder_pitch": -45.0,
+    "left_arm/shoulder_roll": 17.0,
+    "left_arm/shoulder_yaw": 16.0,
+    "left_arm/elbow": 54.0,
+    "left_arm/wrist_prosup": 45.0,
 }
 #: 2-D: the torso is locked, so it is not in the belief; shoulder_pitch takes its place, as
 #: without it (fixed at the start pose) neither arm can bring its hand onto the object's pixel
@@ -106,6 +123,14 @@ def arm_name(arm: str) -> str:
 
 def arms_of(space: str) -> tuple[str, ...]:
     return ("right",) if space == "3d" else ("right", "left")
+
+
+def waypoints(space: str) -> tuple[tuple[float, float, float], ...]:
+    return WAYPOINTS if space == "3d" else WAYPOINTS_2D
+
+
+def start_pose_deg(space: str) -> dict[str, float]:
+    return START_POSE_DEG if space == "3d" else {**START_POSE_DEG, **LEFT_START_POSE_DEG}
 
 
 @dataclass
@@ -138,7 +163,7 @@ class MovingOptions(Options):
 
 
 def components(opts: MovingOptions, seed: int, space: str) -> list[ComponentSpec]:
-    sim = sim_component(opts, seed, ["--object", *(f"{x:g}" for x in WAYPOINTS[0])])
+    sim = sim_component(opts, seed, ["--object", *(f"{x:g}" for x in waypoints(space)[0])])
     vision = ComponentSpec("vision", "vision", [] if space == "3d" else ["--monocular"])
     head = ComponentSpec(
         HEAD,
@@ -174,9 +199,9 @@ def drive(
         "discrepancy": opts.discrepancy,
         "space": space,
         "arms": list(arms_of(space)),
-        "waypoints": [list(p) for p in WAYPOINTS],
+        "waypoints": [list(p) for p in waypoints(space)],
         "times": list(TIMES),
-        "start_pose_deg": START_POSE_DEG,
+        "start_pose_deg": start_pose_deg(space),
     }
     stack.event(NAME, watcher.t, "start", condition=space, detail=json.dumps(settings))
     controllers = [HEAD, *(arm_name(a) for a in reversed(arms_of(space)))]
@@ -185,10 +210,11 @@ def drive(
         stack,
         watcher,
         controllers,
-        radians(START_POSE_DEG),
+        radians(start_pose_deg(space)),
         on_reset=lambda t: stack.event(NAME, t, "trial_start", **mark),
     )
-    stack.world("set_object", waypoints=[list(p) for p in WAYPOINTS], times=list(TIMES))
+    path = [list(p) for p in waypoints(space)]
+    stack.world("set_object", waypoints=path, times=list(TIMES))
     stack.event(NAME, watcher.t, "event", trial=0, condition=space, detail='{"object": "moving"}')
     last = [t0]
 

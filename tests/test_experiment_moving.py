@@ -11,10 +11,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from components.active_inference.params import model_joint_limits
+from components.arm.node import build_parser, load_params
+from components.ik.solver import IkSolver
 from experiments import moving
+from kinematics import nominal_model
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys
 from protocols.messages import Belief, EyeDetection, Observation, Touch, WorldTruth
+from robot_sim.poses import SEED_START_POSE_DEG, radians
 from tests.experiment_records import UNSEEN, Marks, write_record
 
 OBJECT = np.array([-0.35, 0.08, 0.10])
@@ -129,3 +134,28 @@ def test_components_per_space():
     assert "arm_left" not in specs and specs["arm_right"].controls == ["right_arm", "torso"]
     with pytest.raises(SystemExit):
         moving.MovingOptions.parse(["--spaces", "4d"])
+
+
+@pytest.mark.parametrize("arm", ["right", "left"])
+def test_2d_set_up_both_arms_start_just_out_of_view_and_can_reach_where_the_object_ends(arm):
+    """On the nominal body, at the 2-D start pose with the torso locked: each hand is out of
+    the left eye's view by less than 80 px, the belief starts at the encoders (inside its
+    limits), and the 2-D belief's joints can bring the marker onto the object's last place
+    (the 3-D run's last place is out of the left hand's reach)."""
+    opts = moving.MovingOptions.parse(["--spaces", "2d"])
+    spec = next(c for c in moving.components(opts, 0, "2d") if c.name == f"arm_{arm}")
+    params = load_params(build_parser().parse_args(spec.args))  # as `aicub arm` reads them
+    joints = params.joint_ids(arm)
+    body = nominal_model()
+    limits = params.step_limits(model_joint_limits(body))
+    q = {**radians(SEED_START_POSE_DEG), **radians(moving.start_pose_deg("2d"))}
+    start = np.array([q.get(j, 0.0) for j in joints])
+    assert np.all(start >= limits.mu_min) and np.all(start <= limits.mu_max)
+    u, v = body.pixel("left", ICUB_SIM_CAMERA, q, body.marker_position(arm, q))
+    width, height = ICUB_SIM_CAMERA.width, ICUB_SIM_CAMERA.height
+    outside = max(-u, u - width, -v, v - height)
+    assert 0 < outside < 80
+    solver = IkSolver(arm, joints, limits.mu_min, limits.mu_max, body)
+    assert solver.solve(moving.waypoints("2d")[-1], q).residual < 0.002
+    if arm == "left":
+        assert solver.solve(moving.waypoints("3d")[-1], q).residual > 0.05
