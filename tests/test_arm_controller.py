@@ -257,3 +257,17 @@ def test_commands_and_belief_respect_the_saturations():
     assert np.abs(actions).max() <= D(5.0) + 1e-12
     assert np.abs(mu_dots).max() <= D(5.0) + 1e-12
     assert np.abs(actions).max() == pytest.approx(D(5.0))  # saturated while far away
+
+
+def test_a_start_target_is_the_attractor_until_a_target_arrives_and_not_the_seen_object():
+    goal, elsewhere = marker_at(REACHABLE_POSES_DEG[0]), marker_at(REACHABLE_POSES_DEG[2])
+    arm = ActiveInferenceArm("test", "right", params.load("arm"), start_target=goal)
+    robot = plant()
+    run_closed_loop(arm, robot, 20.0, object_point=elsewhere, vision_delay=0.06)
+    assert np.linalg.norm(robot.hand("right") - goal) < 1e-3
+    arm = ActiveInferenceArm("test", "right", params.load("arm"), start_target=goal)
+    robot = plant()
+    run_closed_loop(arm, robot, 20.0, target=target(elsewhere), vision_delay=0.06)
+    assert np.linalg.norm(robot.hand("right") - elsewhere) < 1e-3
+    with pytest.raises(ValueError, match="start target"):
+        ActiveInferenceArm("test", "right", params.load("arm"), "object", start_target=goal)

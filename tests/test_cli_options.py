@@ -60,6 +60,11 @@ def error_line(capsys, argv: list[str]) -> tuple[int, str]:
         (["topics", "--duration", "0"], "argument --duration: '0': seconds must be"),
         (["snapshot", "--timeout", "x"], "argument --timeout: 'x' is not a number of seconds"),
         (["snapshot", "-o", "pyproject.toml"], "argument -o/--output: 'pyproject.toml' exists"),
+        (["arm", "--target", "0", "0"], "--target: 3 finite numbers in 3d"),
+        (["arm", "--target", "0", "0", "nan"], "--target: 3 finite numbers in 3d"),
+        (["arm", "--space", "2d", "--target", "1", "2", "3"], "--target: 2 finite numbers in 2d"),
+        (["arm", "--controller", "ik", "--target", "0", "0", "0"], "--target: the active"),
+        (["arm", "--attractor", "object", "--target", "0", "0", "0"], "--target: not with"),
     ],
 )
 def test_a_bad_option_is_an_argparse_error_naming_it(capsys, monkeypatch, argv, expected):

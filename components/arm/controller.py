@@ -17,7 +17,8 @@ velocity command of the belief's joints.
   the hand) nor the belief's own past (which moves ahead of the arm, and delayed feedback on
   it oscillates) would do.
 - ρ keeps its last value while the object is unseen; a Target message, once received, takes
-  over from vision (``attractor="auto"``), or only one source is used.
+  over from vision (``attractor="auto"``), or only one source is used. A ``start_target``
+  is the target until the first Target message arrives.
 - Palm contact stops the action (a = 0) while it lasts, when the attractor is the object
   (as touch did in the paper: the hand got what it reached for). Reaching for a target
   point, touching the object is a collision on the way and does not stop the arm.
@@ -109,11 +110,15 @@ class ActiveInferenceArm:
         params: ArmParams,
         attractor: AttractorSource = "auto",
         body: ICubModel | None = None,
+        start_target: np.ndarray | None = None,
     ) -> None:
+        if start_target is not None and attractor == "object":
+            raise ValueError("a start target needs the target as the attractor, not the object")
         body = body or nominal_model()
         self.name = name
         self.params = params
-        self.attractor_source = attractor
+        self.attractor_source = "target" if start_target is not None else attractor
+        self.start_target = start_target
         self.joints = params.joint_ids(arm)
         self.period = params.period
         self.parts = ("torso", f"{arm}_arm") + (("head",) if params.space == "2d" else ())
@@ -195,6 +200,8 @@ class ActiveInferenceArm:
 
     def _attractor(self, inputs: Inputs) -> np.ndarray | None:
         if follows_target(self.attractor_source, inputs.target):
-            return None if inputs.target is None else np.array(inputs.target.position)
+            if inputs.target is None:
+                return self.start_target
+            return np.array(inputs.target.position)
         seen = None if inputs.object is None else self._feature(inputs.object, whole=False)
         return self.rho if seen is None else seen

@@ -16,7 +16,9 @@ from the same ``limits_deg`` table, so that both controllers work in the same bo
 Both arms at once are two instances, and the default belief has torso_yaw in it: two default
 instances would both command torso_yaw, each undoing the other. Leave the torso out of the
 second one's belief, e.g. ``aicub arm --arm left --set 'joints=["shoulder_pitch",
-"shoulder_roll", "shoulder_yaw", "elbow"]'`` (as experiments/moving.py does).
+"shoulder_roll", "shoulder_yaw", "elbow"]'`` (as deploy/both-arms.toml and
+experiments/moving.py do): it then sees the torso through its encoders, as moved by the other.
+``--target X Y Z`` gives an arm its goal from the start (a Target message replaces it).
 """
 
 from __future__ import annotations
@@ -65,6 +67,15 @@ def build_parser() -> argparse.ArgumentParser:
         default="auto",
         help="ρ from vision/object, from the target key, or the target once one arrived (auto)",
     )
+    parser.add_argument(
+        "--target",
+        type=float,
+        nargs="+",
+        metavar="X",
+        help="active inference: the attractor ρ from the start, until a Target arrives on "
+        "the target key (3-D: X Y Z m in the root frame; 2-D: U V px); implies "
+        "--attractor target",
+    )
     ik = parser.add_argument_group("inverse kinematics")
     ik.add_argument(
         "--duration", type=float, default=6.0, help="seconds each move lasts (default 6)"
@@ -105,9 +116,26 @@ def load_params(args: argparse.Namespace) -> ArmParams:
     return params
 
 
+def start_target(args: argparse.Namespace, params: ArmParams) -> np.ndarray | None:
+    """``--target`` checked against the controller and its visual space."""
+    if args.target is None:
+        return None
+    if args.controller != "active-inference":
+        raise ParamsError("--target: the active inference controller's option")
+    size = 3 if params.space == "3d" else 2
+    if len(args.target) != size or not np.all(np.isfinite(args.target)):
+        raise ParamsError(f"--target: {size} finite numbers in {params.space}")
+    if args.attractor == "object":
+        raise ParamsError("--target: not with --attractor object")
+    return np.array(args.target)
+
+
 def build_controller(args: argparse.Namespace, params: ArmParams, name: str):
+    target = start_target(args, params)
     if args.controller == "active-inference":
-        return ActiveInferenceArm(name, args.arm, params, attractor=args.attractor)
+        return ActiveInferenceArm(
+            name, args.arm, params, attractor=args.attractor, start_target=target
+        )
     if params.space != "3d":
         raise ParamsError('the IK controller works in 3-D: space must be "3d"')
     body = nominal_model()
