@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from components.arm.node import build_parser, load_params
 from deploy import security, supervisor
 from deploy.deployment import DeploymentError, RestartPolicy, load, parse, shipped
 from protocols.bus import BusOptions
@@ -358,6 +359,24 @@ def test_shipped_deployments_are_valid():
         assert {c.controller for c in arms} == {"active-inference", "ik"}
         assert [c.autostart for c in arms].count(True) == 1
         assert {c.name for c in d.components} >= {"sim", "vision", "head", "recorder"}
+
+
+def test_both_arms_deployment_gives_each_part_one_owner_whose_belief_it_is_in():
+    """The torso is the right arm's: in its controls and its belief; the left arm's belief and
+    commands leave it out (it sees the torso through the encoders)."""
+    d = load(shipped("both-arms"))
+    owners = [(part, c.name) for c in d.components for part in c.controls]
+    assert sorted(owners) == [
+        ("head", "head"),
+        ("left_arm", "arm_left"),
+        ("right_arm", "arm_right"),
+        ("torso", "arm_right"),
+    ]
+    for c in d.components:
+        if c.command == "arm":
+            args = build_parser().parse_args(list(c.args))
+            belief_parts = {j.split("/")[0] for j in load_params(args).joint_ids(args.arm)}
+            assert belief_parts == set(c.controls), c.name
 
 
 def test_up_with_a_listen_that_is_no_endpoint_says_so(capsys):
