@@ -18,7 +18,7 @@ from deploy.deployment import shipped
 from deploy.harness import Deployed
 from protocols import keys
 from protocols.lockstep import clock_call
-from protocols.messages import JointState, WorldTruth
+from protocols.messages import JointState, Observation, WorldTruth
 from support.handover import part_info
 
 if sys.version_info >= (3, 11):
@@ -59,15 +59,23 @@ def targets(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
+#: Where vision reports each hand's marker.
+HAND_KEYS = {"right": keys.VISION_HAND, "left": keys.VISION_HAND_LEFT}
+
+
 class Truth:
-    """Every ground-truth message and the torso's states, in arrival order."""
+    """Every ground-truth message, the torso's states and each hand's observation, in arrival
+    order."""
 
     def __init__(self, d: Deployed) -> None:
         self.messages: list[WorldTruth] = []
         self.torso: list[JointState] = []
+        self.seen: dict[str, list[Observation]] = {arm: [] for arm in HAND_KEYS}
         bus = d.bus()
         bus.subscribe(keys.world_truth(ROBOT), WorldTruth, lambda _k, m: self.messages.append(m))
         bus.subscribe(keys.state(ROBOT, "torso"), JointState, lambda _k, m: self.torso.append(m))
+        for arm, key in HAND_KEYS.items():
+            bus.subscribe(key, Observation, lambda _k, m, arm=arm: self.seen[arm].append(m))
 
     def wait_sim(self, d: Deployed, until: float, wall_timeout: float) -> None:
         deadline = time.monotonic() + wall_timeout
@@ -113,8 +121,15 @@ def test_both_arms_reach_their_own_targets_at_once_and_only_the_right_arm_drives
                 f"{100 * error[arm][-1]:.2f} cm at {t[-1]:.0f} s"
             )
             assert error[arm][0] > 0.05  # each arm had somewhere to go
+            # Vision sees each hand in stereo, at its target (vision/hand, vision/hand_left).
+            last = truth.seen[arm][-1]
+            assert last.xyz is not None, f"vision lost the {arm} hand"
+            seen_error = np.linalg.norm(np.subtract(last.xyz, goal[arm]))
+            print(f"{arm}: seen {100 * seen_error:.2f} cm from the target at the end")
+            assert seen_error <= REACHED
         both = np.flatnonzero((error["right"] <= REACHED) & (error["left"] <= REACHED))
         assert len(both), "the two hands were never at their targets together"
+        print(f"both within {100 * REACHED:.0f} cm from {t[both[0]]:.1f} s")
         assert error["right"][-1] <= REACHED and error["left"][-1] <= REACHED  # and stay there
 
         yaw = truth.torso[0].names.index("torso_yaw")
