@@ -97,3 +97,15 @@ def test_experiment_5_the_head_tracks_the_object_and_the_hand_comes_into_view(tm
     arm = run["arms"]["right"]
     assert arm["seen_at_start"] is False and arm["enters_view_s"] is not None
     assert moving.summarize(results["records"])["runs"] == results["runs"]
+
+
+def test_experiment_5_in_2d_both_arms_come_into_view_and_touch_the_object(tmp_path):
+    results = experiment(tmp_path / "moving", "moving", "--spaces", "2d", "--duration", "22")
+    arms = results["runs"]["2d"]["arms"]
+    for arm in ("right", "left"):
+        assert arms[arm]["seen_at_start"] is False
+        assert arms[arm]["enters_view_s"] < 3.0, arm
+        touch = arms[arm]["touch"]
+        assert touch["first_contact_s"] is not None, f"the {arm} hand never touched the object"
+        assert touch["stopped_fraction"] == 1.0
+        assert arms[arm]["final_true_distance_cm"] < 10.0
