@@ -64,7 +64,7 @@ def error_line(capsys, argv: list[str]) -> tuple[int, str]:
         (["arm", "--target", "0", "0", "nan"], "--target: 3 finite numbers in 3d"),
         (["arm", "--space", "2d", "--target", "1", "2", "3"], "--target: 2 finite numbers in 2d"),
         (["arm", "--controller", "ik", "--target", "0", "0", "0"], "--target: the active"),
-        (["arm", "--attractor", "object", "--target", "0", "0", "0"], "--target: not with"),
+        (["arm", "--attractor", "object", "--target", "0", "0", "0"], "a start target needs"),
     ],
 )
 def test_a_bad_option_is_an_argparse_error_naming_it(capsys, monkeypatch, argv, expected):

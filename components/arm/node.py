@@ -117,7 +117,8 @@ def load_params(args: argparse.Namespace) -> ArmParams:
 
 
 def start_target(args: argparse.Namespace, params: ArmParams) -> np.ndarray | None:
-    """``--target`` checked against the controller and its visual space."""
+    """``--target`` checked against the controller and its visual space (the controller
+    checks it against the attractor)."""
     if args.target is None:
         return None
     if args.controller != "active-inference":
@@ -125,8 +126,6 @@ def start_target(args: argparse.Namespace, params: ArmParams) -> np.ndarray | No
     size = 3 if params.space == "3d" else 2
     if len(args.target) != size or not np.all(np.isfinite(args.target)):
         raise ParamsError(f"--target: {size} finite numbers in {params.space}")
-    if args.attractor == "object":
-        raise ParamsError("--target: not with --attractor object")
     return np.array(args.target)
 
 
