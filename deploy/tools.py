@@ -111,13 +111,13 @@ class KeyStats:
         return (n - 1) / span if n > 2 and span > 0 else n / duration
 
 
-def _bus_parser(prog: str, description: str) -> argparse.ArgumentParser:
+def bus_parser(prog: str, description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=description)
     BusOptions.add_arguments(parser)
     return parser
 
 
-def _connect(prog: str, args: argparse.Namespace) -> Bus:
+def connect(prog: str, args: argparse.Namespace) -> Bus:
     """The tool's bus, or exit 1 saying that the router cannot be reached."""
     try:
         return connect_within(BusOptions.from_args(args), CONNECT_TIMEOUT_S)
@@ -126,7 +126,7 @@ def _connect(prog: str, args: argparse.Namespace) -> Bus:
 
 
 def main_topics(argv: list[str] | None = None) -> int:
-    parser = _bus_parser("aicub topics", "List live keys with their rates.")
+    parser = bus_parser("aicub topics", "List live keys with their rates.")
     parser.add_argument(
         "--duration", type=number_above(0, unit="seconds"), default=3.0, help="seconds to listen"
     )
@@ -135,7 +135,7 @@ def main_topics(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     stats = KeyStats()
-    with _connect(parser.prog, args) as bus:
+    with connect(parser.prog, args) as bus:
 
         def on_sample(sample: zenoh.Sample) -> None:
             stats.add(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
@@ -171,7 +171,7 @@ def _type_name(key: str, payload: bytes) -> str:
 
 
 def main_echo(argv: list[str] | None = None) -> int:
-    parser = _bus_parser("aicub echo", "Print decoded messages on a key (like yarp read).")
+    parser = bus_parser("aicub echo", "Print decoded messages on a key (like yarp read).")
     parser.add_argument(
         "key", type=key_expression, help="key expression, e.g. icubSim/right_arm/state"
     )
@@ -204,7 +204,7 @@ def main_echo(argv: list[str] | None = None) -> int:
             if args.count and printed >= args.count:
                 done.set()
 
-    with _connect(parser.prog, args) as bus:
+    with connect(parser.prog, args) as bus:
         bus.subscribe_raw(args.key, on_sample)
         try:
             finished = done.wait(args.timeout or None)
@@ -220,7 +220,7 @@ def main_echo(argv: list[str] | None = None) -> int:
 
 
 def main_snapshot(argv: list[str] | None = None) -> int:
-    parser = _bus_parser("aicub snapshot", "Save both eyes' current images as PNG.")
+    parser = bus_parser("aicub snapshot", "Save both eyes' current images as PNG.")
     parser.add_argument("-o", "--output", type=Path, default=Path("."), help="directory")
     parser.add_argument(
         "--timeout", type=number_above(0, unit="seconds"), default=5.0, help="seconds to wait"
@@ -247,7 +247,7 @@ def main_snapshot(argv: list[str] | None = None) -> int:
 
         return store
 
-    with _connect(parser.prog, args) as bus:
+    with connect(parser.prog, args) as bus:
         for eye in images:
             bus.subscribe(keys.camera(bus.robot, eye), Image, on_image(eye))
         ok = ready.wait(args.timeout)

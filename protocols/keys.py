@@ -20,6 +20,7 @@ from protocols.messages import (
     JointState,
     Message,
     Observation,
+    ParameterChange,
     Target,
     Touch,
     WorldTruth,
@@ -94,6 +95,16 @@ def target(controller: str) -> str:
     return f"controllers/{controller}/target"
 
 
+def params(controller: str) -> str:
+    """A controller's parameters: list, get, set (``protocols.services.PARAMS``)."""
+    return f"controllers/{controller}/params"
+
+
+def param_changes(controller: str) -> str:
+    """Each runtime change of a controller's parameters, at the tick it took effect."""
+    return f"controllers/{controller}/param_changes"
+
+
 def experiment_events(experiment: str) -> str:
     """Trial and phase marks of a running experiment (``ExperimentEvent``)."""
     return f"experiments/{experiment}/events"
@@ -120,23 +131,24 @@ def message_type_for(key: str) -> type[Message] | None:
 
     By the key's shape alone, so that it holds under any robot prefix or remapping:
 
-    | key                        | type            |
-    |----------------------------|-----------------|
-    | ``…/state``                | JointState      |
-    | ``…/command``              | JointCommand    |
-    | ``…/cam/<eye>``            | Image           |
-    | ``…/world/truth``          | WorldTruth      |
-    | ``…/skin/<hand>``          | Touch           |
-    | ``vision/<what>``          | Observation     |
-    | ``controllers/<c>/belief`` | Belief          |
-    | ``controllers/<c>/target`` | Target          |
-    | ``experiments/<e>/events`` | ExperimentEvent |
+    | key                               | type            |
+    |-----------------------------------|-----------------|
+    | ``…/state``                       | JointState      |
+    | ``…/command``                     | JointCommand    |
+    | ``…/cam/<eye>``                   | Image           |
+    | ``…/world/truth``                 | WorldTruth      |
+    | ``…/skin/<hand>``                 | Touch           |
+    | ``vision/<what>``                 | Observation     |
+    | ``controllers/<c>/belief``        | Belief          |
+    | ``controllers/<c>/target``        | Target          |
+    | ``controllers/<c>/param_changes`` | ParameterChange |
+    | ``experiments/<e>/events``        | ExperimentEvent |
     """
     parts = key.split("/")
     last = parts[-1]
     parent = parts[-2] if len(parts) >= 2 else ""
     if len(parts) >= 3 and parts[-3] == "controllers":
-        return {"belief": Belief, "target": Target}.get(last)
+        return {"belief": Belief, "target": Target, "param_changes": ParameterChange}.get(last)
     if len(parts) >= 3 and parts[-3] == "experiments":
         return ExperimentEvent if last == "events" else None
     if last == "state":

@@ -235,6 +235,19 @@ class ExperimentEvent(Message):
     detail: str = ""
 
 
+@dataclass(frozen=True)
+class ParameterChange(Message):
+    """A controller's parameter changed at runtime (``aicub param set``): from ``previous`` to
+    ``value`` at its tick of sim time ``t``, the first tick whose update used ``value``."""
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    controller: str
+    name: str
+    value: float
+    previous: float
+
+
 #: Every message type, by name (the recorder's schema names).
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.__name__: cls
@@ -248,6 +261,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         Target,
         Belief,
         ExperimentEvent,
+        ParameterChange,
     )
 }
 

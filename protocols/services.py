@@ -13,9 +13,12 @@
 | ``recorder/<name>/status``   | the recorder     | ``status``                                     |
 | ``replay/<name>/control``    | replay           | ``pause``, ``resume``, ``toggle``, ``step``,   |
 |                              |                  | ``seek``, ``rate``, ``status``                 |
+| ``controllers/<name>/params``| a controller     | ``list``, ``get``, ``set``                     |
 
 Units as on the rest of the wire: m, rad, s. A request's arguments are checked as strictly as
 a message (:meth:`protocols.rpc.Operations.parse`); extra fields are ignored.
+:func:`service_for` finds a key's service by the key's shape, as
+:func:`protocols.keys.message_type_for` finds its message type.
 """
 
 from __future__ import annotations
@@ -428,3 +431,107 @@ SUPERVISOR = Operations(
         "down": DownReply,
     },
 )
+
+
+# --- controllers/<name>/params -------------------------------------------------------------------
+# A controller's parameters that may change while it runs (components/control/parameters.py).
+
+
+@dataclass(frozen=True)
+class Parameter(Record):
+    """One runtime parameter: its current ``value``, a number within [``minimum``,
+    ``maximum``] (a bound None: none; ``minimum`` itself excluded when ``above``)."""
+
+    name: str
+    value: float
+    unit: str
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+    above: bool = False
+
+    def range_text(self) -> str:
+        """The range as a person reads it, e.g. "> 0", "in [0, 100]", "any number"."""
+        low = None if self.minimum is None else f"{'>' if self.above else '≥'} {self.minimum:g}"
+        high = None if self.maximum is None else f"≤ {self.maximum:g}"
+        return " and ".join(x for x in (low, high) if x) or "any number"
+
+
+@dataclass(frozen=True)
+class ParamList(Record):
+    """Every parameter of the controller, with its value."""
+
+
+@dataclass(frozen=True)
+class ParamGet(Record):
+    """One parameter, with its value and the changes still to apply."""
+
+    name: str
+
+
+@dataclass(frozen=True)
+class ParamSet(Record):
+    """Set ``name`` to ``value`` at the controller's next tick, or (``at``) at its first tick at
+    or after that sim time."""
+
+    name: str
+    value: float
+    at: float | None = field(default=None, metadata={"unit": "s"})
+
+
+@dataclass(frozen=True)
+class ParamListReply(Record):
+    controller: str
+    parameters: list[Parameter]
+
+
+@dataclass(frozen=True)
+class ParamGetReply(Record):
+    controller: str
+    parameter: Parameter
+    #: values accepted and not applied yet, in the order they will be
+    pending: list[float]
+
+
+@dataclass(frozen=True)
+class ParamSetReply(Record):
+    """The change accepted: it takes effect at the first tick after ``after`` (the last tick
+    the controller handled; None before its first), or at or after ``at``."""
+
+    controller: str
+    name: str
+    value: float
+    previous: float
+    after: float | None = field(metadata={"unit": "s"})
+    at: float | None = field(default=None, metadata={"unit": "s"})
+
+
+PARAMS = Operations(
+    "controllers/<name>/params",
+    {"list": ParamList, "get": ParamGet, "set": ParamSet},
+    replies={"list": ParamListReply, "get": ParamGetReply, "set": ParamSetReply},
+)
+
+
+def service_for(key: str) -> Operations | None:
+    """The service answering on ``key`` (by the key's shape, under any robot prefix), or None
+    for a key outside the layout."""
+    parts = key.split("/")
+    if len(parts) != 3:
+        return VISION if key == "vision/rpc" else None
+    first, middle, last = parts
+    by_shape = {
+        ("supervisor", "rpc"): SUPERVISOR,
+        ("recorder", "status"): RECORDER_STATUS,
+        ("replay", "control"): REPLAY_CONTROL,
+        ("controllers", "params"): PARAMS,
+    }
+    if (first, last) in by_shape:
+        return by_shape[first, last]
+    if last != "rpc":
+        return None
+    if middle == "world":
+        return WORLD_RPC
+    if middle == "clock":
+        return CLOCK_RPC
+    return PART_RPC if middle in PARTS else None

@@ -9,7 +9,9 @@ tick's sensation and prediction.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -25,7 +27,8 @@ from components.active_inference.free_energy import (
     free_energy,
     gradients,
 )
-from components.active_inference.params import CommonParams
+from components.active_inference.params import CommonParams, retuned, runtime_parameters
+from protocols.services import Parameter
 
 #: Longest gap between ticks (in periods) still integrated as it is.
 MAX_GAP_PERIODS = 5.0
@@ -78,6 +81,13 @@ class Descent:
         """The descent the parameters set: period T, the variances, k_μ′ and k_a; ``limits``."""
         return cls(params.period, params.variances(), params.mu_dot_gain, params.gains(), limits)
 
+    def retune(self, params: CommonParams) -> None:
+        """Step with the variances, k_μ′ and k_a of ``params`` from now on (the period and the
+        limits stay those it was built with)."""
+        self.variances = params.variances()
+        self.mu_dot_gain = params.mu_dot_gain
+        self.action_gain = params.gains()
+
     def reset(self, t: float, encoders: np.ndarray) -> None:
         """Belief at rest at the encoders (rad), clipped into the belief limits."""
         self.state = State.at(np.clip(encoders, self.limits.mu_min, self.limits.mu_max))
@@ -99,3 +109,21 @@ class Descent:
         new = euler_step(state, grads, dt, self.mu_dot_gain, self.action_gain, self.limits)
         self.state = new
         return Step(new, free_energy(e, self.variances), e)
+
+
+class RuntimeParameters:
+    """The runtime parameters (:mod:`components.control.parameters`) of a controller built of
+    ``params``, a ``descent`` on them and a ``model`` with an ``attractor_gain``: the arm's
+    and the head's."""
+
+    params: Any
+    descent: Descent
+    model: Any
+
+    def parameters(self) -> list[Parameter]:
+        return runtime_parameters(self.params)
+
+    def set_parameter(self, name: str, value: float) -> None:
+        self.params = retuned(self.params, name, value)
+        self.descent.retune(self.params)
+        self.model = dataclasses.replace(self.model, attractor_gain=self.params.attractor_gain)

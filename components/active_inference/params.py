@@ -24,6 +24,7 @@ from components.active_inference.free_energy import StepLimits, Variances
 from kinematics import ICubModel, PinholeCamera
 from protocols.codec import ProtocolError, convert
 from protocols.joints import PARTS, joint_id
+from protocols.services import Parameter
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -308,3 +309,50 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
         return convert(value, tp, where)
     except ProtocolError as exc:
         raise ParamsError(str(exc)) from None
+
+
+#: The parameters a running controller may change (``aicub param``): name → (unit, what it
+#: is). All are positive; each ``action_gain.<joint>`` of the belief (≥ 0) comes beside them.
+#: The others (period, joints, limits, camera, switches) shape the model the controller was
+#: built with, so they are fixed at start-up.
+RUNTIME: dict[str, tuple[str, str]] = {
+    "sigma_p": ("rad²", "Σ_p, variance of the encoders"),
+    "sigma_v_3d": ("m²", "Σ_v in 3-D, variance of the stereo hand"),
+    "sigma_v_2d": ("px²", "Σ_v in 2-D, variance of the left-eye hand"),
+    "sigma_mu": ("(rad/s)²", "Σ_μ, variance of the attractor dynamics"),
+    "sigma_p_dot": ("(rad/s)²", "Σ_p′, variance of the encoder velocities"),
+    "mu_dot_gain": ("1", "k_μ′, rate of μ′'s descent"),
+    "attractor_gain": ("1/s", "ρ₄, the attractor's pull"),
+    "max_observation_age": ("s", "older observations are not used"),
+    "object_depth": ("m", "depth along the ray of an object only the left eye sees"),
+}
+
+
+def runtime_parameters(params: CommonParams) -> list[Parameter]:
+    """The parameters of ``params`` a running controller may change, with their values: the
+    ``RUNTIME`` ones its section has (Σ_v of its own space only), then k_a per belief joint."""
+    skip = {"sigma_v_2d" if getattr(params, "space", "3d") == "3d" else "sigma_v_3d"}
+    declared = [
+        Parameter(name, float(getattr(params, name)), unit, text, minimum=0.0, above=True)
+        for name, (unit, text) in RUNTIME.items()
+        if hasattr(params, name) and name not in skip
+    ]
+    declared += [
+        Parameter(f"action_gain.{joint}", params.action_gain[joint], "1", f"k_a of {joint}", 0.0)
+        for joint in params.joints
+    ]
+    return declared
+
+
+def retuned(params: CommonParams, name: str, value: float) -> CommonParams:
+    """``params`` with the runtime parameter ``name`` (see :func:`runtime_parameters`) set to
+    ``value``, validated as a file's would be (raises ParamsError)."""
+    table, _, joint = name.partition(".")
+    if table == "action_gain" and joint in params.joints:
+        new = dataclasses.replace(params, action_gain={**params.action_gain, joint: value})
+    elif name in RUNTIME and hasattr(params, name):
+        new = dataclasses.replace(params, **{name: value})
+    else:
+        raise ParamsError(f"{name}: not a runtime parameter")
+    new._validate("runtime")
+    return new

@@ -33,7 +33,7 @@ from typing import Literal
 import numpy as np
 
 from components.active_inference.arm_model import ArmModel
-from components.active_inference.descent import Descent
+from components.active_inference.descent import Descent, RuntimeParameters
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.params import ArmParams, model_joint_limits, model_options
 from components.control.controller import (
@@ -99,7 +99,7 @@ class CommandedMotion:
         return self.total - self._totals[nearest_index(self._times, t)]
 
 
-class ActiveInferenceArm:
+class ActiveInferenceArm(RuntimeParameters):
     """One arm (and the torso joints in its belief) driven by active inference."""
 
     def __init__(

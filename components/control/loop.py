@@ -23,6 +23,10 @@ observations and contacts are dropped, and once a fresh set of states is in, the
 is reset to those encoders (the target, if any, stays). Bad input is counted and logged by
 the bus (wrong schema, unknown joints, a target in the wrong space) and otherwise ignored.
 
+The loop also serves the controller's runtime parameters on ``controllers/<name>/params``
+(:mod:`components.control.parameters`): changes accepted there are applied just before a
+tick's update, each published on ``controllers/<name>/param_changes`` stamped with that tick.
+
 A controller process (``aicub arm``, ``aicub head``) is :func:`run_controller` around its
 controller.
 """
@@ -38,6 +42,7 @@ from collections.abc import Callable
 import numpy as np
 
 from components.control.controller import Command, Controller, Inputs, Output
+from components.control.parameters import ParameterServer
 from components.history import JointHistory
 from protocols import keys
 from protocols.bus import Bus, BusOptions
@@ -130,6 +135,7 @@ class ControlLoop:
         self._seq = 0
         self.ticks = 0
         self.restarts = 0
+        self.parameters = ParameterServer(controller, name)
 
     # --- input -----------------------------------------------------------------------------
 
@@ -159,6 +165,7 @@ class ControlLoop:
             self.bus.subscribe(
                 keys.skin(robot, self.touch_hand), Touch, lambda _k, m: self._on_touch(m)
             )
+        self.bus.serve(keys.params(self.name), self.parameters.handle)
 
     def _check_target(self, _key: str, target: Target) -> None:
         if target.space != self.target_space:
@@ -238,7 +245,7 @@ class ControlLoop:
                     warned = True
                 continue
             last_progress, warned = time.monotonic(), False
-            self._publish(inputs.t, self.controller.update(inputs))
+            self._publish(inputs.t, self._update(inputs))
 
     def _run_lockstep(self, clock: Participant, stop: Lifecycle) -> None:
         model = clock.join(stop.requested)
@@ -250,9 +257,15 @@ class ControlLoop:
                 self._admit_until(tick.t)
                 inputs = self._due_inputs(tick.t)
             if inputs is not None:
-                self._publish(inputs.t, self.controller.update(inputs))
+                self._publish(inputs.t, self._update(inputs))
             clock.done(tick.t)
         clock.leave()
+
+    def _update(self, inputs: Inputs) -> Output:
+        """The controller's update, after the parameter changes due at this tick."""
+        for change in self.parameters.apply_due(inputs.t):
+            self.bus.publish(keys.param_changes(self.name), change)
+        return self.controller.update(inputs)
 
     def _due_inputs(self, now: float | None = None) -> Inputs | None:
         """The inputs of a due tick (resetting the controller first if needed), else None."""

@@ -18,7 +18,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from components.active_inference.descent import Descent
+from components.active_inference.descent import Descent, RuntimeParameters
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.head_model import HeadModel
 from components.active_inference.params import HeadParams, model_joint_limits, model_options
@@ -26,7 +26,7 @@ from components.control.controller import Command, Inputs, Output, belief_messag
 from kinematics import ICubModel, nominal_model
 
 
-class ActiveInferenceHead:
+class ActiveInferenceHead(RuntimeParameters):
     parts = ("torso", "head")
 
     def __init__(self, name: str, params: HeadParams, body: ICubModel | None = None) -> None:
