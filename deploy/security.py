@@ -25,8 +25,9 @@ default is *deny*, and explicit *allow* rules grant
   its rpc and every token. So no one else answers ``info``, ``set_active_source`` or ``home``
   in the robot's place, nor makes the supervisor believe a component is alive;
 - to the operators (the supervisor's user included): put on ``controllers/*/target`` and
-  ``experiments/**`` (the experiment runner's targets and marks), query ``<robot>/**`` and
-  ``supervisor/**``;
+  ``experiments/**`` (the experiment runner's targets and marks), query ``<robot>/**``,
+  ``supervisor/**`` and the controllers' parameters ``controllers/*/params`` (a gain moves
+  the arm as a target does);
 - to each command publisher's user: put on ``<robot>/<part>/command`` of the parts its
   component ``controls`` only (``commands``: the head's user cannot drive the arm), and
   query ``<robot>/**`` (the part and world rpc: ``set_active_source``, ``home``, ``reset``
@@ -64,9 +65,11 @@ ALL_MESSAGES = [*OPEN_DECLARATIONS, *SERVING, "liveliness_token", "put", "delete
 
 
 #: Queryables every user may ask: vision's ``info``, the recorders' ``status``, replay control.
-SERVICE_KEYS = ["vision/**", "controllers/**", "experiments/**", "replay/**", "recorder/**"]
+SERVICE_KEYS = ["vision/**", "experiments/**", "replay/**", "recorder/**"]
 #: Where operators publish: targets of any controller, experiment marks.
 OPERATOR_KEYS = ["controllers/*/target", "experiments/**"]
+#: What operators alone may ask besides the robot's rpc and the supervisors: ``aicub param``.
+OPERATOR_QUERIES = ["supervisor/**", "controllers/*/params"]
 
 
 def robot_data_keys(robot: str) -> list[str]:
@@ -177,7 +180,7 @@ def access_control(d: Deployment) -> dict[str, Any]:
         _rule("declare", OPEN_DECLARATIONS, ["**"]),
         _rule("open", ["query"], open_query),
         _rule("robot_rpc", ["query"], [f"{d.robot}/**"]),
-        _rule("supervise", ["query"], ["supervisor/**"]),
+        _rule("supervise", ["query"], OPERATOR_QUERIES),
     ]
     subjects: list[dict[str, Any]] = [
         {"id": "everyone"},

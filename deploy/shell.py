@@ -35,7 +35,6 @@ from protocols.rpc import Request, RpcError, encode_request
 from protocols.services import (
     PARAMS,
     SUPERVISOR,
-    SUPERVISOR_RPC_ALL,
     Parameter,
     service_for,
 )
@@ -180,11 +179,20 @@ def request_from_json(key: str, fields: dict[str, Any]) -> bytes:
 
 def call(bus: Bus, key: str, payload: bytes, timeout: float) -> dict[str, Any]:
     """The reply's map; raises ShellError with the server's refusal or nobody's answer."""
+    started = time.monotonic()
     try:
         return bus.call(key, payload, timeout=timeout)
     except RpcError as exc:
         message = str(exc)
+        # zenoh ends a query at once when no queryable matches the key, before the timeout.
+        if _no_reply(exc) and time.monotonic() - started < timeout:
+            message = "nobody serves this key (is the component running? aicub topics, aicub ps)"
         raise ShellError(message if message.startswith(key) else f"{key}: {message}") from None
+
+
+def _no_reply(exc: RpcError) -> bool:
+    """Whether the call got no reply at all (rather than a refusal): Bus.call's wording."""
+    return "no reply within" in str(exc)
 
 
 def main_call(argv: list[str] | None = None) -> int:
@@ -216,7 +224,7 @@ def main_call(argv: list[str] | None = None) -> int:
 
 
 def _parameter_line(p: Parameter) -> str:
-    return f"{p.name:<24} {p.value:<12.6g} {p.unit:<10} {p.range_text():<10} {p.description}"
+    return f"{p.name:<26} {p.value:<12.6g} {p.unit:<10} {p.range_text():<10} {p.description}"
 
 
 def _param_call(bus: Bus, component: str, op: str, **args: Any) -> dict[str, Any]:
@@ -224,7 +232,7 @@ def _param_call(bus: Bus, component: str, op: str, **args: Any) -> dict[str, Any
     try:
         return bus.call(key, encode_request(op, **args), timeout=5.0)
     except RpcError as exc:
-        if "no reply" in str(exc):
+        if _no_reply(exc):
             raise ShellError(
                 f"no controller {component!r} answers on {key} (is it running? aicub ps)"
             ) from None
@@ -315,7 +323,7 @@ def set_parameter(bus: Bus, component: str, name: str, value: float, at: float |
 def controllers_of(bus: Bus, part: str) -> list[str]:
     """Every component a running deployment has controlling ``part`` (its supervisors'
     status); raises ShellError if no supervisor answers."""
-    replies = bus.call_all(SUPERVISOR_RPC_ALL, encode_request("status"), timeout=3.0)
+    replies = bus.call_all(keys.SUPERVISOR_RPC_ALL, encode_request("status"), timeout=3.0)
     names: list[str] = []
     for reply in replies:
         if isinstance(reply, RpcError):
@@ -372,13 +380,14 @@ def main_object(argv: list[str] | None = None) -> int:
         'aicub call <robot>/world/rpc \'{"op": "set_object", "waypoints": [...], '
         '"times": [...]}\'.',
     )
-    parser.add_argument("position", nargs=3, type=float, metavar=("X", "Y", "Z"))
+    for axis in ("x", "y", "z"):
+        parser.add_argument(axis, type=float, help=f"{axis} of the object's centre (m)")
     args = parser.parse_args(argv)
 
     def body() -> int:
         with connect(parser.prog, args) as bus:
             key = keys.world_rpc(bus.robot)
-            request = {"op": "set_object", "position": args.position}
+            request = {"op": "set_object", "position": [args.x, args.y, args.z]}
             print(_as_json(call(bus, key, request_from_json(key, request), timeout=10.0)))
         return 0
 

@@ -60,6 +60,14 @@ def error_line(capsys, argv: list[str]) -> tuple[int, str]:
         (["topics", "--duration", "0"], "argument --duration: '0': seconds must be"),
         (["snapshot", "--timeout", "x"], "argument --timeout: 'x' is not a number of seconds"),
         (["snapshot", "-o", "pyproject.toml"], "argument -o/--output: 'pyproject.toml' exists"),
+        (["pub", "k", "{}", "--rate", "0"], "argument --rate: '0': Hz must be finite and > 0"),
+        (["call", "k", "{}", "--timeout", "-1"], "argument --timeout: '-1': seconds must be"),
+        (["param", "tune", "arm"], "argument action: invalid choice: 'tune'"),
+        (["param", "set", "arm", "sigma_p"], "set needs NAME and VALUE"),
+        (["param", "get", "arm"], "get needs the parameter's NAME"),
+        (["param", "list", "arm", "--at", "1"], "list takes no VALUE or --at"),
+        (["target", "arm", "x", "1", "2"], "argument position: invalid float value: 'x'"),
+        (["object", "1", "2"], "the following arguments are required: z"),
     ],
 )
 def test_a_bad_option_is_an_argparse_error_naming_it(capsys, monkeypatch, argv, expected):

@@ -263,6 +263,12 @@ def test_each_key_family_reaches_subscribers_only_from_its_publishers(router):
     time.sleep(0.3)
     answers = [r.ok for r in sessions["viewer"].session.get("recorder/recorder/status", timeout=3)]
     assert [a.payload.to_bytes() for a in answers if a is not None] == [b"ok"]
+    # A controller's parameters answer the operators only: a gain moves the arm.
+    watcher.session.declare_queryable("controllers/arm/params", lambda q: q.reply(q.key_expr, b"p"))
+    time.sleep(0.3)
+    for user, answered in [("viewer", []), ("op", [b"p"])]:
+        replies = sessions[user].session.get("controllers/arm/params", timeout=3)
+        assert [r.ok.payload.to_bytes() for r in replies if r.ok is not None] == answered, user
 
     expected = {(key, user) for key, users in EXPECTED.items() for user in users}
     deadline = time.monotonic() + 10.0
