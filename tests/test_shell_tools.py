@@ -238,3 +238,28 @@ def test_in_lockstep_a_change_at_a_sim_time_takes_effect_at_that_tick(stack):
         sigma_p = 0.25 if b.t >= change.t else SIGMA_P
         assert b.free_energy == pytest.approx(free_energy(b, sigma_p), rel=1e-9), b.t
     assert any(abs(b.t - (change.t - 0.02)) < 1e-9 for b in beliefs.all())
+
+
+def test_target_of_a_part_goes_to_every_controller_the_deployment_has_for_it(tmp_path):
+    from deploy.harness import ComponentSpec, start_deployment
+
+    arm = ["torso", "right_arm"]
+    components = [
+        ComponentSpec("sim", "sim"),
+        ComponentSpec("right_arm_ai", "arm", ["--attractor", "target"], controls=arm),
+        ComponentSpec("right_arm_ik", "arm", ["--controller", "ik"], controls=arm, autostart=False),
+    ]
+    with start_deployment(tmp_path, "shell", components) as deployed:
+        deployed.wait_up()
+        beliefs = Heard(deployed.bus(), keys.belief("right_arm_ai"), Belief)
+        out = deployed.cli("target", "right_arm", "-0.3", "0.1", "0.1", "--duration", "4")
+        assert out.returncode == 0, out.stderr
+        assert [line.split(":")[0] for line in out.stdout.splitlines()] == [
+            keys.target("right_arm_ai"),
+            keys.target("right_arm_ik"),
+        ]
+        wait_until(
+            "the running controller to take the target",
+            lambda: any(b.attractor == [-0.3, 0.1, 0.1] for b in beliefs.all()),
+            10.0,
+        )
