@@ -54,7 +54,7 @@ def _run(prog: str, body: Callable[[], int]) -> int:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        return 0
+        return 130  # as a shell reports a command ended by Ctrl-C
 
 
 def _json_object(text: str, what: str) -> dict[str, Any]:
@@ -117,7 +117,8 @@ def publish(
             t = fields.get("t")
             if t is None:
                 t = robot_time(bus) or 0.0
-            message = kind.from_dict({**fields, "t": t, "seq": fields.get("seq", 0) + sent + 1})
+            seq = fields["seq"] + sent if "seq" in fields else sent + 1
+            message = kind.from_dict({**fields, "t": t, "seq": seq})
             bus.publish(key, message)
             sent += 1
             print(f"{key}: {describe(message)}", flush=True)

@@ -14,7 +14,7 @@ from components.ik.solver import IkSolver
 from kinematics import nominal_model
 from protocols.codec import ProtocolError
 from protocols.rpc import Request
-from protocols.services import PARAMS, service_for
+from protocols.services import PARAMS, Parameter, service_for
 
 
 def arm_server() -> tuple[ActiveInferenceArm, ParameterServer]:
@@ -118,3 +118,28 @@ def test_each_rpc_key_names_its_service():
     for key, service in names.items():
         found = service_for(key)
         assert (found.service if found else None) == service, key
+
+
+class Refusing:
+    """A controller whose own check refuses what its declared range allowed."""
+
+    def __init__(self) -> None:
+        self.gain = 1.0
+
+    def parameters(self) -> list[Parameter]:
+        return [Parameter("gain", self.gain, "1", "a gain", minimum=0.0)]
+
+    def set_parameter(self, name: str, value: float) -> None:
+        if value > 10:
+            raise ValueError("too big for me")
+        self.gain = value
+
+
+def test_a_change_the_controller_refuses_at_its_tick_is_logged_and_skipped(caplog):
+    controller = Refusing()
+    server = ParameterServer(controller, "c")
+    server.handle(Request("set", {"name": "gain", "value": 20.0}))
+    server.handle(Request("set", {"name": "gain", "value": 2.0}))
+    changes = server.apply_due(0.5)
+    assert [(c.value, c.previous) for c in changes] == [(2.0, 1.0)] and controller.gain == 2.0
+    assert "parameter gain: the controller refused 20" in caplog.text

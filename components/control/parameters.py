@@ -147,7 +147,13 @@ class ParameterServer:
             changes = []
             for change in due:
                 previous = self.declared()[change.name].value
-                self.controller.set_parameter(change.name, change.value)
+                try:
+                    self.controller.set_parameter(change.name, change.value)
+                except Exception:  # any controller's code: its tick goes on with the old value
+                    log.exception(
+                        "parameter %s: the controller refused %g", change.name, change.value
+                    )
+                    continue
                 self._seq += 1
                 changes.append(
                     ParameterChange(
