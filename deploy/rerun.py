@@ -8,7 +8,9 @@
 It opens a private router, starts a fresh instance of the component there (with ``--clock
 lockstep``) and acts as its robot clock: for every recorded tick the component took part in,
 it publishes the recorded inputs due (:mod:`components.rerun.plan`), then the tick, and waits
-for the component's done. Then it compares what the component published with what it had
+for the component's done. A controller's parameter changes in the record (``aicub param
+set``) are asked of it again before the first tick, each at the tick it took effect. Then it
+compares what the component published with what it had
 published in the record (:mod:`components.rerun.divergence`): the same component with the same
 parameters gives the same bytes. It prints a table per output key and ``bit-identical: yes``
 or ``no``; ``--out`` writes every differing message as JSON. Exit status: 0 when identical, or
@@ -50,8 +52,8 @@ from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.codec import ProtocolError
 from protocols.keys import clock_done, clock_rpc, clock_tick
-from protocols.messages import ClockDone, ClockTick
-from protocols.rpc import Request
+from protocols.messages import ClockDone, ClockTick, ParameterChange
+from protocols.rpc import Request, RpcError, encode_request
 from protocols.services import CLOCK_RPC, ClockJoin, ClockLeave, ClockStatus
 
 #: The producer name of everything the re-run publishes for the component.
@@ -186,6 +188,20 @@ class Rerun:
                 raise TimeoutError(f"the component did not join within {timeout:.0f} s")
             time.sleep(0.05)
 
+    def retune(self) -> list[str]:
+        """Ask the joined component for the parameter changes it made in the record, each at
+        the tick it took effect; the refusals (e.g. by another ``--controller``)."""
+        member = self.plan.member
+        refused = []
+        for payload in self.plan.outputs.get(keys.param_changes(member), []):
+            change = ParameterChange.decode(payload)
+            request = encode_request("set", name=change.name, value=change.value, at=change.t)
+            try:
+                self.bus.call(keys.params(member), request, timeout=10.0)
+            except RpcError as exc:
+                refused.append(f"{change.name} = {change.value:g} at t={change.t:.3f} s: {exc}")
+        return refused
+
     def run(self, process: subprocess.Popen) -> None:
         """Every instant: its inputs, its tick, the component's done."""
         last: ClockDone | None = None
@@ -276,6 +292,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             started = time.monotonic()
             rerun.wait_joined(process)
+            for refusal in rerun.retune():
+                print(f"aicub rerun: the recorded parameter change {refusal}", file=sys.stderr)
             rerun.run(process)
             wall = time.monotonic() - started
         except (RuntimeError, TimeoutError) as exc:

@@ -15,6 +15,7 @@ from components.records.reader import Recording
 from deploy.harness import wait_until
 from protocols import keys
 from protocols.messages import Belief, ParameterChange, Target, WorldTruth
+from tests.test_cli_options import aicub as aicub_offline
 from tests.test_tools import aicub
 
 pytestmark = pytest.mark.slow
@@ -206,20 +207,23 @@ def test_bad_input_is_one_line_exits_1_and_changes_nothing(robot):
     assert truths.all()[-1].object == object_before
 
 
-def test_in_lockstep_a_change_at_a_sim_time_takes_effect_at_that_tick(stack):
+def test_in_lockstep_a_change_at_a_sim_time_takes_effect_at_that_tick(stack, tmp_path):
     """Sent while the clock stands still, with ``--at``: the tick is the one named, whenever
-    the request arrived."""
+    the request arrived, and the lockstep record has it there."""
     from protocols.lockstep import ClockError, clock_call
 
+    record = tmp_path / "lockstep.mcap"
     stack.start("sim", ["sim", "--clock", "lockstep", "--rtf", "max", "--paused"])
     stack.start(ARM, ["arm", "--name", ARM, "--attractor", "target", "--clock", "lockstep"])
+    stack.start("recorder", ["record", "--clock", "lockstep", "-o", str(record)])
     bus = stack.bus()
 
     def joined() -> bool:
         try:
-            return ARM in {m["name"] for m in clock_call(bus, "status", timeout=1.0)["members"]}
+            status = clock_call(bus, "status", timeout=1.0)
         except ClockError:
             return False
+        return {ARM, "recorder"} <= {m["name"] for m in status["members"]}
 
     wait_until("the arm to join the clock", joined, 60.0)
     beliefs = Heard(bus, keys.belief(ARM), Belief)
@@ -238,6 +242,14 @@ def test_in_lockstep_a_change_at_a_sim_time_takes_effect_at_that_tick(stack):
         sigma_p = 0.25 if b.t >= change.t else SIGMA_P
         assert b.free_energy == pytest.approx(free_energy(b, sigma_p), rel=1e-9), b.t
     assert any(abs(b.t - (change.t - 0.02)) < 1e-9 for b in beliefs.all())
+    stack.stop("recorder")
+    recorded = [m.message for m in Recording(record).messages([keys.param_changes(ARM)])]
+    assert recorded == [change]
+    # A re-run on the record makes the change again at its tick: the same bytes.
+    out = aicub_offline(
+        "rerun", str(record), ARM, "--", "arm", "--name", ARM, "--attractor", "target"
+    )
+    assert out.returncode == 0 and "bit-identical: yes" in out.stdout, out.stdout + out.stderr
 
 
 def test_target_of_a_part_goes_to_every_controller_the_deployment_has_for_it(tmp_path):
