@@ -19,6 +19,7 @@ from protocols import (
     JointCommand,
     JointState,
     Observation,
+    ParameterChange,
     ProtocolError,
     Target,
     Touch,
@@ -56,6 +57,7 @@ EXAMPLES = [
         t=0.3, seq=7, left=EyeDetection(True, 10.0, 20.0, 3.0), right=EyeDetection(False), xyz=None
     ),
     Target(t=0.0, seq=8, space="3d", position=[-0.3, 0.1, 0.05]),
+    ParameterChange(t=2.5, seq=1, controller="ai", name="sigma_p", value=0.5, previous=1.0),
     Belief(
         t=0.4,
         seq=9,
