@@ -7,8 +7,6 @@ touches the bus or the clock itself, so it runs unchanged on a numpy plant in th
 - ``reset(t, encoders)``: (re)initialise the internal state at the encoders (at start-up and
   after a robot restart, when the state messages' sim time jumps back).
 - ``update(inputs) -> Output``: one control period: the joint command and a Belief message.
-- optionally ``parameters()`` and ``set_parameter(name, value)``: the parameters a person may
-  change while it runs (:mod:`components.control.parameters`).
 """
 
 from __future__ import annotations

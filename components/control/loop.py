@@ -18,14 +18,14 @@ contacts stamped up to the tick (later ones wait for their tick), observations t
 whose images are older than the clock's observation latency, targets the newest stamped
 before the tick.
 
+The loop also serves the controller's runtime parameters on ``controllers/<name>/params``
+(:mod:`components.control.parameters`): changes accepted there are applied just before a
+tick's update, each published on ``controllers/<name>/param_changes`` stamped with that tick.
+
 A part's state time going backwards means the robot restarted: the stored states,
 observations and contacts are dropped, and once a fresh set of states is in, the controller
 is reset to those encoders (the target, if any, stays). Bad input is counted and logged by
 the bus (wrong schema, unknown joints, a target in the wrong space) and otherwise ignored.
-
-The loop also serves the controller's runtime parameters on ``controllers/<name>/params``
-(:mod:`components.control.parameters`): changes accepted there are applied just before a
-tick's update, each published on ``controllers/<name>/param_changes`` stamped with that tick.
 
 A controller process (``aicub arm``, ``aicub head``) is :func:`run_controller` around its
 controller.
@@ -118,6 +118,7 @@ class ControlLoop:
         self.target_space = target_space
         self.touch_hand = touch_hand
         self.clock = clock
+        self.parameters = ParameterServer(controller, name)
         self._cond = threading.Condition()
         self._states: dict[str, JointState] = {}
         # Realtime until the clock's model is known (latency None: the newest received).
@@ -135,7 +136,6 @@ class ControlLoop:
         self._seq = 0
         self.ticks = 0
         self.restarts = 0
-        self.parameters = ParameterServer(controller, name)
 
     # --- input -----------------------------------------------------------------------------
 
