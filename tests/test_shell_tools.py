@@ -235,7 +235,12 @@ def test_in_lockstep_a_change_at_a_sim_time_takes_effect_at_that_tick(stack, tmp
     assert "accepted, at its first tick at or after t=0.5 s" in out.stdout, out.stdout
     out = aicub(stack, "clock", "step", "--seconds", "1")
     assert out.returncode == 0, out.stderr
-    wait_until("a second of ticks", lambda: bool(changes.all()) and beliefs.all()[-1].t > 0.9, 60)
+
+    def ran_a_second() -> bool:
+        heard = beliefs.all()
+        return bool(changes.all()) and bool(heard) and heard[-1].t > 0.9
+
+    wait_until("a second of ticks", ran_a_second, 60.0)
     (change,) = changes.all()
     assert change.t == pytest.approx(0.5, abs=1e-9)
     for b in beliefs.all():
