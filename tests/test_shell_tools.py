@@ -15,6 +15,7 @@ from components.records.reader import Recording
 from deploy.harness import wait_until
 from protocols import keys
 from protocols.messages import Belief, ParameterChange, Target, WorldTruth
+from protocols.rpc import encode_request
 from tests.test_cli_options import aicub as aicub_offline
 from tests.test_tools import aicub
 
@@ -236,11 +237,17 @@ def test_in_lockstep_a_change_at_a_sim_time_takes_effect_at_that_tick(stack, tmp
     out = aicub(stack, "clock", "step", "--seconds", "1")
     assert out.returncode == 0, out.stderr
 
-    def ran_a_second() -> bool:
+    def settled() -> bool:
+        """The second stepped, the arm done with it, we and the recorder have all it sent."""
+        status = clock_call(bus, "status")
+        done_t = {m["name"]: m["done_t"] for m in status["members"]}.get(ARM)
         heard = beliefs.all()
-        return bool(changes.all()) and bool(heard) and heard[-1].t > 0.9
+        if status["steps_left"] or done_t is None or not heard or heard[-1].t < done_t - 1e-9:
+            return False
+        counts = bus.call("recorder/recorder/status", encode_request("status"))["counts"]
+        return counts.get(keys.belief(ARM)) == len(heard) and bool(changes.all())
 
-    wait_until("a second of ticks", ran_a_second, 60.0)
+    wait_until("the stepped second to be done and recorded", settled, 60.0)
     (change,) = changes.all()
     assert change.t == pytest.approx(0.5, abs=1e-9)
     for b in beliefs.all():
