@@ -264,7 +264,9 @@ def test_each_key_family_reaches_subscribers_only_from_its_publishers(router):
     answers = [r.ok for r in sessions["viewer"].session.get("recorder/recorder/status", timeout=3)]
     assert [a.payload.to_bytes() for a in answers if a is not None] == [b"ok"]
     # A controller's parameters answer the operators only: a gain moves the arm.
-    watcher.session.declare_queryable("controllers/arm/params", lambda q: q.reply(q.key_expr, b"p"))
+    sessions["arm"].session.declare_queryable(
+        "controllers/arm/params", lambda q: q.reply(q.key_expr, b"p")
+    )
     time.sleep(0.3)
     for user, answered in [("viewer", []), ("op", [b"p"])]:
         replies = sessions[user].session.get("controllers/arm/params", timeout=3)
@@ -341,7 +343,7 @@ SERVED: dict[str, set[str]] = {
     "icubSim/right_arm/rpc": {"sim"},
     "icubSim/world/rpc": {"sim"},
     "vision/rpc": {"vision"},
-    "controllers/arm/param": {"arm"},
+    "controllers/arm/params": {"arm"},  # a controller's parameters (aicub param)
     "recorder/recorder/status": {"recorder"},
     "supervisor/acl/rpc": {"supervisor"},
 }
