@@ -375,10 +375,15 @@ def run(
             }
             progress(f"starting the deployment ({json.dumps(settings)})")
             with RunningStack(
-                experiment, components(opts, seed, condition), folder, condition.folder
+                experiment,
+                components(opts, seed, condition),
+                folder,
+                condition.folder,
+                clock=opts.clock,
             ) as stack:
-                progress(f"all components live; record {stack.record}")
+                progress(f"all components live ({opts.clock} clock); record {stack.record}")
                 drive(stack, opts, experiment, condition, settings, progress)
+                stack.end_of_run()
             records.append(stack.record)
         results, paths = summarize_conditions(records, experiment)
         figure = paths_figure(folder / "paths.png", f"{title}, seed {seed}", paths, opts.targets)
