@@ -37,6 +37,7 @@ from deploy.harness import (
     wait_until,
     write_deployment,
 )
+from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.secrets import write_secret_file
 from support.synthetic import SystemTraffic
@@ -61,8 +62,8 @@ def producer(key: str) -> str:
         return "vision"
     if key.startswith("controllers/"):
         return key.split("/")[1]
-    if key.endswith("/command"):
-        return "head" if "/head/" in key else "arm_ai"
+    if "/command/" in key:
+        return keys.command_source(key)
     return "sim"
 
 

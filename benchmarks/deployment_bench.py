@@ -223,7 +223,7 @@ def listen(stack: RunningStack) -> Received:
         if m.source == ARM:
             got.commands.append((w, m.t, m.seq))
 
-    bus.subscribe_raw(keys.command(ROBOT, "right_arm"), stamp(JointCommand.decode, on_command))
+    bus.subscribe_raw(keys.commands(ROBOT, "right_arm"), stamp(JointCommand.decode, on_command))
     bus.subscribe_raw(
         keys.world_truth(ROBOT),
         stamp(WorldTruth.decode, lambda w, m: got.truth.append((w, m.t, tuple(m.hand_right)))),

@@ -95,7 +95,9 @@ BAD_INPUT_COMPONENTS = [ComponentSpec("sim", "sim"), ComponentSpec("vision", "vi
 
 def bad_input_campaign(per_key: int) -> list[Outcome]:
     """``per_key`` malformed messages on every key the robot server and vision read."""
-    traffic = {keys.command(corpus.ROBOT, p): corpus.command_corpus(p) for p in PARTS}
+    traffic = {
+        keys.command(corpus.ROBOT, p, corpus.FUZZ_SOURCE): corpus.command_corpus(p) for p in PARTS
+    }
     traffic |= {keys.camera(corpus.ROBOT, e): corpus.image_corpus() for e in ("left", "right")}
     traffic |= {keys.state(corpus.ROBOT, p): corpus.state_corpus(p) for p in ("head", "torso")}
     payloads = {k: repeat(c, per_key) for k, c in traffic.items()}

@@ -448,7 +448,7 @@ def live(n_poses: int, seconds: float, seed: int, discrepancy: str) -> None:
             yaw = np.radians(10.0) * (-1.0 if scenes[-1].q["head/neck_yaw"] > 0 else 1.0)
             for seq in range(50):
                 command = JointCommand(0.0, 1000 + seq, source, "velocity", ["neck_yaw"], [yaw])
-                bus.publish(keys.command(keys.DEFAULT_ROBOT, "head"), command)
+                bus.publish(keys.command(keys.DEFAULT_ROBOT, "head", source), command)
                 time.sleep(0.04)
             moving = {}
             for name in TARGETS:

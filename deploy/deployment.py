@@ -217,7 +217,7 @@ class Tls:
 class AccessControl:
     """Who may do what on the router (see deploy/security.py for the zenoh rules).
 
-    ``command_publishers``: components whose users may put on ``<robot>/<part>/command`` of
+    ``command_publishers``: components whose users may put on ``<robot>/<part>/command/<name>`` of
     the parts each ``controls``.
     ``operators``: users who may query the robot's rpc and the supervisor (the supervisor's
     own user always may) and publish targets and experiment marks. Every other key is put-able

@@ -28,8 +28,10 @@ default is *deny*, and explicit *allow* rules grant
   ``experiments/**`` (the experiment runner's targets and marks), query ``<robot>/**``,
   ``supervisor/**`` and the controllers' parameters ``controllers/*/params`` (a gain moves
   the arm as a target does);
-- to each command publisher's user: put on ``<robot>/<part>/command`` of the parts its
-  component ``controls`` only (``commands``: the head's user cannot drive the arm), and
+- to each command publisher's user: put on its own command key of each part its component
+  ``controls``, ``<robot>/<part>/command/<name>``, and no other (``commands``: the head's
+  user cannot drive the arm, and no controller can send under another's name, since the
+  robot refuses a command whose ``source`` is not its key's), and
   query ``<robot>/**`` (the part and world rpc: ``set_active_source``, ``home``, ``reset``
   move the robot or choose who moves it);
 - to the users named in ``publishers``: put and delete on the key expressions they are named
@@ -40,7 +42,7 @@ So a logged-in user without a role cannot publish a fake encoder state, camera i
 observation, belief or target: the router drops it before any subscriber sees it.
 
 Why deny by default: zenoh applies a rule only to messages whose key is *included* in the
-rule's key expression, so a deny rule on ``icubSim/*/command`` does not stop a put on the
+rule's key expression, so a deny rule on ``icubSim/*/command/*`` does not stop a put on the
 wildcard key ``icubSim/**``, which still reaches the robot's command subscribers. An allow
 list has no such hole: a wildcard put is included in none of the allowed keys and is dropped.
 """
@@ -130,16 +132,17 @@ def declarations(d: Deployment) -> dict[str, tuple[list[str], list[str]]]:
 
 
 def commands(d: Deployment) -> dict[str, list[str]]:
-    """User → the command keys it may put on: ``<robot>/<part>/command`` of each part that a
-    command publisher it logs in for ``controls`` (a standby's too, so that a swap to it
-    works), no other part's."""
+    """User → the command keys it may put on: ``<robot>/<part>/command/<name>`` of each part
+    that a command publisher ``<name>`` it logs in for ``controls`` (a standby's too, so that
+    a swap to it works), no other part's and under no other name."""
     acl = d.security.access_control
     assert acl is not None
     grants: dict[str, list[str]] = {}
     for name in acl.command_publishers:
         component = d.component(name)
         mine = grants.setdefault(d.user_of(component) or name, [])
-        mine += [k for p in component.controls if (k := keys.command(d.robot, p)) not in mine]
+        own = [keys.command(d.robot, part, name) for part in component.controls]
+        mine += [k for k in own if k not in mine]
     return dict(sorted(grants.items()))
 
 
@@ -271,7 +274,7 @@ def deployment_problem(d: Deployment) -> str | None:
 def _granted_key_problem(key: str, robot: str) -> str | None:
     """Why ``key`` cannot be granted to publishers beyond the derived ones (None: it can).
 
-    A key that intersects ``<robot>/*/command`` would let its users move the robot without
+    A key that intersects ``<robot>/*/command/*`` would let its users move the robot without
     being command publishers.
     """
     import zenoh  # here, so that reading a deployment without access control does not load it
@@ -279,7 +282,7 @@ def _granted_key_problem(key: str, robot: str) -> str | None:
     problem = key_expression_problem(key)
     if problem is not None:
         return problem
-    if zenoh.KeyExpr(key).intersects(zenoh.KeyExpr(keys.command(robot, "*"))):
+    if zenoh.KeyExpr(key).intersects(zenoh.KeyExpr(keys.commands(robot))):
         return f"{key!r} includes command keys: name the component in command_publishers"
     return None
 

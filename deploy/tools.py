@@ -29,7 +29,7 @@ from protocols.messages import MESSAGE_TYPES, Image
 #: Key patterns → the message type published there, tried first when decoding.
 _KEY_TYPES = (
     ("/state", "JointState"),
-    ("/command", "JointCommand"),
+    ("/command/", "JointCommand"),
     ("/cam/", "Image"),
     ("/world/truth", "WorldTruth"),
     ("/skin/", "Touch"),

@@ -235,7 +235,7 @@ class Rejections:
 
 def qos_for(key: str) -> dict[str, Any]:
     """Publisher QoS by key kind (see the module docstring)."""
-    if key.endswith("/command"):
+    if "/command/" in key:
         return {
             "priority": zenoh.Priority.REAL_TIME,
             "congestion_control": zenoh.CongestionControl.BLOCK,

@@ -3,11 +3,17 @@
 | YARP port                       | key                          |
 |---------------------------------|------------------------------|
 | /icubSim/<part>/state:o         | <robot>/<part>/state         |
-| /icubSim/<part>/command:i       | <robot>/<part>/command       |
+| /icubSim/<part>/command:i       | <robot>/<part>/command/<src> |
 | /icubSim/<part>/rpc:i           | <robot>/<part>/rpc           |
 | /icubSim/cam/left, …/right      | <robot>/cam/left, …/right    |
 | /icubSim/world                  | <robot>/world/rpc, …/truth   |
 | /icubSim/skin/right_hand_comp   | <robot>/skin/right_hand      |
+
+A part's commands come on one key per sender, ``<robot>/<part>/command/<source>``, the
+``source`` of its JointCommands (a controller's name): the router's access control grants each
+sender its own key, so that the robot knows who sent a command by where it came, and no
+controller can pose as another (the robot refuses a command whose ``source`` is not its
+key's).
 """
 
 from __future__ import annotations
@@ -39,8 +45,34 @@ def state(robot: str, part: str) -> str:
     return f"{robot}/{part}/state"
 
 
-def command(robot: str, part: str) -> str:
-    return f"{robot}/{part}/command"
+def command(robot: str, part: str, source: str) -> str:
+    """Where ``source`` sends ``part``'s commands; ValueError for a source that is not one
+    key chunk."""
+    problem = chunk_problem(source)
+    if problem is not None:
+        raise ValueError(f"command source {source!r}: {problem}")
+    return f"{robot}/{part}/command/{source}"
+
+
+def commands(robot: str, part: str = "*") -> str:
+    """Every sender's commands to ``part`` (default: to every part), a key expression."""
+    return f"{robot}/{part}/command/*"
+
+
+def command_source(key: str) -> str:
+    """The sender a command key is for (its last chunk)."""
+    return key.rsplit("/", 1)[-1]
+
+
+def chunk_problem(text: str) -> str | None:
+    """Why ``text`` cannot be one chunk of a key (None: it can): empty, or with ``/`` or a
+    character zenoh reserves for wildcards and selectors."""
+    if not text:
+        return "empty"
+    bad = sorted(set(text) & set("/*$#?"))
+    if bad:
+        return f"has {' '.join(bad)} (a key chunk may not)"
+    return None
 
 
 def part_rpc(robot: str, part: str) -> str:
@@ -134,7 +166,7 @@ def message_type_for(key: str) -> type[Message] | None:
     | key                               | type            |
     |-----------------------------------|-----------------|
     | ``…/state``                       | JointState      |
-    | ``…/command``                     | JointCommand    |
+    | ``…/command/<source>``            | JointCommand    |
     | ``…/cam/<eye>``                   | Image           |
     | ``…/world/truth``                 | WorldTruth      |
     | ``…/skin/<hand>``                 | Touch           |
@@ -153,7 +185,7 @@ def message_type_for(key: str) -> type[Message] | None:
         return ExperimentEvent if last == "events" else None
     if last == "state":
         return JointState
-    if last == "command":
+    if parent == "command":
         return JointCommand
     if parent == "cam":
         return Image

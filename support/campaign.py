@@ -122,7 +122,7 @@ class Watch:
         bus.subscribe("controllers/*/belief", Belief, self._add)
         bus.subscribe("vision/*", Observation, self._add)
         bus.subscribe(f"{ROBOT}/skin/*", Touch, self._add)
-        bus.subscribe(f"{ROBOT}/*/command", JointCommand, self._add)
+        bus.subscribe(keys.commands(ROBOT), JointCommand, self._add)
 
     def _add(self, key: str, message: Any) -> None:
         with self._lock:
@@ -331,8 +331,8 @@ def watchdog_stopped(
         outcome.figures["still_max_deg_s"] = np.degrees(fastest)
         outcome.check(fastest < STILL, f"moved at {fastest:.4f} rad/s with no command")
     stopped = sum(reach.part_info(p)["watchdog_stops"] for p in parts) - stops
-    last_commands = [reach.watch.last_before(keys.command(ROBOT, p), wall) for p in parts]
-    moving = any(c and c[1].source == source and any(c[1].values) for c in last_commands)
+    last_commands = [reach.watch.last_before(keys.command(ROBOT, p, source), wall) for p in parts]
+    moving = any(c and any(c[1].values) for c in last_commands)
     outcome.figures["last_command_moving"] = float(moving)
     # A part whose last command was "stand still" (velocity 0: the palm touches the object,
     # the target is reached) has nothing for the watchdog to stop.

@@ -36,15 +36,26 @@ CONTROLLER_KEYS = {
 SIM_K = ICUB_SIM_CAMERA.matrix.ravel().tolist()
 
 
+#: The sender whose command key the bad commands come on.
+FUZZ_SOURCE = "fuzz"
+
+
 def command_corpus(part: str) -> list[tuple[str, bytes]]:
-    example = JointCommand(0.0, 0, "fuzz", "velocity", [PARTS[part][0]], [0.0])
-    unknown = JointCommand(0.0, 0, "fuzz", "velocity", ["nose"], [0.1])
+    """Bad commands for ``part``, sent on the command key of :data:`FUZZ_SOURCE`."""
+    example = JointCommand(0.0, 0, FUZZ_SOURCE, "velocity", [PARTS[part][0]], [0.0])
+    unknown = JointCommand(0.0, 0, FUZZ_SOURCE, "velocity", ["nose"], [0.1])
     other_arm = "right_arm" if part != "right_arm" else "torso"
-    wrong_part = JointCommand(0.0, 0, "fuzz", "velocity", [PARTS[other_arm][0]], [0.1])
+    wrong_part = JointCommand(0.0, 0, FUZZ_SOURCE, "velocity", [PARTS[other_arm][0]], [0.1])
     if PARTS[other_arm][0] in PARTS[part]:  # both arms share joint names
         wrong_part = unknown
+    posing = JointCommand(0.0, 0, "arm_ai", "velocity", [PARTS[part][0]], [0.1])
     return malformed(
-        example, [("unknown joint", unknown.encode()), ("other part", wrong_part.encode())]
+        example,
+        [
+            ("unknown joint", unknown.encode()),
+            ("other part", wrong_part.encode()),
+            ("another sender's source", posing.encode()),
+        ],
     )
 
 

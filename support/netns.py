@@ -234,7 +234,7 @@ def pulled_cable_episode(split: SplitStack, cut: float) -> Outcome:
     outcome.figures["sim_time_across_cut_s"] = state[1].t - before_cut.t
     during = [t for t, s in after["obeyed_log"] if before_cut.t + 0.1 < t < state[1].t]
     outcome.check(not during, f"{len(during)} commands obeyed while the cable was out")
-    last = watch.last_before(keys.command(ROBOT, "right_arm"), pulled)
+    last = watch.last_before(keys.command(ROBOT, "right_arm", "arm_ai"), pulled)
     moving = last is not None and any(last[1].values)  # else there was nothing to stop
     outcome.check(
         after["watchdog_stops"] > info["watchdog_stops"] or not moving, "no watchdog stop"

@@ -186,4 +186,4 @@ def command_pose(
         command = JointCommand(
             0.0, seq, source, "position", names, values, ref_speed=[speed] * len(names)
         )
-        bus.publish(keys.command(robot, part), command)
+        bus.publish(keys.command(robot, part, source), command)

@@ -147,7 +147,7 @@ class SystemTraffic:
         out += [(key, IMAGE_RATE * scale) for key in OBSERVED]
         for name, (_, joints) in CONTROLLERS.items():
             parts = dict.fromkeys(split_joint_id(j)[0] for j in joints)
-            out += [(keys.command(robot, part), CONTROL_RATE * scale) for part in parts]
+            out += [(keys.command(robot, part, name), CONTROL_RATE * scale) for part in parts]
             out.append((keys.belief(name), CONTROL_RATE * scale))
         return out
 
@@ -178,7 +178,7 @@ class SystemTraffic:
             return _observation(key, i, t)
         if name[-1] == "belief":
             return _belief(name[-2], i, t)
-        if name[-1] == "command":
+        if name[-2] == "command":
             return _command(key, i, t)
         eye = name[-1]
         return Image(
@@ -247,17 +247,15 @@ def _belief(controller: str, i: int, t: float) -> Belief:
 
 
 def _command(key: str, i: int, t: float) -> JointCommand:
-    """The velocity command of the part's belief joints, from their controller."""
-    part = key.split("/")[-2]
-    for controller, (_, joints) in CONTROLLERS.items():
-        names = [split_joint_id(j)[1] for j in joints if split_joint_id(j)[0] == part]
-        if names:
-            return JointCommand(
-                t=t,
-                seq=i,
-                source=controller,
-                mode="velocity",
-                names=names,
-                values=_wave(t, len(names), 0.05),
-            )
-    raise KeyError(f"{key}: no controller commands this part")
+    """The velocity command of the part's belief joints, from the controller of its key."""
+    part, controller = key.split("/")[-3], keys.command_source(key)
+    _, joints = CONTROLLERS[controller]
+    names = [split_joint_id(j)[1] for j in joints if split_joint_id(j)[0] == part]
+    return JointCommand(
+        t=t,
+        seq=i,
+        source=controller,
+        mode="velocity",
+        names=names,
+        values=_wave(t, len(names), 0.05),
+    )

@@ -39,6 +39,7 @@ from protocols.messages import (
 from protocols.rpc import encode_request
 from support.corpus import (
     CONTROLLER_KEYS,
+    FUZZ_SOURCE,
     PART_REQUESTS,
     SUPERVISOR_REQUESTS,
     WORLD_REQUESTS,
@@ -122,7 +123,7 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
     start = d.status()
     pids = {u["name"]: u["pid"] for u in start["units"]}
 
-    traffic = {keys.command(ROBOT, part): command_corpus(part) for part in PARTS}
+    traffic = {keys.command(ROBOT, part, FUZZ_SOURCE): command_corpus(part) for part in PARTS}
     traffic |= {keys.camera(ROBOT, eye): image_corpus() for eye in ("left", "right")}
     traffic |= {keys.state(ROBOT, p): state_corpus(p) for p in ("head", "torso", "right_arm")}
     traffic |= {key: observation_corpus() for key in (keys.VISION_HAND, keys.VISION_OBJECT)}
@@ -180,7 +181,7 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
         world = bus.call(keys.world_rpc(ROBOT), encode_request("info"), 5.0)
         return counts | world["rejections"]
 
-    expected_sim = {k: 2 * PER_KEY for k in payloads if k.endswith("/command")}
+    expected_sim = {k: 2 * PER_KEY for k in payloads if "/command/" in k}
     expected_sim |= {k: 2 * REQUESTS_PER_KEY for k in requests if k.startswith(ROBOT)}
     wait_for_counts("the robot server's counts", sim_counts, expected_sim, 90)
     vision_reads = [keys.camera(ROBOT, e) for e in ("left", "right")]
@@ -206,7 +207,8 @@ def test_thousands_of_malformed_messages_on_every_key_are_counted_and_change_not
     # Logged with key and reason, at most about once a second per key.
     sim_log = (logs / "sim.log").read_text()
     for part in PARTS:
-        lines = re.findall(rf"rejected message on {ROBOT}/{part}/command: .+", sim_log)
+        key = keys.command(ROBOT, part, FUZZ_SOURCE)
+        lines = re.findall(rf"rejected message on {key}: .+", sim_log)
         assert 1 <= len(lines) < 20, (part, len(lines))
     vision_log = (logs / "vision.log").read_text()
     assert re.search(rf"rejected message on {ROBOT}/cam/left: D: 3 coefficients", vision_log) or (
@@ -257,7 +259,7 @@ def test_commands_beyond_the_limits_are_clamped_and_the_robot_stays_in_them(depl
     states, sub = record_states(bus, "left_arm")
     for i in range(10):
         far = JointCommand(0.0, i, "test", "position", ["elbow"], [100.0], [10.0])
-        bus.publish(keys.command(ROBOT, "left_arm"), far)
+        bus.publish(keys.command(ROBOT, "left_arm", far.source), far)
     wait_until(
         "the elbow at its upper limit",
         lambda: states and abs(states[-1][1].position[elbow] - upper) < 0.01,
@@ -277,7 +279,7 @@ def test_the_record_keeps_bad_input_as_received_and_every_state(deployed):
     not decode, and the robot's own states are all there."""
     d = deployed
     bus = d.bus()
-    key = keys.command(ROBOT, "left_arm")
+    key = keys.command(ROBOT, "left_arm", FUZZ_SOURCE)
     corpus = command_corpus("left_arm")
     flood(bus.session, {key: repeat(corpus, 300)})
     time.sleep(1.5)

@@ -300,8 +300,8 @@ def test_security_users_passwords_and_access_control(tmp_path):
     }
     rules = {r["id"]: r for r in acl["rules"]}
     assert rules["command:arm"]["key_exprs"] == [
-        "icubSim/torso/command",
-        "icubSim/right_arm/command",
+        "icubSim/torso/command/arm",
+        "icubSim/right_arm/command/arm",
     ]
     assert rules["command:arm"]["messages"] == ["put", "delete"]
     policies = {p["id"]: (p["rules"], p["subjects"]) for p in acl["policies"]}
@@ -314,7 +314,7 @@ def test_security_users_passwords_and_access_control(tmp_path):
     assert rules["token:arm"]["key_exprs"] == ["aicub/alive/arm"]
     assert "declare_queryable" not in rules["declare"]["messages"]
     # Nobody gets put on command keys through the open rules.
-    assert not any(k.endswith("/command") for k in rules["open"]["key_exprs"])
+    assert not any("/command" in k for k in rules["open"]["key_exprs"])
 
 
 def test_users_file_must_list_every_user(tmp_path):

@@ -268,11 +268,12 @@ def test_an_intruder_without_permission_moves_nothing_records_nothing_and_is_log
 
     tried = 0
     for _ in range(20):
-        for part in PARTS:
-            viewer.session.put(keys.command(ROBOT, part), intruder_command(part))
-            viewer.session.delete(keys.command(ROBOT, part))
-            tried += 2
-        for wildcard in ("**", f"{ROBOT}/**", f"{ROBOT}/*/command", "*/right_arm/command"):
+        for part in PARTS:  # on its own command key, and posing as the arm's controller
+            for sender in (MARK, "arm_ai"):
+                viewer.session.put(keys.command(ROBOT, part, sender), intruder_command(part))
+                viewer.session.delete(keys.command(ROBOT, part, sender))
+                tried += 2
+        for wildcard in ("**", f"{ROBOT}/**", keys.commands(ROBOT), "*/right_arm/command/*"):
             viewer.session.put(wildcard, intruder_command("right_arm"))
             tried += 1
         time.sleep(0.02)
@@ -312,7 +313,7 @@ def test_an_intruder_without_permission_moves_nothing_records_nothing_and_is_log
         text = (d.run_dir / "logs" / "router.log").read_text()
         return [line for line in text.splitlines() if "from user 'viewer'" in line]
 
-    for key in (keys.command(ROBOT, "right_arm"), "**", keys.part_rpc(ROBOT, "head")):
+    for key in (keys.command(ROBOT, "right_arm", "arm_ai"), "**", keys.part_rpc(ROBOT, "head")):
         label = f"rejected message on {key} from user 'viewer'"
         wait_until(
             f"{label!r} in the router's log",

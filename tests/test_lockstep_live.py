@@ -97,7 +97,7 @@ def test_two_runs_give_identical_payloads_on_every_deterministic_channel(recorde
     assert differing == []
     assert record_digest(a) == record_digest(b)
     keys = {c.key for c in a}
-    assert {"icubSim/torso/command", "vision/hand", "controllers/head/belief"} <= keys
+    assert {"icubSim/torso/command/right_arm_ai", "vision/hand", "controllers/head/belief"} <= keys
     # Every controller ticked every period and vision saw every pair, 1.5 s of sim time.
     counts = {c.key: c.count for c in a}
     assert counts["controllers/right_arm_ai/belief"] == pytest.approx(75, abs=1)
@@ -140,7 +140,8 @@ def test_another_controller_on_the_record_diverges_and_says_where(recorded, tmp_
     assert "bit-identical: no" in done.stdout
     report = json.loads(out.read_text())
     assert report["command"][-4:] == ["--controller", "ik", "--name", "right_arm_ai"]
-    commands = [d for d in report["differences"] if d["key"] == "icubSim/torso/command"]
+    torso = "icubSim/torso/command/right_arm_ai"
+    commands = [d for d in report["differences"] if d["key"] == torso]
     assert commands and commands[0]["index"] == 0  # position moves instead of velocities
 
 
@@ -240,10 +241,10 @@ def test_clock_requests_and_dones_that_are_wrong_are_refused_counted_and_change_
         late = JointCommand(
             t=0.0, seq=1, source="late", mode="velocity", names=["torso_yaw"], values=[0.1]
         )
-        bus.publish("icubSim/torso/command", late)
+        bus.publish("icubSim/torso/command/late", late)
         clock_call(bus, "step", steps=10, wait=True, timeout=10.0)
         torso = bus.call("icubSim/torso/rpc", encode_request("info"))
-        assert torso["rejections"] == {"icubSim/torso/command": 1}
+        assert torso["rejections"] == {"icubSim/torso/command/late": 1}
         assert torso["obeyed"] == {}
         assert clock_call(bus, "status")["stale_commands"] == 1
     finally:

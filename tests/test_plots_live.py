@@ -105,7 +105,7 @@ class Controller:
         self.bus.publish(keys.belief("live"), belief)
         self.published += 1
         command = JointCommand(t, self.published, "live", "velocity", ["elbow"], [-math.radians(6)])
-        self.bus.publish(keys.command(ROBOT, "right_arm"), command)
+        self.bus.publish(keys.command(ROBOT, "right_arm", command.source), command)
 
 
 def recorded_beliefs(bus: Bus) -> int:

@@ -165,7 +165,7 @@ def test_record_only_the_given_keys(stack, tmp_path, traffic):
     bus = stack.bus()
     wait_ready(stack, bus)
     pub = Publisher(bus, traffic, duration=0.5).run()
-    wanted = ("icubSim/torso/command", "vision/hand", "vision/hand_left", "vision/object")
+    wanted = ("icubSim/torso/command/arm_ai", "vision/hand", "vision/hand_left", "vision/object")
     expected = {k: v for k, v in pub.by_key().items() if k.endswith("/state") or k in wanted}
     assert len(expected) == 4 + len(wanted)
     wait_written(bus, sum(map(len, expected.values())) + 1)

@@ -25,6 +25,7 @@ from protocols.messages import (
     JointCommand,
     JointState,
     Observation,
+    ParameterChange,
     Target,
     Touch,
     WorldTruth,
@@ -61,13 +62,15 @@ def write_run(path, traffic, duration=1.0, flush_every=None, extra=()):
 def test_key_layout_picks_message_types():
     expect = {
         "icubSim/torso/state": JointState,
-        "icubSim/right_arm/command": JointCommand,
+        "icubSim/right_arm/command/arm_ai": JointCommand,
+        "icubSim/right_arm/command": None,  # a command key names its sender
         "icubSim/cam/left": Image,
         "icubSim/world/truth": WorldTruth,
         "icubSim/skin/right_hand": Touch,
         "vision/hand": Observation,
         "controllers/aif_arm/belief": Belief,
         "controllers/ik/target": Target,
+        "controllers/ik/param_changes": ParameterChange,
         "replayed/icubSim/head/state": JointState,  # remapped keys keep their type
         "icubSim/world/rpc": None,
         "something/else": None,
@@ -92,8 +95,8 @@ def test_synthetic_traffic_has_every_stream_of_a_reach_deployment(traffic):
         **dict.fromkeys(robot, 100),
         **dict.fromkeys(["icubSim/cam/left", "icubSim/cam/right"], 30),
         **dict.fromkeys(["vision/hand", "vision/hand_left", "vision/object"], 30),
-        **dict.fromkeys(["icubSim/torso/command", "icubSim/right_arm/command"], 50),
-        **dict.fromkeys(["icubSim/head/command", "controllers/head/belief"], 50),
+        **dict.fromkeys(["icubSim/torso/command/arm_ai", "icubSim/right_arm/command/arm_ai"], 50),
+        **dict.fromkeys(["icubSim/head/command/head", "controllers/head/belief"], 50),
         "controllers/arm_ai/belief": 50,
     }
     beliefs = {m.key: m.message for m in traffic.messages(0.1) if m.key.endswith("/belief")}

@@ -47,13 +47,13 @@ RECORD = [
     tick(0.020, "arm", "vision"),
     data("icubSim/torso/state", 0.020),
     data("vision/hand", 0.015),
-    data("icubSim/torso/command", 0.020, source="arm"),
-    data("icubSim/torso/command", 0.020, source="other"),
-    done("arm", 0.020, ["icubSim/torso/command"]),
+    data("icubSim/torso/command/arm", 0.020, source="arm"),
+    data("icubSim/torso/command/other", 0.020, source="other"),
+    done("arm", 0.020, ["icubSim/torso/command/arm"]),
     tick(0.030, "arm", "vision"),
     data("icubSim/torso/state", 0.030),
     data("controllers/arm/target", 0.025),
-    data("icubSim/torso/command", 0.030, source="arm"),
+    data("icubSim/torso/command/arm", 0.030, source="arm"),
     data("icubSim/torso/state", 0.040),  # after the last tick: not fed
     data("aicub/liveliness", 0.030),
 ]
@@ -67,7 +67,7 @@ def test_inputs_go_before_the_first_tick_at_or_after_their_stamp_from_the_member
         [
             ("icubSim/torso/state", 0.020),
             ("vision/hand", 0.015),
-            ("icubSim/torso/command", 0.020),  # another sender's: an input like any other
+            ("icubSim/torso/command/other", 0.020),  # another sender's: an input like any other
         ],
         [("icubSim/torso/state", 0.030), ("controllers/arm/target", 0.025)],
     ]
@@ -75,8 +75,8 @@ def test_inputs_go_before_the_first_tick_at_or_after_their_stamp_from_the_member
 
 def test_outputs_are_the_members_own_messages_on_the_keys_it_reported():
     plan = make_plan(RECORD, "icubSim", "arm")
-    assert plan.output_keys == ["icubSim/torso/command"]
-    sources = [msgpack.unpackb(p)["source"] for p in plan.outputs["icubSim/torso/command"]]
+    assert plan.output_keys == ["icubSim/torso/command/arm"]
+    sources = [msgpack.unpackb(p)["source"] for p in plan.outputs["icubSim/torso/command/arm"]]
     assert sources == ["arm", "arm"]
 
 

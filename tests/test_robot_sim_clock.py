@@ -68,10 +68,10 @@ def test_instants_before_joining_are_not_a_members_to_finish():
 def test_dones_report_the_watermark_per_member_and_key():
     barrier, _ = barrier_with(("arm", 0.0), ("vision", 0.0))
     barrier.issued(0.010)
-    barrier.done(done("arm", 0.010, **{"icubSim/torso/command": 3}))
+    barrier.done(done("arm", 0.010, **{"icubSim/torso/command/arm": 3}))
     barrier.done(done("vision", 0.010, **{"vision/hand": 2, "vision/object": 2}))
     assert barrier.watermark == {
-        ("arm", "icubSim/torso/command"): 3,
+        ("arm", "icubSim/torso/command/arm"): 3,
         ("vision", "vision/hand"): 2,
         ("vision", "vision/object"): 2,
     }

@@ -122,7 +122,7 @@ def obeyed_span(info: dict, after: float) -> tuple[float, float]:
 
 
 def send_for(bus: Bus, part: str, cmd: JointCommand, seconds: float, period: float = 0.02):
-    key = keys.command(ROBOT, part)
+    key = keys.command(ROBOT, part, cmd.source)
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         bus.publish(key, cmd)
@@ -307,7 +307,7 @@ def test_commands_beyond_the_limits_are_clamped(robot):
     assert info["clamped"] >= 1
     # A position beyond the elbow's upper limit (106°) stops at the limit.
     robot.bus.publish(
-        keys.command(ROBOT, "right_arm"),
+        keys.command(ROBOT, "right_arm", "test"),
         command("test", ["elbow"], [200 * DEG], mode="position", ref_speed=[60 * DEG]),
     )
     t1 = robot.part("right_arm", "info")["obeyed_log"][-1][0]
@@ -336,6 +336,7 @@ BAD_COMMANDS: list[bytes] = [
             {"mode": "position", "ref_speed": [-1.0]},
             {"v": 7},
             {"t": "now"},
+            {"source": "arm_ai"},  # another sender's name on the key of "bad"
         )
     ),
 ]
@@ -343,8 +344,8 @@ BAD_COMMANDS: list[bytes] = [
 
 def test_a_burst_of_malformed_commands_leaves_the_server_alive_and_obedient(robot):
     robot.reset()
-    before = robot.part("right_arm", "info")["rejections"].get(keys.command(ROBOT, "right_arm"), 0)
-    key = keys.command(ROBOT, "right_arm")
+    key = keys.command(ROBOT, "right_arm", "bad")
+    before = robot.part("right_arm", "info")["rejections"].get(key, 0)
     rounds = 20
     for _ in range(rounds):
         for payload in BAD_COMMANDS:
@@ -368,7 +369,7 @@ def test_a_burst_of_malformed_commands_leaves_the_server_alive_and_obedient(robo
         time.sleep(0.1)
     assert info["rejections"][key] - before == rounds * len(BAD_COMMANDS)
     assert info["rejections"][keys.part_rpc(ROBOT, "right_arm")] >= 2
-    assert "bad" not in info["obeyed"]  # none of them reached the board
+    assert "bad" not in info["obeyed"] and "arm_ai" not in info["obeyed"]  # none reached it
     world = robot.world("info")
     assert world["rejections"][keys.world_rpc(ROBOT)] >= 3
     robot.alive()
@@ -378,7 +379,7 @@ def test_a_burst_of_malformed_commands_leaves_the_server_alive_and_obedient(robo
     rows = joint(robot.seen.wait(keys.state(ROBOT, "right_arm"), after=t0), "elbow")
     assert rows[-1, 1] - rows[0, 1] > 1 * DEG
     assert robot.part("right_arm", "info")["obeyed"]["good"] > 10
-    assert "rejected message on icubSim/right_arm/command" in robot.stack.log("sim")
+    assert "rejected message on icubSim/right_arm/command/bad" in robot.stack.log("sim")
 
 
 def test_only_the_active_source_is_obeyed(robot):

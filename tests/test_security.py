@@ -32,7 +32,7 @@ SECURITY = {
     "access_control": {"command_publishers": ["arm"], "operators": ["op"]},
 }
 
-ELBOW = keys.command("icubSim", "right_arm")
+ELBOW = keys.command("icubSim", "right_arm", "arm")  #: the arm's own command key
 
 
 def client(endpoint: str, user: str | None, password: str | None, **extra) -> Bus:
@@ -149,8 +149,9 @@ def test_a_client_without_permission_cannot_move_the_robot(secured):
 
     # The viewer's commands never reach the robot: not on the key, not through a wildcard,
     # not even under the controller's name as source.
+    own = keys.command("icubSim", "right_arm", "viewer")
     for _ in range(20):
-        viewer.publish(ELBOW, elbow_command("viewer", target))
+        viewer.publish(own, elbow_command("viewer", target))
         viewer.publish(ELBOW, elbow_command("arm", target))
         viewer.session.put("icubSim/**", elbow_command("viewer", target).encode())
         time.sleep(0.02)
@@ -173,6 +174,13 @@ def test_a_client_without_permission_cannot_move_the_robot(secured):
     assert control.request(viewer, "down", None, timeout=1.0) == []
     assert control.request(viewer, "status", None, timeout=1.0) == []
 
+    # Nor can the command publisher send under another name: on its own key the robot refuses
+    # a command whose source is not its key's, and on another's key the router drops it.
+    arm.publish(ELBOW, elbow_command("viewer", target))
+    arm.publish(own, elbow_command("viewer", target))
+    wait_until("the posing command refused", lambda: arm_info(operator)["rejections"], 10.0)
+    info = arm_info(operator)
+    assert info["rejections"] == {ELBOW: 1} and "viewer" not in info["obeyed"]
     # The command publisher's identical command moves it.
     arm.publish(ELBOW, elbow_command("arm", target))
     wait_until(

@@ -49,10 +49,12 @@ EXPECTED: dict[str, set[str]] = {
     "icubSim/cam/left": {"sim"},
     "icubSim/world/truth": {"sim"},
     "icubSim/skin/right_hand": {"sim"},
-    "icubSim/right_arm/command": {"arm"},  # the head's user may not drive the arm
-    "icubSim/torso/command": {"arm"},
-    "icubSim/head/command": {"head"},
-    "icubSim/*/command": set(),
+    "icubSim/right_arm/command/arm": {"arm"},  # the head's user may not drive the arm
+    "icubSim/torso/command/arm": {"arm"},
+    "icubSim/head/command/head": {"head"},
+    "icubSim/right_arm/command/head": set(),  # nor under its own name
+    "icubSim/head/command/arm": set(),  # nor the arm's the head under the arm's
+    "icubSim/*/command/*": set(),
     "vision/object": {"vision"},
     "vision/debug/cam/left": {"vision"},
     "vision/*": {"vision"},
@@ -107,7 +109,7 @@ def test_each_component_user_publishes_only_what_its_component_does(tmp_path):
     ("grants", "problem"),
     [
         ({"publishers": {"icubSim/**": ["replay"]}}, "'icubSim/**' includes command keys"),
-        ({"publishers": {"*/right_arm/*": ["op"]}}, "includes command keys"),
+        ({"publishers": {"*/right_arm/**": ["op"]}}, "includes command keys"),
         ({"open_keys": ["**"]}, "open_keys: '**' includes command keys"),
         ({"publishers": {"a//b": ["op"]}}, "'a//b' is not a zenoh key expression (Invalid"),
         ({"publishers": {"x/**": ["nobody"]}}, "user 'nobody' is not in users_file"),
@@ -286,7 +288,7 @@ def test_each_key_family_reaches_subscribers_only_from_its_publishers(router):
     # The router's log names each denied key and user; allowed messages leave no line.
     text = log_path.read_text(errors="replace")
     for key, user in [
-        ("icubSim/right_arm/command", "viewer"),
+        ("icubSim/right_arm/command/arm", "viewer"),
         ("**", "sim"),
         ("vision/object", "op"),
     ]:

@@ -70,7 +70,7 @@ def test_live_observations_match_world_truth(stack):
     yaw = np.radians(10.0) * (-1.0 if scenes[-1].q["head/neck_yaw"] > 0 else 1.0)
     for seq in range(30):
         command = JointCommand(0.0, 100 + seq, SOURCE, "velocity", ["neck_yaw"], [yaw])
-        bus.publish(keys.command(ROBOT, "head"), command)
+        bus.publish(keys.command(ROBOT, "head", command.source), command)
         time.sleep(0.04)
     speed = probe.states["head"].velocity[PARTS["head"].index("neck_yaw")]
     assert abs(speed - yaw) < np.radians(1.0)

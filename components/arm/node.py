@@ -6,8 +6,8 @@
 Both read ``<robot>/torso/state`` and ``<robot>/<arm>_arm/state`` (and ``head/state`` in 2-D),
 the hand's marker (``vision/hand``; the left arm's ``vision/hand_left``), ``vision/object``
 and ``controllers/<name>/target``, step every period T of simulation time, and publish on
-``<robot>/torso/command`` and ``<robot>/<arm>_arm/command`` (``source`` = the name) and
-``controllers/<name>/belief``. The active inference controller
+``<robot>/torso/command/<name>`` and ``<robot>/<arm>_arm/command/<name>`` (``source`` = the
+name) and ``controllers/<name>/belief``. The active inference controller
 sends velocities and stops on palm contact (``<robot>/skin/<arm>_hand``); the IK controller
 sends position moves. Parameters: ``components/active_inference/defaults.toml``, a file
 (``--params``) and ``--set KEY=VALUE`` overrides; the IK controller takes its joints' limits

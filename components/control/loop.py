@@ -341,7 +341,7 @@ class ControlLoop:
         self._seq += 1
         self.ticks += 1
         for part, command in commands_by_part(output.command, t, self._seq, self.name):
-            self.bus.publish(keys.command(self.bus.robot, part), command)
+            self.bus.publish(keys.command(self.bus.robot, part, self.name), command)
         self.bus.publish(keys.belief(self.name), dataclasses.replace(output.belief, seq=self._seq))
 
 

@@ -3,7 +3,8 @@
 Reads ``<robot>/head/state``, ``<robot>/torso/state`` and ``vision/object`` (or, with
 ``--track hand``, the right hand marker ``vision/hand``); every period T
 of simulation time publishes velocities of neck_pitch, neck_yaw and eyes_tilt on
-``<robot>/head/command`` (``source`` = the name) and a Belief on ``controllers/<name>/belief``.
+``<robot>/head/command/<name>`` (``source`` = the name) and a Belief on
+``controllers/<name>/belief``.
 Parameters: the ``[head]`` table of ``components/active_inference/defaults.toml``, a file
 (``--params``) and ``--set KEY=VALUE`` overrides.
 """
