@@ -35,6 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "down": ("deploy.control", "stop the running deployment"),
     "arm": ("components.arm.node", "run an arm controller (active inference or IK baseline)"),
     "head": ("components.head.node", "run the active inference head controller"),
+    "control": ("components.control.node", "run a controller class of your own (MODULE:CLASS)"),
     "experiment": ("experiments.cli", "run one of the seed paper's experiments end to end"),
     "demo": ("experiments.cli", "the main demo: the prism experiment, active inference vs IK"),
     "metrics": ("experiments.cli", "recompute an experiment's results from its record"),

@@ -7,7 +7,11 @@ every part has reported a state at least one period T after the last tick (state
 100 Hz, so at T = 20 ms every other state). The wall clock is only used to wait. At each tick
 it hands the latest inputs to the controller and publishes the command, one JointCommand per
 part with ``source`` = the controller's name, and the Belief on ``controllers/<name>/belief``
-(so a Belief means "running, with a state estimate").
+(so a Belief means "running, with a state estimate"): the controller's own, or, when it
+returned a Command alone, :func:`~components.control.controller.joint_belief`. A controller
+that raises (in ``reset`` or ``update``) or returns something else is logged with the
+traceback (at most once a second, the failures counted), and nothing is sent for that tick;
+the loop goes on.
 
 In lockstep (``clock``, a :class:`~protocols.lockstep.Participant`) the robot's ticks drive the
 loop instead: at each one every input due has arrived, the controller steps if a period is
@@ -23,8 +27,8 @@ observations and contacts are dropped, and once a fresh set of states is in, the
 is reset to those encoders (the target, if any, stays). Bad input is counted and logged by
 the bus (wrong schema, unknown joints, a target in the wrong space) and otherwise ignored.
 
-A controller process (``aicub arm``, ``aicub head``) is :func:`run_controller` around its
-controller.
+A controller process (``aicub arm``, ``aicub head``, ``aicub control``) is
+:func:`run_controller` around its controller.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from components.control.controller import Command, Controller, Inputs, Output
+from components.control.controller import Command, Controller, Inputs, Output, joint_belief
 from components.history import JointHistory
 from protocols import keys
 from protocols.bus import Bus, BusOptions
@@ -55,6 +59,8 @@ TICK_TOLERANCE = 0.001
 TOUCH_MAX_AGE = 0.1
 #: Wall-clock seconds without a complete set of states before the shell says so.
 STALL_WARNING = 2.0
+#: Wall-clock seconds between two logged tracebacks of a failing controller.
+FAILURE_LOG_INTERVAL = 1.0
 
 
 def commands_by_part(
@@ -130,6 +136,9 @@ class ControlLoop:
         self._seq = 0
         self.ticks = 0
         self.restarts = 0
+        self.failures = 0
+        self._failures_logged = 0
+        self._failure_logged_at = -FAILURE_LOG_INTERVAL
 
     # --- input -----------------------------------------------------------------------------
 
@@ -238,7 +247,7 @@ class ControlLoop:
                     warned = True
                 continue
             last_progress, warned = time.monotonic(), False
-            self._publish(inputs.t, self.controller.update(inputs))
+            self._step(inputs)
 
     def _run_lockstep(self, clock: Participant, stop: Lifecycle) -> None:
         model = clock.join(stop.requested)
@@ -250,7 +259,7 @@ class ControlLoop:
                 self._admit_until(tick.t)
                 inputs = self._due_inputs(tick.t)
             if inputs is not None:
-                self._publish(inputs.t, self.controller.update(inputs))
+                self._step(inputs)
             clock.done(tick.t)
         clock.leave()
 
@@ -266,9 +275,13 @@ class ControlLoop:
             self._history.record(t, encoders)
         last = self._last_tick
         if last is None or t < last - 1e-9:
+            try:
+                self.controller.reset(t, encoders)
+            except Exception:
+                self._failed("reset")
+                return None  # not reset: no update, and reset again next time
             if last is not None:
                 self.restarts += 1
-            self.controller.reset(t, encoders)
             self._last_tick = t
         else:
             behind = t - last >= 2.0 * self.controller.period - TICK_TOLERANCE
@@ -320,16 +333,40 @@ class ControlLoop:
 
     # --- output ------------------------------------------------------------------------------
 
-    def _publish(self, t: float, output: Output) -> None:
-        values = np.asarray(output.command.values, dtype=float)
-        if not np.all(np.isfinite(values)):
-            log.error("controller produced a non-finite command %s: not sent", values)
+    def _step(self, inputs: Inputs) -> None:
+        """One update and its messages; a controller's failure sends nothing this tick."""
+        try:
+            output = self.controller.update(inputs)
+            if isinstance(output, Command):
+                output = Output(output, joint_belief(inputs.t, self.name, output, inputs.encoders))
+            elif not isinstance(output, Output):
+                raise TypeError(f"update returned {type(output).__name__}, not a Command or Output")
+            values = np.asarray(output.command.values, dtype=float)
+            if not np.all(np.isfinite(values)):
+                log.error("controller produced a non-finite command %s: not sent", values)
+                return
+            commands = commands_by_part(output.command, inputs.t, self._seq + 1, self.name)
+            belief = dataclasses.replace(output.belief, seq=self._seq + 1)
+        except Exception:
+            self._failed("update")
             return
         self._seq += 1
         self.ticks += 1
-        for part, command in commands_by_part(output.command, t, self._seq, self.name):
+        for part, command in commands:
             self.bus.publish(keys.command(self.bus.robot, part), command)
-        self.bus.publish(keys.belief(self.name), dataclasses.replace(output.belief, seq=self._seq))
+        self.bus.publish(keys.belief(self.name), belief)
+
+    def _failed(self, method: str) -> None:
+        """Log the exception being handled, with its traceback, at most once a
+        FAILURE_LOG_INTERVAL (the failures in between are counted in the next report)."""
+        self.failures += 1
+        now = time.monotonic()
+        if now - self._failure_logged_at < FAILURE_LOG_INTERVAL:
+            return
+        since = self.failures - self._failures_logged - 1
+        more = f" (+{since} more since the last report)" if since else ""
+        log.exception("controller %s failed, nothing sent%s", method, more)
+        self._failures_logged, self._failure_logged_at = self.failures, now
 
 
 def _check_state(part: str, state: JointState) -> None:
@@ -373,6 +410,8 @@ def run_controller(
         loop.subscribe()
         log.info("%s", description)
         loop.run(stop)
-        log.info("%d ticks, %d robot restarts", loop.ticks, loop.restarts)
+        log.info(
+            "%d ticks, %d robot restarts, %d failures", loop.ticks, loop.restarts, loop.failures
+        )
 
     return run_component(name, options, serve)

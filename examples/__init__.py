@@ -1,0 +1,1 @@
+"""Controllers to copy: each a small class that ``aicub control MODULE:CLASS`` runs."""
