@@ -39,9 +39,7 @@ class CentreObject:
             return Command("velocity", JOINTS, np.zeros(len(JOINTS)))
         pixel = np.array([seen.left.u, seen.left.v])
         point = np.array(seen.xyz) if seen.xyz is not None else self.along_ray(pixel, inputs)
-        _, jacobian = self.body.pixel_jacobian(
-            "left", self.camera, inputs.encoders, point, JOINTS
-        )
+        _, jacobian = self.body.pixel_jacobian("left", self.camera, inputs.encoders, point, JOINTS)
         q_dot = -RATE * np.linalg.pinv(jacobian) @ (pixel - self.camera.centre)
         return Command("velocity", JOINTS, np.clip(q_dot, -MAX_JOINT_SPEED, MAX_JOINT_SPEED))
 

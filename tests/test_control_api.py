@@ -76,7 +76,7 @@ def run_ticks(controller, n: int) -> tuple[ControlLoop, Published]:
 
 
 def test_a_command_alone_goes_out_with_a_belief_of_the_commanded_joints_at_the_encoders():
-    loop, bus = run_ticks(Elbow(), 3)
+    _, bus = run_ticks(Elbow(), 3)
     assert [key for key, _ in bus.messages] == [
         "icubSim/right_arm/command",
         "controllers/mine/belief",
@@ -109,6 +109,14 @@ def test_a_controller_that_returns_no_command_is_a_failure_not_a_crash():
     controller.update = lambda inputs: [0.1]
     loop, bus = run_ticks(controller, 2)
     assert bus.messages == [] and loop.failures == 2
+
+
+def test_a_command_to_joints_outside_the_parts_is_a_failure_and_nothing_goes_out(caplog):
+    controller = Elbow()
+    controller.update = lambda inputs: Command("velocity", ("head/neck_yaw",), np.array([0.1]))
+    loop, bus = run_ticks(controller, 2)
+    assert bus.messages == [] and loop.failures == 2
+    assert "joints outside the controller's parts: ['head/neck_yaw']" in caplog.text
 
 
 def test_the_examples_are_controllers():
@@ -163,7 +171,10 @@ def test_aicub_control_refuses_a_bad_spec_in_one_line_before_it_opens_the_bus(tm
     )
     for spec, problem in (
         ("broken:C", "cannot import 'broken': ModuleNotFoundError"),
-        ("notone:Thing", "notone:Thing is not a controller: its `period` must be a positive number"),
+        (
+            "notone:Thing",
+            "notone:Thing is not a controller: its `period` must be a positive number",
+        ),
     ):
         done = subprocess.run(
             [sys.executable, "-m", "deploy.cli", "control", spec, "--connect", "tcp/127.0.0.1:9"],

@@ -3,7 +3,9 @@
 The product is layered (``docs/ARCHITECTURE.md``): ``protocols`` (the wire contract) at the
 bottom, ``kinematics`` (the nominal body) on it, ``robot_sim`` and ``components`` (the
 processes) above, ``deploy`` and ``experiments`` (what starts and drives them) on top;
-``support``, ``benchmarks`` and ``tests`` are outside the product and may use all of it. Each
+``examples`` (controllers a user copies) use the public controller API only, and nothing of
+the product imports them; ``support``, ``benchmarks`` and ``tests`` are outside the product
+and may use all of it. Each
 ``components.<name>`` counts as a package of its own, so that the controller shell, the
 controllers and the recorder cannot quietly come to depend on one another in a circle.
 
@@ -29,7 +31,9 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PRODUCT = ("protocols", "kinematics", "robot_sim", "components", "deploy", "experiments")
 OUTSIDE_THE_PRODUCT = ("support", "benchmarks", "tests")
-TOP_LEVEL = PRODUCT + OUTSIDE_THE_PRODUCT
+#: Installed beside the product (``aicub control examples.<name>:CLASS``), used by nothing in it.
+EXAMPLES = ("examples",)
+TOP_LEVEL = PRODUCT + EXAMPLES + OUTSIDE_THE_PRODUCT
 
 
 @dataclass(frozen=True)
@@ -173,19 +177,25 @@ RULES = (
     ),
     Rule(
         ("components",),
-        ("robot_sim", "deploy", "experiments", *OUTSIDE_THE_PRODUCT),
+        ("robot_sim", "deploy", "experiments", *EXAMPLES, *OUTSIDE_THE_PRODUCT),
         "a component reaches the robot over the bus only (so it runs on a real iCub too) and is "
         "started by deploy, never the other way round",
     ),
     Rule(
         ("robot_sim",),
-        ("components", "deploy", "experiments", *OUTSIDE_THE_PRODUCT),
+        ("components", "deploy", "experiments", *EXAMPLES, *OUTSIDE_THE_PRODUCT),
         "the robot server is the robot: it knows the wire contract and the body, not who drives it",
     ),
     Rule(
         ("deploy", "experiments"),
-        OUTSIDE_THE_PRODUCT,
-        "the product is installed without tests, benchmarks and their support",
+        EXAMPLES + OUTSIDE_THE_PRODUCT,
+        "the product is installed without tests, benchmarks and their support, and runs an "
+        "example only as a user's controller, by its MODULE:CLASS",
+    ),
+    Rule(
+        EXAMPLES,
+        ("robot_sim", "deploy", "experiments", *OUTSIDE_THE_PRODUCT),
+        "an example is a user's controller: the controller API, the body and the wire contract",
     ),
     Rule(
         ("support", "benchmarks"),

@@ -111,7 +111,7 @@ def controller_problem(controller: object) -> str | None:
     parts), its ``period`` (s, positive) and its ``reset`` and ``update`` methods."""
     parts = getattr(controller, "parts", None)
     if not isinstance(parts, tuple | list) or not parts:
-        return "its `parts` must be a tuple of robot parts, e.g. (\"torso\", \"right_arm\")"
+        return 'its `parts` must be a tuple of robot parts, e.g. ("torso", "right_arm")'
     unknown = [p for p in parts if p not in PARTS]
     if unknown:
         return f"unknown part(s) in `parts`: {unknown} (parts: {', '.join(PARTS)})"
@@ -157,7 +157,9 @@ def belief_message(
     )
 
 
-def joint_belief(t: float, controller: str, command: Command, encoders: Mapping[str, float]) -> Belief:
+def joint_belief(
+    t: float, controller: str, command: Command, encoders: Mapping[str, float]
+) -> Belief:
     """The Belief the shell publishes for a controller that returned only ``command``: in
     joint space over the commanded joints, ``mu`` and ``encoders`` their encoders, ``action``
     and ``mu_dot`` the commanded velocities (zeros for a position command), no errors."""

@@ -337,10 +337,18 @@ class ControlLoop:
         """One update and its messages; a controller's failure sends nothing this tick."""
         try:
             output = self.controller.update(inputs)
-            if isinstance(output, Command):
-                output = Output(output, joint_belief(inputs.t, self.name, output, inputs.encoders))
-            elif not isinstance(output, Output):
+            command = output.command if isinstance(output, Output) else output
+            if not isinstance(command, Command):
                 raise TypeError(f"update returned {type(output).__name__}, not a Command or Output")
+            outside = [j for j in command.joints if j not in inputs.encoders]
+            if outside:
+                raise ValueError(
+                    f"the command names joints outside the controller's parts: {outside}"
+                )
+            if not isinstance(output, Output):
+                output = Output(
+                    command, joint_belief(inputs.t, self.name, command, inputs.encoders)
+                )
             values = np.asarray(output.command.values, dtype=float)
             if not np.all(np.isfinite(values)):
                 log.error("controller produced a non-finite command %s: not sent", values)
