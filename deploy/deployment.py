@@ -46,6 +46,16 @@ A deployment is a TOML file (``deploy/reach.toml`` is the reference)::
     controller = "active-inference"     # its kind, for `aicub swap right_arm active-inference`
     user = "arm"                   # zenoh user (default: the component name)
 
+    [[component]]                  # a user's controller class: `aicub control MODULE:CLASS`
+    name = "reach"                 # (`command` left out, or "control"); `aicub swap right_arm
+    controller = "examples.reach:ResolvedRateReach"   # reach` or `... examples.reach:...`
+    controls = ["torso", "right_arm"]
+
+    [[component]]                  # any program: argv as a list, run as given with the bus
+    name = "mine"                  # arguments appended (--connect, --robot, --user, …), and
+    command = ["{python}", "-m", "my_package.node", "--name", "{name}"]   # it must announce
+                                   # aicub/alive/<name> (protocols.component.run_component does)
+
 Relative paths are relative to the deployment file. Every error names the file, the table and
 the field. Times are in seconds (``_s``) or milliseconds (``_ms``).
 """
@@ -66,6 +76,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+from components.control.node import spec_problem
 from deploy import security
 from protocols import keys
 from protocols.bus import endpoint_problem
@@ -75,8 +86,13 @@ from protocols.lockstep import CLOCK_MODES
 
 RestartMode = Literal["always", "on-failure", "never"]
 RESTART_MODES: tuple[str, ...] = ("always", "on-failure", "never")
-#: Placeholders allowed in component args.
-PLACEHOLDERS = ("name", "run_dir", "deployment_dir")
+#: Placeholders allowed in component args and program commands (``python``: the interpreter
+#: aicub runs on, for a program of one's own in the same environment).
+PLACEHOLDERS = ("name", "run_dir", "deployment_dir", "python")
+#: How an aicub subcommand is run: this interpreter, the CLI module.
+AICUB = (sys.executable, "-m", "deploy.cli")
+#: The subcommand that runs a ``controller = "MODULE:CLASS"``.
+CONTROL = "control"
 #: Names a component may not take: the supervisor's own log and status rows.
 RESERVED_NAMES = ("router", "supervisor")
 _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -90,6 +106,7 @@ COMPONENT_TOKENS: dict[str, str | None] = {
     "vision": "vision",
     "arm": None,
     "head": None,
+    CONTROL: None,
     "record": None,
     "replay": None,
 }
@@ -97,7 +114,7 @@ COMPONENT_TOKENS: dict[str, str | None] = {
 
 #: Commands that take part in the robot's clock (``--clock lockstep``) when the deployment's
 #: robot server keeps one (its ``clock = "lockstep"``).
-LOCKSTEP_COMMANDS = ("vision", "arm", "head", "record")
+LOCKSTEP_COMMANDS = ("vision", "arm", "head", CONTROL, "record")
 
 
 class DeploymentError(ValueError):
@@ -140,10 +157,11 @@ class RestartPolicy:
 
 @dataclass(frozen=True)
 class Component:
-    """One process of the deployment (an ``aicub`` subcommand)."""
+    """One process of the deployment: an ``aicub`` subcommand (``command`` a string) or any
+    program (``command`` its argv)."""
 
     name: str
-    command: str
+    command: str | tuple[str, ...]
     args: tuple[str, ...] = ()
     restart: RestartPolicy = RestartPolicy()
     start_timeout_s: float = 60.0
@@ -159,12 +177,23 @@ class Component:
     clock: str | None = None
 
     def argv(self, run_dir: Path, deployment_dir: Path, clock: str = "realtime") -> list[str]:
-        """The subcommand and its arguments with the placeholders filled in, ``--name`` for
-        a command that announces its ``--name`` (so that its token is the component's), and
-        ``--clock`` for the robot server and, when its clock is ``clock = "lockstep"``, for
-        the components that take part in it."""
-        values = {"name": self.name, "run_dir": str(run_dir), "deployment_dir": str(deployment_dir)}
+        """The command and its arguments with the placeholders filled in (the bus arguments
+        apart): a program's own argv and ``args``; or an aicub subcommand's, with the
+        controller class for ``control``, ``--name`` for a command that announces its
+        ``--name`` (so that its token is the component's), and ``--clock`` for the robot
+        server and, when its clock is ``clock = "lockstep"``, for the components that take
+        part in it."""
+        values = {
+            "name": self.name,
+            "run_dir": str(run_dir),
+            "deployment_dir": str(deployment_dir),
+            "python": sys.executable,
+        }
         args = [arg.format(**values) for arg in self.args]
+        if isinstance(self.command, tuple):
+            return [arg.format(**values) for arg in self.command] + args
+        if self.command == CONTROL:
+            args.insert(0, self.controller or "")
         if COMPONENT_TOKENS.get(self.command, "") is None and _name_option(args) is None:
             args += ["--name", self.name]
         if "--clock" not in args:
@@ -173,6 +202,11 @@ class Component:
             elif clock == "lockstep" and self.command in LOCKSTEP_COMMANDS:
                 args += ["--clock", "lockstep"]
         return [self.command, *args]
+
+    def program(self, run_dir: Path, deployment_dir: Path, clock: str = "realtime") -> list[str]:
+        """What the supervisor runs: :meth:`argv`, an aicub subcommand's through the CLI."""
+        argv = self.argv(run_dir, deployment_dir, clock)
+        return argv if isinstance(self.command, tuple) else [*AICUB, *argv]
 
 
 @dataclass(frozen=True)
@@ -406,17 +440,24 @@ def _component(
         t.fail("name", f"{name!r} is reserved for the supervisor's own processes")
     if name in earlier:
         t.fail("name", "another component has this name")
-    command = t.string("command")
-    if command not in known_commands:
+    controller = t.optional_string("controller")
+    user_class = controller is not None and ":" in controller
+    command = _command(t, known_commands, default=CONTROL if user_class else _REQUIRED)
+    if user_class and command != CONTROL:
         t.fail(
-            "command",
-            f"{command!r} is not an aicub component command "
-            f"(known: {', '.join(sorted(known_commands))})",
+            "controller",
+            f"{controller!r} is a controller class (MODULE:CLASS), run by `aicub {CONTROL}`: "
+            f"leave `command` out (or make it {CONTROL!r})",
         )
+    if command == CONTROL:
+        problem = spec_problem(controller or "")
+        if problem is not None:
+            t.fail("controller", f"`aicub {CONTROL}` needs the controller class: {problem}")
     args = t.strings("args", default=[])
     for i, arg in enumerate(args):
         _check_placeholders(t, f"args[{i}]", arg)
-    _check_token(t, name, command, args)
+    if isinstance(command, str):
+        _check_token(t, name, command, args)
     depends_on = t.strings("depends_on", default=[])
     for dep in depends_on:
         if dep not in earlier:
@@ -425,7 +466,6 @@ def _component(
     for part in controls:
         if part not in PARTS:
             t.fail("controls", f"unknown part {part!r} (parts: {', '.join(PARTS)})")
-    controller = t.optional_string("controller")
     if controller is not None and not controls:
         t.fail("controller", "a controller kind needs `controls` (the parts it commands)")
     clock = t.optional_string("clock")
@@ -449,6 +489,26 @@ def _component(
         clock=clock,
         **fields,
     )
+
+
+def _command(t: _Table, known_commands: set[str], default: Any) -> str | tuple[str, ...]:
+    """``command``: an aicub component subcommand, or a program's argv (a list)."""
+    if isinstance(t.data.get("command"), list):
+        argv = t.strings("command")
+        if not argv:
+            t.fail("command", "a program's argv needs at least the program")
+        for i, arg in enumerate(argv):
+            _check_placeholders(t, f"command[{i}]", arg)
+        return tuple(argv)
+    command = t.string("command", default)
+    if command not in known_commands:
+        t.fail(
+            "command",
+            f"{command!r} is not an aicub component command "
+            f"(known: {', '.join(sorted(known_commands))}; a program of your own: a list, "
+            f'command = ["{{python}}", "-m", "my.module"])',
+        )
+    return command
 
 
 def _name_option(args: list[str]) -> str | None:

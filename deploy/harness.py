@@ -169,7 +169,7 @@ class ComponentSpec:
     ``deploy/deployment.py`` (``restart``, ``required``, ``start_timeout_s``, ``env``, …)."""
 
     name: str
-    command: str
+    command: str | list[str]  #: an aicub subcommand, or a program's argv
     args: list[str] = field(default_factory=list)
     controls: list[str] = field(default_factory=list)
     controller: str | None = None

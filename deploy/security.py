@@ -77,7 +77,7 @@ def component_publications(robot: str, component: Component) -> list[str]:
         return robot_data_keys(robot)
     if component.command == "vision":
         return ["vision/**"]
-    if component.command in ("arm", "head"):
+    if component.command in ("arm", "head", "control"):
         # Its belief; its own target too (the component name is its --name: the supervisor
         # waits for the liveliness token aicub/alive/<name>).
         return [f"controllers/{component.name}/**"]

@@ -36,7 +36,6 @@ import shutil
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -48,7 +47,7 @@ import zenoh
 
 from deploy import security
 from deploy.arbiter import Arbiter
-from deploy.deployment import Deployment, DeploymentError, load, resolve
+from deploy.deployment import AICUB, Deployment, DeploymentError, load, resolve
 from deploy.processes import Child, Console, describe_exit, stop_all
 from deploy.units import StartError, Unit
 from protocols import keys
@@ -280,19 +279,19 @@ class Supervisor:
     # --- processes -------------------------------------------------------------------------
 
     def _argv(self, unit: Unit) -> list[str]:
-        base = [sys.executable, "-m", "deploy.cli"]
         if unit.spec is None:
-            args = ["router"]
+            args = [*AICUB, "router"]
             for endpoint in self.d.router.listen:
                 args += ["--listen", endpoint]
             for path, value in security.router_config(self.d).items():
                 args += ["--zenoh-config", f"{path}={json.dumps(value)}"]
-            return base + args
+            return args
         c = unit.spec
         connect = list(c.connect) or self.d.router.client_endpoints()
         options = security.client_options(self.d, self.d.user_of(c), connect)
-        argv = c.argv(self.run_dir, self.d.directory, self.d.clock)
-        return base + argv + security.command_line(options)
+        return c.program(self.run_dir, self.d.directory, self.d.clock) + security.command_line(
+            options
+        )
 
     def _spawn(self, unit: Unit) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", **(unit.spec.env if unit.spec else {})}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import pytest
@@ -16,7 +17,7 @@ try:
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-COMMANDS = {"sim", "vision", "arm", "head", "record"}
+COMMANDS = {"sim", "vision", "arm", "head", "control", "record"}
 
 MINIMAL = """
 [[component]]
@@ -222,6 +223,71 @@ args = ["--clock", "realtime"]
     assert parsed(MINIMAL).components[0].argv(Path("/r"), Path("/d")) == ["sim"]
 
 
+def test_a_users_controller_class_runs_as_aicub_control_and_any_program_as_given():
+    d = parsed(
+        """
+[[component]]
+name = "sim"
+command = "sim"
+clock = "lockstep"
+[[component]]
+name = "reach"
+controller = "examples.reach:ResolvedRateReach"
+controls = ["torso", "right_arm"]
+args = ["--hand", "right"]
+[[component]]
+name = "mine"
+command = ["{python}", "{deployment_dir}/node.py", "--name", "{name}"]
+args = ["--verbose"]
+controls = ["head"]
+controller = "gaze"
+"""
+    )
+    _, reach, mine = d.components
+    assert (reach.command, reach.controller) == ("control", "examples.reach:ResolvedRateReach")
+    assert reach.argv(Path("/r"), d.directory, d.clock) == [
+        "control",
+        "examples.reach:ResolvedRateReach",
+        "--hand",
+        "right",
+        "--name",
+        "reach",
+        "--clock",
+        "lockstep",
+    ]
+    assert reach.program(Path("/r"), d.directory)[:3] == [sys.executable, "-m", "deploy.cli"]
+    # A program is run as written: no --name, no --clock, not through the CLI.
+    program = [sys.executable, "/deploy/node.py", "--name", "mine", "--verbose"]
+    assert mine.argv(Path("/r"), d.directory, d.clock) == program
+    assert mine.program(Path("/r"), d.directory, d.clock) == program
+
+
+@pytest.mark.parametrize(
+    ("table", "problem"),
+    [
+        (
+            'name = "c"\ncommand = "arm"\ncontroller = "examples.reach:X"\ncontrols = ["head"]',
+            "field 'controller': 'examples.reach:X' is a controller class (MODULE:CLASS), run by "
+            "`aicub control`: leave `command` out",
+        ),
+        (
+            'name = "c"\ncommand = "control"\ncontrols = ["head"]',
+            "field 'controller': `aicub control` needs the controller class: '' is not "
+            "MODULE:CLASS",
+        ),
+        (
+            'name = "c"\ncontroller = "examples.reach:"\ncontrols = ["head"]',
+            "'examples.reach:' is not MODULE:CLASS",
+        ),
+        ('name = "c"\ncommand = []', "field 'command': a program's argv needs at least"),
+        ('name = "c"\ncommand = ["x", 1]', "field 'command'[1]: expected a string, got int"),
+        ('name = "c"\ncommand = ["{nme}"]', "field 'command[0]': unknown placeholder {nme}"),
+    ],
+)
+def test_a_controller_class_or_a_program_that_cannot_run_is_refused(table, problem):
+    assert problem in error_of(f"[[component]]\n{table}\n")
+
+
 @pytest.mark.parametrize(
     ("table", "problem"),
     [
@@ -311,6 +377,23 @@ def test_users_file_must_list_every_user(tmp_path):
     assert "has no entry for user 'robot' (component 'sim')" in message
     (tmp_path / "users.txt").write_text("sim\n")
     assert "users.txt:1: expected user:password" in error_of(text, tmp_path / "s.toml")
+
+
+def test_access_control_gives_a_users_controller_its_own_keys_and_a_program_none(tmp_path):
+    text = secured(tmp_path) + (
+        '[[component]]\nname = "reach"\ncontroller = "examples.reach:ResolvedRateReach"\n'
+        'controls = ["right_arm"]\n[[component]]\nname = "tool"\ncommand = ["tool"]\n'
+    )
+    (tmp_path / "users.txt").write_text(
+        (tmp_path / "users.txt").read_text() + "reach:p4\ntool:p5\n"
+    )
+    text = text.replace('command_publishers = ["arm"]', 'command_publishers = ["reach"]')
+    d = parsed(text, tmp_path / "s.toml")
+    grants = security.publications(d)
+    assert grants["reach"] == ["controllers/reach/**"]
+    assert "tool" not in grants  # a program publishes nowhere unless named in `publishers`
+    subjects = {s["id"]: s.get("usernames") for s in security.access_control(d)["subjects"]}
+    assert subjects["command_publishers"] == ["reach"]
 
 
 def test_access_control_names_components(tmp_path):
