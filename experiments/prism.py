@@ -7,8 +7,13 @@ last as long as active inference took for that vertex (as the paper matched dura
 simulated body differs from the controllers' nominal model (``--discrepancy``, default
 ``real-robot``), so open-loop IK inherits the model error that active inference corrects
 through vision. A vertex is reached when the stereo-seen hand is within 0.5 cm of it.
+``--controllers`` runs any list of controllers in turn, each swapped in at runtime:
+``active-inference``, ``ik`` (its moves timed as active inference's when that ran first) and
+controller classes of one's own, ``MODULE:CLASS`` (``aicub control``), each given the
+vertices as Targets.
 
-Results (``results.json``): per controller ``mean_error_cm``, ``min_error_cm``, ``reached``
+Results (``results.json``): ``controllers`` (the list, in order), per controller (keyed by
+its name in the list) ``mean_error_cm``, ``min_error_cm``, ``reached``
 and ``vertices`` (``target``, ``error_cm`` seen RMS over the settled last second,
 ``true_error_cm`` from the simulator's truth, ``reached``, ``time_s``), and ``seed``,
 ``discrepancy`` at the top.
@@ -16,6 +21,7 @@ and ``vertices`` (``target``, ``error_cm`` seen RMS over the settled last second
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,6 +30,7 @@ import numpy as np
 
 from components.analysis.plots import plot_run
 from components.analysis.series import Run, load_run
+from components.control.node import default_name, spec_problem
 from deploy.harness import ComponentSpec
 from experiments import metrics
 from experiments.clocking import clock_line, clock_results
@@ -63,6 +70,7 @@ def vertices(prism: tuple[float, ...] = DEFAULT_PRISM) -> list[list[float]]:
 @dataclass
 class PrismOptions(Options):
     targets: list[list[float]] | None = None
+    controllers: tuple[str, ...] = CONTROLLERS
     trial_timeout_s: float = 15.0
     settle_s: float = 1.5
 
@@ -84,9 +92,22 @@ class PrismOptions(Options):
             default=1.5,
             help="sim seconds held at a vertex after reaching it",
         )
+        parser.add_argument(
+            "--controllers",
+            type=controllers_argument,
+            default=CONTROLLERS,
+            metavar="C,C,...",
+            help="the controllers in turn: active-inference, ik, MODULE:CLASS "
+            "(default active-inference,ik)",
+        )
         args = parser.parse_args(argv)
         base = Options.from_args(args)
-        opts = cls(**vars(base), trial_timeout_s=args.trial_timeout, settle_s=args.settle)
+        opts = cls(
+            **vars(base),
+            trial_timeout_s=args.trial_timeout,
+            settle_s=args.settle,
+            controllers=args.controllers,
+        )
         if args.prism:
             try:
                 box = tuple(float(x) for x in args.prism.split(","))
@@ -98,6 +119,28 @@ class PrismOptions(Options):
         elif args.vertices:
             opts.targets = read_vertices(args.vertices)
         return opts
+
+
+def controllers_argument(text: str) -> tuple[str, ...]:
+    """``--controllers``: built-in names and MODULE:CLASS, each once."""
+    names = tuple(name.strip() for name in text.split(","))
+    for name in names:
+        if name not in CONTROLLERS and spec_problem(name) is not None:
+            raise argparse.ArgumentTypeError(
+                f"{name!r} is neither a built-in controller ({', '.join(CONTROLLERS)}) nor "
+                "MODULE:CLASS"
+            )
+    twice = sorted({name for name in names if names.count(name) > 1})
+    if twice:
+        raise argparse.ArgumentTypeError(f"listed twice: {', '.join(twice)}")
+    return names
+
+
+def component_name(controller: str) -> str:
+    """The arm component that runs ``controller``: arm_ai, arm_ik, or the class's name."""
+    return {"active-inference": "arm_ai", "ik": "arm_ik"}.get(controller) or default_name(
+        controller
+    )
 
 
 def read_vertices(path: Path) -> list[list[float]]:
@@ -118,8 +161,27 @@ def read_vertices(path: Path) -> list[list[float]]:
     return out
 
 
-def components(opts: PrismOptions, seed: int) -> list[ComponentSpec]:
+def arm_component(opts: PrismOptions, controller: str, first: bool) -> ComponentSpec:
+    """The component of one of ``--controllers``: the first starts with the deployment, the
+    others wait to be swapped in."""
+    parts = ["torso", "right_arm"]
+    name = component_name(controller)
+    if controller not in CONTROLLERS:
+        return ComponentSpec(
+            name, "control", controls=parts, controller=controller, autostart=first
+        )
     arm = ["--arm", "right", "--name", "{name}", *overrides(opts.arm_overrides)]
+    return ComponentSpec(
+        name,
+        "arm",
+        ["--controller", controller, *arm],
+        controls=parts,
+        controller=controller,
+        autostart=first,
+    )
+
+
+def components(opts: PrismOptions, seed: int) -> list[ComponentSpec]:
     return [
         # The ball is not the attractor here (the vertices are): park it out of the arm's way.
         sim_component(opts, seed, ["--object", *map(str, PARKED_OBJECT)]),
@@ -131,21 +193,7 @@ def components(opts: PrismOptions, seed: int) -> list[ComponentSpec]:
             controls=["head"],
             controller="active-inference",
         ),
-        ComponentSpec(
-            "arm_ai",
-            "arm",
-            ["--controller", "active-inference", *arm],
-            controls=["torso", "right_arm"],
-            controller="active-inference",
-        ),
-        ComponentSpec(
-            "arm_ik",
-            "arm",
-            ["--controller", "ik", *arm],
-            controls=["torso", "right_arm"],
-            controller="ik",
-            autostart=False,
-        ),
+        *(arm_component(opts, c, i == 0) for i, c in enumerate(opts.controllers)),
         recorder_component(),
     ]
 
@@ -157,20 +205,19 @@ def drive(stack: RunningStack, opts: PrismOptions, progress: Progress) -> None:
     start_pose = stack.part("right_arm", "info")  # also proves the robot answers
     del start_pose
     ai_times: list[float] = []
-    for controller in CONTROLLERS:
-        if controller == "ik":
-            stack.world("reset")
-            watcher.wait_sim(watcher.t + 1.0)
-            answer = stack.swap("right_arm", "ik")
-            progress(f"swapped right_arm to ik (handover {1000 * answer['handover_s']:.0f} ms)")
-        else:
-            stack.world("reset")
-            watcher.wait_sim(watcher.t + 1.0)
-        name = "arm_ai" if controller == "active-inference" else "arm_ik"
+    for k, controller in enumerate(opts.controllers):
+        stack.world("reset")
+        watcher.wait_sim(watcher.t + 1.0)
+        if k > 0:
+            answer = stack.swap("right_arm", controller)
+            progress(
+                f"swapped right_arm to {controller} (handover {1000 * answer['handover_s']:.0f} ms)"
+            )
+        name = component_name(controller)
         stack.event(NAME, watcher.t, "start", condition=controller)
         for i, target in enumerate(targets):
             goal = np.asarray(target)
-            duration = ai_times[i] if controller == "ik" else None
+            duration = ai_times[i] if controller == "ik" and ai_times else None
             t0 = watcher.t
             stack.event(
                 NAME, t0, "trial_start", trial=i, condition=controller, space="3d", target=target
@@ -190,7 +237,8 @@ def drive(stack: RunningStack, opts: PrismOptions, progress: Progress) -> None:
                     0.02,
                     send,
                 )
-                ai_times.append(watcher.t - t0)
+                if controller == "active-inference":
+                    ai_times.append(watcher.t - t0)
                 reached = seen_error(watcher.snapshot(), goal)
             watcher.wait_until(lambda _s: False, opts.settle_s, 0.1, send)
             stack.event(
@@ -215,11 +263,18 @@ def summarize(
 ) -> dict[str, Any]:
     """The results of a prism run from its record alone."""
     run = load_run(record)
-    out: dict[str, Any] = {"experiment": NAME, "seed": seed, "discrepancy": discrepancy}
-    for controller in CONTROLLERS:
+    trials = [t for t in metrics.trials(run) if t.experiment == NAME]
+    controllers = list(dict.fromkeys(t.condition for t in trials))  # in the order they ran
+    out: dict[str, Any] = {
+        "experiment": NAME,
+        "seed": seed,
+        "discrepancy": discrepancy,
+        "controllers": controllers,
+    }
+    for controller in controllers:
         rows = []
-        for trial in metrics.trials(run):
-            if trial.experiment != NAME or trial.condition != controller:
+        for trial in trials:
+            if trial.condition != controller:
                 continue
             m = metrics.reach_metrics(metrics.error_trace(run, trial), trial, REACHED_M)
             rows.append(
@@ -249,10 +304,10 @@ def add_clock_results(results: dict[str, Any], stack: RunningStack, run: Run) ->
     """The run's clock, real-time factor, digest, and ticks per sim second of each controller
     over its part of the run (the head's over the whole run)."""
     spans = {}
-    for controller, component in (("active-inference", "arm_ai"), ("ik", "arm_ik")):
+    for controller in results["controllers"]:
         trials = [t for t in metrics.trials(run) if t.condition == controller]
         if trials:
-            spans[controller] = (component, trials[0].t_start, trials[-1].t_end)
+            spans[controller] = (component_name(controller), trials[0].t_start, trials[-1].t_end)
     if spans:
         starts, ends = [s for _, s, _ in spans.values()], [e for _, _, e in spans.values()]
         spans["head"] = ("head", min(starts), max(ends))
@@ -265,10 +320,8 @@ def add_clock_results(results: dict[str, Any], stack: RunningStack, run: Run) ->
 
 def report(results: dict[str, Any]) -> str:
     rows = []
-    for controller in CONTROLLERS:
-        r = results.get(controller)
-        if not r:
-            continue
+    for controller in results["controllers"]:
+        r = results[controller]
         times = [v["time_s"] for v in r["vertices"] if v["time_s"] is not None]
         rows.append(
             [
@@ -299,7 +352,8 @@ def _over_seeds(values: list[float | None], digits: int = 2) -> str:
 def report_seeds(runs: list[dict[str, Any]]) -> str:
     """Mean ± sd over the runs (seeds) of each controller's figures."""
     rows = []
-    for controller in CONTROLLERS:
+    controllers = dict.fromkeys(c for r in runs for c in r["controllers"])
+    for controller in controllers:
         per_seed = [r[controller] for r in runs if r.get(controller)]
         if not per_seed:
             continue

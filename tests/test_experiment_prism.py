@@ -36,7 +36,11 @@ def test_the_seeds_table_is_mean_and_sample_sd_over_the_runs():
     def run(seed: int, mean: float, times: list[float]) -> dict:
         vertices = [{"time_s": t, "reached": True} for t in times]
         result = {"mean_error_cm": mean, "min_error_cm": mean / 2, "mean_true_error_cm": 1.0}
-        return {"seed": seed, "active-inference": result | {"reached": 2, "vertices": vertices}}
+        return {
+            "seed": seed,
+            "controllers": ["active-inference"],
+            "active-inference": result | {"reached": 2, "vertices": vertices},
+        }
 
     text = prism.report_seeds([run(0, 0.4, [2.0, 4.0]), run(1, 0.6, [4.0, 6.0])])
     assert "over seeds 0, 1" in text
@@ -49,6 +53,34 @@ def test_the_seeds_table_is_mean_and_sample_sd_over_the_runs():
         "4/4",
         "4.0 ± 1.4",
     ]
+
+
+def test_controllers_are_any_list_of_built_ins_and_classes_each_with_its_component():
+    opts = prism.PrismOptions.parse(
+        ["--controllers", "examples.reach:ResolvedRateReach,ik,active-inference"]
+    )
+    assert opts.controllers == ("examples.reach:ResolvedRateReach", "ik", "active-inference")
+    arms = [c for c in prism.components(opts, 0) if "right_arm" in c.controls]
+    assert [(c.name, c.command, c.controller, c.autostart) for c in arms] == [
+        ("resolved_rate_reach", "control", "examples.reach:ResolvedRateReach", True),
+        ("arm_ik", "arm", "ik", False),
+        ("arm_ai", "arm", "active-inference", False),
+    ]
+    assert prism.PrismOptions.parse([]).controllers == ("active-inference", "ik")
+
+
+@pytest.mark.parametrize(
+    ("value", "problem"),
+    [
+        ("active-inference,pid", "'pid' is neither a built-in controller"),
+        ("ik,ik", "listed twice: ik"),
+        ("examples.reach", "'examples.reach' is neither"),
+    ],
+)
+def test_a_controllers_list_that_cannot_run_is_refused_in_one_line(value, problem, capsys):
+    with pytest.raises(SystemExit):
+        prism.PrismOptions.parse(["--controllers", value])
+    assert problem in capsys.readouterr().err
 
 
 @pytest.mark.slow
