@@ -30,7 +30,7 @@ import numpy as np
 
 from components.analysis.plots import plot_run
 from components.analysis.series import Run, load_run
-from components.control.node import default_name, spec_problem
+from components.control.node import SpecError, default_name, load_controller, spec_problem
 from deploy.harness import ComponentSpec
 from experiments import metrics
 from experiments.clocking import clock_line, clock_results
@@ -122,14 +122,21 @@ class PrismOptions(Options):
 
 
 def controllers_argument(text: str) -> tuple[str, ...]:
-    """``--controllers``: built-in names and MODULE:CLASS, each once."""
+    """``--controllers``: built-in names and MODULE:CLASS, each once; a class is loaded here
+    first, so that one that cannot run is refused before the deployment starts."""
     names = tuple(name.strip() for name in text.split(","))
     for name in names:
-        if name not in CONTROLLERS and spec_problem(name) is not None:
+        if name in CONTROLLERS:
+            continue
+        if spec_problem(name) is not None:
             raise argparse.ArgumentTypeError(
                 f"{name!r} is neither a built-in controller ({', '.join(CONTROLLERS)}) nor "
                 "MODULE:CLASS"
             )
+        try:
+            load_controller(name)
+        except SpecError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
     twice = sorted({name for name in names if names.count(name) > 1})
     if twice:
         raise argparse.ArgumentTypeError(f"listed twice: {', '.join(twice)}")

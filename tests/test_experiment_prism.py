@@ -75,6 +75,7 @@ def test_controllers_are_any_list_of_built_ins_and_classes_each_with_its_compone
         ("active-inference,pid", "'pid' is neither a built-in controller"),
         ("ik,ik", "listed twice: ik"),
         ("examples.reach", "'examples.reach' is neither"),
+        ("ik,examples.reach:Nope", "examples.reach has nothing named 'Nope'"),
     ],
 )
 def test_a_controllers_list_that_cannot_run_is_refused_in_one_line(value, problem, capsys):
