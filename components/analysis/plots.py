@@ -244,8 +244,13 @@ def target_error_figure(run: Run) -> Figure:
         if belief.is_head:
             _head_error(ax, belief, run)
             continue
-        scale, unit = _visual_scale(belief.space)
+        ax.set_title(f"{belief.controller}: hand to target", fontsize="medium")
         errors = target_errors(belief, run.truth)
+        if not any(np.isfinite(error).any() for error in errors.values()):
+            # e.g. a user's controller that returns a Command alone: a joint-space Belief
+            _nothing(ax, "its beliefs name no hand or target")
+            continue
+        scale, unit = _visual_scale(belief.space)
         for name, error in errors.items():
             if np.isfinite(error).any():
                 ax.plot(
@@ -259,7 +264,6 @@ def target_error_figure(run: Run) -> Figure:
         if threshold is not None:
             ax.axhline(threshold, color="grey", lw=0.8, label=f"reached: {threshold:g} {unit}")
         ax.set_ylabel(f"error ({unit})")
-        ax.set_title(f"{belief.controller}: hand to target", fontsize="medium")
         ax.legend(fontsize="x-small")
     axes[-1].set_xlabel(TIME_LABEL)
     return fig
