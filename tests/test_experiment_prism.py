@@ -142,3 +142,37 @@ def test_prism_run_reaches_with_active_inference_then_ik(tmp_path):
         check=True,
     )
     assert done.stdout.splitlines()[-1] == f"digest {results['digest']}"
+
+
+@pytest.mark.slow
+def test_prism_runs_a_users_class_after_ik_keyed_by_its_name(tmp_path):
+    """Any list in order, each swapped in: IK first (on its own default timing, no active
+    inference before it), then the resolved-rate example, which reaches as closed loop."""
+    targets = tmp_path / "targets.txt"
+    targets.write_text("-0.325 0.10 0.05\n-0.325 0.10 0.20\n")
+    reach = "examples.reach:ResolvedRateReach"
+    out = tmp_path / "runs"
+    done = subprocess.run(
+        [
+            *(sys.executable, "-m", "deploy.cli", "experiment", "prism"),
+            *("--controllers", f"ik,{reach}", "--vertices", str(targets)),
+            *("--trial-timeout", "8", "--settle", "1", "--out", str(out), "--quiet"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    rows = [line.split()[0] for line in done.stdout.splitlines() if line.strip()]
+    assert rows.index("ik") < rows.index(reach)
+    (results_file,) = out.glob("*/results.json")
+    results = json.loads(results_file.read_text())
+    assert results["controllers"] == ["ik", reach]
+    mine = results[reach]
+    assert set(mine) == set(results["ik"]) and len(mine["vertices"]) == 2
+    assert mine["reached"] == 2 and mine["mean_error_cm"] < 0.5
+    assert mine["ticks_per_sim_s"] == pytest.approx(50.0, abs=0.1)
+    again = prism.summarize(results["record"], results["seed"], results["discrepancy"])
+    mine.pop("ticks_per_sim_s")
+    assert again["controllers"] == ["ik", reach] and again[reach] == mine
