@@ -57,7 +57,7 @@ from protocols.services import CLOCK_RPC, ClockJoin, ClockLeave, ClockStatus
 #: The producer name of everything the re-run publishes for the component.
 PRODUCER = "rerun"
 #: Commands that take ``--name`` (the clock member's name must be the recorded one).
-NAMED_COMMANDS = ("arm", "head")
+NAMED_COMMANDS = ("arm", "head", "control")
 
 
 def build_parser() -> argparse.ArgumentParser:

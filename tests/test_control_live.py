@@ -14,7 +14,7 @@ from protocols.lockstep import clock_call
 from protocols.messages import JointState, Observation, Target, WorldTruth
 from protocols.rpc import encode_request
 from tests.test_arm_live import CENTRE, OBJECT, POINT, Watch
-from tests.test_lockstep_live import drive, wait_members
+from tests.test_lockstep_live import drive, rerun, wait_members
 
 pytestmark = pytest.mark.slow
 
@@ -35,11 +35,13 @@ def start(stack: RouterStack, *components: tuple[str, list[str]]) -> tuple[objec
     return bus, watch
 
 
-def test_the_resolved_rate_example_reaches_a_target_by_the_simulators_truth(stack):
+def test_the_resolved_rate_example_reaches_a_target_by_the_simulators_truth(stack, tmp_path):
+    record = tmp_path / "record.mcap"
     _, watch = start(
         stack,
         ("reach", ["control", "examples.reach:ResolvedRateReach"]),
         ("head", ["head", "--track", "hand"]),  # keeps the hand in view
+        ("recorder", ["record", "-o", str(record)]),
     )
     bus = stack.bus()
     hold, _ = drive(bus, 0.5)
@@ -59,6 +61,10 @@ def test_the_resolved_rate_example_reaches_a_target_by_the_simulators_truth(stac
         f"\nreach: {100 * start_error:.1f} cm off at the target's arrival, within 1 cm after "
         f"{reached - 0.5:.2f} s, {1000 * max(final):.1f} mm off (truth) from 5.5 s"
     )
+    # Recorded as the built-ins are: run again on its record, it publishes the same bytes.
+    stack.stop("recorder")
+    done = rerun(record, "reach", "--", "control", "examples.reach:ResolvedRateReach")
+    assert done.returncode == 0 and "bit-identical: yes" in done.stdout, done.stdout + done.stderr
 
 
 def test_the_gaze_example_brings_the_object_to_the_image_centre_and_keeps_it_there(stack):

@@ -26,7 +26,10 @@ from deploy.harness import ROOT, ComponentSpec, free_port, listening, wait_until
 from deploy.router import DenialLog
 from protocols.bus import Bus, BusOptions
 
-USERS = ("supervisor", "sim", "vision", "arm", "head", "recorder", "replay", "op", "viewer")
+USERS = (
+    *("supervisor", "sim", "vision", "arm", "head", "recorder", "replay", "op", "viewer"),
+    *("mine", "tool"),  # a user's controller class and a program of one's own
+)
 COMPONENTS = [
     ComponentSpec("sim", "sim"),
     ComponentSpec("vision", "vision"),
@@ -34,6 +37,8 @@ COMPONENTS = [
     ComponentSpec("head", "head", controls=["head"]),
     ComponentSpec("recorder", "record"),
     ComponentSpec("replay", "replay", ["old.mcap", "--remap", "icubSim=replay/icubSim"]),
+    ComponentSpec("mine", "control", controls=["right_arm"], controller="examples.reach:Reach"),
+    ComponentSpec("tool", ["{python}", "tool.py", "--name", "{name}"]),
 ]
 #: What the access control grants beyond the components' own keys.
 GRANTS: dict[str, Any] = {
@@ -47,7 +52,7 @@ EXPECTED: dict[str, set[str]] = {
     "icubSim/cam/left": {"sim"},
     "icubSim/world/truth": {"sim"},
     "icubSim/skin/right_hand": {"sim"},
-    "icubSim/right_arm/command": {"arm", "head"},
+    "icubSim/right_arm/command": {"arm", "head", "mine"},
     "vision/object": {"vision"},
     "vision/debug/cam/left": {"vision"},
     "vision/*": {"vision"},
@@ -55,6 +60,8 @@ EXPECTED: dict[str, set[str]] = {
     "controllers/arm/target": {"arm", "op", "supervisor"},
     "controllers/head/belief": {"head"},
     "controllers/head/target": {"head", "op", "supervisor"},
+    "controllers/mine/belief": {"mine"},
+    "controllers/mine/target": {"mine", "op", "supervisor"},
     "experiments/reach/events": {"op", "supervisor"},
     "replay/icubSim/right_arm/state": {"replay"},
     "scratch/note": set(USERS),
@@ -67,7 +74,7 @@ EXPECTED: dict[str, set[str]] = {
 
 def load(tmp_path: Path, grants: dict[str, Any] = GRANTS) -> deployment.Deployment:
     (tmp_path / "users.txt").write_text("".join(f"{u}:{u}-pw\n" for u in USERS))
-    access_control = {"command_publishers": ["arm", "head"], "operators": ["op"], **grants}
+    access_control = {"command_publishers": ["arm", "head", "mine"], "operators": ["op"], **grants}
     security = {"users_file": "users.txt", "access_control": access_control}
     return deployment.load(
         write_deployment(tmp_path / "acl.toml", "acl", COMPONENTS, security=security)
@@ -81,6 +88,7 @@ def test_each_component_user_publishes_only_what_its_component_does(tmp_path):
     assert security.publications(d) == {
         "arm": ["controllers/arm/**"],
         "head": ["controllers/head/**"],
+        "mine": ["controllers/mine/**"],
         "op": targets,
         "replay": ["replay/icubSim/**"],
         "sim": data,
