@@ -45,6 +45,7 @@ from components.records.layout import META_DEPLOYMENT
 from components.records.reader import RawMessage, Recording
 from components.rerun.divergence import KeyComparison, compare, differences
 from components.rerun.plan import Plan, PlanError, is_output, make_plan
+from deploy.deployment import CONTROL
 from deploy.harness import aicub, free_port, stop_process
 from protocols import keys
 from protocols.bus import Bus, BusOptions
@@ -57,7 +58,7 @@ from protocols.services import CLOCK_RPC, ClockJoin, ClockLeave, ClockStatus
 #: The producer name of everything the re-run publishes for the component.
 PRODUCER = "rerun"
 #: Commands that take ``--name`` (the clock member's name must be the recorded one).
-NAMED_COMMANDS = ("arm", "head", "control")
+NAMED_COMMANDS = ("arm", "head", CONTROL)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -102,10 +103,22 @@ def deployment_command(recording: Recording, component: str) -> list[str]:
     entries = tomllib.loads(stored["content"]).get("component", [])
     for entry in entries:
         if entry.get("name") == component:
-            args = [str(a).replace("{name}", component) for a in entry.get("args", [])]
-            return [entry["command"], *args]
+            return entry_command(entry)
     names = ", ".join(str(e.get("name")) for e in entries)
     raise PlanError(f"no component {component!r} in the record's deployment (it has {names})")
+
+
+def entry_command(entry: dict[str, Any]) -> list[str]:
+    """The aicub command of a deployment's ``[[component]]`` table (a controller class's is
+    ``control MODULE:CLASS``); a program of one's own has none: PlanError."""
+    name = str(entry.get("name"))
+    args = [str(a).replace("{name}", name) for a in entry.get("args", [])]
+    command = entry.get("command", CONTROL)
+    if not isinstance(command, str):
+        raise PlanError(f"{name} is a program of its own: give its command after --")
+    if command == CONTROL:
+        return [CONTROL, str(entry.get("controller")), *args]
+    return [command, *args]
 
 
 def component_argv(command: list[str], member: str, controller: str | None, sets: list[str]):

@@ -20,6 +20,8 @@ import pytest
 from components.control.controller import Command, controller_problem
 from components.control.loop import ControlLoop
 from components.control.node import SpecError, default_name, load_controller
+from components.rerun.plan import PlanError
+from deploy.rerun import entry_command
 from examples.gaze import CentreObject
 from examples.reach import ResolvedRateReach
 from protocols.joints import PARTS
@@ -187,3 +189,12 @@ def test_aicub_control_refuses_a_bad_spec_in_one_line_before_it_opens_the_bus(tm
         assert done.returncode == 2
         assert done.stdout == "" and done.stderr.count("\n") == 1, done.stderr
         assert done.stderr.startswith("aicub control: ") and problem in done.stderr
+
+
+def test_a_rerun_takes_a_controller_class_from_its_deployment_entry():
+    reach = {"name": "reach", "controller": "examples.reach:ResolvedRateReach", "args": ["-v"]}
+    assert entry_command(reach) == ["control", "examples.reach:ResolvedRateReach", "-v"]
+    head = {"name": "head", "command": "head", "args": ["--name", "{name}"]}
+    assert entry_command(head) == ["head", "--name", "head"]
+    with pytest.raises(PlanError, match="tool is a program of its own: give its command after"):
+        entry_command({"name": "tool", "command": ["tool"]})
