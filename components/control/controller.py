@@ -81,7 +81,9 @@ class Inputs:
 
 @dataclass(frozen=True)
 class Command:
-    """A command to some joints (ids ``"<part>/<joint>"``), rad/s or rad (+ rad/s speeds)."""
+    """A command to some joints (ids ``"<part>/<joint>"``), one value each: rad/s in
+    ``"velocity"`` mode, rad in ``"position"`` mode (with ``ref_speed``, rad/s, the speed of
+    the move)."""
 
     mode: Literal["velocity", "position"]
     joints: tuple[str, ...]
@@ -91,6 +93,8 @@ class Command:
 
 @dataclass(frozen=True)
 class Output:
+    """A command with the controller's own Belief (see :func:`belief_message`)."""
+
     command: Command
     belief: Belief  #: ``seq`` is the shell's to set
 
