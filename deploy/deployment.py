@@ -43,6 +43,7 @@ A deployment is a TOML file (``deploy/reach.toml`` is the reference)::
     connect = []                   # its own router endpoint(s) instead of the deployment's
     env = { MUJOCO_GL = "egl" }
     controls = ["torso", "right_arm"]   # parts it commands: it becomes their active source
+                                        # (one started component per part; a standby too)
     controller = "active-inference"     # its kind, for `aicub swap right_arm active-inference`
     user = "arm"                   # zenoh user (default: the component name)
 
@@ -78,7 +79,7 @@ else:  # pragma: no cover - Python 3.10
 
 from components.control.node import spec_problem
 from deploy import security
-from protocols import keys
+from protocols import keys, secrets
 from protocols.bus import endpoint_problem
 from protocols.codec import ProtocolError, convert
 from protocols.joints import PARTS
@@ -250,7 +251,8 @@ class Tls:
 class AccessControl:
     """Who may do what on the router (see deploy/security.py for the zenoh rules).
 
-    ``command_publishers``: components whose users may put on ``<robot>/*/command``.
+    ``command_publishers``: components whose users may put on ``<robot>/<part>/command`` of
+    the parts each ``controls``.
     ``operators``: users who may query the robot's rpc and the supervisor (the supervisor's
     own user always may) and publish targets and experiment marks. Every other key is put-able
     only by the users of the components that publish it (derived from their commands), plus
@@ -372,6 +374,7 @@ def parse(data: Mapping[str, Any], path: Path, known_commands: set[str]) -> Depl
         components.append(component)
     if not components:
         raise DeploymentError(f"{path}: no [[component]] tables")
+    _check_controls(components, path)
 
     security = _security(security_table, path.parent)
     deployment = Deployment(path, name, robot, router, supervisor, security, tuple(components))
@@ -597,6 +600,23 @@ def _publishers(t: _Table) -> dict[str, tuple[str, ...]]:
     return out
 
 
+def _check_controls(components: list[Component], path: Path) -> None:
+    """Two components started together may not command the same part: the second is a swap
+    standby (``autostart = false``), else the part would obey whichever spoke last."""
+    owner: dict[str, str] = {}
+    for c in components:
+        if not c.autostart:
+            continue
+        for part in c.controls:
+            if part in owner:
+                raise DeploymentError(
+                    f"{path} [component {c.name!r}]: field 'controls': part {part!r} is "
+                    f"already controlled by {owner[part]!r}, started too (make one a swap "
+                    "standby: autostart = false)"
+                )
+            owner[part] = c.name
+
+
 def _check_security(d: Deployment) -> None:
     problem = security.deployment_problem(d)
     if problem is not None:
@@ -604,11 +624,15 @@ def _check_security(d: Deployment) -> None:
 
 
 def read_users_file(path: Path) -> dict[str, str]:
-    """A zenoh usrpwd dictionary: one ``user:password`` per line; raises DeploymentError."""
+    """A zenoh usrpwd dictionary: one ``user:password`` per line, readable by its owner only;
+    raises DeploymentError."""
     try:
+        problem = secrets.loose_permissions(path)
         text = path.read_text()
     except OSError as exc:
         raise DeploymentError(f"{path}: cannot read users file ({exc.strerror})") from None
+    if problem is not None:
+        raise DeploymentError(f"users file {problem}")
     users: dict[str, str] = {}
     for number, line in enumerate(text.splitlines(), 1):
         if not line.strip():

@@ -8,9 +8,11 @@ from pathlib import Path
 
 import pytest
 
+from components.arm.node import build_parser, load_params
 from deploy import security, supervisor
 from deploy.deployment import DeploymentError, RestartPolicy, load, parse, shipped
 from protocols.bus import BusOptions
+from protocols.secrets import write_password_file, write_secret_file
 
 try:
     import tomllib
@@ -326,7 +328,7 @@ def test_wildcard_listen_is_reached_on_loopback():
 
 
 def secured(tmp_path: Path, extra: str = "") -> str:
-    (tmp_path / "users.txt").write_text("supervisor:s\nsim:p1\narm:p2\nop:p3\n")
+    write_secret_file(tmp_path / "users.txt", "supervisor:s\nsim:p1\narm:p2\nop:p3\n")
     return f"""
 [security]
 users_file = "users.txt"
@@ -357,16 +359,26 @@ def test_security_users_passwords_and_access_control(tmp_path):
         "everyone": None,
         "command_publishers": ["arm"],
         "operators": ["op", "supervisor"],
-        "publisher:arm": ["arm"],
-        "publisher:op": ["op"],
-        "publisher:sim": ["sim"],
-        "publisher:supervisor": ["supervisor"],
+        "user:arm": ["arm"],
+        "user:op": ["op"],
+        "user:sim": ["sim"],
+        "user:supervisor": ["supervisor"],
     }
     rules = {r["id"]: r for r in acl["rules"]}
-    assert rules["command"]["key_exprs"] == ["icubSim/*/command"]
-    assert rules["command"]["messages"] == ["put", "delete"]
+    assert rules["command:arm"]["key_exprs"] == [
+        "icubSim/torso/command",
+        "icubSim/right_arm/command",
+    ]
+    assert rules["command:arm"]["messages"] == ["put", "delete"]
     policies = {p["id"]: (p["rules"], p["subjects"]) for p in acl["policies"]}
-    assert policies["commands"] == (["command", "robot_rpc"], ["command_publishers"])
+    assert policies["commands"] == (["robot_rpc"], ["command_publishers"])
+    # Each user its own rules: what it publishes, serves, and the token it announces.
+    assert policies["user:sim"] == (["publish:sim", "serve:sim", "token:sim"], ["user:sim"])
+    assert policies["user:arm"][0][0] == "command:arm"
+    assert policies["user:op"] == (["publish:op"], ["user:op"])
+    assert rules["serve:sim"]["messages"] == ["declare_queryable", "reply"]
+    assert rules["token:arm"]["key_exprs"] == ["aicub/alive/arm"]
+    assert "declare_queryable" not in rules["declare"]["messages"]
     # Nobody gets put on command keys through the open rules.
     assert not any(k.endswith("/command") for k in rules["open"]["key_exprs"])
 
@@ -375,14 +387,15 @@ def test_users_file_must_list_every_user(tmp_path):
     text = secured(tmp_path).replace('command = "sim"', 'command = "sim"\nuser = "robot"')
     message = error_of(text, tmp_path / "s.toml")
     assert "has no entry for user 'robot' (component 'sim')" in message
-    (tmp_path / "users.txt").write_text("sim\n")
+    write_secret_file(tmp_path / "users.txt", "sim\n")
     assert "users.txt:1: expected user:password" in error_of(text, tmp_path / "s.toml")
 
 
 def test_access_control_gives_a_users_controller_its_own_keys_and_a_program_none(tmp_path):
     text = secured(tmp_path) + (
         '[[component]]\nname = "reach"\ncontroller = "examples.reach:ResolvedRateReach"\n'
-        'controls = ["right_arm"]\n[[component]]\nname = "tool"\ncommand = ["tool"]\n'
+        'controls = ["right_arm"]\nautostart = false\n'
+        '[[component]]\nname = "tool"\ncommand = ["tool"]\n'
     )
     (tmp_path / "users.txt").write_text(
         (tmp_path / "users.txt").read_text() + "reach:p4\ntool:p5\n"
@@ -427,10 +440,16 @@ def test_client_command_line_round_trips_through_bus_options(tmp_path):
     options = security.client_options(d, "arm", ["tcp/127.0.0.1:9000", "tcp/127.0.0.1:9001"])
     parser = argparse.ArgumentParser()
     BusOptions.add_arguments(parser)
-    again = BusOptions.from_args(parser.parse_args(security.command_line(options)))
+    password_file = tmp_path / "credentials" / "arm"
+    write_password_file(password_file, options.password)
+    argv = security.command_line(options, password_file)
+    assert "p2" not in argv  # the password travels in its file only
+    again = BusOptions.from_args(parser.parse_args(argv))
     assert again == options
     assert again.password == "p2"
     assert again.extra == {"transport/link/tx/lease": 1000}
+    with pytest.raises(ValueError, match="needs a password file"):
+        security.command_line(options)
 
 
 def test_shipped_deployments_are_valid():
@@ -443,6 +462,24 @@ def test_shipped_deployments_are_valid():
         assert {c.name for c in d.components} >= {"sim", "vision", "head", "recorder"}
 
 
+def test_both_arms_deployment_gives_each_part_one_owner_whose_belief_it_is_in():
+    """The torso is the right arm's: in its controls and its belief; the left arm's belief and
+    commands leave it out (it sees the torso through the encoders)."""
+    d = load(shipped("both-arms"))
+    owners = [(part, c.name) for c in d.components for part in c.controls]
+    assert sorted(owners) == [
+        ("head", "head"),
+        ("left_arm", "arm_left"),
+        ("right_arm", "arm_right"),
+        ("torso", "arm_right"),
+    ]
+    for c in d.components:
+        if c.command == "arm":
+            args = build_parser().parse_args(list(c.args))
+            belief_parts = {j.split("/")[0] for j in load_params(args).joint_ids(args.arm)}
+            assert belief_parts == set(c.controls), c.name
+
+
 def test_up_with_a_listen_that_is_no_endpoint_says_so(capsys):
     with pytest.raises(SystemExit) as exc:
         supervisor.main(["reach", "--listen", "localhost"])
@@ -450,3 +487,31 @@ def test_up_with_a_listen_that_is_no_endpoint_says_so(capsys):
     err = capsys.readouterr().err
     assert "argument --listen: 'localhost' is not a zenoh endpoint like tcp/" in err
     assert "Traceback" not in err
+
+
+def test_two_started_controllers_of_one_part_are_refused(tmp_path):
+    text = (
+        MINIMAL
+        + """
+[[component]]
+name = "arm_ai"
+command = "arm"
+controls = ["torso", "right_arm"]
+
+[[component]]
+name = "arm_ik"
+command = "arm"
+controls = ["right_arm"]
+"""
+    )
+    assert error_of(text, tmp_path / "d.toml") == (
+        f"{tmp_path / 'd.toml'} [component 'arm_ik']: field 'controls': part 'right_arm' is "
+        "already controlled by 'arm_ai', started too (make one a swap standby: autostart = false)"
+    )
+    standby = text.replace(
+        'controls = ["right_arm"]', 'controls = ["right_arm"]\nautostart = false'
+    )
+    assert [c.name for c in parsed(standby, tmp_path / "d.toml").components][-2:] == [
+        "arm_ai",
+        "arm_ik",
+    ]

@@ -17,7 +17,8 @@ velocity command of the belief's joints.
   the hand) nor the belief's own past (which moves ahead of the arm, and delayed feedback on
   it oscillates) would do.
 - ρ keeps its last value while the object is unseen; a Target message, once received, takes
-  over from vision (``attractor="auto"``), or only one source is used.
+  over from vision (``attractor="auto"``), or only one source is used. A ``start_target``
+  is the target until the first Target message arrives.
 - Palm contact stops the action (a = 0) while it lasts, when the attractor is the object
   (as touch did in the paper: the hand got what it reached for). Reaching for a target
   point, touching the object is a collision on the way and does not stop the arm.
@@ -33,7 +34,7 @@ from typing import Literal
 import numpy as np
 
 from components.active_inference.arm_model import ArmModel
-from components.active_inference.descent import Descent
+from components.active_inference.descent import Descent, RuntimeParameters
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.params import ArmParams, model_joint_limits, model_options
 from components.control.controller import (
@@ -99,7 +100,7 @@ class CommandedMotion:
         return self.total - self._totals[nearest_index(self._times, t)]
 
 
-class ActiveInferenceArm:
+class ActiveInferenceArm(RuntimeParameters):
     """One arm (and the torso joints in its belief) driven by active inference."""
 
     def __init__(
@@ -109,11 +110,15 @@ class ActiveInferenceArm:
         params: ArmParams,
         attractor: AttractorSource = "auto",
         body: ICubModel | None = None,
+        start_target: np.ndarray | None = None,
     ) -> None:
+        if start_target is not None and attractor == "object":
+            raise ValueError("a start target needs the target as the attractor, not the object")
         body = body or nominal_model()
         self.name = name
         self.params = params
-        self.attractor_source = attractor
+        self.attractor_source = "target" if start_target is not None else attractor
+        self.start_target = start_target
         self.joints = params.joint_ids(arm)
         self.period = params.period
         self.parts = ("torso", f"{arm}_arm") + (("head",) if params.space == "2d" else ())
@@ -195,6 +200,8 @@ class ActiveInferenceArm:
 
     def _attractor(self, inputs: Inputs) -> np.ndarray | None:
         if follows_target(self.attractor_source, inputs.target):
-            return None if inputs.target is None else np.array(inputs.target.position)
+            if inputs.target is None:
+                return self.start_target
+            return np.array(inputs.target.position)
         seen = None if inputs.object is None else self._feature(inputs.object, whole=False)
         return self.rho if seen is None else seen

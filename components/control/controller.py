@@ -37,6 +37,8 @@ touches the bus or the clock itself, so it runs unchanged on a numpy plant in th
   whether the controlled hand's palm touches something, and the recent encoders by time
   (``history``) to read the encoders at an observation's image time. Any of them may be None.
   In lockstep the observations are those the robot's time model says are visible at ``t``.
+- Optionally ``parameters()`` and ``set_parameter(name, value)``: runtime parameters that
+  ``aicub param`` lists and changes (:mod:`components.control.parameters`).
 - The root frame is iKin's: x backward, y to the robot's right, z up (m);
   :func:`kinematics.nominal_model` is the body the controllers believe in (forward
   kinematics, Jacobians, the eyes' cameras).

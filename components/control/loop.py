@@ -22,6 +22,10 @@ contacts stamped up to the tick (later ones wait for their tick), observations t
 whose images are older than the clock's observation latency, targets the newest stamped
 before the tick.
 
+The loop also serves the controller's runtime parameters on ``controllers/<name>/params``
+(:mod:`components.control.parameters`): changes accepted there are applied just before a
+tick's update, each published on ``controllers/<name>/param_changes`` stamped with that tick.
+
 A part's state time going backwards means the robot restarted: the stored states,
 observations and contacts are dropped, and once a fresh set of states is in, the controller
 is reset to those encoders (the target, if any, stays). Bad input is counted and logged by
@@ -42,6 +46,7 @@ from collections.abc import Callable
 import numpy as np
 
 from components.control.controller import Command, Controller, Inputs, Output, joint_belief
+from components.control.parameters import ParameterServer
 from components.history import JointHistory
 from protocols import keys
 from protocols.bus import Bus, BusOptions
@@ -119,6 +124,7 @@ class ControlLoop:
         self.target_space = target_space
         self.touch_hand = touch_hand
         self.clock = clock
+        self.parameters = ParameterServer(controller, name)
         self._cond = threading.Condition()
         self._states: dict[str, JointState] = {}
         # Realtime until the clock's model is known (latency None: the newest received).
@@ -168,6 +174,7 @@ class ControlLoop:
             self.bus.subscribe(
                 keys.skin(robot, self.touch_hand), Touch, lambda _k, m: self._on_touch(m)
             )
+        self.bus.serve(keys.params(self.name), self.parameters.handle)
 
     def _check_target(self, _key: str, target: Target) -> None:
         if target.space != self.target_space:
@@ -263,6 +270,12 @@ class ControlLoop:
             clock.done(tick.t)
         clock.leave()
 
+    def _update(self, inputs: Inputs) -> Output | Command:
+        """The controller's update, after the parameter changes due at this tick."""
+        for change in self.parameters.apply_due(inputs.t):
+            self.bus.publish(keys.param_changes(self.name), change)
+        return self.controller.update(inputs)
+
     def _due_inputs(self, now: float | None = None) -> Inputs | None:
         """The inputs of a due tick (resetting the controller first if needed), else None."""
         t = self._due_time()
@@ -336,7 +349,7 @@ class ControlLoop:
     def _step(self, inputs: Inputs) -> None:
         """One update and its messages; a controller's failure sends nothing this tick."""
         try:
-            output = self.controller.update(inputs)
+            output = self._update(inputs)
             command = output.command if isinstance(output, Output) else output
             if not isinstance(command, Command):
                 raise TypeError(f"update returned {type(output).__name__}, not a Command or Output")
