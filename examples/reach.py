@@ -8,7 +8,7 @@ closes a fraction of the gap, v = GAIN · (goal − hand), at most MAX_SPEED; th
 velocities that make it on the model's Jacobian, q̇ = Jᵀ (J Jᵀ + λ² I)⁻¹ v (damped least
 squares, well-behaved near singular poses). The goal is the last Target sent to
 ``controllers/<name>/target``, else the object as the eyes see it. It stops when the palm
-touches something.
+touches something. Its gain is a runtime parameter: ``aicub param set reach gain 4``.
 """
 
 from __future__ import annotations
@@ -17,11 +17,12 @@ import numpy as np
 
 from components.control.controller import Command, Inputs, fresh
 from kinematics import nominal_model
+from protocols.services import Parameter
 
 JOINTS = ("torso/torso_yaw", "right_arm/shoulder_roll", "right_arm/shoulder_yaw", "right_arm/elbow")
 #: The joints' soft limits (deg): the arm does not push past them.
 LIMITS = np.radians([[-50.0, 45.0], [10.0, 150.0], [-30.0, 70.0], [15.0, 100.0]])
-GAIN = 2.0  # 1/s: the gap closes with a 0.5 s time constant
+GAIN = 2.0  # 1/s: the gap closes with a 0.5 s time constant (the default)
 MAX_SPEED = 0.1  # m/s of the hand
 MAX_JOINT_SPEED = np.radians(20.0)  # rad/s
 DAMPING = 0.02  # λ (m): how much accuracy is given up near a singularity
@@ -35,6 +36,7 @@ class ResolvedRateReach:
     def __init__(self) -> None:
         self.body = nominal_model()
         self.offset = np.zeros(3)  # seen hand − model's hand (m)
+        self.gain = GAIN
 
     def reset(self, t: float, encoders: dict[str, float]) -> None:
         self.offset = np.zeros(3)
@@ -49,7 +51,7 @@ class ResolvedRateReach:
         goal = self.goal(inputs)
         if goal is None or inputs.touch:
             return Command("velocity", JOINTS, np.zeros(len(JOINTS)))
-        v = GAIN * (goal - (model_hand + self.offset))
+        v = self.gain * (goal - (model_hand + self.offset))
         speed = np.linalg.norm(v)
         if speed > MAX_SPEED:
             v *= MAX_SPEED / speed
@@ -66,3 +68,12 @@ class ResolvedRateReach:
             return np.array(inputs.target.position)
         seen = fresh(inputs.object, inputs.t, max_age=0.5)
         return None if seen is None or seen.xyz is None else np.array(seen.xyz)
+
+    def parameters(self) -> list[Parameter]:
+        """What ``aicub param`` may change while it runs."""
+        return [
+            Parameter("gain", self.gain, "1/s", "hand speed per m to the goal", 0.0, 10.0, True)
+        ]
+
+    def set_parameter(self, name: str, value: float) -> None:
+        self.gain = value  # the only one, already checked against its range

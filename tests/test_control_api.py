@@ -24,8 +24,10 @@ from components.rerun.plan import PlanError
 from deploy.rerun import entry_command
 from examples.gaze import CentreObject
 from examples.reach import ResolvedRateReach
+from protocols.codec import ProtocolError
 from protocols.joints import PARTS
 from protocols.messages import Belief, JointCommand, JointState
+from protocols.rpc import Request
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -119,6 +121,16 @@ def test_a_command_to_joints_outside_the_parts_is_a_failure_and_nothing_goes_out
     loop, bus = run_ticks(controller, 2)
     assert bus.messages == [] and loop.failures == 2
     assert "joints outside the controller's parts: ['head/neck_yaw']" in caplog.text
+
+
+def test_the_reach_examples_gain_is_a_runtime_parameter_it_uses_from_the_next_tick():
+    reach = ResolvedRateReach()
+    loop = ControlLoop(Published(), reach, "reach")
+    reply = loop.parameters.handle(Request("set", {"name": "gain", "value": 4.0}))
+    assert (reply["previous"], reply["value"]) == (2.0, 4.0) and reach.gain == 2.0
+    assert [c.value for c in loop.parameters.apply_due(0.02)] == [4.0] and reach.gain == 4.0
+    with pytest.raises(ProtocolError, match=r"gain must be > 0 and ≤ 10"):
+        loop.parameters.handle(Request("set", {"name": "gain", "value": 0.0}))
 
 
 def test_the_examples_are_controllers():
