@@ -74,6 +74,10 @@ OPERATOR_KEYS = ["controllers/*/target", "experiments/**"]
 OPERATOR_QUERIES = ["supervisor/**", "controllers/*/params"]
 
 
+#: The commands of controllers: each publishes and serves on ``controllers/<name>/**``.
+CONTROLLER_COMMANDS = ("arm", "head", "control")
+
+
 def robot_data_keys(robot: str) -> list[str]:
     """What the robot server publishes: states, cameras, world truth, skin."""
     return [f"{robot}/*/state", f"{robot}/cam/*", f"{robot}/world/truth", f"{robot}/skin/*"]
@@ -85,7 +89,7 @@ def component_publications(robot: str, component: Component) -> list[str]:
         return robot_data_keys(robot)
     if component.command == "vision":
         return ["vision/**"]
-    if component.command in ("arm", "head"):
+    if component.command in CONTROLLER_COMMANDS:
         # Its belief; its own target too (the component name is its --name: the supervisor
         # waits for the liveliness token aicub/alive/<name>).
         return [f"controllers/{component.name}/**"]
@@ -98,7 +102,7 @@ def component_services(robot: str, component: Component) -> list[str]:
         return [f"{robot}/**"]  # its parts', world's and clock's rpc
     if component.command == "vision":
         return ["vision/**"]
-    if component.command in ("arm", "head"):
+    if component.command in CONTROLLER_COMMANDS:  # its parameters
         return [f"controllers/{component.name}/**"]
     if component.command == "record":
         return [f"recorder/{component.name}/**"]

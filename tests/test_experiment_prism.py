@@ -36,7 +36,11 @@ def test_the_seeds_table_is_mean_and_sample_sd_over_the_runs():
     def run(seed: int, mean: float, times: list[float]) -> dict:
         vertices = [{"time_s": t, "reached": True} for t in times]
         result = {"mean_error_cm": mean, "min_error_cm": mean / 2, "mean_true_error_cm": 1.0}
-        return {"seed": seed, "active-inference": result | {"reached": 2, "vertices": vertices}}
+        return {
+            "seed": seed,
+            "controllers": ["active-inference"],
+            "active-inference": result | {"reached": 2, "vertices": vertices},
+        }
 
     text = prism.report_seeds([run(0, 0.4, [2.0, 4.0]), run(1, 0.6, [4.0, 6.0])])
     assert "over seeds 0, 1" in text
@@ -49,6 +53,35 @@ def test_the_seeds_table_is_mean_and_sample_sd_over_the_runs():
         "4/4",
         "4.0 ± 1.4",
     ]
+
+
+def test_controllers_are_any_list_of_built_ins_and_classes_each_with_its_component():
+    opts = prism.PrismOptions.parse(
+        ["--controllers", "examples.reach:ResolvedRateReach,ik,active-inference"]
+    )
+    assert opts.controllers == ("examples.reach:ResolvedRateReach", "ik", "active-inference")
+    arms = [c for c in prism.components(opts, 0) if "right_arm" in c.controls]
+    assert [(c.name, c.command, c.controller, c.autostart) for c in arms] == [
+        ("resolved_rate_reach", "control", "examples.reach:ResolvedRateReach", True),
+        ("arm_ik", "arm", "ik", False),
+        ("arm_ai", "arm", "active-inference", False),
+    ]
+    assert prism.PrismOptions.parse([]).controllers == ("active-inference", "ik")
+
+
+@pytest.mark.parametrize(
+    ("value", "problem"),
+    [
+        ("active-inference,pid", "'pid' is neither a built-in controller"),
+        ("ik,ik", "listed twice: ik"),
+        ("examples.reach", "'examples.reach' is neither"),
+        ("ik,examples.reach:Nope", "examples.reach has nothing named 'Nope'"),
+    ],
+)
+def test_a_controllers_list_that_cannot_run_is_refused_in_one_line(value, problem, capsys):
+    with pytest.raises(SystemExit):
+        prism.PrismOptions.parse(["--controllers", value])
+    assert problem in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -109,3 +142,37 @@ def test_prism_run_reaches_with_active_inference_then_ik(tmp_path):
         check=True,
     )
     assert done.stdout.splitlines()[-1] == f"digest {results['digest']}"
+
+
+@pytest.mark.slow
+def test_prism_runs_a_users_class_after_ik_keyed_by_its_name(tmp_path):
+    """Any list in order, each swapped in: IK first (on its own default timing, no active
+    inference before it), then the resolved-rate example, which reaches as closed loop."""
+    targets = tmp_path / "targets.txt"
+    targets.write_text("-0.325 0.10 0.05\n-0.325 0.10 0.20\n")
+    reach = "examples.reach:ResolvedRateReach"
+    out = tmp_path / "runs"
+    done = subprocess.run(
+        [
+            *(sys.executable, "-m", "deploy.cli", "experiment", "prism"),
+            *("--controllers", f"ik,{reach}", "--vertices", str(targets)),
+            *("--trial-timeout", "8", "--settle", "1", "--out", str(out), "--quiet"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    rows = [line.split()[0] for line in done.stdout.splitlines() if line.strip()]
+    assert rows.index("ik") < rows.index(reach)
+    (results_file,) = out.glob("*/results.json")
+    results = json.loads(results_file.read_text())
+    assert results["controllers"] == ["ik", reach]
+    mine = results[reach]
+    assert set(mine) == set(results["ik"]) and len(mine["vertices"]) == 2
+    assert mine["reached"] == 2 and mine["mean_error_cm"] < 0.5
+    assert mine["ticks_per_sim_s"] == pytest.approx(50.0, abs=0.1)
+    again = prism.summarize(results["record"], results["seed"], results["discrepancy"])
+    mine.pop("ticks_per_sim_s")
+    assert again["controllers"] == ["ik", reach] and again[reach] == mine

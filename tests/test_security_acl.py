@@ -28,7 +28,10 @@ from deploy.router import DenialLog
 from protocols.bus import Bus, BusOptions
 from protocols.secrets import write_secret_file
 
-USERS = ("supervisor", "sim", "vision", "arm", "head", "recorder", "replay", "op", "viewer")
+USERS = (
+    *("supervisor", "sim", "vision", "arm", "head", "recorder", "replay", "op", "viewer"),
+    *("mine", "tool"),  # a user's controller class and a program of one's own
+)
 COMPONENTS = [
     ComponentSpec("sim", "sim"),
     ComponentSpec("vision", "vision"),
@@ -36,6 +39,14 @@ COMPONENTS = [
     ComponentSpec("head", "head", controls=["head"]),
     ComponentSpec("recorder", "record"),
     ComponentSpec("replay", "replay", ["old.mcap", "--remap", "icubSim=replay/icubSim"]),
+    ComponentSpec(
+        "mine",
+        "control",
+        controls=["right_arm"],
+        controller="examples.reach:Reach",
+        autostart=False,  # a standby for the arm's right_arm
+    ),
+    ComponentSpec("tool", ["{python}", "tool.py", "--name", "{name}"]),
 ]
 #: What the access control grants beyond the components' own keys.
 GRANTS: dict[str, Any] = {
@@ -50,10 +61,12 @@ EXPECTED: dict[str, set[str]] = {
     "icubSim/world/truth": {"sim"},
     "icubSim/skin/right_hand": {"sim"},
     "icubSim/right_arm/command/arm": {"arm"},  # the head's user may not drive the arm
+    "icubSim/right_arm/command/mine": {"mine"},  # a standby class: on its own key
     "icubSim/torso/command/arm": {"arm"},
     "icubSim/head/command/head": {"head"},
     "icubSim/right_arm/command/head": set(),  # nor under its own name
     "icubSim/head/command/arm": set(),  # nor the arm's the head under the arm's
+    "icubSim/torso/command/mine": set(),  # the class controls the arm only
     "icubSim/*/command/*": set(),
     "vision/object": {"vision"},
     "vision/debug/cam/left": {"vision"},
@@ -62,6 +75,8 @@ EXPECTED: dict[str, set[str]] = {
     "controllers/arm/target": {"arm", "op", "supervisor"},
     "controllers/head/belief": {"head"},
     "controllers/head/target": {"head", "op", "supervisor"},
+    "controllers/mine/belief": {"mine"},
+    "controllers/mine/target": {"mine", "op", "supervisor"},
     "experiments/reach/events": {"op", "supervisor"},
     "replay/icubSim/right_arm/state": {"replay"},
     "scratch/note": set(USERS),
@@ -74,7 +89,7 @@ EXPECTED: dict[str, set[str]] = {
 
 def load(tmp_path: Path, grants: dict[str, Any] = GRANTS) -> deployment.Deployment:
     write_secret_file(tmp_path / "users.txt", "".join(f"{u}:{u}-pw\n" for u in USERS))
-    access_control = {"command_publishers": ["arm", "head"], "operators": ["op"], **grants}
+    access_control = {"command_publishers": ["arm", "head", "mine"], "operators": ["op"], **grants}
     security = {"users_file": "users.txt", "access_control": access_control}
     return deployment.load(
         write_deployment(tmp_path / "acl.toml", "acl", COMPONENTS, security=security)
@@ -88,6 +103,7 @@ def test_each_component_user_publishes_only_what_its_component_does(tmp_path):
     assert security.publications(d) == {
         "arm": ["controllers/arm/**"],
         "head": ["controllers/head/**"],
+        "mine": ["controllers/mine/**"],
         "op": targets,
         "replay": ["replay/icubSim/**"],
         "sim": data,
@@ -337,6 +353,9 @@ def test_each_user_serves_and_announces_only_its_own_components_keys(tmp_path):
     assert declared["arm"] == (["controllers/arm/**"], ["aicub/alive/arm"])
     assert declared["recorder"] == (["recorder/recorder/**"], ["aicub/alive/recorder"])
     assert declared["supervisor"] == (["supervisor/**"], ["aicub/alive/**"])
+    # A user's controller class serves its parameters; a program of one's own only announces.
+    assert declared["mine"] == (["controllers/mine/**"], ["aicub/alive/mine"])
+    assert declared["tool"] == ([], ["aicub/alive/tool"])
     assert "op" not in declared and "viewer" not in declared
 
 
@@ -346,6 +365,7 @@ SERVED: dict[str, set[str]] = {
     "icubSim/world/rpc": {"sim"},
     "vision/rpc": {"vision"},
     "controllers/arm/params": {"arm"},  # a controller's parameters (aicub param)
+    "controllers/mine/params": {"mine"},
     "recorder/recorder/status": {"recorder"},
     "supervisor/acl/rpc": {"supervisor"},
 }
@@ -354,6 +374,7 @@ TOKENS: dict[str, set[str]] = {
     "aicub/alive/sim": {"sim", "supervisor"},
     "aicub/alive/arm": {"arm", "supervisor"},
     "aicub/alive/head": {"head", "supervisor"},
+    "aicub/alive/tool": {"tool", "supervisor"},
     "aicub/alive/intruder": {"supervisor"},
 }
 
