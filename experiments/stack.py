@@ -49,6 +49,13 @@ def in_lockstep(spec: ComponentSpec) -> ComponentSpec:
     )
 
 
+#: Wall seconds the experiment may hold the world at an instant before the robot lets it go:
+#: it holds it while it stops, resets and starts components through the supervisor, which
+#: takes seconds on a loaded machine (the robot's 2 s default then let it go, and the world
+#: ran on without it).
+DRIVER_HANG_TIMEOUT_S = 60.0
+
+
 class RunningStack(Deployed):
     """An experiment's deployment under ``aicub up``, in ``out_dir``; use as a context manager."""
 
@@ -93,7 +100,12 @@ class RunningStack(Deployed):
             raise StackError(f"components failed: {bad}")
         if self.clock == "lockstep":
             member = Participant(
-                self.bus(), EXPERIMENT_MEMBER, 0.0, period=DRIVER_PERIOD, keys=(STATE_KEYS,)
+                self.bus(),
+                EXPERIMENT_MEMBER,
+                0.0,
+                period=DRIVER_PERIOD,
+                keys=(STATE_KEYS,),
+                hang_timeout=DRIVER_HANG_TIMEOUT_S,
             )
             member.join()
             self.hold = Hold(member, lambda: False)

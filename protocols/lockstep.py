@@ -297,12 +297,14 @@ class Participant:
         lookahead: float | Callable[[ClockModel], float],
         period: float = 0.0,
         keys: tuple[str, ...] = (),
+        hang_timeout: float | None = None,
     ) -> None:
         self.bus = bus
         self.name = name
         self._lookahead = lookahead
         self.period = period
         self.keys = tuple(keys)
+        self.hang_timeout = hang_timeout
         self.model: ClockModel | None = None
         self.ledger = bus.lockstep(name)
         self._ticks: queue.SimpleQueue[ClockTick] = queue.SimpleQueue()
@@ -344,6 +346,7 @@ class Participant:
                     lookahead=self.lookahead,
                     period=self.period,
                     keys=list(self.keys) or None,
+                    hang_timeout=self.hang_timeout,
                 )
             except RealtimeClockError:
                 raise

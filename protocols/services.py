@@ -185,6 +185,10 @@ class ClockJoin(Record):
     #: ``keys`` (None: on anything).
     period: float = field(default=0.0, metadata={"unit": "s"})
     keys: list[str] | None = None
+    #: Wall seconds it may hold the world back before it counts as hung and is let go (None:
+    #: the robot's ``--participant-timeout``). A member that holds the world while it works
+    #: (the experiment driver starting components) declares more.
+    hang_timeout: float | None = field(default=None, metadata={"unit": "s"})
 
     def _check(self) -> None:
         _not_empty(self.session, "session")
@@ -192,6 +196,8 @@ class ClockJoin(Record):
             raise ProtocolError(f"lookahead: {self.lookahead} must be ≥ 0 (s)")
         if self.period < 0:
             raise ProtocolError(f"period: {self.period} must be ≥ 0 (s)")
+        if self.hang_timeout is not None and not self.hang_timeout > 0:
+            raise ProtocolError(f"hang_timeout: {self.hang_timeout} must be > 0 (s)")
 
 
 @dataclass(frozen=True)

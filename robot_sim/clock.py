@@ -47,6 +47,8 @@ class Member:
     #: Its instants before this are finished in advance (a done's ``until``).
     free_until: float = -math.inf
     blocked_since: float | None = None  #: wall time it started holding the world back
+    #: Wall seconds it may hold the world back before it is let go (None: the barrier's).
+    hang_timeout: float | None = None
 
     def __post_init__(self) -> None:
         self.done_t = self.joined_t
@@ -92,6 +94,7 @@ class Barrier:
         t: float,
         period: float = 0.0,
         keys: tuple[str, ...] = (),
+        hang_timeout: float | None = None,
     ) -> None:
         """Admit ``name`` at sim time ``t``; raises ClockError naming what was wrong."""
         if not name or "/" in name or "*" in name:
@@ -105,7 +108,9 @@ class Barrier:
             if held.session == session:
                 raise ClockError(f"join: {name} has already joined (at t={held.joined_t:.3f} s)")
             raise ClockError(f"join: the name {name} is taken by another session")
-        self.members[name] = Member(name, session, lookahead, t, period, tuple(keys))
+        self.members[name] = Member(
+            name, session, lookahead, t, period, tuple(keys), hang_timeout=hang_timeout
+        )
         self.joins += 1
 
     def leave(self, name: str, session: str | None = None) -> bool:
@@ -177,9 +182,15 @@ class Barrier:
             default=math.inf,
         )
 
+    def hold_timers(self) -> None:
+        """The world stands still for another reason (the clock is paused): time from now
+        until the members block physics again does not count against them."""
+        for member in self.members.values():
+            member.blocked_since = None
+
     def expire(self, until: float) -> list[str]:
         """Drop (and count) the members that have held physics back from ``until`` for more
-        than ``timeout`` wall seconds; returns their names."""
+        than their hang timeout (default ``timeout``) wall seconds; returns their names."""
         now = self._clock()
         blocking = set(self.blocking(until))
         dropped = []
@@ -189,7 +200,7 @@ class Barrier:
                 continue
             if member.blocked_since is None:
                 member.blocked_since = now
-            elif now - member.blocked_since > self.timeout:
+            elif now - member.blocked_since > (member.hang_timeout or self.timeout):
                 del self.members[member.name]
                 self.timeouts[member.name] = self.timeouts.get(member.name, 0) + 1
                 dropped.append(member.name)

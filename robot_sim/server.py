@@ -485,6 +485,7 @@ class SimServer:
             self.sim.t,
             join.period,
             tuple(join.keys or ()),
+            join.hang_timeout,
         )
         log.info(
             "%s joined the clock at t=%.3f s (lookahead %.3f s, instants: every %s on %s)",
@@ -576,6 +577,7 @@ class SimServer:
                 self._drain_inbox()
                 if not self.budget.allows():
                     self._answer_step_waiters()
+                    self.barrier.hold_timers()  # paused: nobody is holding the world back
                     self._wait_inbox(0.05)
                     continue
                 if self.clock.lockstep:

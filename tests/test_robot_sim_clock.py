@@ -149,6 +149,24 @@ def test_a_done_restarts_the_timeout():
     assert barrier.expire(0.021) == []  # 1.5 s since it last finished an instant
 
 
+def test_a_member_declares_how_long_it_may_hold_the_world_and_a_pause_does_not_count():
+    barrier, clock = barrier_with(("vision", 0.0), timeout=2.0)
+    # The experiment driver holds the world while it starts components: it declares 60 s.
+    barrier.join("driver", "session-driver", 0.0, 0.0, hang_timeout=60.0)
+    barrier.issued(0.010)
+    barrier.done(done("vision", 0.010))
+    barrier.expire(0.011)
+    clock.now += 59.0
+    assert barrier.expire(0.011) == []  # past the robot's 2 s, within its own 60 s
+    # The clock paused for a minute: nobody was holding the world back meanwhile.
+    barrier.hold_timers()
+    clock.now += 60.0
+    assert barrier.expire(0.011) == []  # the wait starts again from here
+    clock.now += 60.001
+    assert barrier.expire(0.011) == ["driver"]
+    assert barrier.timeouts == {"driver": 1}
+
+
 def test_a_lost_member_is_counted_and_leaving_twice_is_harmless():
     barrier, _ = barrier_with(("arm", 0.0))
     assert barrier.lose("arm")
