@@ -7,6 +7,7 @@ when run, so that ``aicub echo`` does not pay for MuJoCo.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 
 #: subcommand → (module with ``main(argv)``, one-line help)
@@ -66,7 +67,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     module = importlib.import_module(COMMANDS[name][0])
     entry = getattr(module, f"main_{name}", None) or module.main
-    return int(entry(rest) or 0)
+    try:
+        return int(entry(rest) or 0)
+    except BrokenPipeError:  # `aicub ps | head`: the reader has what it wanted
+        # Python flushes stdout once more at exit: into the void, not into a traceback.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

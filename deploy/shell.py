@@ -30,7 +30,7 @@ from protocols.arguments import number_above, whole_number
 from protocols.bus import Bus
 from protocols.codec import Message, ProtocolError
 from protocols.joints import PARTS
-from protocols.messages import ParameterChange
+from protocols.messages import Belief, JointCommand, ParameterChange
 from protocols.rpc import Request, RpcError, encode_request
 from protocols.services import (
     PARAMS,
@@ -98,7 +98,9 @@ def message_from_json(key: str, fields: dict[str, Any]) -> tuple[type[Message], 
         )
     fields = {k: v for k, v in fields.items() if k != "v"}
     try:  # checked now, so that nothing is sent unless every message would be valid
-        kind.from_dict({"t": 0.0, "seq": 0, **fields})
+        message = kind.from_dict({"t": 0.0, "seq": 0, **fields})
+        if isinstance(message, JointCommand):  # as the robot checks it, or it is refused there
+            keys.check_command(key, message)
     except ProtocolError as exc:
         raise ShellError(f"{key}: not a valid {kind.__name__}: {exc}") from None
     return kind, fields
@@ -135,9 +137,9 @@ def main_pub(argv: list[str] | None = None) -> int:
         "pub). Omitted 't' is the robot's sim time when each message is sent (its world rpc "
         "get_truth; 0 if no robot answers); omitted 'seq' counts 1, 2, … (a given 'seq' is the "
         "first, the next ones count on from it). Example: aicub pub "
-        'controllers/right_arm_ai/target \'{"space": "3d", "position": [-0.3, 0.1, 0.1]}\'',
+        'controllers/arm_ai/target \'{"space": "3d", "position": [-0.3, 0.1, 0.1]}\'',
     )
-    parser.add_argument("key", help="the key, e.g. controllers/right_arm_ai/target")
+    parser.add_argument("key", help="the key, e.g. controllers/arm_ai/target")
     parser.add_argument("json", help="the message's fields as a JSON object")
     parser.add_argument("--rate", type=number_above(0, unit="Hz"), help="publish at this rate (Hz)")
     parser.add_argument(
@@ -250,7 +252,7 @@ def main_param(argv: list[str] | None = None) -> int:
         "in the record. In lockstep, use --at (or a paused clock) for a change at a known tick.",
     )
     parser.add_argument("action", choices=("list", "get", "set"))
-    parser.add_argument("component", help="the controller's component name, e.g. right_arm_ai")
+    parser.add_argument("component", help="the controller's component name, e.g. arm_ai")
     parser.add_argument("name", nargs="?", help="the parameter (get, set)")
     parser.add_argument("value", nargs="?", help="its new value, a number (set)")
     parser.add_argument(
@@ -334,16 +336,43 @@ def controllers_of(bus: Bus, part: str) -> list[str]:
     if not names:
         raise ShellError(
             f"no running deployment says which controllers command {part} (aicub up): "
-            "name the controller instead, e.g. right_arm_ai"
+            "name the controller instead, e.g. arm_ai"
         )
     return names
+
+
+def _check_running(bus: Bus, name: str) -> None:
+    """ShellError unless a component ``name`` is alive (a target to nobody is lost)."""
+    alive = bus.alive_components()
+    if name not in alive:
+        raise ShellError(
+            f"no component {name!r} is running (running: {', '.join(alive) or 'none'}; "
+            f"or give a part: {', '.join(PARTS)})"
+        )
+
+
+def _check_space(bus: Bus, name: str, space: str, wait_s: float = 1.0) -> None:
+    """ShellError if controller ``name``'s Beliefs say it works in another space than the
+    target's (it would refuse the target); nothing to check when none comes within
+    ``wait_s`` (a paused clock)."""
+    beliefs: list[Belief] = []
+    sub = bus.subscribe(keys.belief(name), Belief, lambda _key, b: beliefs.append(b))
+    deadline = time.monotonic() + wait_s
+    while not beliefs and time.monotonic() < deadline:
+        time.sleep(0.02)
+    sub.undeclare()
+    if beliefs and beliefs[-1].space in ("3d", "2d") and beliefs[-1].space != space:
+        want = "X Y Z (m)" if beliefs[-1].space == "3d" else "U V (px)"
+        raise ShellError(
+            f"{name} reaches in {beliefs[-1].space}: give {want}, not a {space} target"
+        )
 
 
 def main_target(argv: list[str] | None = None) -> int:
     parser = bus_parser(
         "aicub target",
         "Give an arm a reaching target: a Target on controllers/<name>/target (t: the robot's "
-        "sim time now). NAME is a controller (right_arm_ai) or a part (right_arm: every "
+        "sim time now). NAME is a controller (arm_ai) or a part (right_arm: every "
         "controller of the running deployment that commands it, so that a swap keeps the "
         "target). Three numbers are a root-frame point in m (3-D), two a left-eye pixel (2-D).",
     )
@@ -365,7 +394,10 @@ def main_target(argv: list[str] | None = None) -> int:
             fields["duration"] = args.duration
         with connect(parser.prog, args) as bus:
             names = controllers_of(bus, args.name) if args.name in PARTS else [args.name]
+            if args.name not in PARTS:
+                _check_running(bus, args.name)
             for name in names:
+                _check_space(bus, name, fields["space"])
                 key = keys.target(name)
                 kind, checked = message_from_json(key, fields)
                 publish(bus, key, kind, checked, count=1, rate=None)

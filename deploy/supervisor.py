@@ -36,6 +36,7 @@ import shutil
 import signal
 import socket
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -45,9 +46,10 @@ from typing import Any
 
 import zenoh
 
+from components.control.node import SpecError, load_controller, parts_argument
 from deploy import security
 from deploy.arbiter import Arbiter
-from deploy.deployment import AICUB, Deployment, DeploymentError, load, resolve
+from deploy.deployment import AICUB, CONTROL, Deployment, DeploymentError, load, resolve
 from deploy.processes import Child, Console, describe_exit, stop_all
 from deploy.units import StartError, Unit
 from protocols import keys, secrets
@@ -484,6 +486,24 @@ class Supervisor:
 # --- command line ----------------------------------------------------------------------------
 
 
+def check_controller_classes(d: Deployment) -> None:
+    """Build every user's controller class the deployment names (``controller =
+    "MODULE:CLASS"``) as its ``aicub control`` will, so that one that cannot run is refused
+    before anything starts rather than restarted until it fails; raises DeploymentError."""
+    if os.getcwd() not in sys.path:  # where its process, started from here, looks first
+        sys.path.insert(0, os.getcwd())
+    for c in d.components:
+        if c.command != CONTROL:
+            continue
+        parts = c.args[c.args.index("--parts") + 1] if "--parts" in c.args[:-1] else None
+        try:
+            load_controller(c.controller or "", parts_argument(parts) if parts else None)
+        except (SpecError, argparse.ArgumentTypeError) as exc:
+            raise DeploymentError(
+                f"{d.path} [component {c.name!r}]: field 'controller': {exc}"
+            ) from None
+
+
 def new_run_dir(runs: Path, name: str, run_id: str | None) -> Path:
     base = run_id or f"{time.strftime('%Y%m%d-%H%M%S')}-{name}"
     run_dir, n = runs / base, 1
@@ -513,6 +533,7 @@ def main(argv: list[str] | None = None) -> int:
         deployment = load(resolve(args.file))
         if args.listen:
             deployment = deployment.with_router(listen=tuple(args.listen))
+        check_controller_classes(deployment)
     except DeploymentError as exc:
         log.error("%s", exc)
         return 2

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from components.records.reader import Recording
+from deploy.harness import StackError
 from experiments.common import write_results
+from protocols.rpc import RpcError
 
 #: experiment name → module (with ``NAME``, ``Options.parse``, ``run``, ``summarize``, ``report``)
 EXPERIMENTS: dict[str, str] = {
@@ -30,7 +34,29 @@ def _options_class(module):
     return next(v for k, v in vars(module).items() if k.endswith("Options") and k != "Options")
 
 
+def _interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _stopped_cleanly(run: Callable[[], int]) -> int:
+    """``run()``, with SIGTERM stopping it as Ctrl-C does (the deployment it started is taken
+    down on the way out, not left running), and a failed run or a stop said in one line."""
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        return run()
+    except KeyboardInterrupt:
+        print("aicub: stopped; the deployment was taken down", file=sys.stderr)
+        return 130
+    except (RpcError, StackError) as exc:
+        print(f"aicub: the run failed: {exc}", file=sys.stderr)
+        return 1
+
+
 def main_experiment(argv: list[str] | None = None) -> int:
+    return _stopped_cleanly(lambda: _experiment(argv))
+
+
+def _experiment(argv: list[str] | None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] in ("-h", "--help"):
         print(
@@ -51,6 +77,10 @@ def main_experiment(argv: list[str] | None = None) -> int:
 
 def main_demo(argv: list[str] | None = None) -> int:
     """The README's main job: the prism experiment, active inference against IK."""
+    return _stopped_cleanly(lambda: _demo(argv))
+
+
+def _demo(argv: list[str] | None) -> int:
     parser = argparse.ArgumentParser(
         prog="aicub demo",
         description="The full multi-process reaching demo: the seed paper's prism experiment "

@@ -18,6 +18,7 @@ key's).
 
 from __future__ import annotations
 
+from protocols.codec import ProtocolError
 from protocols.messages import (
     Belief,
     ExperimentEvent,
@@ -62,6 +63,16 @@ def commands(robot: str, part: str = "*") -> str:
 def command_source(key: str) -> str:
     """The sender a command key is for (its last chunk)."""
     return key.rsplit("/", 1)[-1]
+
+
+def check_command(key: str, cmd: JointCommand) -> None:
+    """Raise ProtocolError unless ``cmd``, received on the command key ``key``, names joints
+    of the key's part and its ``source`` is the sender the key is for (the router lets each
+    sender put on its own key only)."""
+    sender = command_source(key)
+    if cmd.source != sender:
+        raise ProtocolError(f"source: {cmd.source!r} on the command key of {sender!r}")
+    cmd.check_part(key.split("/")[-3])
 
 
 def chunk_problem(text: str) -> str | None:

@@ -144,15 +144,6 @@ class CpuAccount:
         self._mark = now
 
 
-def check_command(key: str, cmd: JointCommand, part: str) -> None:
-    """Raise ProtocolError unless ``cmd`` names joints of ``part`` and its ``source`` is the
-    sender its key is for (the router lets each sender put on its own key only)."""
-    sender = keys.command_source(key)
-    if cmd.source != sender:
-        raise ProtocolError(f"source: {cmd.source!r} on the command key of {sender!r}")
-    cmd.check_part(part)
-
-
 #: One instant's messages: (key, message, its lockstep number or None).
 Batch = list[tuple[str, Message, bytes | None]]
 
@@ -308,7 +299,7 @@ class SimServer:
                 keys.commands(self.robot, part),
                 JointCommand,
                 self._on_command(part),
-                validate=lambda key, cmd, part=part: check_command(key, cmd, part),
+                validate=lambda key, cmd: keys.check_command(key, cmd),
             )
             self.bus.serve(keys.part_rpc(self.robot, part), self._part_rpc(part))
         self.bus.serve(keys.world_rpc(self.robot), self._world_rpc)

@@ -185,6 +185,17 @@ def test_bad_input_is_one_line_exits_1_and_changes_nothing(robot):
     one_line_error(out, "JSON: not JSON")
     out = aicub(robot, "pub", "no/type/here", "{}")
     one_line_error(out, "no/type/here: no message type is declared for this key")
+    elbow = '{"source": "me", "mode": "velocity", "names": ["elbw"], "values": [0.1]}'
+    out = aicub(robot, "pub", keys.command("icubSim", "right_arm", "me"), elbow)
+    one_line_error(out, "names: unknown joints of right_arm: ['elbw']")
+    posing = elbow.replace("elbw", "elbow")
+    out = aicub(robot, "pub", keys.command("icubSim", "right_arm", "someone"), posing)
+    one_line_error(out, "source: 'me' on the command key of 'someone'")
+    # A target the controller would refuse, or that nobody would hear.
+    out = aicub(robot, "target", ARM, "-0.3", "0.1")
+    one_line_error(out, f"{ARM} reaches in 3d: give X Y Z (m), not a 2d target")
+    out = aicub(robot, "target", "rihgt_arm", "-0.3", "0.1", "0.1")
+    one_line_error(out, "no component 'rihgt_arm' is running (running: ")
 
     out = aicub(robot, "call", "nobody/serves/this", '{"op": "info"}')
     one_line_error(out, "nobody/serves/this: nobody serves this key")

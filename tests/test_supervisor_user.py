@@ -7,10 +7,13 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
+from dataclasses import replace
 
 import pytest
 
-from deploy.harness import ComponentSpec, start_deployment
+from deploy.harness import ROOT, ComponentSpec, start_deployment, write_deployment
 from protocols.lockstep import clock_call
 from support.handover import part_info
 
@@ -65,3 +68,20 @@ def test_a_users_class_is_swapped_in_and_a_program_is_supervised(tmp_path):
         assert "gaze" in (d.run_dir / "logs" / "gaze.log").read_text()
     finally:
         d.close()
+
+
+def test_a_class_that_cannot_run_stops_the_deployment_before_anything_starts(tmp_path):
+    components = [ComponentSpec("sim", "sim"), replace(COMPONENTS[-1], controller="mybot:Pose")]
+    path = write_deployment(tmp_path / "bad.toml", "bad", components)
+    argv = [sys.executable, "-m", "deploy.cli", "up", str(path), "--runs-dir", str(tmp_path / "r")]
+    up = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert up.returncode == 2
+    assert (
+        up.stderr.strip()
+        .splitlines()[-1]
+        .endswith(
+            f"{path} [component 'reach']: field 'controller': cannot import 'mybot': "
+            "ModuleNotFoundError: No module named 'mybot'"
+        )
+    )
+    assert not (tmp_path / "r").exists()  # no run, no router, no process started
