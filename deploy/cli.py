@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 import sys
 
 #: subcommand → (module with ``main(argv)``, one-line help)
@@ -65,6 +66,9 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"aicub: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
+    # Ctrl-C or SIGINT stops a command even when a script started it in the background, where
+    # the shell has it ignore SIGINT (and Python then leaves it ignored).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     module = importlib.import_module(COMMANDS[name][0])
     entry = getattr(module, f"main_{name}", None) or module.main
     try:

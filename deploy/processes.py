@@ -38,20 +38,25 @@ def _resolve_prctl() -> Callable[..., int] | None:
 _PRCTL = _resolve_prctl()
 
 
-def death_signal_setter(parent: int) -> Callable[[], None] | None:
+def death_signal_setter(parent: int) -> Callable[[], None]:
     """A preexec function that makes the child get SIGKILL when ``parent`` (the pid that
     forks it) dies (Linux). A parent that died between the fork and the prctl would leave the
-    child without one: the child then sees another parent pid and exits at once."""
-    prctl = _PRCTL
-    if prctl is None:
-        return None
+    child without one: the child then sees another parent pid and exits at once.
 
-    def set_death_signal() -> None:
+    It also gives the child SIGINT's default action back: a shell without job control starts
+    a background command (``aicub up deploy.toml &`` in a script) with SIGINT ignored, which
+    every exec passes on, so the children would not hear the stop's SIGINT."""
+    prctl = _PRCTL
+
+    def set_up_child() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        if prctl is None:
+            return
         prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
         if os.getppid() != parent:
             os._exit(EXIT_ORPHANED)
 
-    return set_death_signal
+    return set_up_child
 
 
 class Console:

@@ -41,6 +41,7 @@ from protocols.messages import (
     JointCommand,
     JointState,
     Observation,
+    ParameterChange,
     Target,
     Touch,
     WorldTruth,
@@ -169,6 +170,9 @@ VALID: dict[str, st.SearchStrategy] = {
     "Target": targets(),
     "Belief": beliefs(),
     "ExperimentEvent": experiment_events(),
+    "ParameterChange": st.builds(
+        ParameterChange, times, seqs, short_text, short_text, finite, finite
+    ),
 }
 
 
