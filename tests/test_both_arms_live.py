@@ -104,11 +104,12 @@ def test_both_arms_reach_their_own_targets_at_once_and_only_the_right_arm_drives
         truth.wait_sim(d, 0.0, 60.0)
         start = truth.messages[0]
         truth.wait_sim(d, start.t + WITHIN_S, 300.0)
-        t = np.array([m.t for m in truth.messages]) - start.t
+        # One snapshot: the truths keep coming while the errors are computed.
+        messages = list(truth.messages)
+        t = np.array([m.t for m in messages]) - start.t
         error = {
             arm: np.linalg.norm(
-                [m.hand_right if arm == "right" else m.hand_left for m in truth.messages]
-                - goal[arm],
+                [m.hand_right if arm == "right" else m.hand_left for m in messages] - goal[arm],
                 axis=1,
             )
             for arm in ("right", "left")
