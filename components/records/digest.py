@@ -3,9 +3,10 @@
 Two runs of the same deployment, seed and experiment in lockstep publish the same payloads on
 every deterministic channel, so their digests match whatever the machine did. A channel's
 payloads are taken in the order of their sim time ``t``, those of one time in the order of
-their bytes: zenoh keeps each sender's order, but a channel that two senders share (a part's
-command key while a swap hands it over) interleaves them as they arrive, which is the
-scheduler's doing, not the run's. (A payload without ``t`` counts as the latest.)
+their bytes: zenoh keeps each sender's order, but a channel that two senders share
+interleaves them as they arrive, which is the scheduler's doing, not the run's (commands no
+longer share one: each sender has its own key, ``<robot>/<part>/command/<source>``). (A
+payload without ``t`` counts as the latest.)
 Kept out of the overall digest: the channels under ``aicub/`` — the recorder's liveliness
 events, which say when in wall time a process came and went — and the clock's own traffic
 under ``<robot>/clock/`` (a tick's watermark is what had been reported when it went out,
