@@ -78,6 +78,12 @@ OPERATOR_QUERIES = ["supervisor/**", "controllers/*/params"]
 CONTROLLER_COMMANDS = ("arm", "head", "control")
 
 
+def _grant(grants: dict[str, list[str]], user: str, key_exprs: list[str]) -> None:
+    """Add ``key_exprs`` to ``user``'s list in ``grants``, each once, in order."""
+    mine = grants.setdefault(user, [])
+    mine += [k for k in key_exprs if k not in mine]
+
+
 def robot_data_keys(robot: str) -> list[str]:
     """What the robot server publishes: states, cameras, world truth, skin."""
     return [f"{robot}/*/state", f"{robot}/cam/*", f"{robot}/world/truth", f"{robot}/skin/*"]
@@ -121,18 +127,15 @@ def declarations(d: Deployment) -> dict[str, tuple[list[str], list[str]]]:
     ``supervisor/*/rpc``, and a component's reply to a wildcard query reaching outside its
     own keys is dropped.
     """
-    grants: dict[str, tuple[list[str], list[str]]] = {}
-
-    def grant(user: str, services: list[str], tokens: list[str]) -> None:
-        served, declared = grants.setdefault(user, ([], []))
-        served += [k for k in services if k not in served]
-        declared += [k for k in tokens if k not in declared]
-
+    served: dict[str, list[str]] = {}
+    tokens: dict[str, list[str]] = {}
     for component in d.components:
         user = d.user_of(component) or component.name
-        grant(user, component_services(d.robot, component), [keys.alive(component.name)])
-    grant(d.supervisor.user, ["supervisor/**"], [keys.ALIVE_ALL])
-    return dict(sorted(grants.items()))
+        _grant(served, user, component_services(d.robot, component))
+        _grant(tokens, user, [keys.alive(component.name)])
+    _grant(served, d.supervisor.user, ["supervisor/**"])
+    _grant(tokens, d.supervisor.user, [keys.ALIVE_ALL])
+    return {user: (served[user], tokens[user]) for user in sorted(tokens)}
 
 
 def commands(d: Deployment) -> dict[str, list[str]]:
@@ -144,9 +147,8 @@ def commands(d: Deployment) -> dict[str, list[str]]:
     grants: dict[str, list[str]] = {}
     for name in acl.command_publishers:
         component = d.component(name)
-        mine = grants.setdefault(d.user_of(component) or name, [])
         own = [keys.command(d.robot, part, name) for part in component.controls]
-        mine += [k for k in own if k not in mine]
+        _grant(grants, d.user_of(component) or name, own)
     return dict(sorted(grants.items()))
 
 
@@ -161,18 +163,14 @@ def publications(d: Deployment) -> dict[str, list[str]]:
     acl = d.security.access_control
     assert acl is not None
     grants: dict[str, list[str]] = {}
-
-    def grant(user: str, key_exprs: list[str]) -> None:
-        mine = grants.setdefault(user, [])
-        mine += [k for k in key_exprs if k not in mine]
-
     for component in d.components:
-        grant(d.user_of(component) or component.name, component_publications(d.robot, component))
+        user = d.user_of(component) or component.name
+        _grant(grants, user, component_publications(d.robot, component))
     for user in operators(d):
-        grant(user, OPERATOR_KEYS)
+        _grant(grants, user, OPERATOR_KEYS)
     for key_expr, users in acl.publishers.items():
         for user in users:
-            grant(user, [key_expr])
+            _grant(grants, user, [key_expr])
     return {user: key_exprs for user, key_exprs in sorted(grants.items()) if key_exprs}
 
 
