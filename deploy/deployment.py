@@ -69,6 +69,7 @@ import sys
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from importlib import resources
+from itertools import pairwise
 from pathlib import Path
 from typing import Any, Literal, NoReturn
 
@@ -203,6 +204,14 @@ class Component:
             elif clock == "lockstep" and self.command in LOCKSTEP_COMMANDS:
                 args += ["--clock", "lockstep"]
         return [self.command, *args]
+
+    def in_lockstep(self, clock: str) -> bool:
+        """Whether the supervisor starts it as a participant of the robot's lockstep clock,
+        ``clock`` being the deployment's (the robot server keeps the clock: not a participant)."""
+        if self.command == "sim":
+            return False
+        argv = self.argv(Path(), Path(), clock)
+        return any(a == "--clock" and b == "lockstep" for a, b in pairwise(argv))
 
     def program(self, run_dir: Path, deployment_dir: Path, clock: str = "realtime") -> list[str]:
         """What the supervisor runs: :meth:`argv`, an aicub subcommand's through the CLI."""

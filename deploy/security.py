@@ -34,6 +34,12 @@ default is *deny*, and explicit *allow* rules grant
   robot refuses a command whose ``source`` is not its key's), and
   query ``<robot>/**`` (the part and world rpc: ``set_active_source``, ``home``, ``reset``
   move the robot or choose who moves it);
+- in lockstep, to each participant's user (every component the supervisor starts with
+  ``--clock lockstep``; the operators as the experiment driver, ``experiment``): put on its
+  own ``<robot>/clock/done/<name>``, its own token ``<robot>/clock/member/<name>``, and query
+  the clock's rpc; to the robot server's user, put on ``<robot>/clock/tick``. So no one
+  answers a tick in a participant's place, nor keeps the world waiting on a token of its own
+  (a participant may still pause the clock: the rpc is one key);
 - to the users named in ``publishers``: put and delete on the key expressions they are named
   for (e.g. a replayer's recorded robot keys, or its ``--remap`` prefix);
 - everything the router forwards to a client (egress) is allowed: the check is at ingress.
@@ -55,6 +61,7 @@ from typing import TYPE_CHECKING, Any
 
 from protocols import keys
 from protocols.bus import BusOptions, key_expression_problem
+from protocols.lockstep import EXPERIMENT_MEMBER
 
 if TYPE_CHECKING:  # deploy.deployment checks a deployment's security with this module
     from deploy.deployment import Component, Deployment
@@ -90,9 +97,10 @@ def robot_data_keys(robot: str) -> list[str]:
 
 
 def component_publications(robot: str, component: Component) -> list[str]:
-    """The key expressions a component publishes on, by its command (commands apart)."""
+    """The key expressions a component publishes on, by its command (commands and the
+    clock's ``done`` apart)."""
     if component.command == "sim":
-        return robot_data_keys(robot)
+        return [*robot_data_keys(robot), keys.clock_tick(robot)]
     if component.command == "vision":
         return ["vision/**"]
     if component.command in CONTROLLER_COMMANDS:
@@ -117,6 +125,27 @@ def component_services(robot: str, component: Component) -> list[str]:
     return []
 
 
+def clock_members(d: Deployment) -> dict[str, list[str]]:
+    """User → the names under which it takes part in the robot's lockstep clock: each
+    component the supervisor starts with ``--clock lockstep`` (the robot server apart: it
+    keeps the clock), and the operators as the experiment driver. Empty in realtime."""
+    members: dict[str, list[str]] = {}
+    for component in d.components:
+        if component.in_lockstep(d.clock):
+            _grant(members, d.user_of(component) or component.name, [component.name])
+    if d.clock == "lockstep":
+        for user in operators(d):
+            _grant(members, user, [EXPERIMENT_MEMBER])
+    return dict(sorted(members.items()))
+
+
+def clock_membership(robot: str, names: list[str]) -> tuple[list[str], list[str]]:
+    """(The ``done`` keys it puts on, the member tokens it declares) of a participant that
+    joins the clock under each of ``names``: its own and no other's, so that no one answers a
+    tick, or keeps the world waiting, in another participant's place."""
+    return [keys.clock_done(robot, n) for n in names], [keys.clock_member(robot, n) for n in names]
+
+
 def declarations(d: Deployment) -> dict[str, tuple[list[str], list[str]]]:
     """User → (the key expressions it may serve, the liveliness tokens it may declare): each
     component's user its own services and ``aicub/alive/<name>``, the supervisor's user its
@@ -133,9 +162,11 @@ def declarations(d: Deployment) -> dict[str, tuple[list[str], list[str]]]:
         user = d.user_of(component) or component.name
         _grant(served, user, component_services(d.robot, component))
         _grant(tokens, user, [keys.alive(component.name)])
+    for user, names in clock_members(d).items():
+        _grant(tokens, user, clock_membership(d.robot, names)[1])
     _grant(served, d.supervisor.user, ["supervisor/**"])
     _grant(tokens, d.supervisor.user, [keys.ALIVE_ALL])
-    return {user: (served[user], tokens[user]) for user in sorted(tokens)}
+    return {user: (served.get(user, []), tokens[user]) for user in sorted(tokens)}
 
 
 def commands(d: Deployment) -> dict[str, list[str]]:
@@ -171,6 +202,8 @@ def publications(d: Deployment) -> dict[str, list[str]]:
     for key_expr, users in acl.publishers.items():
         for user in users:
             _grant(grants, user, [key_expr])
+    for user, names in clock_members(d).items():
+        _grant(grants, user, clock_membership(d.robot, names)[0])
     return {user: key_exprs for user, key_exprs in sorted(grants.items()) if key_exprs}
 
 
@@ -192,11 +225,16 @@ def access_control(d: Deployment) -> dict[str, Any]:
         {"id": "command_publishers", "usernames": command_users},
         {"id": "operators", "usernames": operators(d)},
     ]
+    members = list(clock_members(d))
     policies = [
         {"id": "everyone", "rules": ["forward", "declare", "open"], "subjects": ["everyone"]},
         {"id": "commands", "rules": ["robot_rpc"], "subjects": ["command_publishers"]},
         {"id": "operators", "rules": ["robot_rpc", "supervise"], "subjects": ["operators"]},
     ]
+    if members:  # zenoh refuses a subject without usernames
+        rules.append(_rule("clock", ["query"], [keys.clock_rpc(d.robot)]))
+        subjects.append({"id": "clock_members", "usernames": members})
+        policies.append({"id": "clock", "rules": ["clock"], "subjects": ["clock_members"]})
     if acl.open_keys:  # zenoh refuses a rule without key expressions
         rules.append(_rule("open_publish", ["put", "delete"], list(acl.open_keys)))
         policies[0]["rules"].append("open_publish")

@@ -27,14 +27,13 @@ from deploy.harness import ComponentSpec, Deployed, StackError, free_port, write
 from experiments.clocking import Pace
 from experiments.watch import Watcher
 from protocols import keys
-from protocols.lockstep import Hold, Participant, clock_call
+from protocols.lockstep import EXPERIMENT_MEMBER, Hold, Participant, clock_call
 from protocols.messages import ExperimentEvent, Message, Target
 from protocols.rpc import RpcError, encode_request
 
 #: How long the whole deployment may take to come up on a loaded 2-core machine.
 START_TIMEOUT_S = 120.0
-#: The experiment's name on the lockstep clock, and its instants: every joint state (10 ms).
-EXPERIMENT_MEMBER = "experiment"
+#: The experiment's instants on the lockstep clock: every joint state (10 ms).
 DRIVER_PERIOD = 0.01
 STATE_KEYS = f"{keys.DEFAULT_ROBOT}/*/state"
 

@@ -77,6 +77,8 @@ log = logging.getLogger("aicub.lockstep")
 
 #: The clock modes of the robot server.
 CLOCK_MODES = ("realtime", "lockstep")
+#: The experiment driver's name on the clock (an operator's: the access control grants it).
+EXPERIMENT_MEMBER = "experiment"
 #: Wall seconds the coordinator waits for a participant before it stops waiting for it.
 DEFAULT_PARTICIPANT_TIMEOUT = 2.0
 #: Wall seconds a participant waits for its inputs of a tick before it goes on without them

@@ -26,8 +26,10 @@ from deploy.harness import ComponentSpec, start_deployment, wait_until
 from protocols import keys
 from protocols.bus import Bus, BusOptions
 from protocols.joints import PARTS
+from protocols.lockstep import clock_call
 from protocols.messages import (
     Belief,
+    ClockDone,
     EyeDetection,
     JointCommand,
     JointState,
@@ -52,7 +54,8 @@ USERS = {
     "op": "op-pw",
 }
 COMPONENTS = [
-    ComponentSpec("sim", "sim"),
+    # In lockstep: the clock's keys are under the access control too.
+    ComponentSpec("sim", "sim", settings={"clock": "lockstep"}),
     # It follows the object, then targets.
     ComponentSpec(
         "arm_ai",
@@ -118,6 +121,11 @@ def dangerous_requests() -> dict[str, list[bytes]]:
         encode_request("set_object", position=[-0.3, 0.2, 0.1]),
         encode_request("set_marker_offset", arm="right", offset=[0.0, 0.0, 0.05]),
         encode_request("info"),
+    ]
+    out[keys.clock_rpc(ROBOT)] = [  # stop the world, or take part in it
+        encode_request("pause"),
+        encode_request("step", steps=1),
+        encode_request("join", name=MARK, session=MARK, lookahead=0.0),
     ]
     out["supervisor/intrusion/rpc"] = [
         encode_request("down"),
@@ -276,7 +284,13 @@ def test_an_intruder_without_permission_moves_nothing_records_nothing_and_is_log
         for wildcard in ("**", f"{ROBOT}/**", keys.commands(ROBOT), "*/right_arm/command/*"):
             viewer.session.put(wildcard, intruder_command("right_arm"))
             tried += 1
+        # Answer the arm's ticks in its place, far ahead, and keep the world waiting on a token.
+        for name in ("arm_ai", MARK):
+            done = ClockDone(1e6, FAKE_SEQ, name, [], [], until=1e6)
+            viewer.session.put(keys.clock_done(ROBOT, name), done.encode())
+            tried += 1
         time.sleep(0.02)
+    token = viewer.session.liveliness().declare_token(keys.clock_member(ROBOT, MARK))
     unanswered = 0
     for key, requests in dangerous_requests().items():
         for request in requests:
@@ -299,6 +313,13 @@ def test_an_intruder_without_permission_moves_nothing_records_nothing_and_is_log
     assert after["marker_offset"] == world["marker_offset"]
     status = d.status()
     assert all(u["state"] == "running" for u in status["units"]), status
+    # The clock runs on with its own participants only, and none of the fakes reached it.
+    clock = clock_call(operator, "status")
+    assert sorted(m["name"] for m in clock["members"]) == ["arm_ai", "recorder"]
+    assert all(m["done_t"] < 1e5 for m in clock["members"]), clock["members"]
+    assert not clock["paused"] and not clock["rejections"], clock
+    token.undeclare()
+    wait_until("the world to go on", lambda: clock_call(operator, "status")["t"] > clock["t"], 10)
 
     # The refused logins are in the router's log.
     router_log = (d.run_dir / "logs" / "router.log").read_text()

@@ -60,6 +60,8 @@ EXPECTED: dict[str, set[str]] = {
     "icubSim/cam/left": {"sim"},
     "icubSim/world/truth": {"sim"},
     "icubSim/skin/right_hand": {"sim"},
+    "icubSim/clock/tick": {"sim"},
+    "icubSim/clock/done/arm": set(),  # in realtime no one takes part in the clock
     "icubSim/right_arm/command/arm": {"arm"},  # the head's user may not drive the arm
     "icubSim/right_arm/command/mine": {"mine"},  # a standby class: on its own key
     "icubSim/torso/command/arm": {"arm"},
@@ -106,7 +108,7 @@ def test_each_component_user_publishes_only_what_its_component_does(tmp_path):
         "mine": ["controllers/mine/**"],
         "op": targets,
         "replay": ["replay/icubSim/**"],
-        "sim": data,
+        "sim": [*data, "icubSim/clock/tick"],
         "supervisor": targets,
         "vision": ["vision/**"],
     }
@@ -436,3 +438,40 @@ def test_only_a_keys_server_answers_and_only_a_component_announces_itself(router
     for key in ("icubSim/right_arm/rpc", "aicub/alive/sim"):
         line = f"rejected message on {key} from user 'viewer': access control denies"
         assert line in text, line
+
+
+def test_in_lockstep_each_participant_answers_the_clock_under_its_own_name_only(tmp_path):
+    """The robot server puts the ticks; each participant the supervisor starts in lockstep
+    (not the replayer, not a program of one's own) its own ``done`` and member token, and
+    asks the clock; the operators join as the experiment driver. In realtime: no clock key."""
+    realtime = load(tmp_path)
+    assert security.clock_members(realtime) == {}
+    assert "icubSim/clock/tick" in security.publications(realtime)["sim"]  # harmless: unused
+    sim = ComponentSpec("sim", "sim", settings={"clock": "lockstep"})
+    write_secret_file(tmp_path / "users.txt", "".join(f"{u}:{u}-pw\n" for u in USERS))
+    access_control = {"command_publishers": ["arm", "head", "mine"], "operators": ["op"]}
+    d = deployment.load(
+        write_deployment(
+            tmp_path / "lockstep.toml",
+            "acl",
+            [sim, *COMPONENTS[1:]],
+            security={"users_file": "users.txt", "access_control": access_control},
+        )
+    )
+    members = {"vision": ["vision"], "arm": ["arm"], "head": ["head"], "recorder": ["recorder"]}
+    members |= {"mine": ["mine"], "op": ["experiment"], "supervisor": ["experiment"]}
+    assert security.clock_members(d) == members
+    published = security.publications(d)
+    declared = security.declarations(d)
+    assert "icubSim/clock/done/vision" in published["vision"]
+    assert "icubSim/clock/done/experiment" in published["op"]
+    assert declared["arm"] == (
+        ["controllers/arm/**"],
+        ["aicub/alive/arm", "icubSim/clock/member/arm"],
+    )
+    assert declared["op"] == ([], ["icubSim/clock/member/experiment"])
+    for user in ("replay", "tool", "viewer", "sim"):
+        assert not any("/clock/" in k for k in published.get(user, []) if "tick" not in k)
+    table = security.access_control(d)
+    clock_subject = next(s for s in table["subjects"] if s["id"] == "clock_members")
+    assert clock_subject["usernames"] == sorted(members)
