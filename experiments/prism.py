@@ -16,7 +16,8 @@ Results (``results.json``): ``controllers`` (the list, in order), per controller
 its name in the list) ``mean_error_cm``, ``min_error_cm``, ``reached``
 and ``vertices`` (``target``, ``error_cm`` seen RMS over the settled last second,
 ``true_error_cm`` from the simulator's truth, ``reached``, ``time_s``), and ``seed``,
-``discrepancy`` at the top.
+``discrepancy`` at the top. A swap that fails ends the run: the controllers before it keep
+their results, ``failed`` says why, and the command exits with status 1.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import numpy as np
 from components.analysis.plots import plot_run
 from components.analysis.series import Run, load_run
 from components.control.node import SpecError, default_name, load_controller, spec_problem
-from deploy.harness import ComponentSpec
+from deploy.harness import ComponentSpec, StackError
 from experiments import metrics
 from experiments.clocking import clock_line, clock_results
 from experiments.common import (
@@ -49,6 +50,7 @@ from experiments.common import (
 from experiments.driving import finish
 from experiments.stack import RunningStack
 from experiments.watch import seen_error
+from protocols.rpc import RpcError
 
 NAME = "prism"
 CONTROLLERS = ("active-inference", "ik")
@@ -205,8 +207,9 @@ def components(opts: PrismOptions, seed: int) -> list[ComponentSpec]:
     ]
 
 
-def drive(stack: RunningStack, opts: PrismOptions, progress: Progress) -> None:
-    """Visit every vertex with each controller; marks go into the record."""
+def drive(stack: RunningStack, opts: PrismOptions, progress: Progress) -> str | None:
+    """Visit every vertex with each controller; marks go into the record. A swap that fails
+    ends the run there, the controllers before it measured: returns why (None: it did not)."""
     targets = opts.targets or vertices()
     watcher = stack.watcher()
     start_pose = stack.part("right_arm", "info")  # also proves the robot answers
@@ -216,7 +219,13 @@ def drive(stack: RunningStack, opts: PrismOptions, progress: Progress) -> None:
         stack.world("reset")
         watcher.wait_sim(watcher.t + 1.0)
         if k > 0:
-            answer = stack.swap("right_arm", controller)
+            try:
+                answer = stack.swap("right_arm", controller)
+            except (RpcError, StackError) as exc:
+                failure = f"the swap of right_arm to {controller} failed: {exc}"
+                progress(f"{failure}; the run ends here")
+                finish(stack, watcher, NAME)
+                return failure
             progress(
                 f"swapped right_arm to {controller} (handover {1000 * answer['handover_s']:.0f} ms)"
             )
@@ -263,6 +272,7 @@ def drive(stack: RunningStack, opts: PrismOptions, progress: Progress) -> None:
                 f"after {watcher.t - t0:.1f} s"
             )
         finish(stack, watcher, NAME, condition=controller)
+    return None
 
 
 def summarize(
@@ -388,14 +398,17 @@ def report_seeds(runs: list[dict[str, Any]]) -> str:
 def run(opts: PrismOptions) -> list[dict[str, Any]]:
     """Run the experiment ``opts.repeat`` times; returns each run's results."""
     all_results = []
-    runs = deployment_per_seed(
-        NAME,
-        opts,
-        lambda seed: components(opts, seed),
-        lambda stack, _seed, progress: drive(stack, opts, progress),
-    )
+    failures: dict[int, str] = {}
+
+    def drive_seed(stack: RunningStack, seed: int, progress: Progress) -> None:
+        if (failure := drive(stack, opts, progress)) is not None:
+            failures[seed] = failure
+
+    runs = deployment_per_seed(NAME, opts, lambda seed: components(opts, seed), drive_seed)
     for seed, stack, progress in runs:
         results = summarize(stack.record, seed, opts.discrepancy)
+        if seed in failures:
+            results["failed"] = failures[seed]
         loaded = load_run(stack.record)
         add_clock_results(results, stack, loaded)
         results["record"] = str(stack.record)
@@ -404,4 +417,6 @@ def run(opts: PrismOptions) -> list[dict[str, Any]]:
         write_results(stack.run_dir / "results.json", results)
         all_results.append(results)
         progress(f"results in {stack.run_dir / 'results.json'}")
+        if seed in failures:  # the results of the controllers before the swap are written
+            raise StackError(f"{failures[seed]} (results so far in {stack.run_dir})")
     return all_results

@@ -145,17 +145,20 @@ def test_prism_run_reaches_with_active_inference_then_ik(tmp_path):
 
 
 @pytest.mark.slow
-def test_prism_runs_a_users_class_after_ik_keyed_by_its_name(tmp_path):
+def test_prism_runs_a_users_class_after_ik_and_keeps_both_when_the_next_swap_fails(tmp_path):
     """Any list in order, each swapped in: IK first (on its own default timing, no active
-    inference before it), then the resolved-rate example, which reaches as closed loop."""
+    inference before it), then the resolved-rate example, which reaches as closed loop; then a
+    class that never commands, whose swap fails: the run ends there in one line (status 1),
+    and the results of the two before it are written."""
     targets = tmp_path / "targets.txt"
     targets.write_text("-0.325 0.10 0.05\n-0.325 0.10 0.20\n")
     reach = "examples.reach:ResolvedRateReach"
+    silent = "tests.silent_controller:Silent"
     out = tmp_path / "runs"
     done = subprocess.run(
         [
             *(sys.executable, "-m", "deploy.cli", "experiment", "prism"),
-            *("--controllers", f"ik,{reach}", "--vertices", str(targets)),
+            *("--controllers", f"ik,{reach},{silent}", "--vertices", str(targets)),
             *("--trial-timeout", "8", "--settle", "1", "--out", str(out), "--quiet"),
         ],
         cwd=ROOT,
@@ -163,12 +166,14 @@ def test_prism_runs_a_users_class_after_ik_keyed_by_its_name(tmp_path):
         text=True,
         timeout=400,
     )
-    assert done.returncode == 0, done.stdout + done.stderr
-    rows = [line.split()[0] for line in done.stdout.splitlines() if line.strip()]
-    assert rows.index("ik") < rows.index(reach)
+    assert done.returncode == 1, done.stdout + done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith(f"aicub: the run failed: the swap of right_arm to {silent} failed")
     (results_file,) = out.glob("*/results.json")
+    assert str(results_file.parent) in line
     results = json.loads(results_file.read_text())
     assert results["controllers"] == ["ik", reach]
+    assert results["failed"] in line
     mine = results[reach]
     assert set(mine) == set(results["ik"]) and len(mine["vertices"]) == 2
     assert mine["reached"] == 2 and mine["mean_error_cm"] < 0.5
