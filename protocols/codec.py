@@ -51,7 +51,12 @@ class Record:
     def to_dict(self) -> dict[str, Any]:
         """The record as msgpack data: a map by wire name, nested records as maps (its lists
         are the record's own, not copies)."""
-        return {wire: encode(getattr(self, name)) for wire, name, encode in _layout(type(self))}
+        data = {}
+        for wire, name, encode, omit in _layout(type(self)):
+            value = getattr(self, name)
+            if not (omit and value is None):
+                data[wire] = encode(value)
+        return data
 
     @classmethod
     def from_dict(cls: type[M], data: Any, where: str = "") -> M:
@@ -83,8 +88,10 @@ class Message(Record):
     def encode(self) -> bytes:
         """The msgpack bytes of this message, with ``v``."""
         data: dict[str, Any] = {"v": self.version}
-        for wire, name, encode in _layout(type(self)):
-            data[wire] = encode(getattr(self, name))
+        for wire, name, encode, omit in _layout(type(self)):
+            value = getattr(self, name)
+            if not (omit and value is None):
+                data[wire] = encode(value)
         return msgpack.packb(data, use_bin_type=True)
 
     @classmethod
@@ -177,7 +184,7 @@ Decoder = Callable[[Any, str], Any]
 _DECODERS: dict[tuple[Any, int | None], Decoder] = {}
 _RECORD_DECODERS: dict[type, Decoder] = {}
 #: Per record type: (wire name, attribute, how its value becomes msgpack data) of each field.
-_LAYOUTS: dict[type, tuple[tuple[str, str, Callable[[Any], Any]], ...]] = {}
+_LAYOUTS: dict[type, tuple[tuple[str, str, Callable[[Any], Any], bool], ...]] = {}
 
 
 def convert(value: Any, tp: Any, path: str, meta: typing.Mapping[str, Any] | None = None) -> Any:
@@ -379,12 +386,20 @@ def _compile_record(cls: type[M]) -> Callable[[Any, str], M]:
     return decode
 
 
-def _layout(cls: type) -> tuple[tuple[str, str, Callable[[Any], Any]], ...]:
+def _layout(cls: type) -> tuple[tuple[str, str, Callable[[Any], Any], bool], ...]:
+    """Per field: wire name, attribute, its encoder, and whether a None is left off the wire
+    (``metadata["omit_none"]``: an optional field added later, so that messages without it
+    encode as before and records keep their bytes)."""
     found = _LAYOUTS.get(cls)
     if found is None:
         hints = _hints(cls)
         found = _LAYOUTS[cls] = tuple(
-            (_wire_name(f), f.name, _as_data if _may_hold_record(hints[f.name]) else _as_is)
+            (
+                _wire_name(f),
+                f.name,
+                _as_data if _may_hold_record(hints[f.name]) else _as_is,
+                bool(f.metadata.get("omit_none")),
+            )
             for f in dataclasses.fields(cls)
         )
     return found

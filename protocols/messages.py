@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal
@@ -182,6 +183,12 @@ class Belief(Message):
     is off (``error_proprio`` always a list in records before it could be None).
     ``hand_predicted`` is g_v(μ), ``hand_seen`` s_v, ``attractor`` ρ₁… (m or px), all in
     ``space``. ``free_energy`` is F of the errors: the sum of ½|e|²/Σ over the present terms.
+
+    With learned variances (``learn_precisions``): ``sigma_proprio`` is Σ_p per joint (rad²),
+    ``sigma_visual`` [Σ_v] of the seen hand (m² or px²; None without a visual term), the Σ of
+    this tick's F, and ``faults`` the channels flagged faulty: ``encoder:<joint>`` (an entry
+    of ``joints``), ``eye:left``, ``eye:right``, ``vision`` (the seen hand's term). All three
+    None when the variances are fixed (and in records from before they existed).
     """
 
     t: float = field(metadata={"unit": "s"})
@@ -201,6 +208,13 @@ class Belief(Message):
     hand_seen: list[float] | None = None
     attractor: list[float] | None = None
     error_velocity: list[float] | None = None
+    sigma_proprio: list[float] | None = field(
+        default=None, metadata={"unit": "rad²", "omit_none": True}
+    )
+    sigma_visual: list[float] | None = field(
+        default=None, metadata={"unit": "m² or px²", "omit_none": True}
+    )
+    faults: list[str] | None = field(default=None, metadata={"omit_none": True})
 
     def _check(self) -> None:
         _same_length(
@@ -212,7 +226,12 @@ class Belief(Message):
             "encoders",
             "error_proprio",
             "error_velocity",
+            "sigma_proprio",
         )
+        for name in ("sigma_proprio", "sigma_visual"):
+            values = getattr(self, name)
+            if values is not None and not all(v > 0 and math.isfinite(v) for v in values):
+                raise ProtocolError(f"{name}: variances must be positive and finite")
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ from components.active_inference.free_energy import (
     gradients,
 )
 from components.active_inference.params import CommonParams, retuned, runtime_parameters
+from components.active_inference.precisions import SensorPrecisions
 from protocols.services import Parameter
 
 #: Longest gap between ticks (in periods) still integrated as it is.
@@ -75,6 +76,8 @@ class Descent:
         self.limits = limits
         self.state: State | None = None
         self._last_t = 0.0
+        #: Learned variances (``learn_precisions``), which then replace ``variances`` in F.
+        self.learned: SensorPrecisions | None = None
 
     @classmethod
     def from_params(cls, params: CommonParams, limits: StepLimits) -> Descent:
@@ -104,11 +107,16 @@ class Descent:
         state = self.state
         if state is None:
             raise RuntimeError("Descent.step before reset")
+        variances = self.current_variances()
         e = errors(state, sensation, prediction)
-        grads = gradients(e, prediction, self.variances, self.period)
+        grads = gradients(e, prediction, variances, self.period)
         new = euler_step(state, grads, dt, self.mu_dot_gain, self.action_gain, self.limits)
         self.state = new
-        return Step(new, free_energy(e, self.variances), e)
+        return Step(new, free_energy(e, variances), e)
+
+    def current_variances(self) -> Variances:
+        """The variances of F now: the parameters', or the learned ones."""
+        return self.variances if self.learned is None else self.learned.variances(self.variances)
 
 
 class RuntimeParameters:
@@ -126,4 +134,6 @@ class RuntimeParameters:
     def set_parameter(self, name: str, value: float) -> None:
         self.params = retuned(self.params, name, value)
         self.descent.retune(self.params)
+        if self.descent.learned is not None:
+            self.descent.learned.retune(self.params)
         self.model = dataclasses.replace(self.model, attractor_gain=self.params.attractor_gain)

@@ -9,8 +9,9 @@ log-determinant terms:
 
     F = ½ |s_p − μ|² / Σ_p + ½ |s_v − g_v(μ)|² / Σ_v + ½ |μ′ − f(μ, ρ)|² / Σ_μ
 
-with scalar variances Σ_p (rad²), Σ_v (m² or px²) and Σ_μ ((rad/s)²). A missing sensor (its
-term switched off, or the hand not seen) drops its term. The gradients, as in the paper:
+with variances Σ_p (rad², a scalar or one per joint), Σ_v (m² or px²) and Σ_μ ((rad/s)²). A
+missing sensor (its term switched off, or the hand not seen) drops its term. The gradients, as
+in the paper:
 
     ∂F/∂μ  = −(s_p − μ)/Σ_p − (∂g_v/∂μ)ᵀ (s_v − g_v)/Σ_v − (∂f/∂μ)ᵀ (μ′ − f)/Σ_μ
     ∂F/∂μ′ =  (μ′ − f)/Σ_μ
@@ -32,6 +33,20 @@ Updates (first-order Euler over dt):
 
 k_μ′ (dimensionless) and k_a (per joint, dimensionless) scale the descent rates; the authors'
 "Σ = 1 for μ̇′" with Σ_μ = 0.1 is k_μ′ = 0.1 here, which keeps one F for every gradient.
+
+With learned variances (:mod:`.precisions`) F keeps the log-determinant terms that fixed
+variances let us drop: ½ ln Σ per component of each present term,
+
+    F_Σ = F + ½ Σᵢ ln Σ_p,ᵢ + (n_v/2) ln Σ_v + (n/2) ln Σ_μ (+ (n/2) ln Σ_p′)
+
+(n joints, n_v = 3 or 2 visual components), so that each Σ has a finite optimum: for one
+term with error e of n components and a scalar Σ (dimensionless F, Σ in its sensor's squared
+unit),
+
+    ∂F_Σ/∂Σ = ½ (n/Σ − |e|²/Σ²)        zero at Σ = |e|²/n, the error's mean square.
+
+Per joint, ∂F_Σ/∂Σ_p,ᵢ = ½ (1/Σ_p,ᵢ − e_p,ᵢ²/Σ_p,ᵢ²). The log terms do not depend on μ, μ′ or
+a, so the gradients above are those of F_Σ too.
 """
 
 from __future__ import annotations
@@ -43,17 +58,18 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Variances:
-    """Σ_p (rad²), Σ_v (m² in 3-D, px² in 2-D), Σ_μ and Σ_p′ ((rad/s)²)."""
+    """Σ_p (rad²; one for every joint, or an array of one per joint), Σ_v (m² in 3-D, px² in
+    2-D), Σ_μ and Σ_p′ ((rad/s)²)."""
 
-    proprio: float
+    proprio: float | np.ndarray
     visual: float
     dynamics: float
     velocity: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("proprio", "visual", "dynamics", "velocity"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.size == 0 or not (np.all(np.isfinite(value)) and np.all(value > 0)):
                 raise ValueError(f"variance {name} must be positive and finite, got {value}")
 
 
@@ -130,12 +146,63 @@ def free_energy(e: Errors, variances: Variances) -> float:
     """F (dimensionless) of the prediction errors ``e``: each present term's ½ |e|² / Σ."""
     total = 0.5 * float(e.dynamics.dot(e.dynamics)) / variances.dynamics
     if e.proprio is not None:
-        total += 0.5 * float(e.proprio.dot(e.proprio)) / variances.proprio
+        if isinstance(variances.proprio, np.ndarray):  # one Σ_p per joint
+            total += 0.5 * float(np.sum(e.proprio * e.proprio / variances.proprio))
+        else:
+            total += 0.5 * float(e.proprio.dot(e.proprio)) / variances.proprio
     if e.visual is not None:
         total += 0.5 * float(e.visual.dot(e.visual)) / variances.visual
     if e.velocity is not None:
         total += 0.5 * float(e.velocity.dot(e.velocity)) / variances.velocity
     return total
+
+
+def log_variance_terms(e: Errors, variances: Variances) -> float:
+    """F_Σ − F: ½ ln Σ per component of each present term (the module docstring)."""
+    total = 0.5 * e.dynamics.size * np.log(variances.dynamics)
+    if e.proprio is not None:
+        total += 0.5 * float(np.sum(np.broadcast_to(np.log(variances.proprio), e.proprio.shape)))
+    if e.visual is not None:
+        total += 0.5 * e.visual.size * np.log(variances.visual)
+    if e.velocity is not None:
+        total += 0.5 * e.velocity.size * np.log(variances.velocity)
+    return float(total)
+
+
+def free_energy_with_variances(e: Errors, variances: Variances) -> float:
+    """F_Σ = F + the log-variance terms: the free energy that learned variances descend."""
+    return free_energy(e, variances) + log_variance_terms(e, variances)
+
+
+@dataclass(frozen=True)
+class VarianceGradients:
+    """∂F_Σ/∂Σ of each term (None: the term is absent): per joint for Σ_p (1/rad²), and
+    scalars for Σ_v (1/m² or 1/px²), Σ_μ and Σ_p′ (1/(rad/s)²)."""
+
+    proprio: np.ndarray | None
+    visual: float | None
+    dynamics: float
+    velocity: float | None
+
+
+def variance_gradients(e: Errors, variances: Variances) -> VarianceGradients:
+    """∂F_Σ/∂Σ = ½ (n/Σ − |e|²/Σ²) per term, per joint for Σ_p (the module docstring)."""
+
+    def term(error: np.ndarray | None, variance: float) -> float | None:
+        if error is None:
+            return None
+        return 0.5 * (error.size / variance - float(error.dot(error)) / variance**2)
+
+    proprio = None
+    if e.proprio is not None:
+        sigma_p = np.broadcast_to(np.asarray(variances.proprio, dtype=float), e.proprio.shape)
+        proprio = 0.5 * (1.0 / sigma_p - e.proprio**2 / sigma_p**2)
+    return VarianceGradients(
+        proprio,
+        term(e.visual, variances.visual),
+        term(e.dynamics, variances.dynamics),
+        term(e.velocity, variances.velocity),
+    )
 
 
 def gradients(e: Errors, prediction: Prediction, variances: Variances, period: float) -> Gradients:

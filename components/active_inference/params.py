@@ -57,9 +57,24 @@ class CommonParams:
     camera_fovy_deg: float
     action_gain: dict[str, float]
     limits_deg: dict[str, tuple[float, float]]
+    learn_precisions: bool
+    precision_rate: float
+    precision_filter_s: float
+    sigma_min_ratio: float
+    sigma_max_ratio: float
+    fault_ratio: float
+    fault_hold_s: float
+    fault_baseline_s: float
+    fault_floor_deg: float
 
     def _validate(self, where: str) -> None:
         positive = (
+            "precision_rate",
+            "precision_filter_s",
+            "fault_ratio",
+            "fault_hold_s",
+            "fault_baseline_s",
+            "fault_floor_deg",
             "period",
             "sigma_p",
             "sigma_mu",
@@ -74,6 +89,16 @@ class CommonParams:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ParamsError(f"{where}.{name}: must be positive, got {getattr(self, name)}")
+        finite = (*positive, "sigma_min_ratio", "sigma_max_ratio")
+        for name in finite:
+            if not np.isfinite(getattr(self, name)):
+                raise ParamsError(f"{where}.{name}: must be finite, got {getattr(self, name)}")
+        if not 0 < self.sigma_min_ratio <= 1:
+            raise ParamsError(
+                f"{where}.sigma_min_ratio: must be in (0, 1], got {self.sigma_min_ratio}"
+            )
+        if not self.sigma_max_ratio >= 1:
+            raise ParamsError(f"{where}.sigma_max_ratio: must be ≥ 1, got {self.sigma_max_ratio}")
         if not 0 < self.camera_fovy_deg < 180:
             raise ParamsError(
                 f"{where}.camera_fovy_deg: must be in (0, 180) deg, got {self.camera_fovy_deg}"
@@ -127,10 +152,12 @@ class ArmParams(CommonParams):
     use_vision: bool
     sigma_v_3d: float
     sigma_v_2d: float
+    fault_floor_mm: float
+    fault_floor_px: float
 
     def _validate(self, where: str) -> None:
         super()._validate(where)
-        for name in ("sigma_v_3d", "sigma_v_2d"):
+        for name in ("sigma_v_3d", "sigma_v_2d", "fault_floor_mm", "fault_floor_px"):
             if not getattr(self, name) > 0:
                 raise ParamsError(f"{where}.{name}: must be positive, got {getattr(self, name)}")
 
@@ -148,6 +175,10 @@ class ArmParams(CommonParams):
     def variances(self) -> Variances:
         visual = self.sigma_v_3d if self.space == "3d" else self.sigma_v_2d
         return Variances(self.sigma_p, visual, self.sigma_mu, self.sigma_p_dot)
+
+    def visual_fault_floor(self) -> float:
+        """The least baseline mean square of the seen hand's error (m² in 3-D, px² in 2-D)."""
+        return (self.fault_floor_mm / 1000.0) ** 2 if self.space == "3d" else self.fault_floor_px**2
 
 
 @dataclass(frozen=True)
@@ -325,6 +356,22 @@ RUNTIME: dict[str, tuple[str, str]] = {
     "attractor_gain": ("1/s", "ρ₄, the attractor's pull"),
     "max_observation_age": ("s", "older observations are not used"),
     "object_depth": ("m", "depth along the ray of an object only the left eye sees"),
+    "precision_rate": ("1/s", "κ, rate of the learned ln Σ"),
+    "precision_filter_s": ("s", "τ, low-pass of the squared errors the learning reads"),
+    "sigma_min_ratio": ("1", "learned Σ at least this × the configured Σ"),
+    "sigma_max_ratio": ("1", "learned Σ at most this × the configured Σ"),
+    "fault_ratio": ("1", "mean square beyond this × its baseline is evidence of a fault"),
+    "fault_hold_s": ("s", "evidence this long raises a fault flag"),
+    "fault_baseline_s": ("s", "low-pass of a channel's baseline mean square"),
+    "fault_floor_deg": ("deg", "least encoder residual baseline (RMS)"),
+    "fault_floor_mm": ("mm", "least stereo hand residual baseline in 3-D (RMS)"),
+    "fault_floor_px": ("px", "least left-eye hand residual baseline in 2-D (RMS)"),
+}
+#: Runtime parameters with their own range (the others are > 0): name → (minimum, maximum,
+#: minimum excluded).
+RANGES: dict[str, tuple[float, float | None, bool]] = {
+    "sigma_min_ratio": (0.0, 1.0, True),
+    "sigma_max_ratio": (1.0, None, False),
 }
 
 
@@ -332,11 +379,12 @@ def runtime_parameters(params: CommonParams) -> list[Parameter]:
     """The parameters of ``params`` a running controller may change, with their values: the
     ``RUNTIME`` ones its section has (Σ_v of its own space only), then k_a per belief joint."""
     skip = {"sigma_v_2d" if getattr(params, "space", "3d") == "3d" else "sigma_v_3d"}
-    declared = [
-        Parameter(name, float(getattr(params, name)), unit, text, minimum=0.0, above=True)
-        for name, (unit, text) in RUNTIME.items()
-        if hasattr(params, name) and name not in skip
-    ]
+    declared = []
+    for name, (unit, text) in RUNTIME.items():
+        if hasattr(params, name) and name not in skip:
+            low, high, above = RANGES.get(name, (0.0, None, True))
+            value = float(getattr(params, name))
+            declared.append(Parameter(name, value, unit, text, low, high, above))
     declared += [
         Parameter(f"action_gain.{joint}", params.action_gain[joint], "1", f"k_a of {joint}", 0.0)
         for joint in params.joints

@@ -19,6 +19,11 @@ velocity command of the belief's joints.
 - ρ keeps its last value while the object is unseen; a Target message, once received, takes
   over from vision (``attractor="auto"``), or only one source is used. A ``start_target``
   is the target until the first Target message arrives.
+- With ``learn_precisions`` Σ_p (per joint) and Σ_v are learned and channels flagged faulty
+  (:mod:`components.active_inference.precisions`): the hand is *expected* seen when its
+  predicted marker projects into the image (by ``EXPECTED_MARGIN_PX``) of every eye the
+  visual term reads; an eye *misses* the hand when it does not see it there while the other
+  eye does (only an eye that saw the hand since the reset is expected to).
 - Palm contact stops the action (a = 0) while it lasts, when the attractor is the object
   (as touch did in the paper: the hand got what it reached for). Reaching for a target
   point, touching the object is a collision on the way and does not stop the arm.
@@ -37,6 +42,7 @@ from components.active_inference.arm_model import ArmModel
 from components.active_inference.descent import Descent, RuntimeParameters
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.params import ArmParams, model_joint_limits, model_options
+from components.active_inference.precisions import EYES, SensorPrecisions
 from components.control.controller import (
     AttractorSource,
     Command,
@@ -49,6 +55,11 @@ from components.control.controller import (
 from components.history import nearest_index
 from kinematics import ICubModel, nominal_model
 from protocols.messages import Observation
+
+#: A predicted hand pixel this far inside the image border (px) is expected to be seen: the
+#: marker's radius and the model's bias (1–2 cm on the real-robot discrepancy) keep a hand
+#: predicted nearer the border possibly out of view.
+EXPECTED_MARGIN_PX = 30.0
 
 
 class CommandedMotion:
@@ -129,6 +140,7 @@ class ActiveInferenceArm(RuntimeParameters):
         self.descent = Descent.from_params(params, self.limits)
         self.rho: np.ndarray | None = None
         self._commanded = CommandedMotion(len(self.joints))
+        self._eyes_seen = dict.fromkeys(EYES, False)
 
     @property
     def state(self) -> State | None:
@@ -139,6 +151,11 @@ class ActiveInferenceArm(RuntimeParameters):
         self.descent.reset(t, self._encoders(encoders))
         self.rho = None
         self._commanded.clear()
+        if self.params.learn_precisions:
+            self.descent.learned = SensorPrecisions(
+                self.params, self.joints, self.params.use_vision
+            )
+        self._eyes_seen = dict.fromkeys(EYES, False)
 
     def update(self, inputs: Inputs) -> Output:
         if self.descent.state is None:
@@ -159,6 +176,10 @@ class ActiveInferenceArm(RuntimeParameters):
             new = step.state
             self.descent.state = State(new.mu, new.mu_dot, np.zeros_like(new.action))
             step = dataclasses.replace(step, state=self.descent.state)
+        learned = self.descent.learned
+        if learned is not None:
+            expected, missing = self._hand_expectations(inputs, state.mu)
+            learned.update(step.errors, expected, missing, dt)
         belief = belief_message(
             inputs.t,
             self.name,
@@ -169,11 +190,38 @@ class ActiveInferenceArm(RuntimeParameters):
             hand_predicted=prediction.g_v,
             hand_seen=s_v,
             attractor=self.rho,
+            **({} if learned is None else learned.belief_fields()),
         )
         return Output(Command("velocity", self.joints, step.state.action.copy()), belief)
 
     def _encoders(self, encoders: Mapping[str, float]) -> np.ndarray:
         return np.array([encoders.get(j, 0.0) for j in self.joints])
+
+    def _hand_expectations(self, inputs: Inputs, mu: np.ndarray) -> tuple[bool, list[bool]]:
+        """(whether the visual term expects the hand seen, per eye of :data:`EYES` whether it
+        misses the hand it should see while the other eye sees it), at the belief ``mu``."""
+        q = self.model.configuration(mu, inputs.encoders)
+        body, camera = self.model.body, self.model.camera
+        marker = body.marker_position(self.model.arm, q)
+        in_view = {}
+        for eye in EYES:
+            ahead = body.to_camera(eye, q, marker)[2] > 0
+            pixel = body.pixel(eye, camera, q, marker) if ahead else None
+            in_view[eye] = pixel is not None and bool(
+                EXPECTED_MARGIN_PX <= pixel[0] <= camera.width - EXPECTED_MARGIN_PX
+                and EXPECTED_MARGIN_PX <= pixel[1] <= camera.height - EXPECTED_MARGIN_PX
+            )
+        hand = fresh(inputs.hand, inputs.t, self.params.max_observation_age)
+        seen = {eye: hand is not None and getattr(hand, eye).visible for eye in EYES}
+        for eye in EYES:
+            self._eyes_seen[eye] |= seen[eye]
+        expected = {eye: in_view[eye] and self._eyes_seen[eye] for eye in EYES}
+        needed = EYES if self.params.space == "3d" else ("left",)
+        missing = [
+            expected[eye] and not seen[eye] and seen[other]
+            for eye, other in zip(EYES, reversed(EYES), strict=True)
+        ]
+        return all(expected[eye] for eye in needed), missing
 
     def _feature(self, observation: Observation, whole: bool) -> np.ndarray | None:
         """The observation in the model's visual space, or None if not seen there (or, with

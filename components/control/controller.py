@@ -147,11 +147,13 @@ def belief_message(
     space: Literal["3d", "2d", "joint"],
     joints: Sequence[str],
     free_energy: float,
+    faults: Sequence[str] | None = None,
     **vectors: np.ndarray | Sequence[float] | None,
 ) -> Belief:
     """The Belief of a controller's tick at ``t`` (``seq`` 0: the shell numbers it), each of
     ``vectors`` (``mu``, ``mu_dot``, ``action``, ``encoders``, ``error_*``, ``hand_*``,
-    ``attractor``: see :class:`~protocols.messages.Belief`) as a list of floats."""
+    ``attractor``, ``sigma_*``: see :class:`~protocols.messages.Belief`) as a list of floats,
+    and the channels flagged faulty (``faults``)."""
     return Belief(
         t=t,
         seq=0,
@@ -159,6 +161,7 @@ def belief_message(
         space=space,
         joints=list(joints),
         free_energy=free_energy,
+        faults=None if faults is None else list(faults),
         **{name: _as_list(values) for name, values in vectors.items()},
     )
 

@@ -22,6 +22,7 @@ from components.active_inference.descent import Descent, RuntimeParameters
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.head_model import HeadModel
 from components.active_inference.params import HeadParams, model_joint_limits, model_options
+from components.active_inference.precisions import SensorPrecisions
 from components.control.controller import Command, Inputs, Output, belief_message, fresh
 from kinematics import ICubModel, nominal_model
 
@@ -44,8 +45,11 @@ class ActiveInferenceHead(RuntimeParameters):
         return self.descent.state
 
     def reset(self, t: float, encoders: Mapping[str, float]) -> None:
-        """Belief at rest at the encoders (clipped into the belief limits)."""
+        """Belief at rest at the encoders (clipped into the belief limits); learned variances
+        (``learn_precisions``: Σ_p per joint, the encoders its only sensor) start over."""
         self.descent.reset(t, self._encoders(encoders))
+        if self.params.learn_precisions:
+            self.descent.learned = SensorPrecisions(self.params, self.joints, visual=False)
 
     def update(self, inputs: Inputs) -> Output:
         if self.descent.state is None:
@@ -64,6 +68,9 @@ class ActiveInferenceHead(RuntimeParameters):
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p, None, s_p_dot)
         step = self.descent.step(sensation, prediction, dt)
+        learned = self.descent.learned
+        if learned is not None:
+            learned.update(step.errors, False, [False, False], dt)
         belief = belief_message(
             inputs.t,
             self.name,
@@ -74,6 +81,7 @@ class ActiveInferenceHead(RuntimeParameters):
             hand_predicted=prediction.pixel,
             hand_seen=seen_pixel,
             attractor=self.model.camera.centre,
+            **({} if learned is None else learned.belief_fields()),
         )
         return Output(Command("velocity", self.joints, step.state.action.copy()), belief)
 
