@@ -12,8 +12,6 @@ import pytest
 from components.active_inference import params
 from components.active_inference.free_energy import (
     Errors,
-    Sensation,
-    State,
     Variances,
     errors,
     free_energy,
@@ -156,26 +154,32 @@ def test_missing_keeps_the_variance_and_missing_while_expected_lowers_the_precis
 def test_a_residual_beyond_its_baseline_is_flagged_after_the_hold_and_cleared_as_long_after():
     c = channel(floor=1e-4)
     clean = 0.5 * 1e-4 * RULE.ratio  # half the bound: never evidence
-    flags = []
+    flags, variances = [], []
     for k in range(300):
         squared = clean if k < 100 or k >= 200 else 1.0
         c.update(np.array([squared]), [Presence.PRESENT], DT, RATES, RULE)
         flags.append(bool(c.flagged))
+        variances.append(float(c.variance[0]))
     hold_ticks = round(RULE.hold / DT)
     assert not any(flags[:100])
     # Evidence from tick 100: the counter reaches the hold after 5 ticks (tick 104).
     assert flags.index(True) == 100 + hold_ticks - 1
     # Calm again from tick 200: the counter is back at 0 after as many ticks.
     assert flags[200 + hold_ticks - 2] and not flags[200 + hold_ticks - 1]
-    # While flagged the precision fell at the learning rate (no information) from its floor.
-    assert c.variance[0] > 1.0
+    # While flagged the precision fell (Σ rose) at the learning rate, no information; calm,
+    # Σ descends on F back to its floor.
+    rise = np.log(variances[150] / variances[149])
+    assert rise == pytest.approx(RATES.rate * DT)
+    assert variances[199] > 100.0 and variances[-1] == 1.0
 
 
 def test_the_baseline_follows_a_sound_sensor_so_its_own_level_is_no_fault():
-    c = channel(floor=1e-6)
-    for _ in range(1500):  # 30 s at a mean square of 1e-3, far above the floor
-        c.update(np.array([1e-3]), [Presence.PRESENT], DT, RATES, RULE)
-    assert c.baseline[0] == pytest.approx(1e-3, rel=0.05)
+    c = channel(floor=1e-4)
+    for _ in range(1500):  # 30 s at 5 × the floor (under the bound, 10 × the floor)
+        c.update(np.array([5e-4]), [Presence.PRESENT], DT, RATES, RULE)
+    assert c.baseline[0] == pytest.approx(5e-4 * (1 - np.exp(-30.0 / RULE.baseline_s)), rel=1e-3)
+    for _ in range(500):  # then 40 × the floor: 8 × the baseline, still no evidence
+        c.update(np.array([4e-3]), [Presence.PRESENT], DT, RATES, RULE)
     assert c.flagged == []
 
 
@@ -296,7 +300,7 @@ def test_the_head_learns_its_encoder_variances_and_still_centres_the_object():
         ("sigma_min_ratio=2", r"sigma_min_ratio: must be in \(0, 1\]"),
         ("sigma_min_ratio=0", r"sigma_min_ratio: must be in \(0, 1\]"),
         ("sigma_max_ratio=0.5", "sigma_max_ratio: must be ≥ 1"),
-        ("sigma_max_ratio=inf", "sigma_max_ratio: must be finite"),
+        ("sigma_max_ratio=inf", "sigma_max_ratio: not finite"),
         ("precision_rate=0", "precision_rate: must be positive"),
         ("fault_hold_s=-1", "fault_hold_s: must be positive"),
         ("learn_precisions=1", "learn_precisions"),

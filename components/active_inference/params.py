@@ -89,10 +89,6 @@ class CommonParams:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ParamsError(f"{where}.{name}: must be positive, got {getattr(self, name)}")
-        finite = (*positive, "sigma_min_ratio", "sigma_max_ratio")
-        for name in finite:
-            if not np.isfinite(getattr(self, name)):
-                raise ParamsError(f"{where}.{name}: must be finite, got {getattr(self, name)}")
         if not 0 < self.sigma_min_ratio <= 1:
             raise ParamsError(
                 f"{where}.sigma_min_ratio: must be in (0, 1], got {self.sigma_min_ratio}"

@@ -35,7 +35,10 @@ eye's or a stuck encoder's term fades out of F gradually, without a switch.
 filtered mean square m beyond ``ratio`` × its baseline (the baseline: m low-passed over
 ``baseline_s``, frozen while there is evidence or a flag, and never below the channel's
 ``floor``, the mean square of a sound sensor's residual at worst, so a clean reach's
-transients do not count). A counter integrates it: +dt with evidence, −dt without, within
+transients do not count). A residual is the disagreement of a sensor and the belief, so it
+is evidence against the sensor only while a channel of another modality is sound and holds
+the belief (every encoder flagged: a large visual error is the belief's, not vision's; found
+in the noise experiment, where vision was flagged too and both modalities locked out). A counter integrates it: +dt with evidence, −dt without, within
 [0, hold]; the flag rises when it reaches ``hold`` (s) and falls when it is back at 0. The
 module knows nothing of what was injected: it sees errors, presence and its own Σ.
 """
@@ -45,6 +48,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
+
 import numpy as np
 
 from components.active_inference.free_energy import Errors, Variances
@@ -124,7 +128,7 @@ class ChannelPrecisions:
         self.start = np.broadcast_to(np.asarray(start, dtype=float), (size,)).copy()
         self.low = np.broadcast_to(np.asarray(low, dtype=float), (size,)).copy()
         self.high = np.broadcast_to(np.asarray(high, dtype=float), (size,)).copy()
-        if not np.all((0 < self.low) & (self.low <= self.start) & (self.start <= self.high)):
+        if not np.all((self.low > 0) & (self.low <= self.start) & (self.start <= self.high)):
             raise ValueError(
                 f"{self.names}: bounds {self.low.tolist()}..{self.high.tolist()} must be "
                 f"positive and hold the start {self.start.tolist()}"
@@ -157,9 +161,11 @@ class ChannelPrecisions:
         dt: float,
         rates: LearningRates,
         rule: FaultRule,
+        grounded: bool = True,
     ) -> np.ndarray:
         """One tick of ``dt`` s: ``squared_errors`` |e|² per channel (read where present);
-        returns the new Σ per channel."""
+        returns the new Σ per channel. Without ``grounded`` (no other modality's channel is
+        sound) a large residual is no evidence: it is the belief's, which nothing sound holds."""
         present = np.array([p is Presence.PRESENT for p in presence])
         expected = np.array([p is Presence.EXPECTED for p in presence])
         sample = np.where(present, squared_errors, 0.0) / self.components
@@ -168,7 +174,7 @@ class ChannelPrecisions:
             present, self.mean_square + alpha * (sample - self.mean_square), self.mean_square
         )
         bound = rule.ratio * np.maximum(self.baseline, self.floor)
-        evidence = expected | (present & (self.mean_square > bound))
+        evidence = expected | (present & grounded & (self.mean_square > bound))
         was_flagged = self.flags.flagged.copy()
         flagged = self.flags.update(evidence, dt, rule.hold)
         calm = present & ~evidence & ~was_flagged & ~flagged
@@ -261,13 +267,20 @@ class SensorPrecisions:
         rule = FaultRule(
             self.params.fault_ratio, self.params.fault_hold_s, self.params.fault_baseline_s
         )
+        # Without a visual term the encoders hold the belief for one another.
+        if self.vision is None:
+            vision_sound = not np.all(self.encoders.flags.flagged)
+        else:
+            vision_sound = not self.vision.flags.flagged[0]
         if e.proprio is not None:
             presence = [Presence.PRESENT] * len(self.encoders.names)
-            self.encoders.update(e.proprio**2, presence, dt, rates, rule)
+            self.encoders.update(e.proprio**2, presence, dt, rates, rule, grounded=vision_sound)
         if self.vision is not None:
             seen = e.visual is not None
             squared = np.array([float(e.visual.dot(e.visual)) if seen else 0.0])
-            self.vision.update(squared, [presence_of(seen, hand_expected)], dt, rates, rule)
+            encoders_sound = e.proprio is not None and not np.all(self.encoders.flags.flagged)
+            presence = [presence_of(seen, hand_expected)]
+            self.vision.update(squared, presence, dt, rates, rule, grounded=encoders_sound)
         self.eyes.update(np.asarray(eyes_missing, dtype=bool), dt, rule.hold)
 
     @property
