@@ -38,7 +38,8 @@ filtered mean square m beyond ``ratio`` × its baseline (the baseline: m low-pas
 transients do not count). A residual is the disagreement of a sensor and the belief, so it
 is evidence against the sensor only while a channel of another modality is sound and holds
 the belief (every encoder flagged: a large visual error is the belief's, not vision's; found
-in the noise experiment, where vision was flagged too and both modalities locked out). A counter integrates it: +dt with evidence, −dt without, within
+in the noise experiment, where vision was flagged too and both modalities locked out).
+A counter integrates it: +dt with evidence, −dt without, within
 [0, hold]; the flag rises when it reaches ``hold`` (s) and falls when it is back at 0. The
 module knows nothing of what was injected: it sees errors, presence and its own Σ.
 """
