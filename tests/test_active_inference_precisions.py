@@ -20,8 +20,11 @@ from components.active_inference.free_energy import (
 )
 from components.active_inference.params import ParamsError, model_joint_limits, retuned
 from components.active_inference.precisions import (
+    EYES,
     ChannelPrecisions,
+    EfferenceResidual,
     FaultRule,
+    FrozenEyes,
     LearningRates,
     Presence,
 )
@@ -188,6 +191,48 @@ def test_bounds_that_do_not_hold_the_start_are_refused():
         channel(start=1.0, low=2.0)
 
 
+def test_an_encoder_that_does_not_follow_its_command_is_evidence_unless_none_follows():
+    floor = np.radians(1.0) ** 2
+    check = EfferenceResidual(floor, np.full(3, -1.0), np.full(3, 1.0))
+    command = np.radians([5.0, 5.0, 0.0])
+    position = np.zeros(3)
+    # The first tick: nothing commanded before it, no evidence whatever the velocities.
+    assert not check.update(np.ones(3), position, command, DT, RATES, RULE).any()
+    # Joint 0 reads 0 under 5 °/s, joint 1 follows: r² = (5 °/s)² = 25 floors > 10 floors.
+    evidence = check.update(np.array([0.0, command[1], 0.0]), position, command, DT, RATES, RULE)
+    np.testing.assert_allclose(check.mean_square, [command[0] ** 2, 0.0, 0.0])
+    assert evidence.tolist() == [True, False, False]
+    # Both commanded joints stopped (a watchdog stop): the actuation's, no encoder's.
+    assert not check.update(np.zeros(3), position, command, DT, RATES, RULE).any()
+    # A joint at its limit is not judged.
+    at_limit = check.update(
+        np.array([0.0, command[1], 0.0]), np.array([0.999, 0, 0]), command, DT, RATES, RULE
+    )
+    assert not at_limit.any()
+
+
+def test_an_eye_whose_detection_stays_put_while_the_commands_move_the_hand_is_evidence():
+    frozen = FrozenEyes(motion_px=3.0)
+    moved = {"left": 0.0, "right": 0.0}  # px the commands moved the hand since a tick
+
+    def shift(eye, since):
+        return moved[eye]
+
+    still, live = (100.0, 80.0), (150.0, 80.0)
+    assert not frozen.update(0.00, 0.0, [still, live], shift).any()
+    moved.update(left=2.0, right=2.0)  # under the motion threshold
+    assert not frozen.update(0.02, 0.02, [still, (151.0, 80.0)], shift).any()
+    moved.update(left=4.0, right=4.0)
+    evidence = frozen.update(0.04, 0.04, [still, (152.0, 80.0)], shift)
+    assert evidence.tolist() == [True, False] and EYES == ("left", "right")
+    # No new frame: the last frame's evidence; a new detection clears it.
+    assert frozen.update(0.06, 0.04, [still, (152.0, 80.0)], shift).tolist() == [True, False]
+    assert not frozen.update(0.08, 0.08, [(101.0, 80.0), None], shift).any()
+    # A still hand (nothing commanded) is no evidence, however long the detection holds.
+    moved.update(left=0.0)
+    assert not frozen.update(0.10, 0.10, [(101.0, 80.0), None], shift).any()
+
+
 # --- on the controllers -----------------------------------------------------------------------
 
 
@@ -197,27 +242,50 @@ def plant() -> KinematicPlant:
 
 class Corrupted:
     """A controller whose inputs are corrupted from ``onset`` s of plant time on: the encoder
-    of ``joint`` biased by ``bias`` rad, or the left eye (``eye_black``) or both eyes
-    (``hidden``) not seeing the hand."""
+    of ``joint`` biased by ``bias`` rad, or (``stuck``) held at its reading at onset with its
+    velocity 0; the left eye (``eye_black``) or both eyes (``hidden``) not seeing the hand, or
+    the left eye frozen on its detection at onset (``frozen``; the stereo point then stays
+    put too)."""
 
-    def __init__(self, inner, onset: float, joint=None, bias=0.0, eye_black=False, hidden=False):
+    def __init__(
+        self,
+        inner,
+        onset: float,
+        joint=None,
+        bias=0.0,
+        stuck=False,
+        eye_black=False,
+        hidden=False,
+        frozen=False,
+    ):
         self.inner, self.onset = inner, onset
-        self.joint, self.bias, self.eye_black, self.hidden = joint, bias, eye_black, hidden
+        self.joint, self.bias, self.stuck = joint, bias, stuck
+        self.eye_black, self.hidden, self.frozen = eye_black, hidden, frozen
         self.parts, self.period = inner.parts, inner.period
+        self.held_encoder, self.held_hand = None, None
 
     def reset(self, t, encoders):
         self.inner.reset(t, encoders)
 
     def update(self, inputs):
         if inputs.t >= self.onset:
-            encoders = dict(inputs.encoders)
+            encoders, velocities = dict(inputs.encoders), dict(inputs.velocities)
             if self.joint is not None:
+                if self.stuck:
+                    if self.held_encoder is None:
+                        self.held_encoder = encoders[self.joint]
+                    encoders[self.joint], velocities[self.joint] = self.held_encoder, 0.0
                 encoders[self.joint] += self.bias
             hand = inputs.hand
             if hand is not None and (self.eye_black or self.hidden):
                 right = EyeDetection(False) if self.hidden else hand.right
                 hand = dataclasses.replace(hand, left=EyeDetection(False), right=right, xyz=None)
-            inputs = dataclasses.replace(inputs, encoders=encoders, hand=hand)
+            if hand is not None and self.frozen:
+                self.held_hand = self.held_hand or hand
+                hand = dataclasses.replace(hand, left=self.held_hand.left, xyz=self.held_hand.xyz)
+            inputs = dataclasses.replace(
+                inputs, encoders=encoders, velocities=velocities, hand=hand
+            )
         return self.inner.update(inputs)
 
 
@@ -259,7 +327,9 @@ def test_a_clean_reach_with_learning_reaches_and_raises_no_flag():
     ("corruption", "channel_name"),
     [
         ({"joint": "right_arm/elbow", "bias": np.radians(10.0)}, "encoder:right_arm/elbow"),
+        ({"joint": "right_arm/elbow", "stuck": True}, "encoder:right_arm/elbow"),
         ({"eye_black": True}, "eye:left"),
+        ({"frozen": True}, "eye:left"),
         ({"hidden": True}, "vision"),
     ],
 )
@@ -275,8 +345,11 @@ def test_a_corrupted_channel_is_flagged_within_half_a_second_and_its_precision_f
     if channel_name.startswith("encoder:"):
         k = before.joints.index("right_arm/elbow")
         assert after.sigma_proprio[k] >= 10.0 * before.sigma_proprio[k]
-        # The arm goes on on vision: the true hand reaches all the same.
-        assert np.linalg.norm(robot.hand("right") - TARGET) < 5e-3
+        # The arm goes on on vision: the true hand reaches all the same (a joint stuck for
+        # good is seen only through vision, which has one dimension fewer than the belief:
+        # slower, 7.6 mm at 6 s).
+        reached = 1e-2 if corruption.get("stuck") else 5e-3
+        assert np.linalg.norm(robot.hand("right") - TARGET) < reached
     else:
         assert after.sigma_visual[0] >= 10.0 * before.sigma_visual[0]
     unrelated = {f for b in beliefs for f in b.faults} - {channel_name, "vision"}

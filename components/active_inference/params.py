@@ -66,6 +66,7 @@ class CommonParams:
     fault_hold_s: float
     fault_baseline_s: float
     fault_floor_deg: float
+    efference_floor_deg_s: float
 
     def _validate(self, where: str) -> None:
         positive = (
@@ -75,6 +76,7 @@ class CommonParams:
             "fault_hold_s",
             "fault_baseline_s",
             "fault_floor_deg",
+            "efference_floor_deg_s",
             "period",
             "sigma_p",
             "sigma_mu",
@@ -150,10 +152,18 @@ class ArmParams(CommonParams):
     sigma_v_2d: float
     fault_floor_mm: float
     fault_floor_px: float
+    frozen_motion_px: float
 
     def _validate(self, where: str) -> None:
         super()._validate(where)
-        for name in ("sigma_v_3d", "sigma_v_2d", "fault_floor_mm", "fault_floor_px"):
+        positive = (
+            "sigma_v_3d",
+            "sigma_v_2d",
+            "fault_floor_mm",
+            "fault_floor_px",
+            "frozen_motion_px",
+        )
+        for name in positive:
             if not getattr(self, name) > 0:
                 raise ParamsError(f"{where}.{name}: must be positive, got {getattr(self, name)}")
 
@@ -362,6 +372,8 @@ RUNTIME: dict[str, tuple[str, str]] = {
     "fault_floor_deg": ("deg", "least encoder residual baseline (RMS)"),
     "fault_floor_mm": ("mm", "least stereo hand residual baseline in 3-D (RMS)"),
     "fault_floor_px": ("px", "least left-eye hand residual baseline in 2-D (RMS)"),
+    "efference_floor_deg_s": ("deg/s", "least encoder velocity residual against the command (RMS)"),
+    "frozen_motion_px": ("px", "predicted hand motion in an eye whose detection stays put"),
 }
 #: Runtime parameters with their own range (the others are > 0): name → (minimum, maximum,
 #: minimum excluded).

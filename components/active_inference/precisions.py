@@ -46,7 +46,7 @@ module knows nothing of what was injected: it sees errors, presence and its own 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -163,10 +163,13 @@ class ChannelPrecisions:
         rates: LearningRates,
         rule: FaultRule,
         grounded: bool = True,
+        other_evidence: np.ndarray | None = None,
     ) -> np.ndarray:
         """One tick of ``dt`` s: ``squared_errors`` |e|² per channel (read where present);
         returns the new Σ per channel. Without ``grounded`` (no other modality's channel is
-        sound) a large residual is no evidence: it is the belief's, which nothing sound holds."""
+        sound) a large residual is no evidence: it is the belief's, which nothing sound holds.
+        ``other_evidence`` (bool per channel) is evidence against the channel from a residual
+        of its own beyond e (an encoder's velocity against the command)."""
         present = np.array([p is Presence.PRESENT for p in presence])
         expected = np.array([p is Presence.EXPECTED for p in presence])
         sample = np.where(present, squared_errors, 0.0) / self.components
@@ -176,6 +179,8 @@ class ChannelPrecisions:
         )
         bound = rule.ratio * np.maximum(self.baseline, self.floor)
         evidence = expected | (present & grounded & (self.mean_square > bound))
+        if other_evidence is not None:
+            evidence = evidence | (present & other_evidence)
         was_flagged = self.flags.flagged.copy()
         flagged = self.flags.update(evidence, dt, rule.hold)
         calm = present & ~evidence & ~was_flagged & ~flagged
@@ -193,6 +198,113 @@ class ChannelPrecisions:
         return self.variance
 
 
+class EfferenceResidual:
+    """Each encoder's velocity s_p′ (rad/s) against the velocity commanded for the last period,
+    the efference copy a: under velocity control a sound encoder reads s_p′ ≈ a, a stuck one
+    reads 0 however the joint is commanded, at once (its position error grows only as fast
+    as the joint moves). r = s_p′ − a is low-passed as e is, m ← m + (dt/τ)(r² − m), and is
+    evidence against its encoder beyond ``ratio`` × ``floor`` ((rad/s)²), unless
+
+    - the joint reads within ``LIMIT_MARGIN`` of its limits (``lower``, ``upper``, rad): there
+      the robot stops it whatever it is commanded;
+    - no other joint follows its command (moved at least half as fast as commanded, and
+      commanded faster than the floor's speed): every joint off at once is the actuation's
+      (a watchdog stop, a collision, a paused robot), not an encoder's.
+    """
+
+    #: rad: a joint this near a limit does not follow its command.
+    LIMIT_MARGIN = np.radians(1.0)
+
+    def __init__(self, floor: float, lower: np.ndarray, upper: np.ndarray) -> None:
+        self.floor = floor
+        self.lower = np.asarray(lower, dtype=float)
+        self.upper = np.asarray(upper, dtype=float)
+        self.mean_square = np.zeros(self.lower.size)
+        self.commanded: np.ndarray | None = None  #: a of the last tick (None: none yet)
+
+    def update(
+        self,
+        velocity: np.ndarray,
+        position: np.ndarray,
+        action: np.ndarray,
+        dt: float,
+        rates: LearningRates,
+        rule: FaultRule,
+    ) -> np.ndarray:
+        """The evidence (bool per joint) of a tick that read ``velocity`` and ``position``
+        and commands ``action`` (rad/s) for the next period."""
+        commanded, self.commanded = self.commanded, np.asarray(action, dtype=float).copy()
+        if commanded is None:  # the first tick: what moved the joints is not known
+            return np.zeros(self.mean_square.size, dtype=bool)
+        alpha = min(1.0, dt / rates.filter_s)
+        residual = np.asarray(velocity, dtype=float) - commanded
+        self.mean_square = self.mean_square + alpha * (residual**2 - self.mean_square)
+        bound = rule.ratio * self.floor
+        off = self.mean_square > bound
+        free = (position > self.lower + self.LIMIT_MARGIN) & (
+            position < self.upper - self.LIMIT_MARGIN
+        )
+        following = free & (commanded**2 > self.floor) & (4.0 * self.mean_square < commanded**2)
+        return off & free & np.any(following)
+
+
+class FrozenEyes:
+    """An eye frozen on an old frame: its detection of the hand stays identical over new
+    frames while the commands since (the efference copy) moved the predicted hand in its
+    image by more than ``motion_px``. A live camera's blob centroid changes with every
+    frame in which the hand moves; one that does not while the hand moves is a stale image.
+    A still hand (nothing commanded) is no evidence either way."""
+
+    def __init__(self, motion_px: float) -> None:
+        self.motion_px = motion_px
+        #: eye → (the detection (u, v) held, the sim time of the tick it first appeared)
+        self._held: dict[str, tuple[tuple[float, float], float]] = {}
+        self._frame_t: float | None = None
+        self.evidence = np.zeros(len(EYES), dtype=bool)
+
+    def update(
+        self,
+        t: float,
+        frame_t: float | None,
+        detections: Sequence[tuple[float, float] | None],
+        predicted_shift: Callable[[str, float], float | None],
+    ) -> np.ndarray:
+        """The evidence (bool per eye of :data:`EYES`) at the tick of sim time ``t``: the
+        hand observation of the image time ``frame_t`` (None: none) with each eye's
+        detection (None: not seen); ``predicted_shift(eye, since)`` is how far (px) the
+        commands since the tick at sim time ``since`` moved the hand in that eye's image.
+        Between new frames the evidence is the last frame's."""
+        if frame_t is None:
+            self._held.clear()
+            self.evidence[:] = False
+            return self.evidence
+        if self._frame_t is not None and frame_t <= self._frame_t:
+            return self.evidence
+        self._frame_t = frame_t
+        for k, (eye, detection) in enumerate(zip(EYES, detections, strict=True)):
+            held = self._held.get(eye)
+            if detection is None or held is None or held[0] != detection:
+                self.evidence[k] = False
+                if detection is None:
+                    self._held.pop(eye, None)
+                else:
+                    self._held[eye] = (detection, t)
+                continue
+            shift = predicted_shift(eye, held[1])
+            self.evidence[k] = shift is not None and shift > self.motion_px
+        return self.evidence
+
+
+@dataclass(frozen=True)
+class JointMotion:
+    """The belief joints at one tick: encoders (rad) and their velocities (rad/s), and the
+    action a (rad/s) commanded for the next period."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    action: np.ndarray
+
+
 def presence_of(observed: bool, expected: bool) -> Presence:
     """A channel's :class:`Presence` from whether it was observed and whether it was expected."""
     if observed:
@@ -208,10 +320,19 @@ class SensorPrecisions:
     """A controller's learned variances and fault flags: Σ_p per belief joint (channels
     ``encoder:<joint id>``), Σ_v of the seen hand (``vision``) when the model has a visual term,
     and the eyes (``eye:left``, ``eye:right``), flagged when one misses the hand that the
-    model expects in its view while the other sees it (they have no term in F of their own:
-    in 3-D the stereo point needs both, in 2-D only the left eye is read)."""
+    model expects in its view while the other sees it, or is frozen (:class:`FrozenEyes`);
+    they have no term in F of their own (in 3-D the stereo point needs both, in 2-D only the
+    left eye is read), and while an eye the visual term reads is flagged the seen hand
+    carries no information (Σ_v relaxes). An encoder is also judged on its velocity against
+    the command (:class:`EfferenceResidual`; ``limits``: joint id → its (min, max), rad)."""
 
-    def __init__(self, params: CommonParams, joints: Sequence[str], visual: bool) -> None:
+    def __init__(
+        self,
+        params: CommonParams,
+        joints: Sequence[str],
+        visual: bool,
+        limits: Mapping[str, tuple[float, float]],
+    ) -> None:
         self.params = params
         base = params.variances()
         low, high = params.sigma_min_ratio, params.sigma_max_ratio
@@ -220,11 +341,15 @@ class SensorPrecisions:
         self.encoders = ChannelPrecisions(
             [f"encoder:{j}" for j in joints], 1, sigma_p, low * sigma_p, high * sigma_p, floor_p
         )
+        lower, upper = np.array([limits[j] for j in joints]).T
+        self.efference = EfferenceResidual(
+            np.radians(params.efference_floor_deg_s) ** 2, lower, upper
+        )
         self.vision = None
         if visual:
-            size = 3 if params.space == "3d" else 2
+            size = 3 if params.space == "3d" else 2  # type: ignore[attr-defined]: an arm's
             sigma_v = np.array([base.visual])
-            floor_v = params.visual_fault_floor()  # type: ignore[attr-defined]: an arm's
+            floor_v = params.visual_fault_floor()  # type: ignore[attr-defined]
             self.vision = ChannelPrecisions(
                 ["vision"], size, sigma_v, low * sigma_v, high * sigma_v, floor_v
             )
@@ -242,6 +367,7 @@ class SensorPrecisions:
             sigma_p = np.full(len(self.encoders.names), after.proprio)
             self.encoders.rebound(sigma_p, low * sigma_p, high * sigma_p)
         self.encoders.floor = np.radians(params.fault_floor_deg) ** 2
+        self.efference.floor = np.radians(params.efference_floor_deg_s) ** 2
         if self.vision is not None:
             if rebounded or before.visual != after.visual:
                 sigma_v = np.array([after.visual])
@@ -257,13 +383,14 @@ class SensorPrecisions:
         self,
         e: Errors,
         hand_expected: bool,
-        eyes_missing: Sequence[bool],
+        eyes_failing: Sequence[bool],
         dt: float,
+        motion: JointMotion,
     ) -> None:
         """One tick's errors ``e`` (the encoders' error None: their term is off, nothing
-        learned), whether the model expected the hand seen (its visual term), and for each
-        of :data:`EYES` whether it missed the hand the model expects in its view while the
-        other eye saw it."""
+        learned), whether the model expected the hand seen (its visual term), for each of
+        :data:`EYES` whether it failed (missed the hand the model expects in its view while
+        the other eye saw it, or is frozen), and the joints' ``motion``."""
         rates = LearningRates(self.params.precision_rate, self.params.precision_filter_s)
         rule = FaultRule(
             self.params.fault_ratio, self.params.fault_hold_s, self.params.fault_baseline_s
@@ -273,16 +400,25 @@ class SensorPrecisions:
             vision_sound = not np.all(self.encoders.flags.flagged)
         else:
             vision_sound = not self.vision.flags.flagged[0]
+        stuck = self.efference.update(
+            motion.velocity, motion.position, motion.action, dt, rates, rule
+        )
         if e.proprio is not None:
             presence = [Presence.PRESENT] * len(self.encoders.names)
-            self.encoders.update(e.proprio**2, presence, dt, rates, rule, grounded=vision_sound)
+            self.encoders.update(
+                e.proprio**2, presence, dt, rates, rule, grounded=vision_sound, other_evidence=stuck
+            )
         if self.vision is not None:
             seen = e.visual is not None
             squared = np.array([float(e.visual.dot(e.visual)) if seen else 0.0])
             encoders_sound = e.proprio is not None and not np.all(self.encoders.flags.flagged)
-            presence = [presence_of(seen, hand_expected)]
+            needed = EYES if self.params.space == "3d" else ("left",)  # type: ignore[attr-defined]
+            eye_lost = any(
+                f for eye, f in zip(EYES, self.eyes.flagged, strict=True) if eye in needed
+            )
+            presence = [presence_of(seen and not eye_lost, hand_expected or eye_lost)]
             self.vision.update(squared, presence, dt, rates, rule, grounded=encoders_sound)
-        self.eyes.update(np.asarray(eyes_missing, dtype=bool), dt, rule.hold)
+        self.eyes.update(np.asarray(eyes_failing, dtype=bool), dt, rule.hold)
 
     @property
     def faults(self) -> list[str]:

@@ -42,7 +42,7 @@ from components.active_inference.arm_model import ArmModel
 from components.active_inference.descent import Descent, RuntimeParameters
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.params import ArmParams, model_joint_limits, model_options
-from components.active_inference.precisions import EYES, SensorPrecisions
+from components.active_inference.precisions import EYES, FrozenEyes, JointMotion, SensorPrecisions
 from components.control.controller import (
     AttractorSource,
     Command,
@@ -133,7 +133,8 @@ class ActiveInferenceArm(RuntimeParameters):
         self.joints = params.joint_ids(arm)
         self.period = params.period
         self.parts = ("torso", f"{arm}_arm") + (("head",) if params.space == "2d" else ())
-        self.limits = params.step_limits(model_joint_limits(body))
+        self.joint_limits = model_joint_limits(body)
+        self.limits = params.step_limits(self.joint_limits)
         self.model = ArmModel(
             arm, self.joints, params.space, **model_options(params, self.limits, body)
         )
@@ -141,6 +142,7 @@ class ActiveInferenceArm(RuntimeParameters):
         self.rho: np.ndarray | None = None
         self._commanded = CommandedMotion(len(self.joints))
         self._eyes_seen = dict.fromkeys(EYES, False)
+        self._frozen = FrozenEyes(params.frozen_motion_px)
 
     @property
     def state(self) -> State | None:
@@ -153,9 +155,10 @@ class ActiveInferenceArm(RuntimeParameters):
         self._commanded.clear()
         if self.params.learn_precisions:
             self.descent.learned = SensorPrecisions(
-                self.params, self.joints, self.params.use_vision
+                self.params, self.joints, self.params.use_vision, self.joint_limits
             )
         self._eyes_seen = dict.fromkeys(EYES, False)
+        self._frozen = FrozenEyes(self.params.frozen_motion_px)
 
     def update(self, inputs: Inputs) -> Output:
         if self.descent.state is None:
@@ -169,7 +172,8 @@ class ActiveInferenceArm(RuntimeParameters):
             state.mu, inputs.encoders, self.rho, self.params.exact_attractor_gradient
         )
         s_v = self.seen_hand(inputs, prediction.g_v) if self.params.use_vision else None
-        s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
+        velocities = self._encoders(inputs.velocities)
+        s_p_dot = velocities if self.params.use_velocity else None
         sensation = Sensation(s_p if self.params.use_encoders else None, s_v, s_p_dot)
         step = self.descent.step(sensation, prediction, dt)
         if inputs.touch and not follows_target(self.attractor_source, inputs.target):
@@ -179,7 +183,10 @@ class ActiveInferenceArm(RuntimeParameters):
         learned = self.descent.learned
         if learned is not None:
             expected, missing = self._hand_expectations(inputs, state.mu)
-            learned.update(step.errors, expected, missing, dt)
+            frozen = self._frozen_eyes(inputs, state.mu)
+            failing = [m or f for m, f in zip(missing, frozen, strict=True)]
+            motion = JointMotion(s_p, velocities, step.state.action)
+            learned.update(step.errors, expected, failing, dt, motion)
         belief = belief_message(
             inputs.t,
             self.name,
@@ -222,6 +229,31 @@ class ActiveInferenceArm(RuntimeParameters):
             for eye, other in zip(EYES, reversed(EYES), strict=True)
         ]
         return all(expected[eye] for eye in needed), missing
+
+    def _frozen_eyes(self, inputs: Inputs, mu: np.ndarray) -> np.ndarray:
+        """Per eye of :data:`EYES`, whether its detection of the hand stayed identical while
+        the commands moved the hand in its image (:class:`FrozenEyes`), at the belief ``mu``."""
+        hand = fresh(inputs.hand, inputs.t, self.params.max_observation_age)
+        detections = [None] * len(EYES)
+        if hand is not None:
+            seen = [getattr(hand, eye) for eye in EYES]
+            detections = [(d.u, d.v) if d.visible else None for d in seen]
+        body, camera, arm = self.model.body, self.model.camera, self.model.arm
+
+        def shift(eye: str, since: float) -> float | None:
+            moved = self._commanded.since(since)
+            if moved is None:
+                return None
+            pixels = []
+            for belief in (mu, mu - moved):
+                q = self.model.configuration(belief, inputs.encoders)
+                marker = body.marker_position(arm, q)
+                if body.to_camera(eye, q, marker)[2] <= 0:
+                    return None
+                pixels.append(body.pixel(eye, camera, q, marker))
+            return float(np.linalg.norm(pixels[0] - pixels[1]))
+
+        return self._frozen.update(inputs.t, None if hand is None else hand.t, detections, shift)
 
     def _feature(self, observation: Observation, whole: bool) -> np.ndarray | None:
         """The observation in the model's visual space, or None if not seen there (or, with

@@ -22,7 +22,7 @@ from components.active_inference.descent import Descent, RuntimeParameters
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.head_model import HeadModel
 from components.active_inference.params import HeadParams, model_joint_limits, model_options
-from components.active_inference.precisions import SensorPrecisions
+from components.active_inference.precisions import JointMotion, SensorPrecisions
 from components.control.controller import Command, Inputs, Output, belief_message, fresh
 from kinematics import ICubModel, nominal_model
 
@@ -36,7 +36,8 @@ class ActiveInferenceHead(RuntimeParameters):
         self.params = params
         self.period = params.period
         self.joints = params.joint_ids()
-        self.limits = params.step_limits(model_joint_limits(body))
+        self.joint_limits = model_joint_limits(body)
+        self.limits = params.step_limits(self.joint_limits)
         self.model = HeadModel(self.joints, **model_options(params, self.limits, body))
         self.descent = Descent.from_params(params, self.limits)
 
@@ -49,7 +50,9 @@ class ActiveInferenceHead(RuntimeParameters):
         (``learn_precisions``: Σ_p per joint, the encoders its only sensor) start over."""
         self.descent.reset(t, self._encoders(encoders))
         if self.params.learn_precisions:
-            self.descent.learned = SensorPrecisions(self.params, self.joints, visual=False)
+            self.descent.learned = SensorPrecisions(
+                self.params, self.joints, visual=False, limits=self.joint_limits
+            )
 
     def update(self, inputs: Inputs) -> Output:
         if self.descent.state is None:
@@ -65,12 +68,13 @@ class ActiveInferenceHead(RuntimeParameters):
             self.params.exact_attractor_gradient,
             inputs.velocities,
         )
-        s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
-        sensation = Sensation(s_p, None, s_p_dot)
+        velocities = self._encoders(inputs.velocities)
+        sensation = Sensation(s_p, None, velocities if self.params.use_velocity else None)
         step = self.descent.step(sensation, prediction, dt)
         learned = self.descent.learned
         if learned is not None:
-            learned.update(step.errors, False, [False, False], dt)
+            motion = JointMotion(s_p, velocities, step.state.action)
+            learned.update(step.errors, False, [False, False], dt, motion)
         belief = belief_message(
             inputs.t,
             self.name,
