@@ -62,6 +62,9 @@ class Reach:
     pixels: bool = False  # also a 2-D (left-image pixel) arm controller, "reach2d"
     debug_images: bool = False  # also the vision service's annotated (white) images
     neck_yaw_deg_per_s: float = 0.0  # the head turns: the object moves in the left image
+    #: The arm publishes learned variances: the elbow encoder flagged in [0.4, 0.7) s, its
+    #: Σ_p growing e^(5 t) from onset, Σ_v constant (:meth:`learned_fields`).
+    learned: bool = False
 
     def q(self, t: float) -> dict[str, float]:
         """Joint id → rad at time ``t``."""
@@ -126,6 +129,21 @@ class Reach:
         config.update(zip(ARM_JOINTS, self.mu(t), strict=True))
         return MODEL.marker_position("right", config), MODEL.marker_position("right", q)
 
+    FAULT_SPAN = (0.4, 0.7)
+
+    def learned_fields(self, t: float) -> dict:
+        """The Belief's ``sigma_proprio``, ``sigma_visual`` and ``faults`` at ``t``."""
+        if not self.learned:
+            return {}
+        start, end = self.FAULT_SPAN
+        flagged = start <= t + 1e-9 < end
+        elbow = math.exp(5.0 * max(0.0, min(t, end) - start))
+        return {
+            "sigma_proprio": [1.0, 1.0, 1.0, elbow],
+            "sigma_visual": [0.005],
+            "faults": ["encoder:right_arm/elbow"] if flagged else [],
+        }
+
     def arm_belief(self, t: float, seq: int) -> Belief:
         q = self.q(t)
         mu = self.mu(t)
@@ -151,6 +169,7 @@ class Reach:
             hand_predicted=list(predicted),
             hand_seen=list(seen),
             attractor=[*OBJECT, 1.0],
+            **self.learned_fields(t),
         )
 
     def pixel_belief(self, t: float, seq: int) -> Belief:

@@ -175,6 +175,32 @@ def test_a_changed_run_changes_its_figures_and_the_same_run_does_not(record, tmp
         assert differs == ("gaze" not in a.path.name), a.path.name
 
 
+def test_learned_precisions_and_fault_flags_get_their_panel_and_old_records_do_not(
+    record, tmp_path
+):
+    path = tmp_path / "learned.mcap"
+    reach = Reach(learned=True)
+    reach.write(path)
+    arm = load_run(path).beliefs["reach"]
+    assert arm.learned
+    expected = [reach.learned_fields(t) for t in arm.t]
+    np.testing.assert_array_equal(arm.sigma_proprio, [e["sigma_proprio"] for e in expected])
+    np.testing.assert_array_equal(arm.sigma_visual, [e["sigma_visual"] for e in expected])
+    assert arm.faults == [tuple(e["faults"]) for e in expected]
+    # The span runs from the first flagged Belief (50 Hz) to the first one without the flag.
+    (span,) = arm.fault_spans()["encoder:right_arm/elbow"]
+    assert span == pytest.approx((0.40, 0.70), abs=1e-9)
+    written = {f.path.name: f for f in plots.plot_run(load_run(path), tmp_path / "figs")}
+    image = pixels(written["precisions_reach.png"].path)
+    assert (
+        image[..., :3].std() > 0.05 and "fault flags" in written["precisions_reach.png"].description
+    )
+    # A record without learned variances: NaN, no flags, no panel.
+    old = load_run(record[0]).beliefs["reach"]
+    assert not old.learned and old.fault_spans() == {}
+    assert np.isnan(old.sigma_proprio).all() and set(old.faults) == {()}
+
+
 def test_a_truncated_record_plots_what_it_kept(tmp_path):
     path = tmp_path / "killed.mcap"
     Reach().write(path, close=False)

@@ -335,6 +335,42 @@ def _trial_marks(ax: Axes, run: Run) -> None:
             ax.axvline(t, color="grey", lw=0.6, ls=":")
 
 
+def precisions_figure(belief: BeliefSeries) -> Figure:
+    """The learned precisions 1/Σ per modality on a log scale, the encoders' per joint and
+    the seen hand's, with the channels flagged faulty as shaded spans: one row per flagged
+    channel under the panels, each span where the controller flagged it."""
+    scale, unit = _visual_scale(belief.space)
+    spans = belief.fault_spans()
+    fig = Figure(figsize=(8, 8), layout="tight")
+    ax_p, ax_v, ax_f = fig.subplots(3, 1, sharex=True)
+    for j, joint in enumerate(belief.joints):
+        ax_p.plot(belief.t, 1.0 / belief.sigma_proprio[:, j], label=_short(joint))
+    ax_p.set_yscale("log")
+    ax_p.set_ylabel(r"$1/\Sigma_p$ (1/rad²)")
+    ax_p.set_title("learned encoder precisions")
+    ax_p.legend(fontsize="x-small", ncol=2)
+    if np.isfinite(belief.sigma_visual).any():
+        ax_v.plot(belief.t, 1.0 / (scale**2 * belief.sigma_visual[:, 0]), color="tab:purple")
+        ax_v.set_yscale("log")
+    else:
+        _nothing(ax_v, "no visual term")
+    ax_v.set_ylabel(rf"$1/\Sigma_v$ (1/{unit}²)")
+    ax_v.set_title("learned precision of the seen hand")
+    for row, stretches in enumerate(spans.values()):
+        for start, end in stretches:
+            for ax in (ax_p, ax_v):
+                ax.axvspan(start, end, color="tab:red", alpha=0.08)
+            ax_f.broken_barh([(start, end - start)], (row - 0.4, 0.8), color="tab:red")
+    ax_f.set_yticks(range(len(spans)), [_short(c) for c in spans] or [])
+    ax_f.set_ylim(-0.6, max(len(spans), 1) - 0.4)
+    if not spans:
+        _nothing(ax_f, "no channel flagged")
+    ax_f.set_title("fault flags")
+    ax_f.set_xlabel(TIME_LABEL)
+    fig.suptitle(f"{belief.controller}: learned precisions and fault flags")
+    return fig
+
+
 def _ordered(run: Run) -> list[BeliefSeries]:
     """Arm controllers first, then head controllers, each by name."""
     return sorted(run.beliefs.values(), key=lambda b: (b.is_head, b.controller))
@@ -371,6 +407,14 @@ def figures(run: Run) -> list[tuple[str, str, Callable[[], Figure]]]:
                 lambda b=belief: prediction_errors_figure(b),
             )
         )
+        if belief.learned:
+            out.append(
+                (
+                    f"precisions_{name}.png",
+                    f"{belief.controller}: learned precisions 1/Σ and fault flags",
+                    lambda b=belief: precisions_figure(b),
+                )
+            )
     out.append(
         ("free_energy.png", "free energy of every controller", lambda: free_energy_figure(run))
     )

@@ -163,7 +163,9 @@ class BeliefSeries:
     μ′ − f (rad/s); NaN where a term was off or not recorded. Visual (N, K) in
     ``space`` units (m for 3d, px for 2d): ``error_visual`` s_v − g_v(μ), ``hand_predicted``
     g_v(μ), ``hand_seen`` s_v; ``attractor`` (N, A) holds ρ₁… (the target first, a gain may
-    follow). ``free_energy`` (N,).
+    follow). ``free_energy`` (N,). With learned precisions (``learn_precisions``)
+    ``sigma_proprio`` (N, J, rad²) and ``sigma_visual`` (N, 1, m² or px²), NaN where not
+    recorded, and ``faults`` the channels flagged at each row (empty tuples otherwise).
     """
 
     key: str
@@ -183,6 +185,30 @@ class BeliefSeries:
     hand_predicted: np.ndarray
     hand_seen: np.ndarray
     attractor: np.ndarray
+    sigma_proprio: np.ndarray
+    sigma_visual: np.ndarray
+    faults: list[tuple[str, ...]]
+
+    @property
+    def learned(self) -> bool:
+        """Whether the controller published learned variances."""
+        return bool(np.isfinite(self.sigma_proprio).any() or np.isfinite(self.sigma_visual).any())
+
+    def fault_spans(self) -> dict[str, list[tuple[float, float]]]:
+        """Channel → the (start, end) sim times (s) of each stretch it was flagged, from its
+        first flagged row to the first row without it (the last row's time if it never
+        cleared), channels in the order they were first flagged."""
+        spans: dict[str, list[tuple[float, float]]] = {}
+        since: dict[str, float] = {}
+        for t, flagged in zip(self.t, self.faults, strict=True):
+            for channel in flagged:
+                since.setdefault(channel, float(t))
+                spans.setdefault(channel, [])
+            for channel in [c for c in since if c not in flagged]:
+                spans[channel].append((since.pop(channel), float(t)))
+        for channel, start in since.items():
+            spans[channel].append((start, float(self.t[-1])))
+        return spans
 
     @property
     def is_head(self) -> bool:
@@ -405,6 +431,9 @@ def _belief_series(key: str, beliefs: list[Belief]) -> BeliefSeries:
         hand_predicted=optional("hand_predicted", visual),
         hand_seen=optional("hand_seen", visual),
         attractor=optional("attractor"),
+        sigma_proprio=optional("sigma_proprio", len(first.joints)),
+        sigma_visual=optional("sigma_visual", 1),
+        faults=[tuple(b.faults or ()) for b in beliefs],
     )
 
 

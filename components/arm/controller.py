@@ -232,7 +232,8 @@ class ActiveInferenceArm(RuntimeParameters):
 
     def _frozen_eyes(self, inputs: Inputs, mu: np.ndarray) -> np.ndarray:
         """Per eye of :data:`EYES`, whether its detection of the hand stayed identical while
-        the commands moved the hand in its image (:class:`FrozenEyes`), at the belief ``mu``."""
+        the commands moved the hand in its image (:class:`FrozenEyes`), at the belief ``mu``
+        (the eyes' own motion included: a head that tracks the hand keeps it still there)."""
         hand = fresh(inputs.hand, inputs.t, self.params.max_observation_age)
         detections = [None] * len(EYES)
         if hand is not None:
@@ -241,12 +242,15 @@ class ActiveInferenceArm(RuntimeParameters):
         body, camera, arm = self.model.body, self.model.camera, self.model.arm
 
         def shift(eye: str, since: float) -> float | None:
+            # The hand then: the belief less what was commanded since, the other joints (the
+            # head, which may be following the hand) at their encoders then.
             moved = self._commanded.since(since)
-            if moved is None:
+            then = None if inputs.history is None else inputs.history.nearest(since)
+            if moved is None or then is None:
                 return None
             pixels = []
-            for belief in (mu, mu - moved):
-                q = self.model.configuration(belief, inputs.encoders)
+            for belief, encoders in ((mu, inputs.encoders), (mu - moved, then)):
+                q = self.model.configuration(belief, encoders)
                 marker = body.marker_position(arm, q)
                 if body.to_camera(eye, q, marker)[2] <= 0:
                     return None
