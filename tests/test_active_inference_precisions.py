@@ -307,7 +307,11 @@ def first_flag(times, beliefs, name) -> float | None:
 
 
 def test_fixed_variances_publish_no_learned_fields_and_encode_as_before():
-    _, _, beliefs = reach(ActiveInferenceArm("arm", "right", params.load("arm")), 1.0)
+    fixed = ActiveInferenceArm("arm", "right", params.load("arm"))
+    # Learning, the 3-D arm reads the head too: its eye checks need where the eyes look.
+    assert fixed.parts == ("torso", "right_arm")
+    assert learning_arm().parts == ("torso", "right_arm", "head")
+    _, _, beliefs = reach(fixed, 1.0)
     assert all(b.sigma_proprio is None and b.faults is None for b in beliefs)
     assert {"sigma_proprio", "sigma_visual", "faults"}.isdisjoint(beliefs[-1].to_dict())
 

@@ -41,7 +41,22 @@ the belief (every encoder flagged: a large visual error is the belief's, not vis
 in the noise experiment, where vision was flagged too and both modalities locked out).
 A counter integrates it: +dt with evidence, −dt without, within
 [0, hold]; the flag rises when it reaches ``hold`` (s) and falls when it is back at 0. The
-module knows nothing of what was injected: it sees errors, presence and its own Σ.
+module knows nothing of what was injected: it sees errors, presence, its own Σ and the
+actions it commanded.
+
+Two failures do not show in e soon enough, and are judged against the efference copy, the
+action a the controller commanded:
+
+- a **stuck encoder** reads a still joint: its error s_p − μ grows only as fast as the joint
+  moves (0.92 s to a flag on the plant), but its velocity s_p′ reads 0 at once where the
+  command says a; :class:`EfferenceResidual` low-passes (s_p′ − a)² and is evidence beyond
+  ``fault_ratio`` × its floor (``efference_floor_deg_s``), except at a joint limit and while
+  no other joint follows its command (the actuation stopped: watchdog, collision);
+- a **frozen eye** reports an old frame, a hand that does not move: :class:`FrozenEyes`
+  takes a detection that stays identical over new frames while the commands since moved
+  the predicted hand in that eye's image by ``frozen_motion_px`` as evidence against the
+  eye; while an eye the visual term reads is flagged, the seen hand carries no information
+  (its Σ_v relaxes as for a dark eye).
 """
 
 from __future__ import annotations

@@ -132,7 +132,11 @@ class ActiveInferenceArm(RuntimeParameters):
         self.start_target = start_target
         self.joints = params.joint_ids(arm)
         self.period = params.period
-        self.parts = ("torso", f"{arm}_arm") + (("head",) if params.space == "2d" else ())
+        # The 2-D model's pixel depends on the head; with learned precisions the 3-D arm
+        # reads it too: where the eyes look decides whether the hand is expected in view
+        # and how far the commands move it in an image.
+        eyes = params.space == "2d" or params.learn_precisions
+        self.parts = ("torso", f"{arm}_arm") + (("head",) if eyes else ())
         self.joint_limits = model_joint_limits(body)
         self.limits = params.step_limits(self.joint_limits)
         self.model = ArmModel(
