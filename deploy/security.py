@@ -85,8 +85,14 @@ def _grant(grants: dict[str, list[str]], user: str, key_exprs: list[str]) -> Non
 
 
 def robot_data_keys(robot: str) -> list[str]:
-    """What the robot server publishes: states, cameras, world truth, skin."""
-    return [f"{robot}/*/state", f"{robot}/cam/*", f"{robot}/world/truth", f"{robot}/skin/*"]
+    """What the robot server publishes: states, cameras, world truth and faults, skin."""
+    return [
+        f"{robot}/*/state",
+        f"{robot}/cam/*",
+        f"{robot}/world/truth",
+        f"{robot}/world/faults",
+        f"{robot}/skin/*",
+    ]
 
 
 def component_publications(robot: str, component: Component) -> list[str]:

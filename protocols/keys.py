@@ -6,7 +6,8 @@
 | /icubSim/<part>/command:i       | <robot>/<part>/command/<src> |
 | /icubSim/<part>/rpc:i           | <robot>/<part>/rpc           |
 | /icubSim/cam/left, …/right      | <robot>/cam/left, …/right    |
-| /icubSim/world                  | <robot>/world/rpc, …/truth   |
+| /icubSim/world                  | <robot>/world/rpc, …/truth,  |
+|                                 | …/faults                     |
 | /icubSim/skin/right_hand_comp   | <robot>/skin/right_hand      |
 
 A part's commands come on one key per sender, ``<robot>/<part>/command/<source>``, the
@@ -28,6 +29,7 @@ from protocols.messages import (
     Message,
     Observation,
     ParameterChange,
+    SensorFault,
     Target,
     Touch,
     WorldTruth,
@@ -100,6 +102,11 @@ def world_truth(robot: str) -> str:
 
 def world_rpc(robot: str) -> str:
     return f"{robot}/world/rpc"
+
+
+def world_faults(robot: str) -> str:
+    """Each injected sensor fault's onset and end (``SensorFault``), in step with the clock."""
+    return f"{robot}/world/faults"
 
 
 def skin(robot: str, hand: str) -> str:
@@ -180,6 +187,7 @@ def message_type_for(key: str) -> type[Message] | None:
     | ``…/command/<source>``            | JointCommand    |
     | ``…/cam/<eye>``                   | Image           |
     | ``…/world/truth``                 | WorldTruth      |
+    | ``…/world/faults``                | SensorFault     |
     | ``…/skin/<hand>``                 | Touch           |
     | ``vision/<what>``                 | Observation     |
     | ``controllers/<c>/belief``        | Belief          |
@@ -202,6 +210,8 @@ def message_type_for(key: str) -> type[Message] | None:
         return Image
     if parent == "world" and last == "truth":
         return WorldTruth
+    if parent == "world" and last == "faults":
+        return SensorFault
     if parent == "skin":
         return Touch
     if parent == "vision":

@@ -235,6 +235,40 @@ class ExperimentEvent(Message):
     detail: str = ""
 
 
+#: The sensor faults the robot server injects (``<robot>/world/rpc`` ``inject_fault``): on
+#: named encoders, on named eyes, or on the hand marker (both eyes at once).
+ENCODER_FAULTS = ("encoder_stuck", "encoder_bias", "encoder_noise")
+EYE_FAULTS = ("eye_black", "eye_frozen")
+MARKER_FAULTS = ("marker_hidden",)
+FaultKind = Literal[
+    "encoder_stuck", "encoder_bias", "encoder_noise", "eye_black", "eye_frozen", "marker_hidden"
+]
+EYES = ("left", "right")
+ARMS = ("right", "left")
+
+
+@dataclass(frozen=True)
+class SensorFault(Message):
+    """A sensor fault's ``onset`` or ``end`` in the simulator, at the physics step ``t`` it
+    took (or stopped taking) effect; ``id`` pairs the two. ``joints`` (joint ids), ``eyes`` or
+    ``arms`` (whose marker) say where, ``bias`` (rad, ``encoder_bias``), ``sigma`` (rad,
+    ``encoder_noise``) and ``duration`` (s; None: until cleared) as requested. An end's
+    ``cause`` is ``expired``, ``cleared`` or ``reset`` (the world's)."""
+
+    t: float = field(metadata={"unit": "s"})
+    seq: int
+    id: int
+    kind: FaultKind
+    phase: Literal["onset", "end"]
+    joints: list[str] | None = None
+    eyes: list[str] | None = None
+    arms: list[str] | None = None
+    bias: float | None = field(default=None, metadata={"unit": "rad"})
+    sigma: float | None = field(default=None, metadata={"unit": "rad"})
+    duration: float | None = field(default=None, metadata={"unit": "s"})
+    cause: Literal["", "expired", "cleared", "reset"] = ""
+
+
 @dataclass(frozen=True)
 class ParameterChange(Message):
     """A controller's parameter changed at runtime (``aicub param set``): from ``previous`` to
@@ -262,6 +296,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         Belief,
         ExperimentEvent,
         ParameterChange,
+        SensorFault,
     )
 }
 

@@ -4,7 +4,8 @@
 |------------------------------|------------------|------------------------------------------------|
 | ``<robot>/<part>/rpc``       | the robot server | ``info``, ``set_active_source``, ``home``      |
 | ``<robot>/world/rpc``        | the robot server | ``set_object``, ``set_marker_offset``,         |
-|                              |                  | ``reset``, ``get_truth``, ``info``             |
+|                              |                  | ``reset``, ``get_truth``, ``info``,            |
+|                              |                  | ``inject_fault``, ``clear_fault``              |
 | ``vision/rpc``               | vision           | ``info``                                       |
 | ``supervisor/<name>/rpc``    | the supervisor   | ``status``, ``start``, ``stop``, ``restart``,  |
 |                              |                  | ``swap``, ``down``                             |
@@ -27,7 +28,8 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from protocols.codec import ProtocolError, Record
-from protocols.joints import PARTS, split_joint_id
+from protocols.joints import ALL_JOINT_IDS, PARTS, split_joint_id
+from protocols.messages import ARMS, ENCODER_FAULTS, EYE_FAULTS, EYES, FaultKind
 from protocols.rpc import Operations
 
 
@@ -125,6 +127,66 @@ class WorldInfo(Record):
     """The simulation's settings and counters."""
 
 
+@dataclass(frozen=True)
+class InjectFault(Record):
+    """A sensor fault from the next physics step on, for ``duration`` s of sim time (None:
+    until cleared): ``encoder_*`` on ``joints`` (joint ids), ``eye_*`` on ``eyes``,
+    ``marker_hidden`` on ``arms``' markers (default the right one). ``encoder_bias`` adds
+    ``bias`` (rad), ``encoder_noise`` Gaussian noise of σ ``sigma`` (rad > 0)."""
+
+    kind: FaultKind
+    joints: list[str] | None = None
+    eyes: list[str] | None = None
+    arms: list[str] | None = None
+    bias: float | None = field(default=None, metadata={"unit": "rad"})
+    sigma: float | None = field(default=None, metadata={"unit": "rad"})
+    duration: float | None = field(default=None, metadata={"unit": "s"})
+
+    def _check(self) -> None:
+        where = {
+            "joints": self.kind in ENCODER_FAULTS,
+            "eyes": self.kind in EYE_FAULTS,
+            "arms": self.kind == "marker_hidden",
+            "bias": self.kind == "encoder_bias",
+            "sigma": self.kind == "encoder_noise",
+        }
+        for name, belongs in where.items():
+            given = getattr(self, name) is not None
+            if given and not belongs:
+                raise ProtocolError(f"{name}: {self.kind} takes no {name}")
+            if belongs and not given and name != "arms":
+                raise ProtocolError(f"{name}: missing ({self.kind} needs it)")
+        _known_names(
+            self.joints, ALL_JOINT_IDS, "joints", "joint", "a joint id such as 'right_arm/elbow'"
+        )
+        _known_names(self.eyes, EYES, "eyes", "eye", ", ".join(EYES))
+        _known_names(self.arms, ARMS, "arms", "arm", ", ".join(ARMS))
+        if self.sigma is not None and self.sigma <= 0:
+            raise ProtocolError(f"sigma: {self.sigma} must be > 0 (rad)")
+        if self.duration is not None and self.duration <= 0:
+            raise ProtocolError(f"duration: {self.duration} must be > 0 (s; none: until cleared)")
+
+
+def _known_names(
+    names: list[str] | None, known: tuple[str, ...], field_name: str, what: str, hint: str
+) -> None:
+    """ProtocolError unless ``names`` (if given) are some of ``known``, each once."""
+    if names is not None and not names:
+        raise ProtocolError(f"{field_name}: empty (name at least one {what})")
+    for name in names or ():
+        if name not in known:
+            raise ProtocolError(f"{field_name}: unknown {what} {name!r} ({hint})")
+    if names is not None and len(set(names)) != len(names):
+        raise ProtocolError(f"{field_name}: a {what} named twice")
+
+
+@dataclass(frozen=True)
+class ClearFault(Record):
+    """End the fault ``id`` (None: every fault) at the next physics step."""
+
+    id: int | None = None
+
+
 WORLD_RPC = Operations(
     "world rpc",
     {
@@ -133,6 +195,8 @@ WORLD_RPC = Operations(
         "reset": Reset,
         "get_truth": GetTruth,
         "info": WorldInfo,
+        "inject_fault": InjectFault,
+        "clear_fault": ClearFault,
     },
 )
 

@@ -76,6 +76,9 @@ FLOOR_RGBA = (0.42, 0.42, 0.42, 1.0)
 #: Geom groups: the robot's own body, and what the eyes are meant to find (markers, object).
 BODY_GROUP = 1
 TARGET_GROUP = 0
+#: A group the eyes' renderer does not draw (MuJoCo draws groups 0–2 by default): a hidden
+#: marker's (``marker_hidden``), which physics and the truth still have.
+HIDDEN_GROUP = 5
 
 # Collision bits: hand geoms (contype) meet the object (conaffinity); nothing else collides.
 _HAND_BIT = 2
@@ -423,6 +426,7 @@ __all__ = [
     "EYE_PANS",
     "FOVY_DEG",
     "HANDS",
+    "HIDDEN_GROUP",
     "LEFT_MARKER_RGBA",
     "MARKERS",
     "MARKER_COLOURS",

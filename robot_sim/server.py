@@ -9,12 +9,16 @@ rpc handlers wait for the physics thread to run their request between two steps.
 - ``<robot>/<part>/state`` JointState of every part at 100 Hz;
 - ``<robot>/cam/left``, ``<robot>/cam/right`` Image at 30 Hz (both eyes at the same ``t``
   and ``seq``), with the intrinsics ``K``;
-- ``<robot>/world/truth`` WorldTruth and ``<robot>/skin/{right,left}_hand`` Touch at 100 Hz.
+- ``<robot>/world/truth`` WorldTruth and ``<robot>/skin/{right,left}_hand`` Touch at 100 Hz;
+- ``<robot>/world/faults`` SensorFault at each injected fault's onset and end, stamped with
+  the physics step it took effect at (an instant of the clock of its own when that is
+  between two states).
 
 Served: ``<robot>/<part>/rpc`` (``info``, ``set_active_source``, ``home``) and
 ``<robot>/world/rpc`` (``set_object``, ``set_marker_offset``, ``reset``, ``get_truth``,
-``info``). Bad input on any key is counted (visible in ``info``), logged at most once a second
-per key with the reason, and otherwise ignored. Publishing runs in its own thread so that a
+``info``, ``inject_fault``, ``clear_fault``: :mod:`robot_sim.faults`). Bad input on any key
+is counted (visible in ``info``), logged at most once a second per key with the reason, and
+otherwise ignored. Publishing runs in its own thread so that a
 slow subscriber never stalls physics (messages beyond a bounded queue are dropped, counted).
 """
 
@@ -46,6 +50,7 @@ from protocols.services import (
     CLOCK_RPC,
     PART_RPC,
     WORLD_RPC,
+    ClearFault,
     ClockJoin,
     ClockLeave,
     ClockPause,
@@ -54,6 +59,7 @@ from protocols.services import (
     ClockStep,
     GetTruth,
     Home,
+    InjectFault,
     PartInfo,
     Reset,
     SetActiveSource,
@@ -427,6 +433,10 @@ class SimServer:
                 return self._in_physics(lambda: sim.truth(0).to_dict())
             case WorldInfo():
                 return self._in_physics(self._world_info)
+            case InjectFault() as fault:
+                return self._in_physics(lambda: {"id": sim.faults.inject(fault)})
+            case ClearFault(id=fault_id):
+                return self._in_physics(lambda: {"cleared": sim.faults.clear(fault_id)})
         raise AssertionError(f"{request.op} is declared but not served")
 
     def _clock_rpc(self, request: Request) -> Future[dict[str, Any]]:
@@ -529,6 +539,7 @@ class SimServer:
             "camera": {"width": cam.width, "height": cam.height, "K": cam.matrix.ravel().tolist()},
             "marker_offset": {arm: list(v) for arm, v in sim.world.markers.items()},
             "marker_radius": mjcf.MARKER_RADIUS,
+            "faults": sim.faults.describe(),
             "object_radius": mjcf.OBJECT_RADIUS,
             "object": sim.world.path.position(sim.t).tolist(),
             "rtf": self.pacer.rtf,
@@ -580,7 +591,7 @@ class SimServer:
                 self.budget.took_step()
                 steps += 1
                 self.cpu.charge("physics")
-                published: list[str] = []
+                published = self._publish_faults()
                 if steps % STATE_EVERY == 0:
                     published += self._publish_sensors()
                     self.cpu.charge("sensors")
@@ -686,6 +697,18 @@ class SimServer:
             except queue.Empty:
                 return
             job()
+
+    def _publish_faults(self) -> list[str]:
+        """Queue the faults' onsets and ends at this step (first, so that they come before
+        the readings they change); returns their key once if there were any."""
+        events = self.sim.update_faults()
+        if not events:
+            return []
+        key = keys.world_faults(self.robot)
+        for event in events:
+            log.info("t=%.3f s: fault %d (%s) %s", event.t, event.id, event.kind, event.phase)
+        self._outbox.put([(key, event) for event in events])
+        return [key]
 
     def _publish_sensors(self) -> list[str]:
         """Queue the joint states, the truth and the contacts; returns their keys."""

@@ -6,7 +6,9 @@ thread only. Each :meth:`step` advances 1 ms: every part's board moves its refer
 h = A·m (:mod:`robot_sim.layout`), the object follows its path (:mod:`robot_sim.world`), and
 MuJoCo integrates. Sensors read MuJoCo: encoders are qpos (+ Gaussian noise σ if set), world
 truth is the marker geoms' and the object's simulated positions, touch is the summed normal
-contact force between a hand's geoms and the object.
+contact force between a hand's geoms and the object. Injected sensor faults
+(:mod:`robot_sim.faults`) change the encoders and the images, and hide markers from the eyes;
+never the truth.
 """
 
 from __future__ import annotations
@@ -20,9 +22,10 @@ import numpy as np
 
 from kinematics import ICubModel, nominal_model
 from protocols.joints import PARTS
-from protocols.messages import Image, JointCommand, JointState, Touch, WorldTruth
+from protocols.messages import Image, JointCommand, JointState, SensorFault, Touch, WorldTruth
 from robot_sim import mjcf
 from robot_sim.discrepancy import Discrepancy
+from robot_sim.faults import FaultSchedule
 from robot_sim.joint_control import Boards, PartLimits
 from robot_sim.layout import JointLayout
 from robot_sim.poses import SEED_START_POSE_DEG, radians
@@ -80,6 +83,7 @@ class Simulation:
         self._lead = mjcf.servo_lead(self.model)[self.layout.actuator_of_hinge]
         self._noise = np.random.default_rng(self.config.noise_seed)
         self._noisy = noisy_joints(self.layout.motor_ids, self.config.encoder_noise_on)
+        self.faults = FaultSchedule(self.layout.motor_ids, self.config.noise_seed)
         self._renderer: mujoco.Renderer | None = None
         self._pixels: np.ndarray | None = None  # the renderer's output, reused
         #: The path the object was last placed on, and whether it stays put on it.
@@ -117,8 +121,10 @@ class Simulation:
     def reset(self, pose: Mapping[str, float] | None = None) -> None:
         """Put the robot at rest at ``pose`` (joint id → rad; default the start pose; joints
         not named keep the start pose), the object and markers back to their initial
-        state. Sim time keeps running, so every message's ``t`` stays monotonic."""
+        state, every sensor fault ended at the next step. Sim time keeps running, so every
+        message's ``t`` stays monotonic."""
         motor = self.layout.motor_vector(pose or {}, default=self.start_positions)
+        self.faults.clear(cause="reset")
         self.world.reset()
         for arm, offset in self.world.markers.items():
             self._apply_marker(arm, offset)
@@ -155,6 +161,17 @@ class Simulation:
         self._place_object(self.t + self.dt)
         mujoco.mj_step(self.model, self.data)
 
+    def update_faults(self) -> list[SensorFault]:
+        """After a step: the faults' onsets and ends at this step's time (see
+        :meth:`FaultSchedule.advance`), the markers hidden or shown to match."""
+        if self.faults.idle:
+            return []
+        events = self.faults.advance(self.t, lambda: self.layout.positions(self.data))
+        for arm, geom in self._ids.markers.items():
+            hidden = arm in self.faults.hidden_arms
+            self.model.geom_group[geom] = mjcf.HIDDEN_GROUP if hidden else mjcf.TARGET_GROUP
+        return events
+
     def _place_object(self, t: float) -> None:
         """The object where its path has it at ``t``; once it stays put, left there."""
         path = self.world.path
@@ -182,12 +199,13 @@ class Simulation:
     # --- sensors ---------------------------------------------------------------------------
 
     def joint_states(self, seq: int) -> dict[str, JointState]:
-        """Every part's encoders now (with encoder noise if configured)."""
+        """Every part's encoders now (with encoder noise if configured, and the faults)."""
         position = self.layout.positions(self.data)
         velocity = self.layout.velocities(self.data)
         if self.config.encoder_noise > 0.0:
             noise = self._noise.normal(0.0, self.config.encoder_noise, len(position))
             position = position + noise * self._noisy
+        position, velocity = self.faults.encoders(position, velocity)
         t = self.t
         out = {}
         for part, names in PARTS.items():
@@ -247,7 +265,7 @@ class Simulation:
             width=self.camera.width,
             height=self.camera.height,
             encoding="rgb8",
-            data=pixels.tobytes(),
+            data=self.faults.image(eye, pixels.tobytes()),
             K=self.camera.matrix.ravel().tolist(),
         )
 
