@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "param": ("deploy.shell", "list, get or set a running controller's parameters"),
     "target": ("deploy.shell", "give an arm's controllers a reaching target"),
     "object": ("deploy.shell", "put the object somewhere (the world's set_object)"),
+    "fault": ("deploy.shell", "inject, clear or list sensor faults in the robot server"),
     "vision": ("components.vision.service", "run the stereo vision service"),
     "record": ("components.recorder.process", "record the bus into an MCAP file"),
     "info": ("components.records.info", "describe a record: channels, counts, rates, closed?"),

@@ -7,6 +7,9 @@
 - ``target CONTROLLER|PART X Y Z``: a reaching target (the shortcut for ``pub`` on the
   controller's target key), ``object X Y Z``: put the object there (the world's
   ``set_object``).
+- ``fault KIND …``, ``fault clear [--id N]``, ``fault list``: inject a sensor fault in the
+  robot server, end it, list the active ones (the world's ``inject_fault``, ``clear_fault``,
+  ``info``).
 
 Bad input (JSON that is not the key's type, an unknown operation or argument, a key nobody
 serves, an unknown parameter or a value out of its range) is one line on standard error
@@ -30,11 +33,12 @@ from protocols.arguments import number_above, whole_number
 from protocols.bus import Bus
 from protocols.codec import Message, ProtocolError
 from protocols.joints import PARTS
-from protocols.messages import Belief, JointCommand, ParameterChange
+from protocols.messages import ARMS, EYES, FAULT_KINDS, Belief, JointCommand, ParameterChange
 from protocols.rpc import Request, RpcError, encode_request
 from protocols.services import (
     PARAMS,
     SUPERVISOR,
+    WORLD_RPC,
     Parameter,
     service_for,
 )
@@ -422,6 +426,80 @@ def main_object(argv: list[str] | None = None) -> int:
             key = keys.world_rpc(bus.robot)
             request = {"op": "set_object", "position": [args.x, args.y, args.z]}
             print(_as_json(call(bus, key, request_from_json(key, request), timeout=10.0)))
+        return 0
+
+    return _run(parser.prog, body)
+
+
+# --- aicub fault --------------------------------------------------------------------------------
+
+
+def fault_request(args: Any) -> dict[str, Any]:
+    """``aicub fault KIND``'s world request (SI units), checked as the robot checks it;
+    raises ShellError naming what is wrong."""
+    fields: dict[str, Any] = {"kind": args.kind}
+    if args.joints:
+        fields["joints"] = [j if "/" in j else f"{args.part}/{j}" for j in args.joints]
+    if args.eyes:
+        fields["eyes"] = args.eyes
+    if args.arms:
+        fields["arms"] = args.arms
+    for name in ("bias", "sigma"):
+        degrees = getattr(args, f"{name}_deg")
+        if degrees is not None:
+            if not math.isfinite(degrees):
+                raise ShellError(f"--{name}-deg {degrees}: not a finite angle")
+            fields[name] = math.radians(degrees)
+    if args.duration is not None:
+        fields["duration"] = args.duration
+    try:
+        WORLD_RPC.parse(Request("inject_fault", fields))
+    except ProtocolError as exc:
+        raise ShellError(str(exc)) from None
+    return fields
+
+
+def main_fault(argv: list[str] | None = None) -> int:
+    parser = bus_parser(
+        "aicub fault",
+        "Inject a sensor fault in the robot server from its next physics step, for --duration "
+        "sim seconds or until cleared: encoder_stuck, encoder_bias (--bias-deg), "
+        "encoder_noise (--sigma-deg) on --joints; eye_black, eye_frozen on --eyes; "
+        "marker_hidden (the hand marker unseen by both eyes). 'aicub fault clear [--id N]' ends "
+        "one or all, 'aicub fault list' shows the active ones. Each onset and end is a "
+        "SensorFault on <robot>/world/faults, in the record. Example: aicub fault "
+        "encoder_stuck --joints elbow --duration 2",
+    )
+    parser.add_argument("kind", choices=(*FAULT_KINDS, "clear", "list"))
+    parser.add_argument("--joints", nargs="+", metavar="JOINT", help="joints of --part, or ids")
+    parser.add_argument(
+        "--part", default="right_arm", choices=PARTS, help="the part of bare joint names"
+    )
+    parser.add_argument("--eyes", nargs="+", choices=EYES, help="eye faults: which eyes")
+    parser.add_argument("--arms", nargs="+", choices=ARMS, help="marker_hidden: whose marker")
+    parser.add_argument("--bias-deg", type=float, help="encoder_bias: the offset (deg)")
+    parser.add_argument("--sigma-deg", type=float, help="encoder_noise: σ of the burst (deg)")
+    parser.add_argument("--duration", type=float, help="sim seconds (default: until cleared)")
+    parser.add_argument("--id", type=int, help="clear: the fault to end (default: all)")
+    args = parser.parse_args(argv)
+
+    def body() -> int:
+        if args.kind == "clear":
+            request = {"op": "clear_fault", **({} if args.id is None else {"id": args.id})}
+        elif args.kind == "list":
+            request = {"op": "info"}
+        else:
+            request = {"op": "inject_fault", **fault_request(args)}
+        with connect(parser.prog, args) as bus:
+            key = keys.world_rpc(bus.robot)
+            reply = call(bus, key, request_from_json(key, request), timeout=10.0)
+        if args.kind == "list":
+            for fault in reply["faults"]:
+                print(_as_json(fault))
+        elif args.kind == "clear":
+            print(f"ended {reply['cleared'] or 'none'} at the step after t={reply['t']:.3f} s")
+        else:
+            print(f"fault {reply['id']} ({args.kind}) from the step after t={reply['t']:.3f} s")
         return 0
 
     return _run(parser.prog, body)

@@ -240,6 +240,7 @@ class ExperimentEvent(Message):
 ENCODER_FAULTS = ("encoder_stuck", "encoder_bias", "encoder_noise")
 EYE_FAULTS = ("eye_black", "eye_frozen")
 MARKER_FAULTS = ("marker_hidden",)
+FAULT_KINDS = (*ENCODER_FAULTS, *EYE_FAULTS, *MARKER_FAULTS)
 FaultKind = Literal[
     "encoder_stuck", "encoder_bias", "encoder_noise", "eye_black", "eye_frozen", "marker_hidden"
 ]

@@ -4,11 +4,14 @@ exact oracles (the readings fed in, the generator's own draws, the frames fed in
 from __future__ import annotations
 
 import math
+from typing import get_args
 
 import numpy as np
 import pytest
 
+from deploy.shell import main_fault
 from protocols.codec import ProtocolError
+from protocols.messages import FAULT_KINDS, FaultKind
 from protocols.rpc import Request
 from protocols.services import WORLD_RPC, InjectFault
 from robot_sim.faults import FaultSchedule
@@ -199,3 +202,25 @@ def test_bad_requests_are_refused_naming_what_was_wrong(request_fields, message)
     with pytest.raises(ProtocolError, match=message) as refused:
         WORLD_RPC.parse(Request("inject_fault", request_fields))
     assert str(refused.value).startswith("inject_fault")
+
+
+def test_the_wire_names_every_kind_once():
+    assert get_args(FaultKind) == FAULT_KINDS
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["encoder_stuck", "--joints", "knee"], "unknown joint 'right_arm/knee'"),
+        (
+            ["encoder_bias", "--joints", "elbow", "--bias-deg", "nan"],
+            "--bias-deg nan: not a finite",
+        ),
+        (["eye_black", "--eyes", "left", "--duration", "-2"], "duration: -2.0 must be > 0"),
+        (["encoder_noise", "--joints", "elbow"], "sigma: missing"),
+    ],
+)
+def test_the_cli_refuses_bad_faults_before_it_connects(argv, message, capsys):
+    assert main_fault([*argv, "--connect", "tcp/127.0.0.1:1"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("aicub fault: ") and message in err and err.count("\n") == 1
