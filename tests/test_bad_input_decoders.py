@@ -34,6 +34,7 @@ from protocols import MESSAGE_TYPES, ProtocolError
 from protocols.codec import MAX_PAYLOAD
 from protocols.joints import PARTS
 from protocols.messages import (
+    FAULT_KINDS,
     Belief,
     ExperimentEvent,
     EyeDetection,
@@ -42,6 +43,7 @@ from protocols.messages import (
     JointState,
     Observation,
     ParameterChange,
+    SensorFault,
     Target,
     Touch,
     WorldTruth,
@@ -160,6 +162,21 @@ def experiment_events(draw) -> ExperimentEvent:
     )
 
 
+@st.composite
+def sensor_faults(draw) -> SensorFault:
+    names = st.none() | st.lists(short_text, min_size=1, max_size=3)
+    return SensorFault(
+        draw(times),
+        draw(seqs),
+        draw(st.integers(1, 1000)),
+        draw(st.sampled_from(FAULT_KINDS)),
+        draw(st.sampled_from(["onset", "end"])),
+        *(draw(names) for _ in range(3)),
+        *(draw(st.none() | finite) for _ in range(3)),
+        draw(st.sampled_from(["", "expired", "cleared", "reset"])),
+    )
+
+
 VALID: dict[str, st.SearchStrategy] = {
     "JointState": joint_states(),
     "JointCommand": joint_commands(),
@@ -173,6 +190,7 @@ VALID: dict[str, st.SearchStrategy] = {
     "ParameterChange": st.builds(
         ParameterChange, times, seqs, short_text, short_text, finite, finite
     ),
+    "SensorFault": sensor_faults(),
 }
 
 

@@ -59,6 +59,7 @@ EXPECTED: dict[str, set[str]] = {
     "icubSim/right_arm/state": {"sim"},
     "icubSim/cam/left": {"sim"},
     "icubSim/world/truth": {"sim"},
+    "icubSim/world/faults": {"sim"},
     "icubSim/skin/right_hand": {"sim"},
     "icubSim/right_arm/command/arm": {"arm"},  # the head's user may not drive the arm
     "icubSim/right_arm/command/mine": {"mine"},  # a standby class: on its own key
@@ -98,7 +99,13 @@ def load(tmp_path: Path, grants: dict[str, Any] = GRANTS) -> deployment.Deployme
 
 def test_each_component_user_publishes_only_what_its_component_does(tmp_path):
     d = load(tmp_path)
-    data = ["icubSim/*/state", "icubSim/cam/*", "icubSim/world/truth", "icubSim/skin/*"]
+    data = [
+        "icubSim/*/state",
+        "icubSim/cam/*",
+        "icubSim/world/truth",
+        "icubSim/world/faults",
+        "icubSim/skin/*",
+    ]
     targets = ["controllers/*/target", "experiments/**"]
     assert security.publications(d) == {
         "arm": ["controllers/arm/**"],
