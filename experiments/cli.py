@@ -21,6 +21,7 @@ EXPERIMENTS: dict[str, str] = {
     "noise": "experiments.noise",
     "adaptation": "experiments.adaptation",
     "moving": "experiments.moving",
+    "faults": "experiments.faults",
 }
 
 

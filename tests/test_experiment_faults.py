@@ -1,0 +1,131 @@
+"""``aicub experiment faults`` cut to one seed, two kinds, three short trials per controller:
+``results.json``'s layout as the issue's contract has it, and its numbers recomputed here
+from the record alone (the marks, the SensorFault onsets, the seen hand) without the
+experiment's code."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from components.records.reader import Recording
+from deploy.harness import ROOT
+from experiments import faults
+from protocols import keys
+from protocols.messages import Belief, ExperimentEvent, Observation, SensorFault
+
+CONTROLLERS = ("active-inference", "ik")
+KINDS = ("encoder_bias", "eye_black")
+ONSET_S, FAULT_S, TRIAL_S = 0.4, 0.8, 2.0
+KIND_KEYS = {"trials", "reached", "mean_error_cm", "precision_drop", "detect_s"}
+
+
+def test_the_plan_puts_clean_trials_first_and_among_the_faults():
+    assert faults.trial_plan(["a", "b"], 1) == [None, "a", "b"]
+    assert faults.trial_plan(list("abcdef"), 2) == [None, *"abc", None, *"def"]
+    assert faults.trial_plan(["a"], 0) == ["a"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--kinds", "encoder_melted"], "expected fault kinds among"),
+        (["--controllers", "active-inference,active-inference"], "each once"),
+        (["--fault-joint", "right_arm/knee"], "unknown joint 'right_arm/knee'"),
+        (["--onset", "5", "--fault-duration", "3", "--trial-s", "6"], "--onset + --fault"),
+        (["--bias-deg", "inf"], "--bias-deg inf: not a finite angle"),
+    ],
+)
+def test_bad_options_are_refused_before_anything_starts(argv, message, capsys):
+    with pytest.raises(SystemExit):
+        faults.FaultsOptions.parse(argv)
+    assert message in capsys.readouterr().err
+
+
+def independent(record: Path) -> dict[str, dict]:
+    """Per controller: the clean trials, and per kind the trials, the reached ones and the
+    final seen errors (cm, RMS over each trial's last second), from the raw messages."""
+    marks, onsets, hands, beliefs = [], [], [], []
+    for m in Recording(record).messages():
+        msg = m.message
+        if isinstance(msg, ExperimentEvent) and msg.kind in ("trial_start", "trial_end"):
+            marks.append(msg)
+        elif isinstance(msg, SensorFault) and msg.phase == "onset":
+            onsets.append(msg)
+        elif m.key == keys.VISION_HAND and isinstance(msg, Observation):
+            hands.append(msg)
+        elif isinstance(msg, Belief):
+            beliefs.append(msg)
+    out: dict[str, dict] = {}
+    starts = {(e.condition, e.trial): e for e in marks if e.kind == "trial_start"}
+    for end in (e for e in marks if e.kind == "trial_end"):
+        start = starts[end.condition, end.trial]
+        mine = out.setdefault(end.condition, {"clean": 0, "kinds": {}, "beliefs": []})
+        inside = [f for f in onsets if start.t <= f.t <= end.t]
+        if not inside:
+            mine["clean"] += 1
+            continue
+        (onset,) = inside
+        assert onset.t - start.t == pytest.approx(ONSET_S + 0.001, abs=0.03)
+        tail = [
+            np.linalg.norm(np.subtract(h.xyz, start.target))
+            for h in hands
+            if end.t - 1.0 <= h.t <= end.t and h.xyz is not None
+        ]
+        error = 100 * float(np.sqrt(np.mean(np.square(tail)))) if tail else None
+        mine["kinds"].setdefault(onset.kind, []).append(error)
+    for b in beliefs:
+        for controller in out:
+            if b.controller == faults.component_name(controller):
+                out[controller]["beliefs"].append(b)
+    return out
+
+
+@pytest.mark.slow
+def test_a_tiny_run_writes_the_contract_and_its_numbers_are_the_records(tmp_path):
+    out = tmp_path / "faults"
+    done = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "experiment", "faults", "--seed", "1",
+         "--out", str(out), "--controllers", ",".join(CONTROLLERS), "--kinds", ",".join(KINDS),
+         "--clean-trials", "1", "--vertices", "2", "--trial-s", str(TRIAL_S),
+         "--onset", str(ONSET_S), "--fault-duration", str(FAULT_S), "--quiet"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "encoder_bias" in done.stdout and "false alarms" in done.stdout  # the table
+    results = json.loads((out / "results.json").read_text())
+    (record,) = results["run"]["records"]
+    assert set(results) == {*CONTROLLERS, "run"}
+    truth = independent(Path(record))
+    for controller in CONTROLLERS:
+        r = results[controller]
+        assert set(r) == {"clean_trials", "false_alarms", "faults"}
+        assert set(r["faults"]) == set(KINDS)
+        mine = truth[controller]
+        assert r["clean_trials"] == mine["clean"] == 1
+        for kind in KINDS:
+            f = r["faults"][kind]
+            assert set(f) == KIND_KEYS
+            errors = mine["kinds"][kind]
+            assert f["trials"] == len(errors) == 1
+            assert f["reached"] == sum(e is not None and e <= 0.5 for e in errors)
+            assert f["mean_error_cm"] == pytest.approx(np.mean(errors), rel=1e-9)
+        learned = any(getattr(b, "sigma_proprio", None) for b in mine["beliefs"])
+        flags = any(getattr(b, "faults", None) is not None for b in mine["beliefs"])
+        if not learned:  # the fixed precisions and IK: nothing to drop
+            assert all(f["precision_drop"] is None for f in r["faults"].values())
+        if not flags:
+            assert r["false_alarms"] is None
+            assert all(f["detect_s"] is None for f in r["faults"].values())
+    # The record alone gives the same results (aicub metrics); the figures are there.
+    assert faults.summarize(Path(record)) == {c: results[c] for c in CONTROLLERS}
+    assert json.loads((Path(record).parent / "results.json").read_text()) == {
+        c: results[c] for c in CONTROLLERS
+    }
+    for kind in KINDS:
+        assert (out / "figures" / f"faults_{kind}.png").stat().st_size > 10_000
