@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from components.analysis.series import Run
 from components.records.reader import Recording
 from deploy.harness import ComponentSpec
 from experiments import figures, metrics
@@ -83,8 +84,8 @@ class FaultsOptions(Options):
     clean_trials: int = 2
     seeds_list: list[int] | None = None
     vertices: int = 8
-    trial_s: float = 6.0
-    onset_s: float = 1.0
+    trial_s: float = 10.0
+    onset_s: float = 1.5
     fault_s: float = 2.0
     fault_joint: str = "right_arm/elbow"
     fault_eye: str = "left"
@@ -116,8 +117,8 @@ class FaultsOptions(Options):
         )
         parser.add_argument("--clean-trials", type=int, default=2, help="trials without a fault")
         parser.add_argument("--vertices", type=int, default=8, help="the first N of the prism's")
-        parser.add_argument("--trial-s", type=float, default=6.0, help="sim seconds per trial")
-        parser.add_argument("--onset", type=float, default=1.0, help="sim s from target to fault")
+        parser.add_argument("--trial-s", type=float, default=10.0, help="sim seconds per trial")
+        parser.add_argument("--onset", type=float, default=1.5, help="sim s from target to fault")
         parser.add_argument("--fault-duration", type=float, default=2.0, help="sim seconds")
         parser.add_argument("--fault-joint", default="right_arm/elbow", help="encoder faults")
         parser.add_argument("--fault-eye", default="left", choices=("left", "right"))
@@ -351,8 +352,17 @@ def flags_anything(trial: FaultTrial) -> bool | None:
     return any(flagged)
 
 
-def fault_trials(files: Sequence[Path]) -> dict[str, list[FaultTrial]]:
-    """Every trial of one run, by controller."""
+@dataclass(frozen=True)
+class LoadedRun:
+    """One run's record as the metrics and figures read it."""
+
+    run: Run
+    trials: dict[str, list[FaultTrial]]  #: by controller, in record order
+
+
+def load(files: Sequence[Path]) -> LoadedRun:
+    """One run (one folder's files): its trials by controller, each with its fault onset,
+    final seen error and the controller's Beliefs."""
     (run,) = load_runs(files)
     onsets, beliefs = [], defaultdict(list)
     for path in files:
@@ -375,7 +385,7 @@ def fault_trials(files: Sequence[Path]) -> dict[str, list[FaultTrial]]:
         out[trial.condition].append(
             FaultTrial(trial, inside[0] if inside else None, m["error"], mine)
         )
-    return out
+    return LoadedRun(run, dict(out))
 
 
 def _mean(values: list[float | None]) -> float | None:
@@ -385,9 +395,13 @@ def _mean(values: list[float | None]) -> float | None:
 
 def summarize(record: Path | list[Path]) -> dict[str, Any]:
     """``results.json`` (the module docstring) from the records alone, over every run."""
+    return results_of([load(files) for files in run_files(record)])
+
+
+def results_of(runs: Sequence[LoadedRun]) -> dict[str, Any]:
     by_controller: dict[str, list[FaultTrial]] = defaultdict(list)
-    for files in run_files(record):
-        for controller, trials in fault_trials(files).items():
+    for loaded in runs:
+        for controller, trials in loaded.trials.items():
             by_controller[controller] += trials
     out: dict[str, Any] = {}
     for controller, trials in by_controller.items():
@@ -434,17 +448,16 @@ def report(results: dict[str, Any]) -> str:
     return table(head, rows)
 
 
-def plot(record: Path | list[Path], out_dir: Path) -> list[Path]:
+def plot(runs: Sequence[LoadedRun], out_dir: Path) -> list[Path]:
     """Per kind: the seen error (cm) against sim time since onset, every trial, by controller."""
     out_dir.mkdir(parents=True, exist_ok=True)
     per_kind: dict[str, list[figures.Line]] = defaultdict(list)
-    for files in run_files(record):
-        (run,) = load_runs(files)
-        for controller, trials in fault_trials(files).items():
+    for loaded in runs:
+        for controller, trials in loaded.trials.items():
             for ft in trials:
                 if ft.onset is None:
                     continue
-                trace = metrics.error_trace(run, ft.trial)
+                trace = metrics.error_trace(loaded.run, ft.trial)
                 t = trace.t - ft.onset.t
                 keep = (t >= FIGURE_SPAN[0]) & (t <= FIGURE_SPAN[1])
                 lines = per_kind[ft.onset.kind]
@@ -468,22 +481,23 @@ def plot(record: Path | list[Path], out_dir: Path) -> list[Path]:
 def run(opts: FaultsOptions) -> list[dict[str, Any]]:
     """One deployment per seed; ``<out>/results.json`` over them all (and per seed in each
     run folder)."""
-    records = []
+    records, runs = [], []
     for _seed, stack, progress in deployment_per_seed(
         NAME,
         opts,
         lambda seed: components(opts, seed),
         lambda stack, seed, progress: drive(stack, opts, seed, progress),
     ):
-        write_results(stack.run_dir / "results.json", summarize(stack.record))
+        runs.append(load(run_files(stack.record)[0]))
+        write_results(stack.run_dir / "results.json", results_of(runs[-1:]))
         records.append(stack.record)
         progress(f"record {stack.record}")
-    results = summarize(records)
+    results = results_of(runs)
     results["run"] = {
         "seeds": list(opts.seeds()),
         "records": [str(r) for r in records],
         "trials_per_controller_and_seed": len(opts.plan),
-        "figures": [str(p) for p in plot(records, opts.out / "figures")] if opts.figures else [],
+        "figures": [str(p) for p in plot(runs, opts.out / "figures")] if opts.figures else [],
     }
     write_results(opts.out / "results.json", results)
     return [{**results, "seed": ",".join(map(str, opts.seeds())), "record": str(opts.out)}]

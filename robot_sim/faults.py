@@ -134,7 +134,8 @@ class FaultSchedule:
             events.append(self._event(t, fault, "end", fault.ending))
             self._faults.remove(fault)
         self._changes = False
-        self._index_active()
+        if events:
+            self._index_active()
         return events
 
     def _start(self, fault: ActiveFault, t: float, positions: Callable[[], np.ndarray]) -> None:
