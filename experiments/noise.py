@@ -6,6 +6,8 @@ As experiment 1 (:mod:`experiments.poc2d`) with both sensors, under Gaussian noi
 the time to reach, and the oscillation measures (swings of the approach, jitter of the hand,
 path length against the straight line). ``--sigma-p`` adds conditions with other encoder
 variances Σ_p (rad²): the paper found that with Σ_p < 0.5 the task failed under high noise.
+``--learn-precisions`` runs every condition with the arm's precisions learned online
+(``learn_precisions = true``), Σ_p starting from the condition's value.
 
 The paper: σ = 0° and 10° nearly equal (0° slightly faster), 40° oscillates and is delayed.
 """
@@ -31,6 +33,7 @@ PAPER = (
 class NoiseOptions(reach2d.Reach2dOptions):
     noise_deg: list[float] = field(default_factory=lambda: list(DEFAULT_NOISE_DEG))
     sigma_p: list[float | None] = field(default_factory=lambda: [None])
+    learn_precisions: bool = False
 
     @classmethod
     def parse(cls, argv: list[str] | None) -> NoiseOptions:
@@ -46,8 +49,13 @@ class NoiseOptions(reach2d.Reach2dOptions):
             help="encoder variances Σ_p (rad²) to run each level with, comma-separated "
             "(default: the controller's own)",
         )
+        parser.add_argument(
+            "--learn-precisions",
+            action="store_true",
+            help="the arm learns its precisions online, from each condition's Σ_p on",
+        )
         args = parser.parse_args(argv)
-        opts = cls(**vars(Options.from_args(args)))
+        opts = cls(**vars(Options.from_args(args)), learn_precisions=args.learn_precisions)
         opts.set_reach_arguments(args)
         opts.noise_deg = _numbers(args.noise_deg, "--noise-deg", minimum=0.0)
         if args.sigma_p:
@@ -75,6 +83,9 @@ def conditions(opts: NoiseOptions) -> list[reach2d.Condition]:
         for noise in opts.noise_deg:
             name = f"noise {noise:g}°" + ("" if sigma_p is None else f" Σp {sigma_p:g}")
             flags = () if sigma_p is None else (f"sigma_p={sigma_p}",)
+            if opts.learn_precisions:
+                name += " learned"
+                flags += ("learn_precisions=true",)
             out.append(reach2d.Condition(name, flags, noise))
     return out
 

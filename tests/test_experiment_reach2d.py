@@ -168,6 +168,12 @@ def test_options_and_conditions():
     assert flags["noise 40° Σp 0.1"].arm_overrides == ("sigma_p=0.1",)
     assert flags["noise 40° Σp 0.1"].encoder_noise_deg == 40.0
     assert flags["noise 40° Σp 0.1"].folder == "noise-40-p-0.1"
+    learned = noise.NoiseOptions.parse(
+        ["--noise-deg", "40", "--sigma-p", "0.1", "--learn-precisions"]
+    )
+    (condition,) = noise.conditions(learned)
+    assert condition.name == "noise 40° Σp 0.1 learned"
+    assert condition.arm_overrides == ("sigma_p=0.1", "learn_precisions=true")
     opts = poc2d.Poc2dOptions.parse(["--modalities", "both,vision", "--targets", "100,90;150,80"])
     assert [c.name for c in poc2d.conditions(opts)] == ["both", "vision"]
     assert poc2d.conditions(opts)[1].arm_overrides == ("use_encoders=false",)
