@@ -39,6 +39,7 @@ def test_the_plan_puts_clean_trials_first_and_among_the_faults():
         (["--fault-joint", "right_arm/knee"], "unknown joint 'right_arm/knee'"),
         (["--onset", "5", "--fault-duration", "3", "--trial-s", "6"], "--onset + --fault"),
         (["--bias-deg", "inf"], "--bias-deg inf: not a finite angle"),
+        (["--controllers", "ik", "--set", "sigma_p=-1"], "ik: arm.sigma_p: must be positive"),
     ],
 )
 def test_bad_options_are_refused_before_anything_starts(argv, message, capsys):
