@@ -156,17 +156,17 @@ class FaultsOptions(Options):
             if not math.isfinite(value):
                 parser.error(f"{flag} {value}: not a finite angle")
         opts.plan = trial_plan(opts.kinds, opts.clean_trials)
+        try:  # the robot's own check, before anything starts
+            for kind in opts.kinds:
+                InjectFault.from_dict(fault_request(opts, kind), "fault")
+        except ProtocolError as exc:
+            parser.error(str(exc))
         for controller in opts.controllers:  # an arm that would not start, refused now
             extra = ARM_COMPONENTS[controller][2]
             try:
                 params.load("arm", overrides=[*opts.arm_overrides, *extra])
             except params.ParamsError as exc:
                 parser.error(f"{controller}: {exc}")
-        try:  # the robot's own check, before anything starts
-            for kind in opts.kinds:
-                InjectFault.from_dict(fault_request(opts, kind), "fault")
-        except ProtocolError as exc:
-            parser.error(str(exc))
         return opts
 
 
