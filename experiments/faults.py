@@ -74,8 +74,7 @@ ARM_COMPONENTS = {
 REACHED_M = 0.005
 #: Sim seconds after onset at which the failed channel's precision is read again.
 PRECISION_AFTER_S = 1.0
-#: Seconds of seen error drawn before and after each onset in the figures.
-FIGURE_SPAN = (-1.0, 5.0)
+SINCE = "sim time since the onset (s)"
 
 
 @dataclass
@@ -456,33 +455,43 @@ def report(results: dict[str, Any]) -> str:
 
 
 def plot(runs: Sequence[LoadedRun], out_dir: Path) -> list[Path]:
-    """Per kind: the seen error (cm) against sim time since onset, every trial, by controller."""
+    """Per kind: the seen error (cm) over each fault trial against sim time since its onset,
+    by controller; below it the failed channel's precision 1/Σ, for the controllers whose
+    Beliefs carry learned precisions."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    per_kind: dict[str, list[figures.Line]] = defaultdict(list)
+    errors: dict[str, list[figures.Line]] = defaultdict(list)
+    precisions: dict[str, list[figures.Line]] = defaultdict(list)
     for loaded in runs:
         for controller, trials in loaded.trials.items():
+            colour = f"C{CONTROLLERS.index(controller)}"
             for ft in trials:
                 if ft.onset is None:
                     continue
+                kind, onset = ft.onset.kind, ft.onset
                 trace = metrics.error_trace(loaded.run, ft.trial)
-                t = trace.t - ft.onset.t
-                keep = (t >= FIGURE_SPAN[0]) & (t <= FIGURE_SPAN[1])
-                lines = per_kind[ft.onset.kind]
-                first = not any(line.label == controller for line in lines)
-                lines.append(figures.Line(controller if first else None, t[keep],
-                                          100.0 * trace.seen[keep],
-                                          colour=f"C{CONTROLLERS.index(controller)}"))  # fmt: skip
+                label = _first_label(errors[kind], controller)
+                errors[kind].append(
+                    figures.Line(label, trace.t - onset.t, 100.0 * trace.seen, colour=colour)
+                )
+                seen = [(b.t - onset.t, precision(b, onset)) for b in ft.beliefs]
+                seen = [(t, p) for t, p in seen if p is not None]
+                if seen:
+                    t, p = np.array(seen).T
+                    label = _first_label(precisions[kind], controller)
+                    precisions[kind].append(figures.Line(label, t, p, colour=colour))
     written = []
-    for kind, lines in per_kind.items():
-        panel = figures.Panel(
-            f"{kind}: seen error around the onset",
-            "seen error (cm)",
-            lines,
-            marks=(0.0,),
-            xlabel="sim time since the onset (s)",
-        )
-        written.append(figures.panels(out_dir / f"faults_{kind}.png", f"fault {kind}", [[panel]]))
+    for kind, lines in errors.items():
+        rows = [[figures.Panel(f"{kind}: seen error", "seen error (cm)", lines, (0.0,), SINCE)]]
+        if precisions[kind]:
+            title = f"{kind}: the failed channel's precision"
+            rows.append([figures.Panel(title, "1/Σ", precisions[kind], (0.0,), SINCE)])
+        written.append(figures.panels(out_dir / f"faults_{kind}.png", f"fault {kind}", rows))
     return written
+
+
+def _first_label(lines: list[figures.Line], controller: str) -> str | None:
+    """The controller's name for its first line in a panel, None for the others."""
+    return None if any(line.label == controller for line in lines) else controller
 
 
 def run(opts: FaultsOptions) -> list[dict[str, Any]]:
