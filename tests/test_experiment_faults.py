@@ -9,6 +9,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -130,3 +131,35 @@ def test_a_tiny_run_writes_the_contract_and_its_numbers_are_the_records(tmp_path
     }
     for kind in KINDS:
         assert (out / "figures" / f"faults_{kind}.png").stat().st_size > 10_000
+
+
+def belief(t: float, sigma_p=None, sigma_v=None, flagged=None) -> SimpleNamespace:
+    """A Belief as the learned-precision arm publishes it (the fields this branch's Belief
+    does not have yet are read with getattr, as the experiment reads them)."""
+    joints = ["torso/torso_yaw", "right_arm/elbow"]
+    return SimpleNamespace(t=t, joints=joints, sigma_proprio=sigma_p, sigma_visual=sigma_v,
+                           faults=flagged)  # fmt: skip
+
+
+def test_precision_drop_and_detection_read_the_failed_channel():
+    onset = SensorFault(t=2.0, seq=1, id=1, kind="encoder_stuck", phase="onset",
+                        joints=["right_arm/elbow"], duration=2.0)  # fmt: skip
+    beliefs = [
+        belief(1.98, [0.1, 0.1]),
+        belief(2.0, [0.1, 0.1], flagged=[]),
+        belief(2.3, [0.1, 0.5], flagged=["encoder:elbow"]),
+        belief(3.0, [0.1, 2.0], flagged=["encoder:right_arm/elbow"]),
+        belief(3.02, [0.1, 4.0]),
+    ]
+    trial = faults.FaultTrial(None, onset, 0.001, beliefs)
+    assert faults.precision_drop(trial) == pytest.approx((1 / 0.1) / (1 / 2.0))  # 20 ×
+    assert faults.detect_s(trial) == pytest.approx(0.3)
+    assert faults.flags_anything(trial) is True
+    assert faults.flags_anything(faults.FaultTrial(None, None, 0.0, beliefs[:1])) is None
+    eye = SensorFault(t=2.0, seq=2, id=2, kind="eye_black", phase="onset", eyes=["right"])
+    stereo = [belief(2.0, sigma_v=[1.0, 2.0]), belief(3.0, sigma_v=[1.0, 40.0], flagged=["vision"])]
+    dark = faults.FaultTrial(None, eye, None, stereo)
+    assert faults.precision_drop(dark) == pytest.approx(20.0)  # the right eye's Σ_v
+    assert faults.detect_s(dark) == pytest.approx(1.0)
+    fixed = faults.FaultTrial(None, eye, None, [belief(2.0), belief(3.0, flagged=[])])
+    assert faults.precision_drop(fixed) is None and faults.detect_s(fixed) is None
