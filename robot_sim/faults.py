@@ -23,6 +23,7 @@ fault active or pending, every call is a flag test (the server calls it every st
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -75,6 +76,7 @@ class FaultSchedule:
         self._last_frame: dict[str, bytes] = {}  # eye → its last unfaulted frame
         self._zeros: dict[int, bytes] = {}
         self._changes = False  # onsets or ends due at the next advance
+        self._next_expiry = math.inf  # the sim time the first active fault expires at
         #: arm → whether its marker is hidden now (the simulation applies it).
         self.hidden_arms: frozenset[str] = frozenset()
 
@@ -111,16 +113,15 @@ class FaultSchedule:
 
     # --- the physics step ------------------------------------------------------------------
 
-    @property
-    def idle(self) -> bool:
-        """Nothing to start, expire or end: :meth:`advance` would do nothing."""
-        return not self._changes and not any(f.request.duration is not None for f in self._faults)
+    def due(self, t: float) -> bool:
+        """Whether :meth:`advance` at ``t`` has anything to start, expire or end."""
+        return self._changes or t >= self._next_expiry - TIME_EPS
 
     def advance(self, t: float, positions: Callable[[], np.ndarray]) -> list[SensorFault]:
         """The step at sim time ``t`` was taken: start the faults requested before it (the
         stuck ones at ``positions()``, the true motor positions now), end the expired and the
         cleared ones; returns the onsets, then the ends."""
-        if self.idle:
+        if not self.due(t):
             return []
         events = []
         for fault in self._faults:
@@ -146,6 +147,10 @@ class FaultSchedule:
             fault.frame = {eye: self._last_frame.get(eye) for eye in fault.request.eyes or ()}
 
     def _index_active(self) -> None:
+        self._next_expiry = min(
+            (f.onset + f.request.duration for f in self._faults if f.request.duration is not None),
+            default=math.inf,
+        )
         self._encoder = [f for f in self._faults if f.request.kind in ENCODER_FAULTS]
         self._eye = {}
         for fault in self._faults:

@@ -164,7 +164,7 @@ class Simulation:
     def update_faults(self) -> list[SensorFault]:
         """After a step: the faults' onsets and ends at this step's time (see
         :meth:`FaultSchedule.advance`), the markers hidden or shown to match."""
-        if self.faults.idle:
+        if not self.faults.due(self.t):
             return []
         events = self.faults.advance(self.t, lambda: self.layout.positions(self.data))
         for arm, geom in self._ids.markers.items():

@@ -36,7 +36,7 @@ def steps(schedule: FaultSchedule, t0: float, n: int, positions=None):
 def test_nothing_requested_is_idle_and_changes_nothing():
     schedule = FaultSchedule(MOTORS)
     position, velocity = np.array([0.1, 0.2, 0.3]), np.array([1.0, 2.0, 3.0])
-    assert schedule.idle and schedule.advance(0.001, lambda: position) == []
+    assert not schedule.due(0.001) and schedule.advance(0.001, lambda: position) == []
     assert schedule.encoders(position, velocity) == (position, velocity)
     frame = b"\x01" * 12
     assert schedule.image("left", frame) is frame
@@ -117,7 +117,7 @@ def test_clear_ends_one_fault_or_all_at_the_next_step_and_an_unknown_id_changes_
     assert schedule.clear() == [a]
     ((_, events),) = steps(schedule, 0.002, 1)
     assert [(e.id, e.cause) for e in events] == [(a, "cleared")]
-    assert schedule.idle and schedule.describe() == []
+    assert not schedule.due(1e9) and schedule.describe() == []
 
 
 def test_a_fault_cleared_before_its_onset_starts_and_ends_at_the_same_step():
