@@ -255,8 +255,16 @@ def drive(stack: RunningStack, opts: FaultsOptions, seed: int, progress: Progres
         for i, kind in enumerate(opts.plan):
             goal = targets[i % len(targets)]
             t0 = watcher.t
-            stack.event(NAME, t0, "trial_start", trial=i, condition=controller, space="3d",
-                        target=goal, detail=json.dumps({"fault": kind}))  # fmt: skip
+            stack.event(
+                NAME,
+                t0,
+                "trial_start",
+                trial=i,
+                condition=controller,
+                space="3d",
+                target=goal,
+                detail=json.dumps({"fault": kind}),
+            )
 
             def send(t: float, goal=goal, name=name) -> None:
                 stack.target(name, t, "3d", goal)
@@ -265,8 +273,9 @@ def drive(stack: RunningStack, opts: FaultsOptions, seed: int, progress: Progres
             if kind is not None:
                 stack.world("inject_fault", **fault_request(opts, kind))
             hold(watcher, send, opts.trial_s - (watcher.t - t0))
-            stack.event(NAME, watcher.t, "trial_end", trial=i, condition=controller,
-                        space="3d", target=goal)  # fmt: skip
+            stack.event(
+                NAME, watcher.t, "trial_end", trial=i, condition=controller, space="3d", target=goal
+            )
             progress(f"{controller}: trial {i + 1}/{len(opts.plan)} {kind or 'clean'} at {goal}")
         finish(stack, watcher, NAME, condition=controller)
 
@@ -444,12 +453,18 @@ def report(results: dict[str, Any]) -> str:
     for controller in (c for c in CONTROLLERS if c in results):
         r = results[controller]
         for kind, f in r["faults"].items():
-            rows.append([controller, kind, f"{f['reached']}/{f['trials']}",
-                         fmt(f["mean_error_cm"]), fmt(f["precision_drop"], 1),
-                         fmt(f["detect_s"], 2)])  # fmt: skip
+            rows.append(
+                [
+                    controller,
+                    kind,
+                    f"{f['reached']}/{f['trials']}",
+                    fmt(f["mean_error_cm"]),
+                    fmt(f["precision_drop"], 1),
+                    fmt(f["detect_s"], 2),
+                ]
+            )
         alarms = "—" if r["false_alarms"] is None else str(r["false_alarms"])
-        rows.append([controller, "clean", f"false alarms {alarms}/{r['clean_trials']}",
-                     "", "", ""])  # fmt: skip
+        rows.append([controller, "clean", f"false alarms {alarms}/{r['clean_trials']}", "", "", ""])
     head = ["controller", "fault", "reached", "mean error cm", "precision drop ×", "detect s"]
     return table(head, rows)
 

@@ -92,12 +92,37 @@ def independent(record: Path) -> dict[str, dict]:
 def test_a_tiny_run_writes_the_contract_and_its_numbers_are_the_records(tmp_path):
     out = tmp_path / "faults"
     done = subprocess.run(
-        [sys.executable, "-m", "deploy.cli", "experiment", "faults", "--seed", "1",
-         "--out", str(out), "--controllers", ",".join(CONTROLLERS), "--kinds", ",".join(KINDS),
-         "--clean-trials", "1", "--vertices", "2", "--trial-s", str(TRIAL_S),
-         "--onset", str(ONSET_S), "--fault-duration", str(FAULT_S), "--quiet"],
-        cwd=ROOT, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "deploy.cli",
+            "experiment",
+            "faults",
+            "--seed",
+            "1",
+            "--out",
+            str(out),
+            "--controllers",
+            ",".join(CONTROLLERS),
+            "--kinds",
+            ",".join(KINDS),
+            "--clean-trials",
+            "1",
+            "--vertices",
+            "2",
+            "--trial-s",
+            str(TRIAL_S),
+            "--onset",
+            str(ONSET_S),
+            "--fault-duration",
+            str(FAULT_S),
+            "--quiet",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "encoder_bias" in done.stdout and "false alarms" in done.stdout  # the table
     results = json.loads((out / "results.json").read_text())
@@ -137,13 +162,21 @@ def belief(t: float, sigma_p=None, sigma_v=None, flagged=None) -> SimpleNamespac
     """A Belief as the learned-precision arm publishes it (the fields this branch's Belief
     does not have yet are read with getattr, as the experiment reads them)."""
     joints = ["torso/torso_yaw", "right_arm/elbow"]
-    return SimpleNamespace(t=t, joints=joints, sigma_proprio=sigma_p, sigma_visual=sigma_v,
-                           faults=flagged)  # fmt: skip
+    return SimpleNamespace(
+        t=t, joints=joints, sigma_proprio=sigma_p, sigma_visual=sigma_v, faults=flagged
+    )
 
 
 def test_precision_drop_and_detection_read_the_failed_channel():
-    onset = SensorFault(t=2.0, seq=1, id=1, kind="encoder_stuck", phase="onset",
-                        joints=["right_arm/elbow"], duration=2.0)  # fmt: skip
+    onset = SensorFault(
+        t=2.0,
+        seq=1,
+        id=1,
+        kind="encoder_stuck",
+        phase="onset",
+        joints=["right_arm/elbow"],
+        duration=2.0,
+    )
     beliefs = [
         belief(1.98, [0.1, 0.1]),
         belief(2.0, [0.1, 0.1], flagged=[]),

@@ -54,8 +54,9 @@ def run(tmp_path_factory) -> tuple[Path, dict]:
     stack = RouterStack(tmp)
     seen: dict = {"ids": {}, "refused": {}}
     try:
-        stack.start("sim", ["sim", "--clock", "lockstep", "--rtf", "max", "--paused",
-                            "--seed", str(SEED)])  # fmt: skip
+        stack.start(
+            "sim", ["sim", "--clock", "lockstep", "--rtf", "max", "--paused", "--seed", str(SEED)]
+        )
         stack.start("vision", ["vision", "--clock", "lockstep"])
         stack.start("recorder", ["record", "--clock", "lockstep", "-o", str(record)])
         bus = stack.bus()
@@ -71,10 +72,16 @@ def run(tmp_path_factory) -> tuple[Path, dict]:
         t = hold.advance_to(0.3)
         bus.publish(
             keys.command(ROBOT, "right_arm", "test"),
-            JointCommand(t=t, seq=1, source="test", mode="position", names=["elbow"],
-                         values=[math.radians(SEED_START_POSE_DEG["right_arm/elbow"] + 40.0)],
-                         ref_speed=[ELBOW_SPEED]),
-        )  # fmt: skip
+            JointCommand(
+                t=t,
+                seq=1,
+                source="test",
+                mode="position",
+                names=["elbow"],
+                values=[math.radians(SEED_START_POSE_DEG["right_arm/elbow"] + 40.0)],
+                ref_speed=[ELBOW_SPEED],
+            ),
+        )
         for at, request, duration in FAULTS:
             t = hold.advance_to(at)
             extra = {} if duration is None else {"duration": duration}
@@ -99,10 +106,25 @@ def run(tmp_path_factory) -> tuple[Path, dict]:
         world("reset")
         seen["cli_at"] = hold.advance_to(CLI_AT)
         seen["cli"] = subprocess.run(
-            [sys.executable, "-m", "deploy.cli", "fault", "encoder_bias", "--joints", "elbow",
-             "--bias-deg", "2", "--duration", "0.1", "--connect", stack.endpoint],
-            capture_output=True, text=True, timeout=60,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "deploy.cli",
+                "fault",
+                "encoder_bias",
+                "--joints",
+                "elbow",
+                "--bias-deg",
+                "2",
+                "--duration",
+                "0.1",
+                "--connect",
+                stack.endpoint,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         hold.advance_to(END_AT)
         clock_call(bus, "pause")
         hold.release()
@@ -177,8 +199,9 @@ def test_bad_requests_are_refused_by_name_and_inject_nothing(run):
 
 def arm_states(record: Path):
     """(t, right-arm JointStates, torso JointStates by t, truths by t) of the record."""
-    got = by_key(record, keys.state(ROBOT, "right_arm"), keys.state(ROBOT, "torso"),
-                 keys.world_truth(ROBOT))  # fmt: skip
+    got = by_key(
+        record, keys.state(ROBOT, "right_arm"), keys.state(ROBOT, "torso"), keys.world_truth(ROBOT)
+    )
     torso = {s.t: s for s in got[keys.state(ROBOT, "torso")]}
     truth = {m.t: m for m in got[keys.world_truth(ROBOT)]}
     return got[keys.state(ROBOT, "right_arm")], torso, truth
