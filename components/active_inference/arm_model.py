@@ -85,12 +85,16 @@ class ArmModel:
         return p if self.space == "3d" else self.body.pixel(self.eye, self.camera, q, p)
 
     def attractor(
-        self, mu: np.ndarray, encoders: Mapping[str, float], rho: Sequence[float]
+        self,
+        mu: np.ndarray,
+        encoders: Mapping[str, float],
+        rho: Sequence[float],
+        offset: np.ndarray | float = 0.0,
     ) -> np.ndarray:
-        """f(μ, ρ) = J⁺(μ) ρ₄ (ρ − g_v(μ)) (rad/s)."""
+        """f(μ, ρ) = J⁺(μ) ρ₄ (ρ − g_v(μ)) (rad/s), g_v the nominal hand plus ``offset``."""
         mu = np.asarray(mu, dtype=float)
         g, jac = self.hand(mu, encoders)
-        return self._attractor(mu, g, jac, rho)
+        return self._attractor(mu, g + offset, jac, rho)
 
     def _attractor(
         self, mu: np.ndarray, g: np.ndarray, jac: np.ndarray, rho: Sequence[float]
@@ -105,10 +109,13 @@ class ArmModel:
         encoders: Mapping[str, float],
         rho: Sequence[float] | None,
         exact_attractor_gradient: bool,
+        offset: np.ndarray | float = 0.0,
     ) -> Prediction:
-        """Everything F needs at μ. Without a target (ρ None) there is no pull: f = 0."""
+        """Everything F needs at μ, g_v the nominal hand plus the learned ``offset`` (m or px,
+        :mod:`.visual_offset`). Without a target (ρ None) there is no pull: f = 0."""
         mu = np.asarray(mu, dtype=float)
         g, jac = self.hand(mu, encoders)
+        g = g + offset
         n = mu.size
         if rho is None:
             df = np.zeros((n, n)) if exact_attractor_gradient else None
@@ -116,5 +123,5 @@ class ArmModel:
         f = self._attractor(mu, g, jac, rho)
         df = None
         if exact_attractor_gradient:
-            df = central_difference(lambda m: self.attractor(m, encoders, rho), mu)
+            df = central_difference(lambda m: self.attractor(m, encoders, rho, offset), mu)
         return Prediction(f, g, jac, df)

@@ -127,10 +127,15 @@ class ArmParams(CommonParams):
     use_vision: bool
     sigma_v_3d: float
     sigma_v_2d: float
+    learn_visual_offset: bool
+    visual_offset_time: float
+    visual_offset_limit_3d: float
+    visual_offset_limit_2d: float
 
     def _validate(self, where: str) -> None:
         super()._validate(where)
-        for name in ("sigma_v_3d", "sigma_v_2d"):
+        positive = ("sigma_v_3d", "sigma_v_2d", "visual_offset_time")
+        for name in (*positive, "visual_offset_limit_3d", "visual_offset_limit_2d"):
             if not getattr(self, name) > 0:
                 raise ParamsError(f"{where}.{name}: must be positive, got {getattr(self, name)}")
 
@@ -144,6 +149,10 @@ class ArmParams(CommonParams):
                 raise ParamsError(f"arm.joints: {joint!r} is not a torso or arm joint")
             ids.append(joint_id(owner, joint))
         return tuple(ids)
+
+    def visual_offset_limit(self) -> float:
+        """The largest learned visual offset in the model's space (m or px)."""
+        return self.visual_offset_limit_3d if self.space == "3d" else self.visual_offset_limit_2d
 
     def variances(self) -> Variances:
         visual = self.sigma_v_3d if self.space == "3d" else self.sigma_v_2d
@@ -323,6 +332,7 @@ RUNTIME: dict[str, tuple[str, str]] = {
     "sigma_p_dot": ("(rad/s)²", "Σ_p′, variance of the encoder velocities"),
     "mu_dot_gain": ("1", "k_μ′, rate of μ′'s descent"),
     "attractor_gain": ("1/s", "ρ₄, the attractor's pull"),
+    "visual_offset_time": ("s", "τ_b, time to learn the visual offset"),
     "max_observation_age": ("s", "older observations are not used"),
     "object_depth": ("m", "depth along the ray of an object only the left eye sees"),
 }

@@ -37,6 +37,7 @@ from components.active_inference.arm_model import ArmModel
 from components.active_inference.descent import Descent, RuntimeParameters
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.params import ArmParams, model_joint_limits, model_options
+from components.active_inference.visual_offset import learned_offset
 from components.control.controller import (
     AttractorSource,
     Command,
@@ -128,6 +129,8 @@ class ActiveInferenceArm(RuntimeParameters):
         )
         self.descent = Descent.from_params(params, self.limits)
         self.rho: np.ndarray | None = None
+        #: b̂, the learned offset of g_v from the real body (m or px; :mod:`.visual_offset`).
+        self.visual_offset = np.zeros(self.model.visual_size)
         self._commanded = CommandedMotion(len(self.joints))
 
     @property
@@ -138,6 +141,7 @@ class ActiveInferenceArm(RuntimeParameters):
         """Belief at rest at the encoders (clipped into the belief limits), no attractor."""
         self.descent.reset(t, self._encoders(encoders))
         self.rho = None
+        self.visual_offset = np.zeros(self.model.visual_size)
         self._commanded.clear()
 
     def update(self, inputs: Inputs) -> Output:
@@ -149,12 +153,25 @@ class ActiveInferenceArm(RuntimeParameters):
         s_p = self._encoders(inputs.encoders)
         self.rho = self._attractor(inputs)
         prediction = self.model.predict(
-            state.mu, inputs.encoders, self.rho, self.params.exact_attractor_gradient
+            state.mu,
+            inputs.encoders,
+            self.rho,
+            self.params.exact_attractor_gradient,
+            self.visual_offset,
         )
-        s_v = self.seen_hand(inputs, prediction.g_v) if self.params.use_vision else None
+        nominal = prediction.g_v - self.visual_offset
+        s_v = self.seen_hand(inputs, nominal) if self.params.use_vision else None
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p if self.params.use_encoders else None, s_v, s_p_dot)
         step = self.descent.step(sensation, prediction, dt)
+        if self.params.learn_visual_offset:
+            self.visual_offset = learned_offset(
+                self.visual_offset,
+                step.errors.visual,
+                dt,
+                self.params.visual_offset_time,
+                self.params.visual_offset_limit(),
+            )
         if inputs.touch and not follows_target(self.attractor_source, inputs.target):
             new = step.state
             self.descent.state = State(new.mu, new.mu_dot, np.zeros_like(new.action))
@@ -187,7 +204,8 @@ class ActiveInferenceArm(RuntimeParameters):
 
     def seen_hand(self, inputs: Inputs, predicted: np.ndarray) -> np.ndarray | None:
         """s_v: the fresh hand observation carried to the tick's time, or None; ``predicted``
-        is g_v(μ) at the tick's encoders (the tick's prediction has it)."""
+        is the nominal hand g(μ) at the tick's encoders (the tick's prediction has it, plus
+        the learned offset)."""
         hand = fresh(inputs.hand, inputs.t, self.params.max_observation_age)
         s_v = None if hand is None else self._feature(hand, whole=True)
         if s_v is None or inputs.history is None:
