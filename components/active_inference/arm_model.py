@@ -8,8 +8,10 @@ encoder. g_v is the hand marker of the nominal body model (:func:`kinematics.nom
 - ``"2d"``: the marker's left-eye pixel (px) at the head and torso encoders,
   J = ∂pixel/∂μ (px/rad), which also carries the camera when μ moves it (torso_yaw).
 
-The attractor pulls the predicted hand towards the causal variable ρ (the object, in the
-same space) at gain ρ₄ (1/s):
+The controller may add a learned offset b̂ to g_v (:mod:`.visual_offset`): the real body's
+bias as the model has learned it, in F's visual term and in the attractor alike; J is the
+nominal one (b̂ does not depend on μ). The attractor pulls the predicted hand towards the
+causal variable ρ (the object, in the same space) at gain ρ₄ (1/s):
 
     A(μ, ρ) = ρ₄ (ρ − g_v(μ))        f(μ, ρ) = J⁺(μ) A(μ, ρ)     (rad/s)
 

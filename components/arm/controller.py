@@ -16,6 +16,10 @@ velocity command of the belief's joints.
   encoders (differencing two noisy readings adds their noise twice: at σ = 10° it swamped
   the hand) nor the belief's own past (which moves ahead of the arm, and delayed feedback on
   it oscillates) would do.
+- The model learns its visual offset b̂ from the real body (``learn_visual_offset``,
+  :mod:`components.active_inference.visual_offset`): each tick b̂ steps on the visual
+  prediction error, so that the reach rests with the seen hand, not the predicted one, on
+  ρ. It is zero after a reset and kept while the hand is unseen.
 - ρ keeps its last value while the object is unseen; a Target message, once received, takes
   over from vision (``attractor="auto"``), or only one source is used. A ``start_target``
   is the target until the first Target message arrives.
