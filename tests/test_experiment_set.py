@@ -56,6 +56,16 @@ def test_experiment_1_reaches_with_both_sensors_and_the_torso_locked(tmp_path):
     assert done.returncode == 0 and "1/1 (100 %)" in done.stdout, done.stdout + done.stderr
 
 
+def test_experiment_1_a_far_target_ends_on_the_seen_hand(tmp_path):
+    # 90 px from the start on the real-robot body of seed 0: without the learned visual
+    # offset the reach rested at the encoders/vision compromise, 3.1 px off (measured)
+    far = ["--trials", "1", "--targets", "229,58", "--timeout", "12", "--hold", "3"]
+    results = experiment(tmp_path / "poc2d", "poc2d", "--modalities", "both", *far)
+    both = results["conditions"]["both"]
+    assert (both["trials"], both["reached"]) == (1, 1)
+    assert both["final_error_px"]["mean"] < 2.0
+
+
 def test_experiment_2_noise_reaches_the_beliefs_encoders_only(tmp_path):
     # 10° of encoder noise on the belief's encoders (s_p), and only there: consecutive
     # readings 10 ms apart differ by σ√2 (the arm moves 0.1° in 10 ms at most)
