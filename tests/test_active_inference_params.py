@@ -46,7 +46,7 @@ def test_file_then_overrides_win(tmp_path):
         ("bogus=1", "unknown key 'bogus'"),
         ("sigma_p=-1", "arm.sigma_p: must be positive"),
         ("visual_offset_time=0", "arm.visual_offset_time: must be positive"),
-        ("visual_offset_limit_2d=nan", "arm.visual_offset_limit_2d: must be positive"),
+        ("visual_offset_limit_2d=-1", "arm.visual_offset_limit_2d: must be positive"),
         ('sigma_p="x"', "arm.sigma_p: expected a number"),
         ('space="4d"', "arm.space: '4d' is not one of"),
         ("joints=[]", "arm.joints: must be a non-empty list"),

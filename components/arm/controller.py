@@ -168,7 +168,9 @@ class ActiveInferenceArm(RuntimeParameters):
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p if self.params.use_encoders else None, s_v, s_p_dot)
         step = self.descent.step(sensation, prediction, dt)
-        if self.params.learn_visual_offset:
+        if self.params.learn_visual_offset and self.params.use_encoders:
+            # b̂ is what vision sees beyond the encoders' prediction: without the encoders
+            # nothing tells it from μ, and μ alone already puts the seen hand on ρ.
             self.visual_offset = learned_offset(
                 self.visual_offset,
                 step.errors.visual,
