@@ -134,8 +134,14 @@ class ArmParams(CommonParams):
 
     def _validate(self, where: str) -> None:
         super()._validate(where)
-        positive = ("sigma_v_3d", "sigma_v_2d", "visual_offset_time")
-        for name in (*positive, "visual_offset_limit_3d", "visual_offset_limit_2d"):
+        positive = (
+            "sigma_v_3d",
+            "sigma_v_2d",
+            "visual_offset_time",
+            "visual_offset_limit_3d",
+            "visual_offset_limit_2d",
+        )
+        for name in positive:
             if not getattr(self, name) > 0:
                 raise ParamsError(f"{where}.{name}: must be positive, got {getattr(self, name)}")
 
