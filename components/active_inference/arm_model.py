@@ -8,8 +8,10 @@ encoder. g_v is the hand marker of the nominal body model (:func:`kinematics.nom
 - ``"2d"``: the marker's left-eye pixel (px) at the head and torso encoders,
   J = ∂pixel/∂μ (px/rad), which also carries the camera when μ moves it (torso_yaw).
 
-The attractor pulls the predicted hand towards the causal variable ρ (the object, in the
-same space) at gain ρ₄ (1/s):
+The controller may add a learned offset b̂ to g_v (:mod:`.visual_offset`): the real body's
+bias as the model has learned it, in F's visual term and in the attractor alike; J is the
+nominal one (b̂ does not depend on μ). The attractor pulls the predicted hand towards the
+causal variable ρ (the object, in the same space) at gain ρ₄ (1/s):
 
     A(μ, ρ) = ρ₄ (ρ − g_v(μ))        f(μ, ρ) = J⁺(μ) A(μ, ρ)     (rad/s)
 
@@ -85,12 +87,16 @@ class ArmModel:
         return p if self.space == "3d" else self.body.pixel(self.eye, self.camera, q, p)
 
     def attractor(
-        self, mu: np.ndarray, encoders: Mapping[str, float], rho: Sequence[float]
+        self,
+        mu: np.ndarray,
+        encoders: Mapping[str, float],
+        rho: Sequence[float],
+        offset: np.ndarray | float = 0.0,
     ) -> np.ndarray:
-        """f(μ, ρ) = J⁺(μ) ρ₄ (ρ − g_v(μ)) (rad/s)."""
+        """f(μ, ρ) = J⁺(μ) ρ₄ (ρ − g_v(μ)) (rad/s), g_v the nominal hand plus ``offset``."""
         mu = np.asarray(mu, dtype=float)
         g, jac = self.hand(mu, encoders)
-        return self._attractor(mu, g, jac, rho)
+        return self._attractor(mu, g + offset, jac, rho)
 
     def _attractor(
         self, mu: np.ndarray, g: np.ndarray, jac: np.ndarray, rho: Sequence[float]
@@ -105,10 +111,13 @@ class ArmModel:
         encoders: Mapping[str, float],
         rho: Sequence[float] | None,
         exact_attractor_gradient: bool,
+        offset: np.ndarray | float = 0.0,
     ) -> Prediction:
-        """Everything F needs at μ. Without a target (ρ None) there is no pull: f = 0."""
+        """Everything F needs at μ, g_v the nominal hand plus the learned ``offset`` (m or px,
+        :mod:`.visual_offset`). Without a target (ρ None) there is no pull: f = 0."""
         mu = np.asarray(mu, dtype=float)
         g, jac = self.hand(mu, encoders)
+        g = g + offset
         n = mu.size
         if rho is None:
             df = np.zeros((n, n)) if exact_attractor_gradient else None
@@ -116,5 +125,5 @@ class ArmModel:
         f = self._attractor(mu, g, jac, rho)
         df = None
         if exact_attractor_gradient:
-            df = central_difference(lambda m: self.attractor(m, encoders, rho), mu)
+            df = central_difference(lambda m: self.attractor(m, encoders, rho, offset), mu)
         return Prediction(f, g, jac, df)

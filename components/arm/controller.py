@@ -16,6 +16,10 @@ velocity command of the belief's joints.
   encoders (differencing two noisy readings adds their noise twice: at σ = 10° it swamped
   the hand) nor the belief's own past (which moves ahead of the arm, and delayed feedback on
   it oscillates) would do.
+- The model learns its visual offset b̂ from the real body (``learn_visual_offset``,
+  :mod:`components.active_inference.visual_offset`): each tick b̂ steps on the visual
+  prediction error, so that the reach rests with the seen hand, not the predicted one, on
+  ρ. It is zero after a reset and kept while the hand is unseen.
 - ρ keeps its last value while the object is unseen; a Target message, once received, takes
   over from vision (``attractor="auto"``), or only one source is used. A ``start_target``
   is the target until the first Target message arrives.
@@ -43,6 +47,7 @@ from components.active_inference.descent import Descent, RuntimeParameters
 from components.active_inference.free_energy import Sensation, State
 from components.active_inference.params import ArmParams, model_joint_limits, model_options
 from components.active_inference.precisions import EYES, SensorPrecisions
+from components.active_inference.visual_offset import learned_offset
 from components.control.controller import (
     AttractorSource,
     Command,
@@ -139,6 +144,8 @@ class ActiveInferenceArm(RuntimeParameters):
         )
         self.descent = Descent.from_params(params, self.limits)
         self.rho: np.ndarray | None = None
+        #: b̂, the learned offset of g_v from the real body (m or px; :mod:`.visual_offset`).
+        self.visual_offset = np.zeros(self.model.visual_size)
         self._commanded = CommandedMotion(len(self.joints))
         self._eyes_seen = dict.fromkeys(EYES, False)
 
@@ -150,6 +157,7 @@ class ActiveInferenceArm(RuntimeParameters):
         """Belief at rest at the encoders (clipped into the belief limits), no attractor."""
         self.descent.reset(t, self._encoders(encoders))
         self.rho = None
+        self.visual_offset = np.zeros(self.model.visual_size)
         self._commanded.clear()
         if self.params.learn_precisions:
             self.descent.learned = SensorPrecisions(
@@ -166,12 +174,27 @@ class ActiveInferenceArm(RuntimeParameters):
         s_p = self._encoders(inputs.encoders)
         self.rho = self._attractor(inputs)
         prediction = self.model.predict(
-            state.mu, inputs.encoders, self.rho, self.params.exact_attractor_gradient
+            state.mu,
+            inputs.encoders,
+            self.rho,
+            self.params.exact_attractor_gradient,
+            self.visual_offset,
         )
-        s_v = self.seen_hand(inputs, prediction.g_v) if self.params.use_vision else None
+        nominal = prediction.g_v - self.visual_offset
+        s_v = self.seen_hand(inputs, nominal) if self.params.use_vision else None
         s_p_dot = self._encoders(inputs.velocities) if self.params.use_velocity else None
         sensation = Sensation(s_p if self.params.use_encoders else None, s_v, s_p_dot)
         step = self.descent.step(sensation, prediction, dt)
+        if self.params.learn_visual_offset and self.params.use_encoders:
+            # b̂ is what vision sees beyond the encoders' prediction: without the encoders
+            # nothing tells it from μ, and μ alone already puts the seen hand on ρ.
+            self.visual_offset = learned_offset(
+                self.visual_offset,
+                step.errors.visual,
+                dt,
+                self.params.visual_offset_time,
+                self.params.visual_offset_limit(),
+            )
         if inputs.touch and not follows_target(self.attractor_source, inputs.target):
             new = step.state
             self.descent.state = State(new.mu, new.mu_dot, np.zeros_like(new.action))
@@ -235,7 +258,8 @@ class ActiveInferenceArm(RuntimeParameters):
 
     def seen_hand(self, inputs: Inputs, predicted: np.ndarray) -> np.ndarray | None:
         """s_v: the fresh hand observation carried to the tick's time, or None; ``predicted``
-        is g_v(μ) at the tick's encoders (the tick's prediction has it)."""
+        is the nominal hand g(μ) at the tick's encoders (the tick's prediction has it, plus
+        the learned offset)."""
         hand = fresh(inputs.hand, inputs.t, self.params.max_observation_age)
         s_v = None if hand is None else self._feature(hand, whole=True)
         if s_v is None or inputs.history is None:
