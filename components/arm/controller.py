@@ -196,9 +196,13 @@ class ActiveInferenceArm(RuntimeParameters):
         if self.params.learn_visual_offset and self.params.use_encoders:
             # b̂ is what vision sees beyond the encoders' prediction: without the encoders
             # nothing tells it from μ, and μ alone already puts the seen hand on ρ.
+            # The descent on F with Σ_v learned: k_b is the configured Σ_v over τ_b, so a
+            # seen hand whose precision fell (a faulty eye) teaches b̂ as much less.
+            weight = self.descent.variances.visual / self.descent.current_variances().visual
+            error = None if step.errors.visual is None else weight * step.errors.visual
             self.visual_offset = learned_offset(
                 self.visual_offset,
-                step.errors.visual,
+                error,
                 dt,
                 self.params.visual_offset_time,
                 self.params.visual_offset_limit(),
