@@ -3,7 +3,7 @@ one vertex, the real-robot discrepancy) with ``learn_precisions`` on in the arm 
 
 A clean reach must reach as with learning off and raise no flag: every learned variance then
 stays at its floor, the configured one, so F and its gradients are those of fixed variances
-at every tick (the plant's test shows the same final errors to 10⁻⁹ m). The encoders'
+at every tick, to 1 ulp (the plant's test shows the same final errors to 10⁻⁹ m). The encoders'
 velocity against the command, the stuck-encoder cue, is recomputed from the record and
 printed against its bound.
 """
@@ -63,7 +63,7 @@ def test_a_lockstep_reach_with_learned_precisions_reaches_and_raises_no_flag(tmp
             "--trial-timeout",
             "12",
             "--settle",
-            "0.5",
+            "1",
             "--out",
             str(out),
             "--quiet",
@@ -83,13 +83,13 @@ def test_a_lockstep_reach_with_learned_precisions_reaches_and_raises_no_flag(tmp
     assert arm.learned and head.learned
     assert arm.fault_spans() == {} and head.fault_spans() == {}
     arm_params = params.load("arm")
-    np.testing.assert_array_equal(arm.sigma_proprio, arm_params.sigma_p)
+    np.testing.assert_allclose(arm.sigma_proprio, arm_params.sigma_p, rtol=1e-12)
     # Σ_v: while vision's first frames arrive (the first 0.1 s) a missed one raises it a step
-    # or two (×1.22 measured); after, at its floor like every Σ.
+    # or two (×1.22 measured); after, at its floor like every Σ (exp(ln Σ): to 1 ulp).
     settled = arm.t > 0.5
     assert np.all(arm.sigma_visual <= 1.25 * arm_params.sigma_v_3d)
-    np.testing.assert_array_equal(arm.sigma_visual[settled], arm_params.sigma_v_3d)
-    np.testing.assert_array_equal(head.sigma_proprio, params.load("head").sigma_p)
+    np.testing.assert_allclose(arm.sigma_visual[settled], arm_params.sigma_v_3d, rtol=1e-12)
+    np.testing.assert_allclose(head.sigma_proprio, params.load("head").sigma_p, rtol=1e-12)
     rms = efference_rms(run, arm, arm_params.precision_filter_s, arm_params.period)
     bound = np.sqrt(arm_params.fault_ratio) * arm_params.efference_floor_deg_s
     print(
