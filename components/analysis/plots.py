@@ -335,6 +335,12 @@ def _trial_marks(ax: Axes, run: Run) -> None:
             ax.axvline(t, color="grey", lw=0.6, ls=":")
 
 
+def _channel_label(channel: str) -> str:
+    """``encoder:right_arm/elbow`` → ``encoder elbow``; ``eye:left`` and ``vision`` as they are."""
+    kind, _, joint = channel.partition(":")
+    return f"encoder {_short(joint)}" if kind == "encoder" else channel
+
+
 def precisions_figure(belief: BeliefSeries) -> Figure:
     """The learned precisions 1/Σ per modality on a log scale, the encoders' per joint and
     the seen hand's, with the channels flagged faulty as shaded spans: one row per flagged
@@ -361,7 +367,7 @@ def precisions_figure(belief: BeliefSeries) -> Figure:
             for ax in (ax_p, ax_v):
                 ax.axvspan(start, end, color="tab:red", alpha=0.08)
             ax_f.broken_barh([(start, end - start)], (row - 0.4, 0.8), color="tab:red")
-    ax_f.set_yticks(range(len(spans)), [_short(c) for c in spans] or [])
+    ax_f.set_yticks(range(len(spans)), [_channel_label(c) for c in spans])
     ax_f.set_ylim(-0.6, max(len(spans), 1) - 0.4)
     if not spans:
         _nothing(ax_f, "no channel flagged")
