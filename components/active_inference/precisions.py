@@ -55,8 +55,8 @@ action a the controller commanded:
 - a **frozen eye** reports an old frame, a hand that does not move: :class:`FrozenEyes`
   takes a detection that stays identical over new frames while the commands since moved
   the predicted hand in that eye's image by ``frozen_motion_px`` as evidence against the
-  eye; while an eye the visual term reads is flagged, the seen hand carries no information
-  (its Σ_v relaxes as for a dark eye).
+  eye; while an eye the visual term reads fails (or is flagged), the seen hand carries no
+  information (its Σ_v relaxes as for a dark eye, from the first evidence on).
 """
 
 from __future__ import annotations
@@ -428,9 +428,10 @@ class SensorPrecisions:
             squared = np.array([float(e.visual.dot(e.visual)) if seen else 0.0])
             encoders_sound = e.proprio is not None and not np.all(self.encoders.flags.flagged)
             needed = EYES if self.params.space == "3d" else ("left",)  # type: ignore[attr-defined]
-            eye_lost = any(
-                f for eye, f in zip(EYES, self.eyes.flagged, strict=True) if eye in needed
-            )
+            # An eye the term reads that fails now (or is flagged) leaves the seen hand
+            # without information at once: Σ_v starts rising at the evidence, not the flag.
+            failing = zip(EYES, self.eyes.flagged, eyes_failing, strict=True)
+            eye_lost = any(flag or now for eye, flag, now in failing if eye in needed)
             presence = [presence_of(seen and not eye_lost, hand_expected or eye_lost)]
             self.vision.update(squared, presence, dt, rates, rule, grounded=encoders_sound)
         self.eyes.update(np.asarray(eyes_failing, dtype=bool), dt, rule.hold)
