@@ -337,8 +337,8 @@ class SensorPrecisions:
     and the eyes (``eye:left``, ``eye:right``), flagged when one misses the hand that the
     model expects in its view while the other sees it, or is frozen (:class:`FrozenEyes`);
     they have no term in F of their own (in 3-D the stereo point needs both, in 2-D only the
-    left eye is read), and while an eye the visual term reads is flagged the seen hand
-    carries no information (Σ_v relaxes). An encoder is also judged on its velocity against
+    left eye is read), and while an eye the visual term reads fails or is flagged the seen
+    hand carries no information (Σ_v relaxes). An encoder is also judged on its velocity against
     the command (:class:`EfferenceResidual`; ``limits``: joint id → its (min, max), rad)."""
 
     def __init__(
