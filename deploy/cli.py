@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("components.analysis.plots", "the paper's figures of a record, as PNG files"),
     "video": ("components.analysis.video", "a record's eye images with detections and predictions"),
     "export": ("components.analysis.foxglove", "rewrite a record for Foxglove (--foxglove)"),
+    "view": ("components.viewer.process", "the robot live in a browser (or a record; Foxglove)"),
     "up": ("deploy.supervisor", "start a deployment file's processes and supervise them"),
     "ps": ("deploy.control", "show the processes of the running deployment"),
     "start": ("deploy.control", "start a component of the running deployment"),

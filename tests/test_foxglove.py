@@ -1,8 +1,8 @@
-"""``aicub export --foxglove``: schemas, validation, counts, frames, markers (exact records)."""
+"""``aicub export --foxglove``: schemas, counts, frames, markers (exact records), the
+messages decoded with Foxglove's own published definitions."""
 
 from __future__ import annotations
 
-import base64
 import importlib
 import json
 import math
@@ -10,15 +10,14 @@ import math
 import jsonschema
 import numpy as np
 import pytest
-from google.protobuf.descriptor import Descriptor, FieldDescriptor
+from google.protobuf import descriptor_pb2
+from google.protobuf.descriptor import Descriptor
+from google.protobuf.descriptor_pool import DescriptorPool
 from mcap.reader import make_reader
-from mcap.writer import Writer
 
 from components.analysis import foxglove
-from components.analysis.foxglove_schemas import SCHEMAS
 from components.recorder.writer import RecordWriter
 from components.records.reader import Recording
-from kinematics import nominal_model
 from protocols import keys
 from protocols.joints import PARTS
 from protocols.messages import MESSAGE_TYPES, EyeDetection, Image, JointState, Observation
@@ -39,17 +38,87 @@ FOXGLOVE_TOPICS = {
     "markers/controllers/reach": "foxglove.SceneUpdate",
 }
 
+# --- Foxglove's own definitions ------------------------------------------------------------
+#
+# foxglove-schemas-protobuf is Foxglove's package of its message definitions (protobuf,
+# generated from the one source of its schemas); the export is written by foxglove-sdk.
+# Every Foxglove message of the export is decoded with the former.
+
+TIME_TYPES = {"google.protobuf.Timestamp", "google.protobuf.Duration"}
+
+
+def upstream_class(name: str):
+    """Foxglove's published message class of ``foxglove.<Name>``."""
+    short = name.removeprefix("foxglove.")
+    return getattr(importlib.import_module(f"foxglove_schemas_protobuf.{short}_pb2"), short)
+
+
+def upstream(name: str) -> Descriptor:
+    return upstream_class(name).DESCRIPTOR
+
+
+def plain(message) -> dict:
+    """A decoded protobuf message as plain data: every field (defaults too), times as
+    {sec, nsec}, bytes as bytes, enums as their numbers."""
+    out = {}
+    for f in message.DESCRIPTOR.fields:
+        value = getattr(message, f.name)
+        if f.message_type is not None and f.message_type.full_name in TIME_TYPES:
+
+            def convert(v):
+                return {"sec": v.seconds, "nsec": v.nanos}
+        elif f.message_type is not None:
+            convert = plain
+        else:
+
+            def convert(v):
+                return v
+
+        out[f.name] = [convert(v) for v in value] if f.is_repeated else convert(value)
+    return out
+
+
+def file_descriptor(schema) -> Descriptor:
+    """The message type a protobuf MCAP schema (a FileDescriptorSet) defines."""
+    pool = DescriptorPool()
+    for proto in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+        pool.Add(proto)
+    return pool.FindMessageTypeByName(schema.name)
+
+
+def descriptor_problems(written: Descriptor, published: Descriptor, where: str) -> list[str]:
+    """Where a written message type differs from Foxglove's: a field missing or added, another
+    number, type or label (nested types compared alike)."""
+    ours, theirs = written.fields_by_name, published.fields_by_name
+    problems = [f"{where}: no field {n!r} upstream" for n in sorted(set(ours) - set(theirs))]
+    problems += [f"{where}: upstream field {n!r} missing" for n in sorted(set(theirs) - set(ours))]
+    for name in sorted(set(ours) & set(theirs)):
+        a, b, at = ours[name], theirs[name], f"{where}.{name}"
+        if (a.number, a.type, a.is_repeated) != (b.number, b.type, b.is_repeated):
+            problems.append(f"{at}: number, type or label differs from upstream")
+        elif a.message_type is not None and a.message_type.full_name not in TIME_TYPES:
+            problems += descriptor_problems(a.message_type, b.message_type, at)
+    return problems
+
 
 def read_export(path):
-    """topic → (schema name, schema, [(log_time, message dict)]), and the channel encodings."""
-    topics: dict[str, tuple[str, dict, list]] = {}
-    encodings = set()
+    """topic → (schema name, encoding, [(log_time, message as plain data)]), the schemas'
+    problems against Foxglove's definitions."""
+    topics: dict[str, tuple[str, str, list]] = {}
+    problems: list[str] = []
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
-            encodings.add((channel.message_encoding, schema.encoding))
-            entry = topics.setdefault(channel.topic, (schema.name, json.loads(schema.data), []))
-            entry[2].append((message.log_time, json.loads(message.data)))
-    return topics, encodings
+            if channel.topic not in topics:
+                topics[channel.topic] = (schema.name, channel.message_encoding, [])
+                if channel.message_encoding == "protobuf":
+                    written = file_descriptor(schema)
+                    problems += descriptor_problems(written, upstream(schema.name), schema.name)
+            if channel.message_encoding == "protobuf":
+                decoded = plain(upstream_class(schema.name).FromString(message.data))
+            else:
+                decoded = json.loads(message.data)
+            topics[channel.topic][2].append((message.log_time, decoded))
+    return topics, problems
 
 
 @pytest.fixture(scope="module")
@@ -62,171 +131,41 @@ def exported(tmp_path_factory):
     return record, counts, out, summary
 
 
-def test_every_message_is_json_and_valid_against_its_channel_schema(exported):
+def test_foxglove_topics_are_foxglove_s_types_and_the_rest_json_valid_against_its_schema(exported):
     _, _, out, summary = exported
-    topics, encodings = read_export(out)
-    assert encodings == {("json", "jsonschema")}
+    topics, problems = read_export(out)
+    assert problems == []  # the written schemas are Foxglove's published definitions
     for topic, name in FOXGLOVE_TOPICS.items():
-        assert topics[topic][0] == name
-    for topic, (name, schema, messages) in topics.items():
-        if name.startswith("foxglove."):
-            assert schema == SCHEMAS[name]  # the published definition, as written down
-        else:
+        assert topics[topic][:2] == (name, "protobuf")
+    with open(out, "rb") as f:
+        schemas = {c.topic: f_schema for f_schema, c, _ in make_reader(f).iter_messages()}
+    for topic, (name, encoding, messages) in topics.items():
+        if not name.startswith("foxglove."):
+            assert encoding == "json"
+            schema = json.loads(schemas[topic].data)
             assert schema == MESSAGE_TYPES[name].json_schema()
-        validator = jsonschema.Draft202012Validator(schema)
-        for _, message in messages:
-            validator.validate(message)
-        assert summary.topics[topic] == (name, len(messages))
-
-
-# --- against Foxglove's own definitions ----------------------------------------------------
-#
-# No PyPI package ships Foxglove's JSON schemas (foxglove-sdk carries protobuf descriptors
-# only); foxglove-schemas-protobuf ships the same message definitions as protobuf, generated by
-# Foxglove from the one source its JSON schemas come from. Their JSON form: field names as in
-# the .proto, time and duration as {sec, nsec}, bytes as base64, enums as their numbers.
-
-TIME_TYPES = {"google.protobuf.Timestamp", "google.protobuf.Duration"}
-JSON_TYPE = {
-    FieldDescriptor.TYPE_DOUBLE: "number",
-    FieldDescriptor.TYPE_FLOAT: "number",
-    FieldDescriptor.TYPE_BOOL: "boolean",
-    FieldDescriptor.TYPE_STRING: "string",
-    FieldDescriptor.TYPE_BYTES: "string",
-    FieldDescriptor.TYPE_ENUM: "integer",
-    **dict.fromkeys(
-        (
-            FieldDescriptor.TYPE_INT32,
-            FieldDescriptor.TYPE_INT64,
-            FieldDescriptor.TYPE_UINT32,
-            FieldDescriptor.TYPE_UINT64,
-            FieldDescriptor.TYPE_FIXED32,
-            FieldDescriptor.TYPE_FIXED64,
-        ),
-        "integer",
-    ),
-}
-
-
-def upstream(name: str) -> Descriptor:
-    """Foxglove's published definition of ``foxglove.<Name>``."""
-    short = name.removeprefix("foxglove.")
-    return getattr(
-        importlib.import_module(f"foxglove_schemas_protobuf.{short}_pb2"), short
-    ).DESCRIPTOR
-
-
-def schema_problems(schema: dict, descriptor: Descriptor, where: str) -> list[str]:
-    """Where the project's JSON schema of a type differs from Foxglove's definition: a field
-    missing or added, another JSON type, a scalar where a list is published."""
-    fields = descriptor.fields_by_name
-    properties = schema["properties"]
-    problems = [f"{where}: no field {n!r} upstream" for n in set(properties) - set(fields)]
-    problems += [f"{where}: upstream field {n!r} missing" for n in set(fields) - set(properties)]
-    for name in set(properties) & set(fields):
-        field, prop, at = fields[name], properties[name], f"{where}.{name}"
-        if field.is_repeated:
-            if prop.get("type") != "array":
-                problems.append(f"{at}: upstream a list, here {prop.get('type')}")
-                continue
-            if prop.get("maxItems") == 0:
-                continue  # a list the export keeps empty (foxglove_schemas' docstring)
-            prop = prop["items"]
-        if field.type == FieldDescriptor.TYPE_ENUM:  # JSON: a oneOf of the named numbers
-            published = {(v.name, v.number) for v in field.enum_type.values}
-            if {(c["title"], c["const"]) for c in prop.get("oneOf", [])} != published:
-                problems.append(f"{at}: upstream the enum {sorted(published)}")
-        elif field.type != FieldDescriptor.TYPE_MESSAGE:
-            if prop.get("type") != JSON_TYPE[field.type]:
-                problems.append(f"{at}: upstream {JSON_TYPE[field.type]}, here {prop.get('type')}")
-        elif field.message_type.full_name in TIME_TYPES:
-            if set(prop.get("properties", {})) != {"sec", "nsec"}:
-                problems.append(f"{at}: upstream a time or duration")
-        else:
-            problems += schema_problems(prop, field.message_type, at)
-    return problems
-
-
-def message_problems(value, descriptor: Descriptor, where: str) -> list[str]:
-    """Where an exported message does not read as Foxglove's definition: unknown fields,
-    values of another type, enum numbers that are not defined, bytes that are not base64."""
-    if not isinstance(value, dict):
-        return [f"{where}: not an object"]
-    problems = []
-    for name, item in value.items():
-        field = descriptor.fields_by_name.get(name)
-        if field is None:
-            problems.append(f"{where}.{name}: no such field in {descriptor.full_name}")
-            continue
-        if field.is_repeated and not isinstance(item, list):
-            problems.append(f"{where}.{name}: not a list")
-            continue
-        for k, x in enumerate(item if field.is_repeated else [item]):
-            problems += _value_problems(x, field, f"{where}.{name}[{k}]")
-    return problems
-
-
-def _value_problems(x, field: FieldDescriptor, where: str) -> list[str]:
-    if field.type == FieldDescriptor.TYPE_MESSAGE:
-        if field.message_type.full_name not in TIME_TYPES:
-            return message_problems(x, field.message_type, where)
-        ok = isinstance(x, dict) and set(x) <= {"sec", "nsec"}
-        ok = ok and all(isinstance(v, int) and not isinstance(v, bool) for v in x.values())
-        return [] if ok else [f"{where}: not a time {{sec, nsec}}"]
-    kind = JSON_TYPE[field.type]
-    is_number = isinstance(x, (int, float)) and not isinstance(x, bool)
-    ok = {
-        "number": is_number and math.isfinite(x),
-        "integer": isinstance(x, int) and not isinstance(x, bool),
-        "boolean": isinstance(x, bool),
-        "string": isinstance(x, str),
-    }[kind]
-    if ok and field.type == FieldDescriptor.TYPE_ENUM:
-        ok = x in field.enum_type.values_by_number
-    if ok and field.type == FieldDescriptor.TYPE_BYTES:
-        try:
-            base64.b64decode(x, validate=True)
-        except ValueError:
-            ok = False
-    return [] if ok else [f"{where}: {x!r} is not a valid {kind} for {field.full_name}"]
-
-
-def test_the_schemas_are_foxglove_s_own_definitions():
-    """Every Foxglove schema the export writes has upstream's fields with upstream's types."""
-    problems = []
-    for name, schema in SCHEMAS.items():
-        problems += schema_problems(schema, upstream(name), name)
-    assert problems == []
-
-
-def test_every_exported_message_reads_as_foxglove_s_definition(exported):
-    _, _, out, summary = exported
-    topics, _ = read_export(out)
-    checked = 0
-    for topic, (name, _, messages) in topics.items():
-        if name.startswith("foxglove."):
+            validator = jsonschema.Draft202012Validator(schema)
             for _, message in messages:
-                assert message_problems(message, upstream(name), topic) == []
-                checked += 1
+                validator.validate(message)
+        assert summary.topics[topic] == (name, len(messages))
     written = sum(n for name, n in summary.topics.values() if name.startswith("foxglove."))
-    assert checked == written > 800 and set(FOXGLOVE_TOPICS) <= set(topics)
+    assert written > 800
 
 
-def test_the_upstream_check_finds_what_foxglove_would_not_read():
-    image = upstream("foxglove.RawImage")
-    good = {"timestamp": {"sec": 1, "nsec": 2}, "frame_id": "left_eye", "width": 2, "data": ""}
-    assert message_problems(good, image, "image") == []
-    assert message_problems({**good, "frameId": "x"}, image, "image") == [
-        "image.frameId: no such field in foxglove.RawImage"
-    ]
-    assert message_problems({**good, "width": 2.5}, image, "image") != []
-    assert message_problems({**good, "data": "not base64!"}, image, "image") != []
-    update = upstream("foxglove.SceneUpdate")
-    assert message_problems({"deletions": [{"type": 7}]}, update, "u") != []  # no such enum
-    renamed = {**SCHEMAS["foxglove.RawImage"]}
-    renamed["properties"] = {**renamed["properties"], "frameId": renamed["properties"]["frame_id"]}
-    del renamed["properties"]["frame_id"]
-    assert sorted(schema_problems(renamed, image, "RawImage")) == [
+def test_the_upstream_check_finds_a_field_foxglove_does_not_have():
+    image = descriptor_pb2.FileDescriptorProto()
+    upstream("foxglove.RawImage").file.CopyToProto(image)
+    for field in image.message_type[0].field:
+        if field.name == "frame_id":
+            field.name = "frameId"
+    pool = DescriptorPool()
+    for dependency in upstream("foxglove.RawImage").file.dependencies:
+        proto = descriptor_pb2.FileDescriptorProto()
+        dependency.CopyToProto(proto)
+        pool.Add(proto)
+    pool.Add(image)
+    renamed = pool.FindMessageTypeByName("foxglove.RawImage")
+    assert descriptor_problems(renamed, upstream("foxglove.RawImage"), "RawImage") == [
         "RawImage: no field 'frameId' upstream",
         "RawImage: upstream field 'frame_id' missing",
     ]
@@ -257,7 +196,7 @@ def test_messages_are_stamped_with_sim_time_and_images_keep_their_pixels(exporte
         assert log_time == round(image.t * 1e9)
         stamp = exported_image["timestamp"]
         assert stamp["sec"] * 10**9 + stamp["nsec"] == log_time
-        assert base64.b64decode(exported_image["data"]) == image.data
+        assert exported_image["data"] == image.data
         assert exported_image["frame_id"] == "left_eye" and exported_image["step"] == 960
     _, calibration = topics["icubSim/cam/left/calibration"][2][0]
     assert calibration["K"] == recorded[0].K
@@ -350,33 +289,18 @@ def test_markers_follow_what_was_seen_and_delete_what_was_not(tmp_path):
     }
 
 
-def test_the_schemas_reject_what_foxglove_would_not_read(tmp_path):
+def test_a_message_before_sim_time_zero_is_left_out_and_counted(tmp_path):
+    """MCAP and Foxglove times are unsigned: a negative sim time cannot be exported."""
+    record = tmp_path / "early.mcap"
+    writer = RecordWriter(record)
     image = Image(0.5, 0, "left_eye", 2, 1, "rgb8", bytes(6), [1.0, 0, 1, 0, 1, 1, 0, 0, 1])
-    good = foxglove.raw_image(image, "left_eye")
-    validator = jsonschema.Draft202012Validator(SCHEMAS["foxglove.RawImage"])
-    validator.validate(good)
-    for broken in (
-        {k: v for k, v in good.items() if k != "step"},
-        {**good, "width": -1},
-        {**good, "timestamp": {"sec": 0, "nsec": 10**9}},
-        {**good, "data": [0, 0, 0]},
-    ):
-        assert not validator.is_valid(broken)
-    entity = foxglove.sphere("x", 0.0, [0, 0, 0], "target")
-    scene = jsonschema.Draft202012Validator(SCHEMAS["foxglove.SceneUpdate"])
-    scene.validate({"deletions": [], "entities": [entity]})
-    assert not scene.is_valid({"deletions": [], "entities": [{**entity, "texts": None}]})
-    assert not scene.is_valid({"entities": [entity]})
-    with open(tmp_path / "x.mcap", "wb") as f:
-        writer = Writer(f)
-        writer.start()
-        fox = foxglove.FoxgloveWriter(writer, nominal_model())
-        with pytest.raises(
-            ValueError, match=r"cam: exported message is not a valid foxglove\.RawImage"
-        ):
-            fox.write(
-                "cam", "foxglove.RawImage", SCHEMAS["foxglove.RawImage"], 0.0, {**good, "step": "x"}
-            )
+    writer.write("icubSim/cam/left", T0, image.encode())
+    early = Image(-0.5, 1, "left_eye", 2, 1, "rgb8", bytes(6), [1.0, 0, 1, 0, 1, 1, 0, 0, 1])
+    writer.write("icubSim/cam/left", T0 + 1, early.encode())
+    writer.close()
+    summary = foxglove.export_foxglove([record], tmp_path / "early.foxglove.mcap")
+    assert summary.topics["icubSim/cam/left"] == ("foxglove.RawImage", 1)
+    assert summary.left_out == {"icubSim/cam/left: negative sim time": 1}
 
 
 def test_cli_needs_the_format_and_another_output(exported, tmp_path, capsys):

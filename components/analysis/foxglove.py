@@ -1,18 +1,20 @@
 """``aicub export FILE… --foxglove -o OUT.mcap``: a record rewritten so that Foxglove opens it.
 
 The native record is msgpack, which Foxglove does not decode. The export writes a new MCAP
-file, JSON-encoded (``message_encoding = "json"``, ``jsonschema`` schemas), every message
-validated against its channel's schema before it is written:
+file with Foxglove's own SDK (``foxglove-sdk``: its message types, protobuf-encoded with their
+schemas, and its MCAP writer); ``aicub view --foxglove`` serves the same channels live over
+Foxglove's WebSocket protocol (:class:`FoxgloveChannels` logs into a ``foxglove.Context``,
+which either sink reads):
 
 - ``<robot>/cam/<eye>`` → the same topic as ``foxglove.RawImage`` and ``<key>/calibration``
   as ``foxglove.CameraCalibration``;
 - ``<robot>/<part>/state`` → the same topic as ``foxglove.JointStates`` (joint ids
   ``part/joint``); all parts' states of one tick → ``tf`` as ``foxglove.FrameTransforms``;
 - ``<robot>/world/truth``, ``vision/<what>``, ``controllers/<c>/belief`` and ``…/target`` →
-  the same topic with their own protocol schema (so Foxglove's plot panel reads every field),
-  and ``markers/truth``, ``markers/vision``, ``markers/controllers/<c>`` as
+  the same topic as JSON with their own protocol schema (so Foxglove's plot panel reads every
+  field), and ``markers/truth``, ``markers/vision``, ``markers/controllers/<c>`` as
   ``foxglove.SceneUpdate``;
-- any other typed key → the same topic with its protocol schema.
+- any other typed key → the same topic, JSON, with its protocol schema.
 
 Frames (``tf``): ``root`` (iKin's root frame: x backward, y right, z up) → ``right_palm``,
 ``left_palm`` (the arm chains' end frames) and ``left_eye``, ``right_eye`` (the camera frames:
@@ -23,7 +25,7 @@ their eye's frame and a calibration, so Foxglove's image panel can overlay the 3
 Markers (spheres, root frame): the true hands and object, the stereo-seen hand and object
 (deleted while not seen), each 3-D controller's predicted hand g_v(μ) and target ρ.
 
-Time: every exported message is stamped (log, publish and ``timestamp`` fields) with its own
+Time: every exported message is stamped (log time and ``timestamp`` fields) with its own
 simulation time ``t``, so the Foxglove timeline reads in sim seconds like the plots. A record
 spanning a simulator restart (``t`` going back) overlaps on that timeline. Liveliness events
 and keys without a message type carry no sim time and are left out (counted).
@@ -32,7 +34,6 @@ and keys without a message type carry no sim time and are left out (counted).
 from __future__ import annotations
 
 import argparse
-import base64
 import json
 import logging
 from collections.abc import Sequence
@@ -41,12 +42,12 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
-import jsonschema
+import foxglove
 import numpy as np
-from mcap.writer import CompressionType, Writer
+from foxglove import channels as fc
+from foxglove import messages as fm
 from scipy.spatial.transform import Rotation
 
-from components.analysis.foxglove_schemas import SCHEMAS
 from components.records import failure
 from components.records.layout import decode_payload
 from components.records.reader import RawMessage, Recording
@@ -68,7 +69,6 @@ log = logging.getLogger("aicub.analysis")
 ROOT_FRAME = "root"
 TF_TOPIC = "tf"
 MARKER_PREFIX = "markers"
-JSON_ENCODING = "json"
 #: Sphere colours (r, g, b, a in 0…1) and diameters (m).
 SPHERES: dict[str, tuple[tuple[float, float, float, float], float]] = {
     "truth_hand": ((1.0, 0.85, 0.0, 0.5), 0.03),
@@ -78,73 +78,80 @@ SPHERES: dict[str, tuple[tuple[float, float, float, float], float]] = {
     "predicted": ((1.0, 0.0, 0.0, 1.0), 0.02),
     "target": ((1.0, 0.0, 1.0, 1.0), 0.015),
 }
+#: Foxglove message type → its channel type in the SDK.
+CHANNELS = {
+    fm.RawImage: fc.RawImageChannel,
+    fm.CameraCalibration: fc.CameraCalibrationChannel,
+    fm.JointStates: fc.JointStatesChannel,
+    fm.FrameTransforms: fc.FrameTransformsChannel,
+    fm.SceneUpdate: fc.SceneUpdateChannel,
+}
 
 
 # --- Foxglove messages (pure) ----------------------------------------------------------------
 
 
-def stamp(t: float) -> dict[str, int]:
+def stamp(t: float) -> fm.Timestamp:
     """Foxglove ``time`` of a sim time ``t`` ≥ 0 (s)."""
     sec, nsec = divmod(round(t * 1e9), 10**9)
-    return {"sec": sec, "nsec": nsec}
+    return fm.Timestamp(sec=sec, nsec=nsec)
 
 
-def raw_image(image: Image, frame_id: str) -> dict[str, Any]:
-    return {
-        "timestamp": stamp(image.t),
-        "frame_id": frame_id,
-        "width": image.width,
-        "height": image.height,
-        "encoding": image.encoding,
-        "step": image.width * 3,
-        "data": base64.b64encode(image.data).decode("ascii"),
-    }
+def raw_image(image: Image, frame_id: str) -> fm.RawImage:
+    return fm.RawImage(
+        timestamp=stamp(image.t),
+        frame_id=frame_id,
+        width=image.width,
+        height=image.height,
+        encoding=image.encoding,
+        step=image.width * 3,
+        data=image.data,
+    )
 
 
-def camera_calibration(image: Image, frame_id: str) -> dict[str, Any]:
+def camera_calibration(image: Image, frame_id: str) -> fm.CameraCalibration:
     """The pinhole of an image: K as sent, P = [K | 0], no rectification (R = I)."""
     k = [float(x) for x in image.K]
-    return {
-        "timestamp": stamp(image.t),
-        "frame_id": frame_id,
-        "width": image.width,
-        "height": image.height,
-        "distortion_model": "plumb_bob",
-        "D": [float(x) for x in image.D] if image.D else [0.0] * 5,
-        "K": k,
-        "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        "P": [*k[0:3], 0.0, *k[3:6], 0.0, *k[6:9], 0.0],
-    }
+    return fm.CameraCalibration(
+        timestamp=stamp(image.t),
+        frame_id=frame_id,
+        width=image.width,
+        height=image.height,
+        distortion_model="plumb_bob",
+        D=[float(x) for x in image.D] if image.D else [0.0] * 5,
+        K=k,
+        R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        P=[*k[0:3], 0.0, *k[3:6], 0.0, *k[6:9], 0.0],
+    )
 
 
-def joint_states(state: JointState, part: str) -> dict[str, Any]:
-    joints = []
-    for i, name in enumerate(state.names):
-        joint = {
-            "name": joint_id(part, name),
-            "position": state.position[i],
-            "velocity": state.velocity[i],
-        }
-        if state.effort is not None:
-            joint["effort"] = state.effort[i]
-        joints.append(joint)
-    return {"timestamp": stamp(state.t), "joints": joints}
+def joint_states(state: JointState, part: str) -> fm.JointStates:
+    joints = [
+        fm.JointState(
+            name=joint_id(part, name),
+            position=state.position[i],
+            velocity=state.velocity[i],
+            effort=None if state.effort is None else state.effort[i],
+        )
+        for i, name in enumerate(state.names)
+    ]
+    return fm.JointStates(timestamp=stamp(state.t), joints=joints)
 
 
-def transform(t: float, parent: str, child: str, pose: np.ndarray) -> dict[str, Any]:
+def transform(t: float, parent: str, child: str, pose: np.ndarray) -> fm.FrameTransform:
     """A FrameTransform of a 4×4 pose of ``child`` in ``parent`` (p_parent = R p_child + o)."""
-    x, y, z, w = Rotation.from_matrix(pose[:3, :3]).as_quat()
+    x, y, z, w = (float(v) for v in Rotation.from_matrix(pose[:3, :3]).as_quat())
     tx, ty, tz = (float(v) for v in pose[:3, 3])
-    return {
-        "timestamp": stamp(t),
-        "parent_frame_id": parent,
-        "child_frame_id": child,
-        "translation": {"x": tx, "y": ty, "z": tz},
-        "rotation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)},
-    }
+    return fm.FrameTransform(
+        timestamp=stamp(t),
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=fm.Vector3(x=tx, y=ty, z=tz),
+        rotation=fm.Quaternion(x=x, y=y, z=z, w=w),
+    )
 
 
-def robot_frames(t: float, q: dict[str, float], model: ICubModel) -> dict[str, Any]:
+def robot_frames(t: float, q: dict[str, float], model: ICubModel) -> fm.FrameTransforms:
     """root → palms and eye cameras at joints ``q`` (rad)."""
     poses = {
         "right_palm": model.palm_pose("right", q),
@@ -152,45 +159,38 @@ def robot_frames(t: float, q: dict[str, float], model: ICubModel) -> dict[str, A
         "left_eye": model.camera_pose("left", q),
         "right_eye": model.camera_pose("right", q),
     }
-    return {"transforms": [transform(t, ROOT_FRAME, child, p) for child, p in poses.items()]}
+    return fm.FrameTransforms(
+        transforms=[transform(t, ROOT_FRAME, child, p) for child, p in poses.items()]
+    )
 
 
-def sphere(entity_id: str, t: float, position: Sequence[float], style: str) -> dict[str, Any]:
+def sphere(entity_id: str, t: float, position: Sequence[float], style: str) -> fm.SceneEntity:
     """A SceneEntity of one sphere in the root frame, kept until replaced."""
     (r, g, b, a), diameter = SPHERES[style]
     x, y, z = (float(v) for v in position)
-    return {
-        "timestamp": stamp(t),
-        "frame_id": ROOT_FRAME,
-        "id": entity_id,
-        "lifetime": {"sec": 0, "nsec": 0},
-        "frame_locked": False,
-        "metadata": [],
-        "arrows": [],
-        "cubes": [],
-        "spheres": [
-            {
-                "pose": {
-                    "position": {"x": x, "y": y, "z": z},
-                    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
-                },
-                "size": {"x": diameter, "y": diameter, "z": diameter},
-                "color": {"r": r, "g": g, "b": b, "a": a},
-            }
-        ],
-        "cylinders": [],
-        "lines": [],
-        "triangles": [],
-        "texts": [],
-        "models": [],
-    }
+    primitive = fm.SpherePrimitive(
+        pose=fm.Pose(
+            position=fm.Vector3(x=x, y=y, z=z), orientation=fm.Quaternion(x=0, y=0, z=0, w=1)
+        ),
+        size=fm.Vector3(x=diameter, y=diameter, z=diameter),
+        color=fm.Color(r=r, g=g, b=b, a=a),
+    )
+    return fm.SceneEntity(
+        timestamp=stamp(t),
+        frame_id=ROOT_FRAME,
+        id=entity_id,
+        lifetime=fm.Duration(sec=0, nsec=0),
+        spheres=[primitive],
+    )
 
 
-def deletion(entity_id: str, t: float) -> dict[str, Any]:
-    return {"timestamp": stamp(t), "type": 0, "id": entity_id}
+def deletion(entity_id: str, t: float) -> fm.SceneEntityDeletion:
+    return fm.SceneEntityDeletion(
+        timestamp=stamp(t), type=fm.SceneEntityDeletionType.MatchingId, id=entity_id
+    )
 
 
-def scene_update(t: float, points: dict[str, tuple[Sequence[float] | None, str]]) -> dict:
+def scene_update(t: float, points: dict[str, tuple[Sequence[float] | None, str]]) -> fm.SceneUpdate:
     """Entity id → (root-frame point or None, style): spheres where known, deletions else."""
     entities, deletions = [], []
     for entity_id, (point, style) in points.items():
@@ -198,10 +198,10 @@ def scene_update(t: float, points: dict[str, tuple[Sequence[float] | None, str]]
             deletions.append(deletion(entity_id, t))
         else:
             entities.append(sphere(entity_id, t, point[:3], style))
-    return {"deletions": deletions, "entities": entities}
+    return fm.SceneUpdate(deletions=deletions, entities=entities)
 
 
-def markers(key: str, message: Message) -> tuple[str, dict[str, Any]] | None:
+def markers(key: str, message: Message) -> tuple[str, fm.SceneUpdate] | None:
     """(topic, SceneUpdate) for a message that places something in the scene, else None."""
     if isinstance(message, WorldTruth):
         points = {
@@ -236,7 +236,7 @@ def protocol_json(message: Message) -> dict[str, Any]:
     return {"v": message.version, **message.to_dict()}
 
 
-# --- the export ------------------------------------------------------------------------------
+# --- the channels ----------------------------------------------------------------------------
 
 
 @dataclass
@@ -247,48 +247,45 @@ class ExportSummary:
     left_out: dict[str, int] = field(default_factory=dict)
 
 
-class FoxgloveWriter:
-    """Converts decoded record messages and writes them, validated, into an MCAP writer."""
+class FoxgloveChannels:
+    """Converts decoded bus messages and logs them on Foxglove channels of one context (an
+    MCAP file, a WebSocket server, or both, read it)."""
 
-    def __init__(self, writer: Writer, model: ICubModel) -> None:
-        self.writer = writer
+    def __init__(self, context: foxglove.Context, model: ICubModel) -> None:
+        self.context = context
         self.model = model
         self.summary = ExportSummary()
-        self._schemas: dict[str, int] = {}
-        self._validators: dict[str, jsonschema.Draft202012Validator] = {}
-        self._channels: dict[str, tuple[int, str]] = {}
+        self._channels: dict[str, Any] = {}
         self._q: dict[str, float] = {}
         self._tick: float | None = None  # sim time of the states not yet turned into frames
 
-    def _schema_id(self, name: str, schema: dict[str, Any]) -> int:
-        if name not in self._schemas:
-            self._schemas[name] = self.writer.register_schema(
-                name, "jsonschema", json.dumps(schema).encode()
-            )
-            self._validators[name] = jsonschema.Draft202012Validator(schema)
-        return self._schemas[name]
+    def _channel(self, topic: str, message: object) -> Any:
+        channel = self._channels.get(topic)
+        if channel is None:
+            if isinstance(message, Message):
+                schema = type(message).json_schema()
+                channel = foxglove.Channel(topic, schema=schema, context=self.context)
+            else:
+                channel = CHANNELS[type(message)](topic, context=self.context)
+            self._channels[topic] = channel
+        return channel
 
-    def write(self, topic: str, schema_name: str, schema: dict[str, Any], t: float, obj) -> None:
-        """Validate ``obj`` against ``schema`` and write it on ``topic`` at sim time ``t``."""
-        if topic not in self._channels:
-            channel = self.writer.register_channel(
-                topic, JSON_ENCODING, self._schema_id(schema_name, schema)
-            )
-            self._channels[topic] = (channel, schema_name)
-        channel, name = self._channels[topic]
-        error = jsonschema.exceptions.best_match(self._validators[name].iter_errors(obj))
-        if error is not None:
-            raise ValueError(f"{topic}: exported message is not a valid {name}: {error.message}")
-        ns = round(t * 1e9)
-        self.writer.add_message(channel, ns, json.dumps(obj, allow_nan=False).encode(), ns)
+    def log(self, topic: str, t: float, message: Any) -> None:
+        """Log a Foxglove message, or a protocol message as JSON, on ``topic`` at sim time
+        ``t``."""
+        channel = self._channel(topic, message)
+        if isinstance(message, Message):
+            name = type(message).__name__
+            payload = json.dumps(protocol_json(message), allow_nan=False).encode()
+            channel.log(payload, log_time=round(t * 1e9))
+        else:
+            name = f"foxglove.{type(message).__name__}"
+            channel.log(message, log_time=round(t * 1e9))
         _, count = self.summary.topics.get(topic, (name, 0))
         self.summary.topics[topic] = (name, count + 1)
 
-    def _foxglove(self, topic: str, name: str, t: float, obj: dict[str, Any]) -> None:
-        self.write(topic, name, SCHEMAS[name], t, obj)
-
     def add_recorded(self, raw: RawMessage) -> None:
-        """Decode and export one recorded message (or count it as left out)."""
+        """Decode and log one recorded message (or count it as left out)."""
         if raw.schema not in MESSAGE_TYPES:
             self._leave_out(f"{raw.key}: no message type, so no sim time")
             return
@@ -298,52 +295,50 @@ class FoxgloveWriter:
             log.warning("%s at %d: undecodable payload left out: %s", raw.key, raw.log_time, exc)
             self._leave_out(f"{raw.key}: undecodable payload")
             return
-        if not message.t >= 0:  # MCAP and Foxglove times are unsigned
-            self._leave_out(f"{raw.key}: negative sim time")
-            return
         self.add(raw.key, message)
 
     def add(self, key: str, message: Message) -> None:
-        """Export one decoded record message."""
-        if isinstance(message, JointState):
+        """Log one decoded message."""
+        if not message.t >= 0:  # MCAP and Foxglove times are unsigned
+            self._leave_out(f"{key}: negative sim time")
+        elif isinstance(message, JointState):
             self._state(key, message)
         elif isinstance(message, Image):
             frame = f"{key.rsplit('/', 1)[-1]}_eye"
-            self._foxglove(key, "foxglove.RawImage", message.t, raw_image(message, frame))
-            calibration = camera_calibration(message, frame)
-            self._foxglove(
-                f"{key}/calibration", "foxglove.CameraCalibration", message.t, calibration
-            )
+            self.log(key, message.t, raw_image(message, frame))
+            self.log(f"{key}/calibration", message.t, camera_calibration(message, frame))
         else:
-            schema = type(message).json_schema()
-            self.write(key, type(message).__name__, schema, message.t, protocol_json(message))
+            self.log(key, message.t, message)
             scene = markers(key, message)
             if scene is not None:
-                self._foxglove(scene[0], "foxglove.SceneUpdate", message.t, scene[1])
+                self.log(scene[0], message.t, scene[1])
 
     def _state(self, key: str, state: JointState) -> None:
         part = key.split("/")[-2]
         if self._tick is not None and state.t != self._tick:
-            self._frames()
-        self._foxglove(key, "foxglove.JointStates", state.t, joint_states(state, part))
+            self.frames()
+        self.log(key, state.t, joint_states(state, part))
         self._q.update(
             {joint_id(part, n): p for n, p in zip(state.names, state.position, strict=True)}
         )
         self._tick = state.t
 
-    def _frames(self) -> None:
+    def frames(self) -> None:
+        """Log the frames of the states seen since the last ones (once a tick is complete)."""
         if self._tick is not None:
-            frames = robot_frames(self._tick, self._q, self.model)
-            self._foxglove(TF_TOPIC, "foxglove.FrameTransforms", self._tick, frames)
+            self.log(TF_TOPIC, self._tick, robot_frames(self._tick, self._q, self.model))
             self._tick = None
 
     def _leave_out(self, why: str) -> None:
         self.summary.left_out[why] = self.summary.left_out.get(why, 0) + 1
 
     def finish(self) -> ExportSummary:
-        """Write the frames of the last tick; returns what was written."""
-        self._frames()
+        """Log the frames of the last tick; returns what was logged."""
+        self.frames()
         return self.summary
+
+
+# --- the export ------------------------------------------------------------------------------
 
 
 def export_foxglove(
@@ -356,20 +351,19 @@ def export_foxglove(
     recordings = [Recording(p) for p in paths]
     output.parent.mkdir(parents=True, exist_ok=True)
     partial = output.with_name(output.name + ".part")
+    context = foxglove.Context()
     try:
-        with open(partial, "wb") as f:
-            writer = Writer(f, compression=CompressionType.ZSTD)
-            writer.start(library=f"aicub-export/{version('aicub')}")
+        with foxglove.open_mcap(partial, allow_overwrite=True, context=context) as writer:
             for recording in recordings:
                 for name, data in recording.metadata().items():
-                    writer.add_metadata(name, data)
-            writer.add_metadata("export", {"sources": " ".join(str(p) for p in paths)})
-            exporter = FoxgloveWriter(writer, model or nominal_model())
+                    writer.write_metadata(name, data)
+            sources = {"sources": " ".join(str(p) for p in paths), "aicub": version("aicub")}
+            writer.write_metadata("export", sources)
+            exporter = FoxgloveChannels(context, model or nominal_model())
             for recording in recordings:
                 for raw in recording.raw():
                     exporter.add_recorded(raw)
             summary = exporter.finish()
-            writer.finish()
     except BaseException:
         partial.unlink(missing_ok=True)
         raise
@@ -385,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("files", nargs="+", type=Path, help="MCAP record (a rotated run: all)")
     parser.add_argument(
-        "--foxglove", action="store_true", help="Foxglove's schemas, JSON (the only format)"
+        "--foxglove", action="store_true", help="Foxglove's schemas (the only format)"
     )
     parser.add_argument("-o", "--output", type=Path, required=True, help="MCAP file to write")
     args = parser.parse_args(argv)

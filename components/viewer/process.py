@@ -1,0 +1,311 @@
+"""``aicub view``: the robot live in a browser (rerun's web viewer), or a record, or Foxglove.
+
+- ``aicub view --connect EP --port PORT``: subscribes to the bus and serves the page at
+  ``http://127.0.0.1:PORT/`` (any address of the machine with ``--host 0.0.0.0``); it runs
+  until interrupted. The page sends the browser on to rerun's web viewer (its files on
+  PORT + 1) connected to the viewer's gRPC server (PORT + 2): open all three ports to view
+  it from another machine.
+- ``aicub view RECORD.mcap --port PORT``: the same from a record, its whole timeline
+  scrubbable; a record cut short (a killed recorder) is shown up to where it ends, with a note.
+- ``aicub view --foxglove --connect EP --foxglove-port PORT``: the bus over Foxglove's
+  WebSocket protocol (the channels of ``aicub export --foxglove``), for Foxglove or Lichtblick.
+
+Nothing here holds up the bus: zenoh's callbacks only hand the bytes to an :class:`Inbox`
+(images latest only), and one thread decodes, maps (``scene.py``) and logs. A message that
+does not decode is counted and skipped (its key named in a rate-limited log line); the
+counts are logged at exit with what was dropped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import http.server
+import logging
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+import zenoh
+
+from components.records.reader import Recording
+from components.viewer.inbox import Delivery, Inbox
+from components.viewer.scene import Frame, Note, Scene
+from protocols import keys
+from protocols.bus import Bus, BusOptions, Rejections
+from protocols.codec import Message, ProtocolError
+from protocols.component import Lifecycle, install_stop_signals, run_component, setup_logging
+
+log = logging.getLogger("aicub.view")
+
+DEFAULT_PORT = 9090
+DEFAULT_FOXGLOVE_PORT = 8765
+#: What the gRPC server keeps for a browser that connects late (oldest dropped beyond).
+LIVE_MEMORY = "256MB"
+RECORD_MEMORY = "4GiB"
+#: JPEG quality of the images sent to the browser (a raw 320×240 frame is 230 kB).
+JPEG_QUALITY = 85
+
+
+def subscriptions(robot: str) -> list[str]:
+    """Every key the viewer reads (each decoded by its type, ``keys.message_type_for``)."""
+    return [f"{robot}/**", "vision/*", "controllers/*/*", "experiments/*/events"]
+
+
+def is_image(key: str) -> bool:
+    return "/cam/" in key
+
+
+def decode(key: str, payload: bytes) -> Message | None:
+    """The message on ``key`` (None for a key without a message type, such as the clock's);
+    ProtocolError if it does not decode."""
+    message_type = keys.message_type_for(key)
+    return None if message_type is None else message_type.decode(payload)
+
+
+class Pipeline:
+    """Decode, map and show deliveries, one at a time, on the viewer's thread."""
+
+    def __init__(self, show: Callable[[Frame], None], rejections: Rejections) -> None:
+        self.scene = Scene()
+        self.show = show
+        self.rejections = rejections
+        self.shown = 0
+
+    def deliver(self, delivery: Delivery) -> Message | None:
+        try:
+            message = decode(delivery.key, delivery.payload)
+        except ProtocolError as exc:
+            self.rejections.reject(delivery.key, str(exc))
+            return None
+        if message is not None:
+            self.show(self.scene.draw(delivery.key, message, delivery.wall))
+            self.shown += 1
+        return message
+
+    def note(self, note: Note) -> None:
+        self.show(Frame(self.scene.last_t or 0.0, (note,)))
+
+
+# --- the page --------------------------------------------------------------------------------
+
+
+class _Landing(http.server.BaseHTTPRequestHandler):
+    """``/`` sends the browser to rerun's viewer, connected to the gRPC server, on the host
+    the browser asked for (so that the same page works from another machine)."""
+
+    viewer_port: int
+    grpc_port: int
+
+    def do_GET(self) -> None:
+        host = (self.headers.get("Host") or "127.0.0.1").rsplit(":", 1)[0]
+        source = quote(f"rerun+http://{host}:{self.grpc_port}/proxy", safe=":/")
+        self.send_response(302)
+        self.send_header("Location", f"http://{host}:{self.viewer_port}/?url={source}")
+        self.send_header("Content-Length", "0")
+        self.end_headers()
+
+    def log_message(self, *_args: Any) -> None:  # a browser's requests are not news
+        pass
+
+
+class PortInUseError(OSError):
+    """A port the viewer needs is taken; the message is the one line to print."""
+
+
+@contextlib.contextmanager
+def served(port: int, host: str, memory: str, live: bool) -> Iterator[Any]:
+    """A rerun recording stream served to browsers: the landing page on ``port``, the web
+    viewer on ``port + 1``, its gRPC data on ``port + 2`` (``live``: the newest data first
+    to a browser that connects late)."""
+    import rerun as rr
+
+    from components.viewer.rerun_sink import blueprint
+
+    handler = type("Landing", (_Landing,), {"viewer_port": port + 1, "grpc_port": port + 2})
+    try:
+        landing = http.server.ThreadingHTTPServer((host, port), handler)
+    except OSError as exc:
+        raise PortInUseError(f"port {port} on {host}: {exc.strerror}") from None
+    stream = rr.RecordingStream("aicub")
+    try:
+        try:
+            stream.serve_grpc(
+                grpc_port=port + 2,
+                default_blueprint=blueprint(),
+                server_memory_limit=memory,
+                newest_first=live,
+                cors_allow_origin=[f"http://*:{port + 1}"],
+            )
+            rr.serve_web_viewer(web_port=port + 1, open_browser=False)
+        except RuntimeError as exc:
+            raise PortInUseError(f"ports {port + 1}-{port + 2}: {exc}") from None
+        threading.Thread(target=landing.serve_forever, name="landing", daemon=True).start()
+        log.info("serving the view at http://%s:%d/", host, port)
+        yield stream
+    finally:
+        landing.shutdown()
+        landing.server_close()
+        stream.disconnect()
+
+
+def rerun_show(stream: Any) -> Callable[[Frame], None]:
+    from components.viewer.rerun_sink import RerunSink
+
+    return RerunSink(stream, JPEG_QUALITY).show
+
+
+# --- live ------------------------------------------------------------------------------------
+
+
+class TokenChanges:
+    """Liveliness tokens that came or went, from zenoh's callback to the viewer's thread."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._changes: list[tuple[str, bool]] = []
+
+    def put(self, sample: zenoh.Sample) -> None:
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            self._changes.append((str(sample.key_expr).rsplit("/", 1)[-1], alive))
+
+    def take(self) -> list[tuple[str, bool]]:
+        with self._lock:
+            taken, self._changes = self._changes, []
+        return taken
+
+
+def serve_live(bus: Bus, stop: Lifecycle, pipeline: Pipeline) -> Inbox:
+    """Subscribe, then draw what arrives until ``stop``; returns the inbox (its drop counts)."""
+    inbox = Inbox(is_image)
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        inbox.put(Delivery(str(sample.key_expr), sample.payload.to_bytes(), time.time()))
+
+    for expression in subscriptions(bus.robot):
+        bus.subscribe_raw(expression, on_sample)
+    tokens = TokenChanges()
+    token_subscriber = bus.session.liveliness().declare_subscriber(keys.ALIVE_ALL, tokens.put)
+    try:
+        stop.ready()
+        while not stop.is_set():
+            for delivery in inbox.take(0.1):
+                pipeline.deliver(delivery)
+            for component, alive in tokens.take():
+                pipeline.note(pipeline.scene.liveliness(component, alive))
+    finally:
+        token_subscriber.undeclare()
+    return inbox
+
+
+def run_live(options: BusOptions, show_factory: Callable[[], Any], name: str) -> int:
+    """Run the live view as component ``name`` until interrupted."""
+
+    def serve(bus: Bus, stop: Lifecycle) -> None:
+        with show_factory() as show:
+            pipeline = Pipeline(show, bus.rejections)
+            inbox = serve_live(bus, stop, pipeline)
+        log.info(
+            "shown %d messages; dropped (not drawn in time) %s; rejected %s",
+            pipeline.shown,
+            inbox.dropped or "none",
+            bus.rejections.snapshot() or "none",
+        )
+
+    return run_component(name, options, serve)
+
+
+# --- a record --------------------------------------------------------------------------------
+
+
+def show_record(recording: Recording, pipeline: Pipeline) -> None:
+    """Every message of the record, in order, at its sim time (wall: its log time)."""
+    for raw in recording.raw():
+        pipeline.deliver(Delivery(raw.key, raw.payload, raw.log_time / 1e9))
+    if not recording.closed_cleanly:
+        scan = recording.scan()
+        end = pipeline.scene.last_t or 0.0
+        why = scan.stopped or "no summary or chunk index"
+        pipeline.note(
+            Note("events/record", f"the record ends at {end:.2f} s: it was cut short ({why})")
+        )
+        log.warning("%s was not closed (%s): shown up to %.2f s", recording.path, why, end)
+
+
+# --- the command line ------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="aicub view", description=__doc__.split("\n\n")[0])
+    parser.add_argument("record", nargs="?", type=Path, help="an MCAP record to show instead")
+    parser.add_argument(
+        "--port", type=int, default=DEFAULT_PORT, help=f"the page's port ({DEFAULT_PORT})"
+    )
+    parser.add_argument("--host", default="127.0.0.1", help="address to serve on (127.0.0.1)")
+    parser.add_argument("--foxglove", action="store_true", help="serve Foxglove's protocol")
+    parser.add_argument(
+        "--foxglove-port",
+        type=int,
+        default=DEFAULT_FOXGLOVE_PORT,
+        help=f"Foxglove WebSocket port ({DEFAULT_FOXGLOVE_PORT})",
+    )
+    parser.add_argument("--name", default="view", help="component name (view)")
+    BusOptions.add_arguments(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    for option in ("port", "foxglove_port"):
+        if not 0 < getattr(args, option) < 65534:
+            parser.error(f"--{option.replace('_', '-')}: {getattr(args, option)} is not a port")
+    try:
+        if args.foxglove:
+            from components.viewer.foxglove_live import foxglove_server
+
+            if args.record is not None:
+                parser.error("--foxglove shows the bus; for a record use aicub export --foxglove")
+            return run_live(
+                BusOptions.from_args(args),
+                lambda: foxglove_server(args.foxglove_port, args.host),
+                args.name,
+            )
+        if args.record is not None:
+            return view_record(args.record, args.port, args.host)
+        return run_live(
+            BusOptions.from_args(args),
+            lambda: _rerun_live(args.port, args.host),
+            args.name,
+        )
+    except PortInUseError as exc:
+        print(f"aicub view: {exc}", file=sys.stderr)
+        return 1
+
+
+@contextlib.contextmanager
+def _rerun_live(port: int, host: str) -> Iterator[Callable[[Frame], None]]:
+    with served(port, host, LIVE_MEMORY, live=True) as stream:
+        yield rerun_show(stream)
+
+
+def view_record(path: Path, port: int, host: str) -> int:
+    setup_logging("view")
+    try:
+        recording = Recording(path)
+    except (OSError, ValueError) as exc:
+        print(f"aicub view: {exc}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    install_stop_signals(stop)
+    with served(port, host, RECORD_MEMORY, live=False) as stream:
+        pipeline = Pipeline(rerun_show(stream), Rejections())
+        show_record(recording, pipeline)
+        log.info("%s: %d messages shown; until interrupted", path, pipeline.shown)
+        stop.wait()
+    return 0
