@@ -1,7 +1,7 @@
 """What the reach deployment costs: CPU of every process per simulated second, and per unit of work.
 
     MUJOCO_GL=egl .venv/bin/python -m benchmarks.cost_bench [--seconds 30] [--clock realtime]
-        [--rtf 1] [--busy 0] [--profile DIR]
+        [--rtf 1] [--busy 0] [--profile DIR] [--view]
 
 Runs ``deploy/reach.toml``'s components (router, sim, vision, head, active inference arm,
 recorder) under ``aicub up`` (``experiments.stack.RunningStack``) and moves the object
@@ -23,6 +23,8 @@ goes (the experiment driver holds the world as ``aicub experiment`` does). ``--b
 N other processes spinning meanwhile (a loaded machine). ``--profile DIR`` samples every
 process with py-spy over the window (``--gil``: only the thread holding Python's lock, i.e.
 Python's own CPU), writes DIR/<process>.txt (collapsed stacks) and prints each profile's top.
+``--view`` adds the live view (``aicub view``, as ``aicub up … --view`` does) to the
+deployment, so that two runs, with and without, give what watching costs the robot.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from typing import Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from benchmarks.deployment_bench import reach_components
-from deploy.harness import cpu_seconds
+from deploy.harness import ComponentSpec, cpu_seconds, free_port
 from experiments.stack import RunningStack
 from protocols import keys
 from protocols.messages import Belief
@@ -133,15 +135,20 @@ def profile_top(path: Path, lines: int = 8) -> list[str]:
     return [f"{100 * n / total:5.1f}% {f}" for f, n in own.most_common(lines)] if total else []
 
 
+def components(args: argparse.Namespace) -> list[ComponentSpec]:
+    specs = reach_components(args.rtf)
+    if args.view:
+        specs.append(ComponentSpec("view", "view", ["--port", str(free_port())]))
+    return specs
+
+
 def run(args: argparse.Namespace) -> tuple[Counters, Counters, tuple[float, float]]:
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.busy)]
     load0 = os.getloadavg()[0]
     try:
         with (
             tempfile.TemporaryDirectory() as tmp,
-            RunningStack(
-                "cost", reach_components(args.rtf), Path(tmp), "cost", clock=args.clock
-            ) as stack,
+            RunningStack("cost", components(args), Path(tmp), "cost", clock=args.clock) as stack,
         ):
             ticks: collections.Counter[str] = collections.Counter()
             stack.subscribe(keys.belief("*"), Belief, lambda _k, b: ticks.update((b.controller,)))
@@ -243,6 +250,7 @@ def main() -> int:
     parser.add_argument("--rtf", default="1", help="the robot's real-time factor, or max")
     parser.add_argument("--busy", type=int, default=0, help="spinning processes meanwhile")
     parser.add_argument("--profile", metavar="DIR", help="py-spy every process into DIR")
+    parser.add_argument("--view", action="store_true", help="with the live view (aicub view)")
     args = parser.parse_args()
     if args.profile and not PY_SPY.exists():  # py-spy is not a project dependency
         parser.error(f"--profile needs py-spy beside {sys.executable}: pip install py-spy")

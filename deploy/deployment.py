@@ -110,6 +110,7 @@ COMPONENT_TOKENS: dict[str, str | None] = {
     CONTROL: None,
     "record": None,
     "replay": None,
+    "view": None,
 }
 
 
@@ -305,6 +306,14 @@ class Deployment:
     def with_router(self, **changes: Any) -> Deployment:
         """A copy with some router fields replaced (e.g. ``listen`` by ``aicub up --listen``)."""
         changed = replace(self, router=replace(self.router, **changes))
+        _check_security(changed)
+        return changed
+
+    def with_view(self, port: int) -> Deployment:
+        """A copy with the live view (``aicub view --port PORT``) as one more component, not
+        required (the robot runs on without it)."""
+        view = Component(name="view", command="view", args=("--port", str(port)), required=False)
+        changed = replace(self, components=(*self.components, view))
         _check_security(changed)
         return changed
 

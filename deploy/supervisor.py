@@ -47,6 +47,7 @@ from typing import Any
 import zenoh
 
 from components.control.node import SpecError, load_controller, parts_argument
+from components.viewer.process import DEFAULT_PORT as VIEW_PORT
 from deploy import security
 from deploy.arbiter import Arbiter
 from deploy.deployment import AICUB, CONTROL, Deployment, DeploymentError, load, resolve
@@ -527,12 +528,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs-dir", type=Path, default=Path("runs"), help="default: runs")
     parser.add_argument("--run-id", help="default: <date>-<time>-<deployment>")
     parser.add_argument("--quiet", action="store_true", help="do not echo the processes' output")
+    parser.add_argument(
+        "--view",
+        nargs="?",
+        type=int,
+        const=VIEW_PORT,
+        metavar="PORT",
+        help=f"also start the live view (aicub view) on PORT (default {VIEW_PORT})",
+    )
     args = parser.parse_args(argv)
     setup_logging("supervisor")
     try:
         deployment = load(resolve(args.file))
         if args.listen:
             deployment = deployment.with_router(listen=tuple(args.listen))
+        if args.view is not None:
+            deployment = deployment.with_view(args.view)
         check_controller_classes(deployment)
     except DeploymentError as exc:
         log.error("%s", exc)

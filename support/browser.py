@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import shutil
 import subprocess
 import tempfile
@@ -22,9 +23,12 @@ from websockets.sync.client import ClientConnection, connect
 
 from deploy.harness import free_port, wait_until
 
-import os
-
-FLAGS_GL = tuple(os.environ.get("AICUB_CHROMIUM_GL", "--disable-gpu --use-gl=angle --use-angle=swiftshader --enable-unsafe-swiftshader").split())
+FLAGS_GL = tuple(
+    os.environ.get(
+        "AICUB_CHROMIUM_GL",
+        "--disable-gpu --use-gl=angle --use-angle=swiftshader --enable-unsafe-swiftshader",
+    ).split()
+)
 FLAGS = (
     "--headless",
     "--no-sandbox",

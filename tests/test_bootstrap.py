@@ -43,6 +43,7 @@ class Machine:
         )
         stub(self.bin / "id", '[ "$1" = -u ] && echo "$FAKE_UID"\n')
         stub(self.bin / "apt-get", log)
+        stub(self.bin / "chromium", "")
         # The system python: ensurepip present or not; `-m venv DIR` makes a venv of stubs.
         stub(tmp / "venv_tool", log)
         stub(
@@ -65,6 +66,7 @@ class Machine:
         root: bool = True,
         ensurepip: bool = True,
         gl: str = "egl",
+        chromium: bool = True,
     ) -> tuple[subprocess.CompletedProcess, list[str]]:
         for name in dri:
             (self.dri / f"{name}_dri.so").touch()
@@ -77,6 +79,7 @@ class Machine:
             "FAKE_LIBS": " ".join(libs),
             "FAKE_UID": "0" if root else "1000",
             "FAKE_NO_ENSUREPIP": "0" if ensurepip else "1",
+            "CHROMIUM": "chromium" if chromium else "no-such-browser",
         }
         out = subprocess.run(
             ["bash", str(SCRIPT)], env=env, capture_output=True, text=True, timeout=60
@@ -139,7 +142,7 @@ def test_a_python_without_ensurepip_gets_python3_venv_first(machine):
     assert venv > calls.index("apt-get install -y -qq python3-venv")
     assert calls[venv + 1 :] == [
         "python -m pip install -q --upgrade pip",
-        "python -m pip install -q -e .[test]",
+        "python -m pip install -q -e .[test,view]",
     ]
     assert (machine.venv / ".aicub-installed").exists()
     out, calls_again = machine.run(ensurepip=False)  # idempotent: nothing more to do
@@ -162,3 +165,11 @@ def test_make_test_lints_before_it_tests():
     lint = [i for i, line in enumerate(plan) if "ruff check ." in line]
     assert lint and lint[0] < pytest_line
     assert "ruff format --check ." in plan[lint[0]]
+
+
+def test_a_missing_browser_is_installed_as_root(machine):
+    """Debian's chromium, for the test that opens ``aicub view``'s page in a real browser."""
+    machine.with_venv()
+    out, calls = machine.run(chromium=False)
+    assert out.returncode == 0 and installed(calls) == ["chromium"]
+    assert "bootstrap: installing chromium (a headless browser" in out.stdout

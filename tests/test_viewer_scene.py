@@ -10,8 +10,17 @@ import pytest
 
 from components.records.reader import Recording
 from components.viewer.inbox import Delivery, Inbox
-from components.viewer.process import Pipeline, decode, show_record
-from components.viewer.scene import Erase, Note, Picture, Points, Scene, Series, Strips
+from components.viewer.process import Pipeline, RerunView, decode, show_record
+from components.viewer.scene import (
+    Erase,
+    Note,
+    Picture,
+    Points,
+    Scene,
+    Series,
+    Strips,
+    liveliness,
+)
 from kinematics import nominal_model
 from protocols import keys
 from protocols.bus import Rejections
@@ -137,7 +146,7 @@ def test_unseen_targets_are_erased_and_events_are_noted():
     assert notes == [Note("events/swaps", "right_arm: commands from arm_ik (was arm_ai)")]
     back = scene.draw(keys.command("icubSim", "right_arm", "arm_ik"), command(0.0, "arm_ik"), 2)
     assert back.drawings[0] == Note("events/clock", "sim time went back to 0.00 s (restart)")
-    assert scene.liveliness("sim", False) == Note("events/components", "sim gone")
+    assert liveliness("sim", False) == Note("events/components", "sim gone")
 
 
 def test_an_experiment_s_targets_become_its_vertices_once_each():
@@ -181,7 +190,7 @@ def test_the_inbox_keeps_the_latest_image_and_queues_the_rest_up_to_its_capacity
 def test_a_malformed_message_is_counted_and_skipped_never_shown():
     shown = []
     rejections = Rejections()
-    pipeline = Pipeline(shown.append, rejections)
+    pipeline = Pipeline(RerunView(shown.append), rejections)
     reach = Reach(duration=0.02)
     good = next(m for _t, k, m in reach.messages() if k == keys.belief("reach"))
     bad = [b"\x00garbage", b"\x81\xa1v\x01", good.encode()[:-3], bytes(50)]
@@ -197,9 +206,9 @@ def test_a_truncated_record_is_shown_up_to_where_it_ends_with_a_note(tmp_path):
     record = tmp_path / "killed.mcap"
     counts = Reach().write(record, close=False)
     shown = []
-    pipeline = Pipeline(shown.append, Rejections())
-    show_record(Recording(record), pipeline)
+    view = RerunView(shown.append)
+    pipeline = show_record(Recording(record), view)
     assert 0 < pipeline.shown < sum(counts.values())
     note = shown[-1].drawings[0]
     assert note.path == "events/record" and "cut short" in note.text
-    assert math.isclose(shown[-1].t, pipeline.scene.last_t)
+    assert math.isclose(shown[-1].t, view.scene.last_t)

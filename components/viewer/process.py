@@ -27,14 +27,15 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 from urllib.parse import quote
 
 import zenoh
 
 from components.records.reader import Recording
 from components.viewer.inbox import Delivery, Inbox
-from components.viewer.scene import Frame, Note, Scene
+from components.viewer.ports import PortInUseError
+from components.viewer.scene import Frame, Note, Scene, liveliness
 from protocols import keys
 from protocols.bus import Bus, BusOptions, Rejections
 from protocols.codec import Message, ProtocolError
@@ -67,12 +68,33 @@ def decode(key: str, payload: bytes) -> Message | None:
     return None if message_type is None else message_type.decode(payload)
 
 
-class Pipeline:
-    """Decode, map and show deliveries, one at a time, on the viewer's thread."""
+class Consumer(Protocol):
+    """Where decoded messages go: rerun's view (:class:`RerunView`) or Foxglove's channels."""
 
-    def __init__(self, show: Callable[[Frame], None], rejections: Rejections) -> None:
+    def message(self, key: str, message: Message, wall: float) -> None: ...
+
+    def note(self, note: Note) -> None: ...
+
+
+class RerunView:
+    """Messages through the scene (``scene.py``) into drawings, shown by ``show``."""
+
+    def __init__(self, show: Callable[[Frame], None]) -> None:
         self.scene = Scene()
         self.show = show
+
+    def message(self, key: str, message: Message, wall: float) -> None:
+        self.show(self.scene.draw(key, message, wall))
+
+    def note(self, note: Note) -> None:
+        self.show(Frame(self.scene.last_t or 0.0, (note,)))
+
+
+class Pipeline:
+    """Decode deliveries and hand them on, one at a time, on the viewer's thread."""
+
+    def __init__(self, consumer: Consumer, rejections: Rejections) -> None:
+        self.consumer = consumer
         self.rejections = rejections
         self.shown = 0
 
@@ -83,12 +105,9 @@ class Pipeline:
             self.rejections.reject(delivery.key, str(exc))
             return None
         if message is not None:
-            self.show(self.scene.draw(delivery.key, message, delivery.wall))
+            self.consumer.message(delivery.key, message, delivery.wall)
             self.shown += 1
         return message
-
-    def note(self, note: Note) -> None:
-        self.show(Frame(self.scene.last_t or 0.0, (note,)))
 
 
 # --- the page --------------------------------------------------------------------------------
@@ -111,10 +130,6 @@ class _Landing(http.server.BaseHTTPRequestHandler):
 
     def log_message(self, *_args: Any) -> None:  # a browser's requests are not news
         pass
-
-
-class PortInUseError(OSError):
-    """A port the viewer needs is taken; the message is the one line to print."""
 
 
 @contextlib.contextmanager
@@ -153,10 +168,10 @@ def served(port: int, host: str, memory: str, live: bool) -> Iterator[Any]:
         stream.disconnect()
 
 
-def rerun_show(stream: Any) -> Callable[[Frame], None]:
+def rerun_view(stream: Any) -> RerunView:
     from components.viewer.rerun_sink import RerunSink
 
-    return RerunSink(stream, JPEG_QUALITY).show
+    return RerunView(RerunSink(stream, JPEG_QUALITY).show)
 
 
 # --- live ------------------------------------------------------------------------------------
@@ -197,18 +212,22 @@ def serve_live(bus: Bus, stop: Lifecycle, pipeline: Pipeline) -> Inbox:
             for delivery in inbox.take(0.1):
                 pipeline.deliver(delivery)
             for component, alive in tokens.take():
-                pipeline.note(pipeline.scene.liveliness(component, alive))
+                pipeline.consumer.note(liveliness(component, alive))
     finally:
         token_subscriber.undeclare()
     return inbox
 
 
-def run_live(options: BusOptions, show_factory: Callable[[], Any], name: str) -> int:
+def run_live(
+    options: BusOptions,
+    consumer: Callable[[], contextlib.AbstractContextManager[Consumer]],
+    name: str,
+) -> int:
     """Run the live view as component ``name`` until interrupted."""
 
     def serve(bus: Bus, stop: Lifecycle) -> None:
-        with show_factory() as show:
-            pipeline = Pipeline(show, bus.rejections)
+        with consumer() as sink:
+            pipeline = Pipeline(sink, bus.rejections)
             inbox = serve_live(bus, stop, pipeline)
         log.info(
             "shown %d messages; dropped (not drawn in time) %s; rejected %s",
@@ -223,18 +242,20 @@ def run_live(options: BusOptions, show_factory: Callable[[], Any], name: str) ->
 # --- a record --------------------------------------------------------------------------------
 
 
-def show_record(recording: Recording, pipeline: Pipeline) -> None:
+def show_record(recording: Recording, view: RerunView) -> Pipeline:
     """Every message of the record, in order, at its sim time (wall: its log time)."""
+    pipeline = Pipeline(view, Rejections())
     for raw in recording.raw():
         pipeline.deliver(Delivery(raw.key, raw.payload, raw.log_time / 1e9))
     if not recording.closed_cleanly:
         scan = recording.scan()
-        end = pipeline.scene.last_t or 0.0
+        end = view.scene.last_t or 0.0
         why = scan.stopped or "no summary or chunk index"
-        pipeline.note(
+        view.note(
             Note("events/record", f"the record ends at {end:.2f} s: it was cut short ({why})")
         )
         log.warning("%s was not closed (%s): shown up to %.2f s", recording.path, why, end)
+    return pipeline
 
 
 # --- the command line ------------------------------------------------------------------------
@@ -289,9 +310,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 @contextlib.contextmanager
-def _rerun_live(port: int, host: str) -> Iterator[Callable[[Frame], None]]:
+def _rerun_live(port: int, host: str) -> Iterator[RerunView]:
     with served(port, host, LIVE_MEMORY, live=True) as stream:
-        yield rerun_show(stream)
+        yield rerun_view(stream)
 
 
 def view_record(path: Path, port: int, host: str) -> int:
@@ -304,8 +325,7 @@ def view_record(path: Path, port: int, host: str) -> int:
     stop = threading.Event()
     install_stop_signals(stop)
     with served(port, host, RECORD_MEMORY, live=False) as stream:
-        pipeline = Pipeline(rerun_show(stream), Rejections())
-        show_record(recording, pipeline)
+        pipeline = show_record(recording, rerun_view(stream))
         log.info("%s: %d messages shown; until interrupted", path, pipeline.shown)
         stop.wait()
     return 0

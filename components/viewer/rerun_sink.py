@@ -7,6 +7,7 @@ the prediction errors, belief against encoders, the real-time factor, everything
 
 from __future__ import annotations
 
+import cv2
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -43,9 +44,14 @@ def blueprint() -> rrb.Blueprint:
 def archetype(drawing: Drawing, jpeg_quality: int | None = None) -> rr.AsComponents:
     """The rerun archetype of one drawing (images JPEG-compressed at ``jpeg_quality``)."""
     match drawing:
-        case Picture():
-            image = rr.Image(drawing.pixels, color_model="RGB")
-            return image if jpeg_quality is None else image.compress(jpeg_quality)
+        case Picture() if jpeg_quality is None:
+            return rr.Image(drawing.pixels, color_model="RGB")
+        case Picture():  # OpenCV's encoder: a quarter of the time of rerun's own (PIL)
+            bgr = cv2.cvtColor(drawing.pixels, cv2.COLOR_RGB2BGR)
+            ok, jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+            if not ok:
+                raise ValueError(f"{drawing.path}: OpenCV could not encode the image")
+            return rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg")
         case Points() if drawing.positions.shape[1] == 2:
             return rr.Points2D(
                 drawing.positions,

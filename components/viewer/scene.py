@@ -196,10 +196,6 @@ class Scene:
                 drawings += self._command(key, message)
         return Frame(t, tuple(drawings))
 
-    def liveliness(self, component: str, alive: bool) -> Note:
-        """A component's token appeared or went (a start, an exit, a restart's two halves)."""
-        return Note("events/components", f"{component} {'up' if alive else 'gone'}")
-
     # --- by message type -------------------------------------------------------------------
 
     def _image(self, key: str, image: Image) -> list[Drawing]:
@@ -359,3 +355,8 @@ def _numbers(value: object) -> bool:
 
 def _size(space: str) -> int:
     return 3 if space == "3d" else 2
+
+
+def liveliness(component: str, alive: bool) -> Note:
+    """A component's token appeared or went (a start, an exit, a restart's two halves)."""
+    return Note("events/components", f"{component} {'up' if alive else 'gone'}")

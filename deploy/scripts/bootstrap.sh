@@ -3,7 +3,8 @@
 # Idempotent, and silent when everything is there (it runs before every `make test`).
 #
 # Headless OpenGL: Mesa's EGL (libEGL.so.1, libgbm.so.1 and its software DRI driver, swrast
-# or llvmpipe); with MUJOCO_GL=osmesa also libOSMesa. The virtual environment needs Python's
+# or llvmpipe); with MUJOCO_GL=osmesa also libOSMesa. Headless Chromium (Debian's chromium),
+# for the test that opens `aicub view`'s page in a real browser. The virtual environment needs Python's
 # ensurepip (Debian and Ubuntu ship it in python3-venv). What is missing is installed with
 # apt-get when running as root or with password-less sudo; otherwise the script says which
 # packages to install and stops.
@@ -58,6 +59,9 @@ fi
 if [ ${#missing[@]} -gt 0 ]; then
   install "headless OpenGL for MuJoCo (MUJOCO_GL=${MUJOCO_GL:-egl})" "${missing[@]}"
 fi
+if ! command -v "${CHROMIUM:-chromium}" >/dev/null; then
+  install "a headless browser for the live view's test" chromium
+fi
 
 stamp="$VENV/.aicub-installed"
 # A venv made without ensurepip has a python but no pip: check for pip.
@@ -70,6 +74,6 @@ if [ ! -x "$VENV/bin/pip" ] || [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp
     "$PYTHON" -m venv "$VENV"
   fi
   "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null
-  "$VENV/bin/python" -m pip install -q -e ".[test]"
+  "$VENV/bin/python" -m pip install -q -e ".[test,view]"
   touch "$stamp"
 fi
