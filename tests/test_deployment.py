@@ -196,6 +196,16 @@ command = "vision"
     assert vision == ["vision"]  # announces "vision" whatever it is told
 
 
+def test_up_view_adds_the_live_view_as_a_component_the_robot_does_not_need():
+    d = load(shipped("reach")).with_view(9190)
+    view = d.component("view")
+    assert view.argv(Path("/runs/1"), d.directory) == ["view", "--port", "9190", "--name", "view"]
+    assert not view.required and view.autostart
+    assert [c.name for c in d.components][:-1] == [
+        c.name for c in load(shipped("reach")).components
+    ]
+
+
 def test_a_lockstep_robot_puts_the_loops_components_on_its_clock():
     d = parsed(
         """

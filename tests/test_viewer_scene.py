@@ -176,14 +176,15 @@ def test_the_inbox_keeps_the_latest_image_and_queues_the_rest_up_to_its_capacity
     for i in range(5):
         inbox.put(Delivery("icubSim/cam/left", bytes([i]), float(i)))
         inbox.put(Delivery("icubSim/torso/state", bytes([i]), float(i)))
-    taken = inbox.take(0.0)
+    taken = inbox.take(0.0)  # the small messages first
     assert [(d.key, d.payload[0]) for d in taken] == [
         ("icubSim/torso/state", 2),
         ("icubSim/torso/state", 3),
         ("icubSim/torso/state", 4),
-        ("icubSim/cam/left", 4),
     ]
-    assert inbox.dropped == {"icubSim/cam/left": 4, "icubSim/torso/state": 2}
+    inbox.put(Delivery("icubSim/cam/left", bytes([5]), 5.0))
+    assert [(d.key, d.payload[0]) for d in inbox.take(0.0)] == [("icubSim/cam/left", 5)]
+    assert inbox.dropped == {"icubSim/cam/left": 5, "icubSim/torso/state": 2}
     assert inbox.take(0.01) == []
 
 

@@ -1,9 +1,11 @@
 """Between zenoh's callbacks and the viewer's own thread: it never makes a callback wait.
 
 A callback only puts the sample's bytes here (no decoding, no drawing); the viewer's thread
-takes everything pending in one go. An image key keeps its latest frame only (an older one
-not yet drawn is dropped, as dora's viewer does); other keys queue in arrival order up to
-``capacity`` messages, beyond which the oldest is dropped. Drops are counted per key.
+takes what is pending in one go. An image key keeps its latest frame only (an older one not
+yet drawn is dropped, as dora's viewer does); other keys queue in arrival order up to
+``capacity`` messages, beyond which the oldest is dropped. Drops are counted per key. The
+small messages go first: the images are taken only when none is waiting, so that a state or
+a belief never waits behind the drawing of a frame that a newer one will replace anyway.
 """
 
 from __future__ import annotations
@@ -44,14 +46,17 @@ class Inbox:
             self._ready.notify()
 
     def take(self, timeout: float) -> list[Delivery]:
-        """Everything pending (queued messages first, then each image key's latest), waiting
-        up to ``timeout`` s for something to arrive."""
+        """The queued messages, or when there are none each image key's latest, waiting up
+        to ``timeout`` s for something to arrive."""
         with self._ready:
             if not self._queue and not self._latest:
                 self._ready.wait(timeout)
-            taken = [*self._queue, *self._latest.values()]
-            self._queue.clear()
-            self._latest.clear()
+            if self._queue:
+                taken = list(self._queue)
+                self._queue.clear()
+            else:
+                taken = list(self._latest.values())
+                self._latest.clear()
             return taken
 
     def _drop(self, key: str) -> None:
