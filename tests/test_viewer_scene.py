@@ -24,6 +24,7 @@ from components.viewer.scene import (
 from kinematics import nominal_model
 from protocols import keys
 from protocols.bus import Rejections
+from protocols.codec import Message
 from protocols.joints import PARTS
 from protocols.messages import Belief, ExperimentEvent, JointCommand, JointState
 from tests.analysis_records import OBJECT, Reach
@@ -147,6 +148,15 @@ def test_unseen_targets_are_erased_and_events_are_noted():
     back = scene.draw(keys.command("icubSim", "right_arm", "arm_ik"), command(0.0, "arm_ik"), 2)
     assert back.drawings[0] == Note("events/clock", "sim time went back to 0.00 s (restart)")
     assert liveliness("sim", False) == Note("events/components", "sim gone")
+
+    @dataclasses.dataclass(frozen=True)
+    class SensorFault(Message):  # what issue #16 adds: shown as an event without a case
+        t: float
+        seq: int
+        sensor: str
+
+    (note,) = scene.draw("icubSim/world/faults", SensorFault(3.0, 7, "left_eye"), 3).drawings
+    assert note == Note("events/icubSim/world/faults", "SensorFault: seq=7, sensor=left_eye")
 
 
 def test_an_experiment_s_targets_become_its_vertices_once_each():

@@ -22,7 +22,8 @@ experiment's targets. Entity paths:
   of wall time);
 - ``events/<source>``: experiment marks, parameter changes, a part's commands changing source
   (a swap), components appearing and leaving (restarts), the robot's clock going back, and a
-  change of a Belief's text lists (e.g. faults).
+  change of a Belief's text lists (e.g. faults), and any message of a type not drawn
+  otherwise (``events/<key>``, its fields as text).
 
 Units as on the wire: m, rad, px, s.
 """
@@ -194,6 +195,9 @@ class Scene:
                 drawings.append(Note("events/params", f"{text}{message.value:g}"))
             case JointCommand():
                 drawings += self._command(key, message)
+            case _:  # a type the view does not draw (e.g. a sensor fault): an event
+                fields = ", ".join(f"{k}={v}" for k, v in message.to_dict().items() if k != "t")
+                drawings.append(Note(f"events/{key}", f"{type(message).__name__}: {fields}"))
         return Frame(t, tuple(drawings))
 
     # --- by message type -------------------------------------------------------------------
