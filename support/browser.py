@@ -1,16 +1,15 @@
 """Headless Chromium driven over the DevTools protocol: open a page, wait, take screenshots.
 
 Debian's ``chromium`` package (installed by ``deploy/scripts/bootstrap.sh``), a new empty
-profile each time, WebGL on the CPU (SwiftShader through ANGLE), which rerun's web viewer
-needs. The protocol is JSON over a WebSocket (``websockets``): numbered calls, their replies,
-and events, of which the page's console lines are kept (``console``).
+profile each time, no GPU (the view's page draws on canvas 2D). The protocol is JSON over a
+WebSocket (``websockets``): numbered calls, their replies, and events, of which the page's
+console lines are kept (``console``).
 """
 
 from __future__ import annotations
 
 import base64
 import json
-import os
 import shutil
 import subprocess
 import tempfile
@@ -23,21 +22,15 @@ from websockets.sync.client import ClientConnection, connect
 
 from deploy.harness import free_port, wait_until
 
-FLAGS_GL = tuple(
-    os.environ.get(
-        "AICUB_CHROMIUM_GL",
-        "--disable-gpu --use-gl=angle --use-angle=swiftshader --enable-unsafe-swiftshader",
-    ).split()
-)
 FLAGS = (
     "--headless",
+    "--disable-gpu",
     "--no-sandbox",
     "--disable-quic",
     "--no-first-run",
     "--disable-background-networking",
     "--disable-component-update",
     "--disable-sync",
-    *FLAGS_GL,
 )
 
 
@@ -119,12 +112,23 @@ class Browser:
             raise BrowserError(f"{method}: {reply['error']}")
         return reply["result"]
 
-    def open(self, url: str) -> None:
+    def open(self, url: str, timeout: float = 30.0) -> None:
+        """Navigate to ``url`` and wait until the page has loaded."""
         self.call("Page.navigate", url=url)
+        wait_until(f"{url} to load", self._loaded, timeout, every=0.1)
 
-    def location(self) -> str:
-        result = self.call("Runtime.evaluate", expression="window.location.href")
-        return str(result["result"].get("value", ""))
+    def _loaded(self) -> bool:
+        try:
+            return self.evaluate("document.readyState") == "complete"
+        except BrowserError:  # between the old page and the new one
+            return False
+
+    def evaluate(self, expression: str) -> Any:
+        """The value of a JavaScript expression on the page (JSON-able values)."""
+        result = self.call("Runtime.evaluate", expression=expression, returnByValue=True)
+        if "exceptionDetails" in result:
+            raise BrowserError(f"{expression}: {result['exceptionDetails'].get('text')}")
+        return result["result"].get("value")
 
     def screenshot(self, timeout: float = 60.0) -> bytes:
         """The page as PNG bytes."""

@@ -119,33 +119,38 @@ def stack_aicub() -> list[str]:
 needs_chromium = pytest.mark.skipif(shutil.which("chromium") is None, reason="no chromium")
 
 
+#: The colour of a plot's first line (PALETTE[0] of the page's view.js), RGB.
+FIRST_LINE = (0x4F, 0xC3, 0xF7)
+
+
+def crop(browser, png: bytes, selector: str) -> np.ndarray:
+    """The part of the screenshot ``png`` (BGR) showing the page's element ``selector``."""
+    box = browser.evaluate(
+        f"(() => {{ const r = document.querySelector({json.dumps(selector)})"
+        ".getBoundingClientRect(); return [r.left, r.top, r.width, r.height]; })()"
+    )
+    x, y, w, h = (round(v) for v in box)
+    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    return image[y + 1 : y + h - 1, x + 1 : x + w - 1]
+
+
+def camera_image(panel: np.ndarray) -> bool:
+    """A rendered view: many colours, hardly any of the panel's flat black."""
+    colours = len(np.unique((panel // 16).reshape(-1, 3), axis=0))
+    black = np.count_nonzero(panel.max(axis=2) < 8) / panel[..., 0].size
+    return colours > 40 and black < 0.2
+
+
+def has_line(plot: np.ndarray, colour=FIRST_LINE) -> bool:
+    """Pixels of the line's colour (BGR within 40 of it) in the plot."""
+    near = np.abs(plot.astype(int) - colour[::-1]).max(axis=2) < 40
+    return np.count_nonzero(near) > 30
+
+
 @needs_chromium
-def test_the_page_opens_rerun_s_viewer_streaming_from_the_view(stack):
-    """The page on PORT sends the browser to rerun's web viewer on PORT + 1, which loads and
-    streams the robot from the view's gRPC server on PORT + 2 (its console says so)."""
-    from support.browser import Browser
-
-    port = free_port()
-    robot(stack, "--port", str(port))
-    wait_until("the view's page", lambda: listening(port), 30.0)
-    with Browser(1280, 720) as browser:
-        browser.open(f"http://127.0.0.1:{port}/")
-
-        def streaming() -> list[str]:
-            return [c for c in browser.console if "Streaming messages from gRPC endpoint" in c]
-
-        lines = wait_until("the viewer to stream from the view", streaming, 120.0, every=0.5)
-        assert f"port: {port + 2} " in lines[0]  # the view's gRPC server
-        assert browser.location().startswith(f"http://127.0.0.1:{port + 1}/")  # the viewer
-        assert not any("Data source failed" in line for line in browser.console)
-
-
-@needs_chromium
-@pytest.mark.skip(
-    reason="rerun 0.46's viewer stalls headless Chromium's page on SwiftShader here: once it "
-    "draws the recording the page answers no DevTools call (screenshot nor evaluate)"
-)
 def test_the_page_shows_the_eyes_and_a_plot_in_a_real_browser(stack, tmp_path):
+    """A running robot's view in headless Chromium: both camera panels show the simulator's
+    images, the free energy's plot has its line, the status line says connected."""
     from support.browser import Browser, screenshot_when
 
     port = free_port()
@@ -153,17 +158,51 @@ def test_the_page_shows_the_eyes_and_a_plot_in_a_real_browser(stack, tmp_path):
     wait_until("the view's page", lambda: listening(port), 30.0)
     with Browser(1600, 900) as browser:
         browser.open(f"http://127.0.0.1:{port}/")
-        png, _ = screenshot_when(browser, showing_the_robot, timeout=150.0)
+
+        def showing_the_robot(png: bytes) -> bool:
+            eyes = [crop(browser, png, f"#eye-{eye}") for eye in ("left", "right")]
+            plot = crop(browser, png, "#plot-0")  # free energy F
+            return all(camera_image(eye) for eye in eyes) and has_line(plot)
+
+        png, _ = screenshot_when(browser, showing_the_robot, timeout=90.0, every=1.0)
+        status = browser.evaluate("document.getElementById('status').textContent")
     (tmp_path / "view.png").write_bytes(png)
+    assert status.startswith("connected  |  live  |  sim time ")
 
 
-def showing_the_robot(png: bytes) -> bool:
-    """The camera panels hold the simulator's scene (many colours, unlike the viewer's flat
-    panels), and a time series has a line (a run of saturated pixels in the plot column)."""
-    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    h, w = image.shape[:2]
-    eyes = image[h // 10 : 9 * h // 10, : w // 4]
-    plots = cv2.cvtColor(image[h // 10 : h // 2, 5 * w // 8 :], cv2.COLOR_BGR2HSV)
-    colours = len(np.unique((eyes // 16).reshape(-1, 3), axis=0))
-    line = np.count_nonzero((plots[..., 1] > 120) & (plots[..., 2] > 120))
-    return colours > 60 and line > 200
+@needs_chromium
+def test_a_record_opens_with_its_slider_and_scrubbing_changes_the_page(tmp_path):
+    """``aicub view RECORD``: the slider spans the record, the note says it was cut short,
+    and moving the slider back shows an earlier state (another picture, the time label)."""
+    from support.browser import Browser, screenshot_when
+    from tests.analysis_records import Reach
+
+    record = tmp_path / "killed.mcap"
+    Reach(duration=3.0, elbow_deg_per_s=20.0).write(record, close=False)
+    port = free_port()
+    view = subprocess.Popen([*stack_aicub(), "view", str(record), "--port", str(port)])
+    try:
+        wait_until("the record's page", lambda: listening(port), 60.0)
+        with Browser(1600, 900) as browser:
+            browser.open(f"http://127.0.0.1:{port}/")
+            label = "document.getElementById('time-label').textContent"
+            wait_until("the slider", lambda: browser.evaluate(label), 30.0, every=0.2)
+            end = browser.evaluate("document.getElementById('timeline').max")
+            note = browser.evaluate("document.getElementById('note').textContent")
+            assert 2.5 < float(end) < 3.0 and "cut short" in note
+            before, _ = screenshot_when(
+                browser, lambda png: has_line(crop(browser, png, "#plot-0")), timeout=30.0
+            )
+            browser.evaluate(
+                "(() => { const s = document.getElementById('timeline'); s.value = 1;"
+                " s.dispatchEvent(new Event('input')); })()"
+            )
+            wait_until(
+                "the page at 1 s", lambda: browser.evaluate(label).startswith("1.00 s"), 30.0
+            )
+            after, _ = screenshot_when(browser, lambda png: png != before, timeout=30.0)
+        (tmp_path / "before.png").write_bytes(before)
+        (tmp_path / "after.png").write_bytes(after)
+    finally:
+        view.terminate()
+        view.wait(30)

@@ -10,7 +10,7 @@ import pytest
 
 from components.records.reader import Recording
 from components.viewer.inbox import Delivery, Inbox
-from components.viewer.process import Pipeline, RerunView, decode, show_record
+from components.viewer.process import Pipeline, SceneView, decode, show_record
 from components.viewer.scene import (
     Erase,
     Note,
@@ -201,7 +201,7 @@ def test_the_inbox_keeps_the_latest_image_and_queues_the_rest_up_to_its_capacity
 def test_a_malformed_message_is_counted_and_skipped_never_shown():
     shown = []
     rejections = Rejections()
-    pipeline = Pipeline(RerunView(shown.append), rejections)
+    pipeline = Pipeline(SceneView(shown.append), rejections)
     reach = Reach(duration=0.02)
     good = next(m for _t, k, m in reach.messages() if k == keys.belief("reach"))
     bad = [b"\x00garbage", b"\x81\xa1v\x01", good.encode()[:-3], bytes(50)]
@@ -217,7 +217,7 @@ def test_a_truncated_record_is_shown_up_to_where_it_ends_with_a_note(tmp_path):
     record = tmp_path / "killed.mcap"
     counts = Reach().write(record, close=False)
     shown = []
-    view = RerunView(shown.append)
+    view = SceneView(shown.append)
     pipeline = show_record(Recording(record), view)
     assert 0 < pipeline.shown < sum(counts.values())
     note = shown[-1].drawings[0]

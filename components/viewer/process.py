@@ -1,34 +1,32 @@
-"""``aicub view``: the robot live in a browser (rerun's web viewer), or a record, or Foxglove.
+"""``aicub view``: the robot live in a browser (aicub's own page), or a record, or Foxglove.
 
 - ``aicub view --connect EP --port PORT``: subscribes to the bus and serves the page at
-  ``http://127.0.0.1:PORT/`` (any address of the machine with ``--host 0.0.0.0``); it runs
-  until interrupted. The page sends the browser on to rerun's web viewer (its files on
-  PORT + 1) connected to the viewer's gRPC server (PORT + 2): open all three ports to view
-  it from another machine.
-- ``aicub view RECORD.mcap --port PORT``: the same from a record, its whole timeline
-  scrubbable; a record cut short (a killed recorder) is shown up to where it ends, with a note.
+  ``http://127.0.0.1:PORT/`` (any address of the machine with ``--host 0.0.0.0``), its data
+  on the same port (``web.py``); it runs until interrupted.
+- ``aicub view RECORD.mcap --port PORT``: the same from a record, with a timeline slider to
+  scrub it; a record cut short (a killed recorder) is shown up to where it ends, with a note.
 - ``aicub view --foxglove --connect EP --foxglove-port PORT``: the bus over Foxglove's
   WebSocket protocol (the channels of ``aicub export --foxglove``), for Foxglove or Lichtblick.
 
 Nothing here holds up the bus: zenoh's callbacks only hand the bytes to an :class:`Inbox`
-(images latest only), and one thread decodes, maps (``scene.py``) and logs. A message that
-does not decode is counted and skipped (its key named in a rate-limited log line); the
-counts are logged at exit with what was dropped.
+(images latest only), and one thread decodes, maps (``scene.py``) and hands the drawings to
+the page's server (``web.py``), which never waits for a browser. A message that does not
+decode is counted and skipped (its key named in a rate-limited log line); the counts are
+logged at exit with what was dropped, and shown on the page.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import http.server
 import logging
+import math
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Protocol
-from urllib.parse import quote
+from typing import Protocol
 
 import zenoh
 
@@ -36,6 +34,7 @@ from components.records.reader import Recording
 from components.viewer.inbox import Delivery, Inbox
 from components.viewer.ports import PortInUseError
 from components.viewer.scene import Frame, Note, Scene, liveliness
+from components.viewer.web import WebSink, web_server
 from protocols import keys
 from protocols.bus import Bus, BusOptions, Rejections
 from protocols.codec import Message, ProtocolError
@@ -45,11 +44,8 @@ log = logging.getLogger("aicub.view")
 
 DEFAULT_PORT = 9090
 DEFAULT_FOXGLOVE_PORT = 8765
-#: What the gRPC server keeps for a browser that connects late (oldest dropped beyond).
-LIVE_MEMORY = "256MB"
-RECORD_MEMORY = "4GiB"
-#: JPEG quality of the images sent to the browser (a raw 320×240 frame is 230 kB).
-JPEG_QUALITY = 85
+#: The event path of a record's note that it was cut short.
+RECORD_NOTE = "events/record"
 
 
 def subscriptions(robot: str) -> list[str]:
@@ -69,14 +65,14 @@ def decode(key: str, payload: bytes) -> Message | None:
 
 
 class Consumer(Protocol):
-    """Where decoded messages go: rerun's view (:class:`RerunView`) or Foxglove's channels."""
+    """Where decoded messages go: the page (:class:`SceneView`) or Foxglove's channels."""
 
     def message(self, key: str, message: Message, wall: float) -> None: ...
 
     def note(self, note: Note) -> None: ...
 
 
-class RerunView:
+class SceneView:
     """Messages through the scene (``scene.py``) into drawings, shown by ``show``."""
 
     def __init__(self, show: Callable[[Frame], None]) -> None:
@@ -110,70 +106,6 @@ class Pipeline:
         return message
 
 
-# --- the page --------------------------------------------------------------------------------
-
-
-class _Landing(http.server.BaseHTTPRequestHandler):
-    """``/`` sends the browser to rerun's viewer, connected to the gRPC server, on the host
-    the browser asked for (so that the same page works from another machine)."""
-
-    viewer_port: int
-    grpc_port: int
-
-    def do_GET(self) -> None:
-        host = (self.headers.get("Host") or "127.0.0.1").rsplit(":", 1)[0]
-        source = quote(f"rerun+http://{host}:{self.grpc_port}/proxy", safe=":/")
-        self.send_response(302)
-        self.send_header("Location", f"http://{host}:{self.viewer_port}/?url={source}")
-        self.send_header("Content-Length", "0")
-        self.end_headers()
-
-    def log_message(self, *_args: Any) -> None:  # a browser's requests are not news
-        pass
-
-
-@contextlib.contextmanager
-def served(port: int, host: str, memory: str, live: bool) -> Iterator[Any]:
-    """A rerun recording stream served to browsers: the landing page on ``port``, the web
-    viewer on ``port + 1``, its gRPC data on ``port + 2`` (``live``: the newest data first
-    to a browser that connects late)."""
-    import rerun as rr
-
-    from components.viewer.rerun_sink import blueprint
-
-    handler = type("Landing", (_Landing,), {"viewer_port": port + 1, "grpc_port": port + 2})
-    try:
-        landing = http.server.ThreadingHTTPServer((host, port), handler)
-    except OSError as exc:
-        raise PortInUseError(f"port {port} on {host}: {exc.strerror}") from None
-    stream = rr.RecordingStream("aicub")
-    try:
-        try:
-            stream.serve_grpc(
-                grpc_port=port + 2,
-                default_blueprint=blueprint(),
-                server_memory_limit=memory,
-                newest_first=live,
-                cors_allow_origin=[f"http://*:{port + 1}"],
-            )
-            rr.serve_web_viewer(web_port=port + 1, open_browser=False)
-        except RuntimeError as exc:
-            raise PortInUseError(f"ports {port + 1}-{port + 2}: {exc}") from None
-        threading.Thread(target=landing.serve_forever, name="landing", daemon=True).start()
-        log.info("serving the view at http://%s:%d/", host, port)
-        yield stream
-    finally:
-        landing.shutdown()
-        landing.server_close()
-        stream.disconnect()
-
-
-def rerun_view(stream: Any) -> RerunView:
-    from components.viewer.rerun_sink import RerunSink
-
-    return RerunView(RerunSink(stream, JPEG_QUALITY).show)
-
-
 # --- live ------------------------------------------------------------------------------------
 
 
@@ -195,9 +127,8 @@ class TokenChanges:
         return taken
 
 
-def serve_live(bus: Bus, stop: Lifecycle, pipeline: Pipeline) -> Inbox:
-    """Subscribe, then draw what arrives until ``stop``; returns the inbox (its drop counts)."""
-    inbox = Inbox(is_image)
+def serve_live(bus: Bus, stop: Lifecycle, pipeline: Pipeline, inbox: Inbox) -> None:
+    """Subscribe, then draw what arrives (through ``inbox``) until ``stop``."""
 
     def on_sample(sample: zenoh.Sample) -> None:
         inbox.put(Delivery(str(sample.key_expr), sample.payload.to_bytes(), time.time()))
@@ -215,20 +146,25 @@ def serve_live(bus: Bus, stop: Lifecycle, pipeline: Pipeline) -> Inbox:
                 pipeline.consumer.note(liveliness(component, alive))
     finally:
         token_subscriber.undeclare()
-    return inbox
 
 
 def run_live(
     options: BusOptions,
-    consumer: Callable[[], contextlib.AbstractContextManager[Consumer]],
+    consumer: Callable[[Callable[[], dict[str, int]]], contextlib.AbstractContextManager[Consumer]],
     name: str,
 ) -> int:
-    """Run the live view as component ``name`` until interrupted."""
+    """Run the live view as component ``name`` until interrupted; ``consumer`` is given
+    what the view dropped (``dropped``) and rejected as malformed (``rejected``) so far."""
 
     def serve(bus: Bus, stop: Lifecycle) -> None:
-        with consumer() as sink:
+        inbox = Inbox(is_image)
+
+        def counts() -> dict[str, int]:
+            return {"dropped": sum(inbox.dropped.values()), "rejected": bus.rejections.total}
+
+        with consumer(counts) as sink:
             pipeline = Pipeline(sink, bus.rejections)
-            inbox = serve_live(bus, stop, pipeline)
+            serve_live(bus, stop, pipeline, inbox)
         log.info(
             "shown %d messages; dropped (not drawn in time) %s; rejected %s",
             pipeline.shown,
@@ -242,7 +178,7 @@ def run_live(
 # --- a record --------------------------------------------------------------------------------
 
 
-def show_record(recording: Recording, view: RerunView) -> Pipeline:
+def show_record(recording: Recording, view: SceneView) -> Pipeline:
     """Every message of the record, in order, at its sim time (wall: its log time)."""
     pipeline = Pipeline(view, Rejections())
     for raw in recording.raw():
@@ -251,9 +187,7 @@ def show_record(recording: Recording, view: RerunView) -> Pipeline:
         scan = recording.scan()
         end = view.scene.last_t or 0.0
         why = scan.stopped or "no summary or chunk index"
-        view.note(
-            Note("events/record", f"the record ends at {end:.2f} s: it was cut short ({why})")
-        )
+        view.note(Note(RECORD_NOTE, f"the record ends at {end:.2f} s: it was cut short ({why})"))
         log.warning("%s was not closed (%s): shown up to %.2f s", recording.path, why, end)
     return pipeline
 
@@ -294,14 +228,14 @@ def main(argv: list[str] | None = None) -> int:
                 parser.error("--foxglove shows the bus; for a record use aicub export --foxglove")
             return run_live(
                 BusOptions.from_args(args),
-                lambda: foxglove_server(args.foxglove_port, args.host),
+                lambda _counts: foxglove_server(args.foxglove_port, args.host),
                 args.name,
             )
         if args.record is not None:
             return view_record(args.record, args.port, args.host)
         return run_live(
             BusOptions.from_args(args),
-            lambda: _rerun_live(args.port, args.host),
+            lambda counts: _web_live(args.port, args.host, counts),
             args.name,
         )
     except PortInUseError as exc:
@@ -310,9 +244,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 @contextlib.contextmanager
-def _rerun_live(port: int, host: str) -> Iterator[RerunView]:
-    with served(port, host, LIVE_MEMORY, live=True) as stream:
-        yield rerun_view(stream)
+def _web_live(port: int, host: str, counts: Callable[[], dict[str, int]]) -> Iterator[SceneView]:
+    with web_server(WebSink(live=True, counts=counts), port, host) as sink:
+        yield SceneView(sink.show)
 
 
 def view_record(path: Path, port: int, host: str) -> int:
@@ -324,8 +258,11 @@ def view_record(path: Path, port: int, host: str) -> int:
         return 1
     stop = threading.Event()
     install_stop_signals(stop)
-    with served(port, host, RECORD_MEMORY, live=False) as stream:
-        pipeline = show_record(recording, rerun_view(stream))
+    sink = WebSink(live=False)
+    pipeline = show_record(recording, SceneView(sink.show))
+    notes = [e.text for e in sink.timeline.state_at(math.inf).events if e.path == RECORD_NOTE]
+    sink.note = notes[-1] if notes else ""
+    with web_server(sink, port, host):
         log.info("%s: %d messages shown; until interrupted", path, pipeline.shown)
         stop.wait()
     return 0
