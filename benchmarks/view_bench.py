@@ -1,22 +1,25 @@
-"""What the live view adds: the delay from a message on the bus to the viewer, its install size.
+"""What the live view adds: the delay from a message on the bus to the viewer and to a page's
+WebSocket, its install size.
 
     MUJOCO_GL=egl .venv/bin/python -m benchmarks.view_bench [--seconds 10]
 
 A router (``aicub router``) and two sessions on it: one publishes the traffic of a robot's
 view (both eyes at 30 Hz, 320×240 rgb8; a controller's Belief at 50 Hz; four parts' states at
 100 Hz), the other runs the viewer's own pipeline (``components/viewer/process.py``: zenoh
-callbacks into the inbox, one thread decoding, mapping and logging into a rerun recording
-served over gRPC). The delay of a Belief is from just before its ``put`` to just after its
-drawings were logged (``rr.log`` returned), on one clock (one process); the images'
-drops are the inbox's. Install size: the files of the ``[view]`` extra's distributions
-(rerun-sdk with its web viewer, foxglove-sdk, pyarrow, websockets) as installed. The robot's
-real-time factor, ticks and CPU with and without the viewer: ``benchmarks/cost_bench.py``
-with and without ``--view``.
+callbacks into the inbox, one thread decoding, mapping and handing the drawings to the page's
+server, ``web.py``), with one WebSocket client on ``/data`` reading what a page reads. The
+delay of a Belief is from just before its ``put`` to just after the web sink took its drawings
+(queued for every page), and to when its free energy arrived at the client, on one clock
+(one process); the images' drops are the inbox's. Install size: the files of the ``[view]``
+extra's distributions (foxglove-sdk, websockets) as installed. The robot's real-time factor,
+ticks and CPU with and without the viewer: ``benchmarks/cost_bench.py`` with and without
+``--view``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import sys
@@ -28,7 +31,11 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from components.viewer.process import Pipeline, RerunView, rerun_view, serve_live, served
+from websockets.sync.client import connect
+
+from components.viewer.inbox import Inbox
+from components.viewer.process import Pipeline, SceneView, is_image, serve_live
+from components.viewer.web import WebSink, web_server
 from deploy.harness import RouterStack, free_port
 from kinematics.camera import ICUB_SIM_CAMERA
 from protocols import keys
@@ -36,7 +43,9 @@ from protocols.component import Lifecycle
 from protocols.joints import PARTS
 from protocols.messages import Belief, Image, JointState
 
-VIEW_DISTRIBUTIONS = ("rerun-sdk", "foxglove-sdk", "pyarrow", "websockets")
+VIEW_DISTRIBUTIONS = ("foxglove-sdk", "websockets")
+#: The series of the benchmark's Belief that marks its arrival at the page.
+MARK = "plots/free_energy/arm"
 
 
 def installed_mib(name: str) -> float:
@@ -47,7 +56,7 @@ def installed_mib(name: str) -> float:
 class Timed:
     """The view, noting when each Belief's drawings were logged."""
 
-    def __init__(self, view: RerunView, sent: dict[int, float]) -> None:
+    def __init__(self, view: SceneView, sent: dict[int, float]) -> None:
         self.view = view
         self.sent = sent
         self.delays: list[float] = []
@@ -98,6 +107,24 @@ def publish(stack: RouterStack, seconds: float, sent: dict[int, float]) -> None:
         time.sleep(max(0.0, tick / 100 - elapsed))
 
 
+def read_page(port: int, sent: dict[int, float], delays: list[float], stop: Lifecycle) -> None:
+    """What a page gets: the delay of each benchmark Belief's free energy arriving."""
+    with connect(f"ws://127.0.0.1:{port}/data", max_size=None) as page:
+        while not stop.is_set():
+            try:
+                raw = page.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            if isinstance(raw, bytes):
+                continue
+            arrived = time.perf_counter()
+            message = json.loads(raw)
+            for frame in message.get("frames", []):
+                seq = round(frame["t"] * 100)
+                if seq in sent and any(d.get("path") == MARK for d in frame["d"]):
+                    delays.append(arrived - sent[seq])
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="wall seconds of traffic")
@@ -108,33 +135,37 @@ def main() -> int:
         print(f"  {name:<14} {size:8.1f}")
     print(f"  {'total':<14} {sum(sizes.values()):8.1f}")
     sent: dict[int, float] = {}
+    at_page: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         stack = RouterStack(Path(tmp))
+        port = free_port()
         try:
-            with served(free_port(), "127.0.0.1", "256MB", live=True) as stream:
-                timed = Timed(rerun_view(stream), sent)
+            with web_server(WebSink(live=True), port, "127.0.0.1") as sink:
+                timed = Timed(SceneView(sink.show), sent)
                 bus = stack.bus()
                 pipeline = Pipeline(timed, bus.rejections)
                 stop = Lifecycle(lambda: None)
-                result: dict[str, object] = {}
-
-                def view() -> None:
-                    result["inbox"] = serve_live(bus, stop, pipeline)
-
-                viewer = threading.Thread(target=view)
+                inbox = Inbox(is_image)
+                viewer = threading.Thread(target=serve_live, args=(bus, stop, pipeline, inbox))
                 viewer.start()
+                page = threading.Thread(target=read_page, args=(port, sent, at_page, stop))
+                page.start()
                 time.sleep(1.0)  # the subscriptions reach the router
                 publish(stack, args.seconds, sent)
                 time.sleep(1.0)
                 stop.set()
                 viewer.join()
+                page.join()
         finally:
             stack.close()
-    delays = sorted(1000 * d for d in timed.delays)
-    inbox = result["inbox"]
-    print(f"beliefs published {len(sent)}, shown {len(delays)}; inbox drops {inbox.dropped}")
-    median, p90 = statistics.median(delays), delays[int(0.9 * len(delays))]
-    print(f"bus → viewer delay (ms): median {median:.2f}, p90 {p90:.2f}, max {delays[-1]:.2f}")
+    print(f"beliefs published {len(sent)}, shown {len(timed.delays)}; inbox drops {inbox.dropped}")
+    for where, seconds in (("viewer", timed.delays), ("page's WebSocket", at_page)):
+        delays = sorted(1000 * d for d in seconds)
+        median, p90 = statistics.median(delays), delays[int(0.9 * len(delays))]
+        print(
+            f"bus → {where} delay (ms), {len(delays)} beliefs: median {median:.2f}, "
+            f"p90 {p90:.2f}, max {delays[-1]:.2f}"
+        )
     print(f"load average (1 min) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return 0
 

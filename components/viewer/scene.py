@@ -1,7 +1,7 @@
 """What the live view shows of each bus message: pure, message in, drawings out.
 
 :meth:`Scene.draw` turns one decoded message (and the wall time it was seen, s) into
-:class:`Drawing` instructions at its sim time ``t``; a sink (``rerun_sink.py``) paints them.
+:class:`Drawing` instructions at its sim time ``t``; the page (``web.py``) paints them.
 The scene keeps what later messages need: the encoders (for the links and for projecting
 3-D points into the eyes), each eye's intrinsics, each part's commanding source, the
 experiment's targets. Entity paths:
