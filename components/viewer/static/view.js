@@ -303,8 +303,9 @@ function chooseOther() {
   if (menu.options.length !== paths.length) {
     const chosen = menu.value;
     menu.innerHTML = paths.map((p) => `<option>${p}</option>`).join("");
-    const precision = paths.find((p) => p.includes("precision") || p.includes("pi_"));
-    menu.value = paths.includes(chosen) ? chosen : (precision || paths[0] || "");
+    const preferred = paths.find((p) => p.includes("precision") || p.includes("pi_")) ||
+      paths.find((p) => p.startsWith("plots/action/"));
+    menu.value = paths.includes(chosen) ? chosen : (preferred || paths[0] || "");
   }
   return menu.value;
 }
