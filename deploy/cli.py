@@ -51,6 +51,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: Packages of aicub's optional extras (pyproject.toml) → the extra that installs them.
+EXTRAS = {"foxglove": "view", "websockets": "view"}
+
+
 def usage() -> str:
     width = max(len(name) for name in COMMANDS)
     lines = ["usage: aicub COMMAND [ARGS...]", "", "commands:"]
@@ -71,10 +75,20 @@ def main(argv: list[str] | None = None) -> int:
     # Ctrl-C or SIGINT stops a command even when a script started it in the background, where
     # the shell has it ignore SIGINT (and Python then leaves it ignored).
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    module = importlib.import_module(COMMANDS[name][0])
-    entry = getattr(module, f"main_{name}", None) or module.main
     try:
+        module = importlib.import_module(COMMANDS[name][0])
+        entry = getattr(module, f"main_{name}", None) or module.main
         return int(entry(rest) or 0)
+    except ModuleNotFoundError as exc:
+        package = (exc.name or "").partition(".")[0]
+        if (extra := EXTRAS.get(package)) is None:
+            raise
+        print(
+            f"aicub {name}: needs {package!r}, from aicub's [{extra}] extra: "
+            f"pip install -e '.[{extra}]' (make setup installs it)",
+            file=sys.stderr,
+        )
+        return 2
     except BrokenPipeError:  # `aicub ps | head`: the reader has what it wanted
         # Python flushes stdout once more at exit: into the void, not into a traceback.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -186,3 +186,22 @@ def test_bus_arguments_keep_their_endpoints():
     BusOptions.add_arguments(parser)
     args = parser.parse_args(["--connect", "tcp/[::1]:7448", "--connect", "tls/a.b:1"])
     assert BusOptions.from_args(args).connect == ["tcp/[::1]:7448", "tls/a.b:1"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "package"),
+    [(["export", "--foxglove", "r.mcap"], "foxglove"), (["view", "--port", "1"], "websockets")],
+)
+def test_a_command_whose_extra_is_not_installed_says_which_to_install(argv, package):
+    """Without the [view] extra, ``aicub view`` and ``aicub export`` name the package and the
+    install command in one line (exit 2), not a traceback."""
+    code = (
+        f"import sys; sys.modules[{package!r}] = None; from deploy.cli import main; "
+        f"sys.exit(main({argv!r}))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 2, done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert f"needs '{package}'" in line and "pip install -e '.[view]'" in line
