@@ -26,6 +26,7 @@ from protocols.messages import (
     JointState,
     Observation,
     ParameterChange,
+    SensorFault,
     Target,
     Touch,
     WorldTruth,
@@ -66,6 +67,7 @@ def test_key_layout_picks_message_types():
         "icubSim/right_arm/command": None,  # a command key names its sender
         "icubSim/cam/left": Image,
         "icubSim/world/truth": WorldTruth,
+        "icubSim/world/faults": SensorFault,
         "icubSim/skin/right_hand": Touch,
         "vision/hand": Observation,
         "controllers/aif_arm/belief": Belief,
