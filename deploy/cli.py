@@ -34,6 +34,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("components.analysis.plots", "the paper's figures of a record, as PNG files"),
     "video": ("components.analysis.video", "a record's eye images with detections and predictions"),
     "export": ("components.analysis.foxglove", "rewrite a record for Foxglove (--foxglove)"),
+    "view": ("components.viewer.process", "the robot live in a browser (or a record; Foxglove)"),
     "up": ("deploy.supervisor", "start a deployment file's processes and supervise them"),
     "ps": ("deploy.control", "show the processes of the running deployment"),
     "start": ("deploy.control", "start a component of the running deployment"),
@@ -48,6 +49,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("experiments.cli", "the main demo: the prism experiment, active inference vs IK"),
     "metrics": ("experiments.cli", "recompute an experiment's results from its record"),
 }
+
+
+#: Packages of aicub's optional extras (pyproject.toml) → the extra that installs them.
+EXTRAS = {"foxglove": "view", "websockets": "view"}
 
 
 def usage() -> str:
@@ -70,10 +75,20 @@ def main(argv: list[str] | None = None) -> int:
     # Ctrl-C or SIGINT stops a command even when a script started it in the background, where
     # the shell has it ignore SIGINT (and Python then leaves it ignored).
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    module = importlib.import_module(COMMANDS[name][0])
-    entry = getattr(module, f"main_{name}", None) or module.main
     try:
+        module = importlib.import_module(COMMANDS[name][0])
+        entry = getattr(module, f"main_{name}", None) or module.main
         return int(entry(rest) or 0)
+    except ModuleNotFoundError as exc:
+        package = (exc.name or "").partition(".")[0]
+        if (extra := EXTRAS.get(package)) is None:
+            raise
+        print(
+            f"aicub {name}: needs {package!r}, from aicub's [{extra}] extra: "
+            f"pip install -e '.[{extra}]' (make setup installs it)",
+            file=sys.stderr,
+        )
+        return 2
     except BrokenPipeError:  # `aicub ps | head`: the reader has what it wanted
         # Python flushes stdout once more at exit: into the void, not into a traceback.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
