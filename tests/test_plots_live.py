@@ -12,7 +12,6 @@ image.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import subprocess
 import sys
@@ -20,10 +19,8 @@ import threading
 import time
 
 import cv2
-import jsonschema
 import numpy as np
 import pytest
-from mcap.reader import make_reader
 
 from components.analysis.overlay import marks_at
 from components.analysis.series import load_run
@@ -36,6 +33,7 @@ from protocols.bus import Bus
 from protocols.joints import joint_id
 from protocols.messages import Belief, JointCommand, JointState, Observation
 from protocols.rpc import encode_request
+from tests.test_foxglove import read_export
 
 pytestmark = pytest.mark.slow
 
@@ -203,17 +201,12 @@ def test_a_real_run_plots_films_and_exports(stack, tmp_path):
     capture.release()
     assert pairs - 2 <= count <= pairs and f"{count} frames" in printed
 
-    # Foxglove: every typed message kept, every one valid against its channel's schema.
+    # Foxglove: every typed message kept, each decoded by Foxglove's own definitions.
     exported = tmp_path / "run.foxglove.mcap"
     cli("export", str(record), "--foxglove", "-o", str(exported))
-    counts: dict[str, int] = {}
-    with open(exported, "rb") as f:
-        validators = {}
-        for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
-            if schema.name not in validators:
-                validators[schema.name] = jsonschema.Draft202012Validator(json.loads(schema.data))
-            validators[schema.name].validate(json.loads(message.data))
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    topics, problems = read_export(exported)
+    assert problems == []
+    counts = {topic: len(messages) for topic, (_, _, messages) in topics.items()}
     for key, (schema, count) in Recording(record).channel_counts().items():
         if schema and schema != "Liveliness":
             assert counts[key] == count, key
