@@ -49,13 +49,11 @@ from experiments.common import (
     deployment_per_seed,
     fmt,
     overrides,
-    recorder_component,
-    sim_component,
     table,
     write_results,
 )
 from experiments.driving import finish, hold
-from experiments.prism import PARKED_OBJECT, vertices
+from experiments.prism import around_arms, vertices
 from experiments.records import load_runs, run_files
 from experiments.stack import RunningStack
 from protocols import keys
@@ -224,19 +222,7 @@ def components(opts: FaultsOptions, seed: int) -> list[ComponentSpec]:
                 autostart=i == 0,
             )
         )
-    return [
-        sim_component(opts, seed, ["--object", *map(str, PARKED_OBJECT)]),
-        ComponentSpec("vision", "vision"),
-        ComponentSpec(
-            "head",
-            "head",
-            ["--name", "{name}", "--track", "hand", *overrides(opts.head_overrides)],
-            controls=["head"],
-            controller="active-inference",
-        ),
-        *arms,
-        recorder_component(),
-    ]
+    return around_arms(opts, seed, opts.head_overrides, arms)
 
 
 def drive(stack: RunningStack, opts: FaultsOptions, seed: int, progress: Progress) -> None:

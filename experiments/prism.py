@@ -23,6 +23,7 @@ their results, ``failed`` says why, and the command exits with status 1.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -191,6 +192,15 @@ def arm_component(opts: PrismOptions, controller: str, first: bool) -> Component
 
 
 def components(opts: PrismOptions, seed: int) -> list[ComponentSpec]:
+    arms = [arm_component(opts, c, i == 0) for i, c in enumerate(opts.controllers)]
+    return around_arms(opts, seed, opts.head_overrides, arms)
+
+
+def around_arms(
+    opts: Options, seed: int, head_overrides: Sequence[str], arms: list[ComponentSpec]
+) -> list[ComponentSpec]:
+    """The prism's deployment around its arm controllers: the robot, vision, the head
+    tracking the hand, the recorder."""
     return [
         # The ball is not the attractor here (the vertices are): park it out of the arm's way.
         sim_component(opts, seed, ["--object", *map(str, PARKED_OBJECT)]),
@@ -198,11 +208,11 @@ def components(opts: PrismOptions, seed: int) -> list[ComponentSpec]:
         ComponentSpec(
             "head",
             "head",
-            ["--name", "{name}", "--track", "hand", *overrides(opts.head_overrides)],
+            ["--name", "{name}", "--track", "hand", *overrides(head_overrides)],
             controls=["head"],
             controller="active-inference",
         ),
-        *(arm_component(opts, c, i == 0) for i, c in enumerate(opts.controllers)),
+        *arms,
         recorder_component(),
     ]
 
