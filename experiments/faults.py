@@ -233,10 +233,10 @@ def drive(stack: RunningStack, opts: FaultsOptions, seed: int, progress: Progres
     for k, controller in enumerate(opts.controllers):
         stack.world("reset")
         watcher.wait_sim(watcher.t + 1.0)
-        if k > 0:
-            stack.swap("right_arm", controller)
-            progress(f"swapped right_arm to {controller}")
         name = component_name(controller)
+        if k > 0:  # by component: both active inference arms are of the same kind
+            stack.swap("right_arm", name)
+            progress(f"swapped right_arm to {controller}")
         stack.event(NAME, watcher.t, "start", condition=controller, detail=json.dumps(settings))
         for i, kind in enumerate(opts.plan):
             goal = targets[i % len(targets)]

@@ -20,7 +20,8 @@ from experiments import faults
 from protocols import keys
 from protocols.messages import Belief, ExperimentEvent, Observation, SensorFault
 
-CONTROLLERS = ("active-inference", "ik")
+#: The default three: two of the same kind (active inference), swapped in by component.
+CONTROLLERS = faults.CONTROLLERS
 KINDS = ("encoder_bias", "eye_black")
 ONSET_S, FAULT_S, TRIAL_S = 0.4, 0.8, 2.0
 KIND_KEYS = {"trials", "reached", "mean_error_cm", "precision_drop", "detect_s"}
