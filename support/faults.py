@@ -43,7 +43,8 @@ def wrong_values(tp: Any, meta: typing.Mapping[str, Any]) -> list[Any]:
     if tp is bool:
         return [*nulls, 1, "true", 0.0]
     if origin is Literal:
-        return [*nulls, "nonsense", 1, ""]
+        # a wrong value is one the literal does not name ("" is a member of some)
+        return [*nulls, *(v for v in ("nonsense", 1, "") if v not in get_args(tp))]
     if origin is list:
         out: list[Any] = [*nulls, {}, "abc", 1.0]
         length = meta.get("length")
