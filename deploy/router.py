@@ -21,6 +21,7 @@ import os
 import re
 import threading
 from collections.abc import Callable
+from dataclasses import replace
 
 import zenoh
 
@@ -137,6 +138,24 @@ def filter_zenoh_log(denials: DenialLog) -> Callable[[], None]:
     return restore
 
 
+def router_options(zenoh_config: list[str]) -> BusOptions:
+    """The router's bus options: its ``--zenoh-config`` entries, and no router to connect to.
+
+    A component's options default to the default router's endpoint; a router given that would
+    join whatever router listens there, and two deployments on one host would bridge."""
+    options = BusOptions.from_args(
+        argparse.Namespace(
+            connect=None,
+            robot="",
+            user=None,
+            password_file=None,
+            tls_root_ca=None,
+            zenoh_config=zenoh_config,
+        )
+    )
+    return replace(options, connect=[])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="aicub router",
@@ -166,16 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         zenoh.init_log_from_env_or(f"{ZENOH_LOG},{ACL_LOG}")
     else:
         zenoh.init_log_from_env_or(ZENOH_LOG)
-    options = BusOptions.from_args(
-        argparse.Namespace(
-            connect=[],
-            robot="",
-            user=None,
-            password_file=None,
-            tls_root_ca=None,
-            zenoh_config=args.zenoh_config,
-        )
-    )
+    options = router_options(args.zenoh_config)
     listen = args.listen or [DEFAULT_ENDPOINT]
     stop = threading.Event()
     install_stop_signals(stop)

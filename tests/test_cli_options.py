@@ -16,6 +16,7 @@ import pytest
 
 from deploy import cli
 from deploy.harness import ROOT, free_port
+from deploy.router import router_options
 from protocols.bus import DEFAULT_ENDPOINT, BusOptions, endpoint_problem
 
 
@@ -123,6 +124,18 @@ def test_the_default_client_config_is_one_router_with_no_scouting():
     assert conf["scouting"]["multicast"]["enabled"] is False
     assert conf["scouting"]["gossip"]["enabled"] is False
     assert conf["connect"]["timeout_ms"] == -1  # a component waits for its router forever
+
+
+def test_a_router_connects_to_no_other_router():
+    """Two deployments on one host stay apart: a router joined the default router's port
+    (tcp/127.0.0.1:7447) when it was not started on it, and bridged the two."""
+    conf = json.loads(
+        str(router_options([]).zenoh_config(mode="router", listen=["tcp/127.0.0.1:7450"]))
+    )
+    assert conf["mode"] == "router"
+    assert conf["connect"]["endpoints"] == []
+    assert conf["listen"]["endpoints"] == ["tcp/127.0.0.1:7450"]
+    assert conf["scouting"]["multicast"]["enabled"] is False
 
 
 def test_a_tool_with_no_router_says_so_and_exits_1():
