@@ -32,8 +32,6 @@ from components.active_inference import params as params_module
 from components.active_inference.params import ArmParams, ParamsError, model_joint_limits
 from components.arm.controller import ActiveInferenceArm
 from components.control.loop import run_controller
-from components.ik.controller import InverseKinematicsArm
-from components.ik.solver import IkSolver
 from kinematics import nominal_model
 from protocols import keys
 from protocols.bus import BusOptions
@@ -137,6 +135,10 @@ def build_controller(args: argparse.Namespace, params: ArmParams, name: str):
         )
     if params.space != "3d":
         raise ParamsError('the IK controller works in 3-D: space must be "3d"')
+    # Imported here: the solver's scipy.optimize costs an active-inference arm 0.7 s of start.
+    from components.ik.controller import InverseKinematicsArm
+    from components.ik.solver import IkSolver
+
     body = nominal_model()
     limits = params.step_limits(model_joint_limits(body))
     solver = IkSolver(args.arm, params.joint_ids(args.arm), limits.mu_min, limits.mu_max, body)
