@@ -151,7 +151,7 @@ def test_prism_runs_a_users_class_after_ik_and_keeps_both_when_the_next_swap_fai
     class that never commands, whose swap fails: the run ends there in one line (status 1),
     and the results of the two before it are written."""
     targets = tmp_path / "targets.txt"
-    targets.write_text("-0.325 0.10 0.05\n-0.325 0.10 0.20\n")
+    targets.write_text("-0.325 0.10 0.05\n")  # one vertex: the swaps are what is tested
     reach = "examples.reach:ResolvedRateReach"
     silent = "tests.silent_controller:Silent"
     out = tmp_path / "runs"
@@ -175,9 +175,10 @@ def test_prism_runs_a_users_class_after_ik_and_keeps_both_when_the_next_swap_fai
     assert results["controllers"] == ["ik", reach]
     assert results["failed"] in line
     mine = results[reach]
-    assert set(mine) == set(results["ik"]) and len(mine["vertices"]) == 2
-    assert mine["reached"] == 2 and mine["mean_error_cm"] < 0.5
-    assert mine["ticks_per_sim_s"] == pytest.approx(50.0, abs=0.1)
+    assert set(mine) == set(results["ik"]) and len(mine["vertices"]) == 1
+    assert mine["reached"] == 1 and mine["mean_error_cm"] < 0.5
+    # its span (about 2.3 s) starts and ends on trial marks between ticks: one tick is 0.45/s
+    assert mine["ticks_per_sim_s"] == pytest.approx(50.0, abs=0.5)
     again = prism.summarize(results["record"], results["seed"], results["discrepancy"])
     mine.pop("ticks_per_sim_s")
     assert again["controllers"] == ["ik", reach] and again[reach] == mine
