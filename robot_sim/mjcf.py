@@ -134,8 +134,10 @@ def build_spec(model: ICubModel, camera: CameraSpec) -> mujoco.MjSpec:
     spec.compiler.degree = False  # joint ranges in rad, as in the tables
     spec.option.timestep = 0.001
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    spec.visual.global_.offwidth = max(640, camera.width)
-    spec.visual.global_.offheight = max(480, camera.height)
+    # The offscreen buffer the eyes' size: a 640×480 buffer for 320×240 images cost llvmpipe
+    # 0.2 ms more per image (same pixels).
+    spec.visual.global_.offwidth = camera.width
+    spec.visual.global_.offheight = camera.height
     spec.visual.quality.shadowsize = 0
     spec.visual.quality.offsamples = 0  # no multisampling: 2.6 instead of 8 ms per image
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]

@@ -29,6 +29,7 @@ from robot_sim.faults import FaultSchedule
 from robot_sim.joint_control import Boards, PartLimits
 from robot_sim.layout import JointLayout
 from robot_sim.poses import SEED_START_POSE_DEG, radians
+from robot_sim.rendering import EyeRenderer
 from robot_sim.world import ObjectPath, World
 
 #: Where the object starts: in both eyes' view at the seed's start pose, left of the hand.
@@ -84,8 +85,7 @@ class Simulation:
         self._noise = np.random.default_rng(self.config.noise_seed)
         self._noisy = noisy_joints(self.layout.motor_ids, self.config.encoder_noise_on)
         self.faults = FaultSchedule(self.layout.motor_ids, self.config.noise_seed)
-        self._renderer: mujoco.Renderer | None = None
-        self._pixels: np.ndarray | None = None  # the renderer's output, reused
+        self._renderer: EyeRenderer | None = None
         #: The path the object was last placed on, and whether it stays put on it.
         self._placed_path: ObjectPath | None = None
         self._object_settled = False
@@ -250,11 +250,8 @@ class Simulation:
         overwrites. The renderer is created on the first call, so call this from the thread
         that steps the simulation."""
         if self._renderer is None:
-            cam = self.config.camera
-            self._renderer = mujoco.Renderer(self.model, cam.height, cam.width)
-            self._pixels = np.empty((cam.height, cam.width, 3), np.uint8)
-        self._renderer.update_scene(self.data, camera=mjcf.CAMERAS[eye])
-        return self._renderer.render(out=self._pixels)
+            self._renderer = EyeRenderer(self.model, self.camera.width, self.camera.height)
+        return self._renderer.render(self.data, eye)
 
     def image(self, eye: str, seq: int) -> Image:
         pixels = self.render(eye)
