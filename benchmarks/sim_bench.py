@@ -4,7 +4,8 @@
 
 1. In-process: physics steps per second of ``Simulation.step`` (the boards, the servo
    references, the object path and ``mj_step``) and of ``mj_step`` alone; render time of one
-   eye image at 320×240 and 640×480; msgpack encoding time of one Image message.
+   eye image at 320×240 and 640×480, wall and CPU (all the process's threads, llvmpipe's
+   rasterizers included); msgpack encoding time of one Image message.
 2. Live: router + ``aicub sim`` as processes, with both cameras at 30 Hz and every state,
    truth and skin message published. ``--rtf max`` at both camera sizes gives the real-time
    factor the server achieves (sim seconds per wall second); ``--rtf 1`` gives its CPU load
@@ -66,23 +67,26 @@ def steps_per_second(sim: Simulation, seconds: float) -> dict[str, float]:
     return rates
 
 
-def render_ms(size: str, frames: int) -> tuple[float, float, float]:
-    """(median, p95) ms to render one eye, and ms to msgpack-encode one Image message."""
+def render_ms(size: str, frames: int) -> tuple[float, float, float, float]:
+    """(median, p95) ms to render one eye, its mean CPU (ms, the process's: llvmpipe's threads
+    finish within the call), and ms to msgpack-encode one Image message."""
     sim = Simulation(SimConfig(camera=CameraSpec.named(size)))
     try:
         sim.render("left")  # creates the GL context
-        times = []
+        times, cpu = [], 0.0
         for k in range(frames):
             sim.step()
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             sim.render("left" if k % 2 else "right")
             times.append(time.perf_counter() - start)
+            cpu += time.process_time() - start_cpu
         image = sim.image("left", 0)
         start = time.perf_counter()
         for _ in range(20):
             image.encode()
         encode = (time.perf_counter() - start) / 20
-        return 1e3 * float(np.median(times)), 1e3 * float(np.percentile(times, 95)), 1e3 * encode
+        median, p95 = np.median(times), np.percentile(times, 95)
+        return 1e3 * float(median), 1e3 * float(p95), 1e3 * cpu / frames, 1e3 * encode
     finally:
         sim.close()
 
@@ -137,10 +141,10 @@ def main() -> int:
         f"arm + torso commanded at 50 Hz, {rates['mj_step']:6.0f} bare mj_step"
     )
     for size in ("320x240", "640x480"):
-        median, p95, encode = render_ms(size, args.frames)
+        median, p95, cpu, encode = render_ms(size, args.frames)
         print(
-            f"render {size}: {median:5.2f} ms/image median, {p95:5.2f} p95; "
-            f"Image msgpack encode {encode:5.2f} ms"
+            f"render {size}: {median:5.2f} ms/image median, {p95:5.2f} p95, {cpu:5.2f} ms of "
+            f"CPU (all threads); Image msgpack encode {encode:5.2f} ms"
         )
     for size in ("320x240", "640x480"):
         r = live("max", size, args.seconds)

@@ -67,6 +67,7 @@ class EyeRenderer:
         self._read = np.empty((height, width, 3), np.uint8)  # bottom row first, as GL reads
         self._mask = np.empty((height, width * 3), np.uint8)
         self._pixels = np.empty((height, width, 3), np.uint8)
+        self._groups = model.geom_group.copy()  # the model's, kept while culled geoms are hidden
         #: Geoms drawn in the last render (for tests and benchmarks).
         self.drawn = 0
 
@@ -75,7 +76,7 @@ class EyeRenderer:
         buffer the next render overwrites."""
         model = self.model
         camera = self._cameras[eye]
-        groups = model.geom_group.copy()
+        np.copyto(self._groups, model.geom_group)
         model.geom_group[self._outside(data, camera.fixedcamid)] = mjcf.HIDDEN_GROUP
         try:
             mujoco.mjv_updateScene(
@@ -88,7 +89,7 @@ class EyeRenderer:
                 self._scene,
             )
         finally:
-            np.copyto(model.geom_group, groups)
+            np.copyto(model.geom_group, self._groups)
         self.drawn = self._scene.ngeom
         fill = self.fills_sky and not self._behind_a_plane(data, camera.fixedcamid)
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = not fill
