@@ -1,5 +1,5 @@
-"""The eyes' renderer: MuJoCo's own image of an eye camera, pixel for pixel, at a third of
-its CPU.
+"""The eyes' renderer: MuJoCo's own image of an eye camera, pixel for pixel, for less than
+half its CPU.
 
 On llvmpipe (``MUJOCO_GL=egl`` without a GPU) the CPU goes into transforming and lighting
 every vertex of every geom, and into shading every pixel of the skybox. Three things make
@@ -7,9 +7,9 @@ the image cost only what it shows; none changes a pixel of what ``mujoco.Rendere
 (``tests/test_robot_sim_rendering.py`` compares both on random poses):
 
 - **Only the geoms in the eye's view frustum are drawn.** A geom whose bounding sphere lies
-  wholly outside the frustum's near or side planes gives no fragment, so leaving it out of
-  the scene changes nothing; at the reaching poses about half the robot's geoms are behind
-  or beside the eyes (the skull, the neck, the torso, the other arm).
+  wholly behind the camera or beyond a side plane of its frustum gives no fragment, so
+  leaving it out of the scene changes nothing; at the start pose 30 of the 39 geoms are
+  behind or beside the eyes (the skull, the neck, the torso, the left arm).
 - **The sky is the clear colour, not a drawn skybox**, when the skybox is one flat colour:
   the scene is drawn without it onto MuJoCo's black clear colour, and every byte still 0 is
   a byte of sky, given that no geom can light a channel to 0 (every drawn geom is opaque,
@@ -149,13 +149,13 @@ def flat_sky(model: mujoco.MjModel) -> tuple[int, int, int] | None:
 
 def _no_dark_pixels(model: mujoco.MjModel) -> bool:
     """Whether no geom the eyes can draw lights any channel of a pixel to 0: all opaque,
-    untextured, and the headlight's ambient term alone gives every channel ≥ 1/255; no fog,
-    and no infinite plane (MuJoCo's haze is drawn with the skybox over one)."""
+    untextured, and the headlight's ambient term alone gives every channel ≥ 1/255 (the
+    renderer's scene draws no fog); and no infinite plane (MuJoCo's haze is drawn with the
+    skybox over one)."""
     rgba = model.geom_rgba  # every geom, whatever its group: a fault may show a hidden one
     ambient = float(np.min(model.vis.headlight.ambient)) if model.vis.headlight.active else 0.0
-    infinite = (model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE) & (model.geom_size[:, :2] == 0).any(
-        1
-    )
+    plane = model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
+    infinite = plane & (model.geom_size[:, :2] == 0).any(axis=1)
     return bool(
         (model.geom_matid < 0).all()
         and (rgba[:, 3] == 1.0).all()
