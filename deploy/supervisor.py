@@ -1,7 +1,8 @@
 """``aicub up FILE``: start a deployment, keep it running, stop it all on Ctrl-C.
 
 Start-up: the router first (its own ``aicub router`` process, ready when its port accepts),
-then each component in list order, each waited for until its liveliness token
+then the components in waves: every component whose ``depends_on`` have started is started
+at once with the others of its wave, and each is waited for until its liveliness token
 ``aicub/alive/<name>`` appears (``start_timeout_s``). A required component that cannot come
 up stops the whole deployment with an error naming it; an optional one is marked failed.
 
@@ -113,16 +114,16 @@ class Supervisor:
                     raise StartError(f"router: {where} is already in use (another deployment?)")
                 self.start(self.units["router"])
             self._open_bus()
-            for unit in self.units.values():
-                if unit.spec is None or not unit.spec.autostart:
-                    continue
+            pending = [u for u in self.units.values() if u.spec is not None and u.spec.autostart]
+            while pending:
                 if self.stopping.is_set():
                     return 130
-                try:
-                    self.start(unit)
-                except StartError as exc:
+                wave = self._startable(pending)
+                pending = [u for u in pending if u not in wave]
+                for unit, exc in self.start_together(wave):
                     if self.stopping.is_set():
                         return 130
+                    assert unit.spec is not None
                     if unit.spec.required:
                         log.error("deployment %s did not start: %s", self.d.name, exc)
                         return 1
@@ -373,6 +374,62 @@ class Supervisor:
 
     def start(self, unit: Unit) -> None:
         """Start a unit and wait until it is live; raises StartError naming it."""
+        for _, exc in self.start_together([unit]):
+            raise exc
+
+    def _startable(self, pending: list[Unit]) -> list[Unit]:
+        """The next start-up wave: the pending units none of whose dependencies is pending
+        (a dependency is listed before its dependant, so the first pending unit always
+        qualifies); one that failed to start makes its dependants' starts fail, naming it."""
+        waiting = {u.name for u in pending}
+        return [
+            u
+            for u in pending
+            if u.spec is None or not any(dep in waiting for dep in u.spec.depends_on)
+        ]
+
+    def start_together(self, units: list[Unit]) -> list[tuple[Unit, StartError]]:
+        """Start ``units`` at once (their imports and connections overlap: a deployment
+        comes up in the time of its slowest dependency chain, not of its sum) and wait until
+        each is live; returns the ones that did not come up, in their order, each with a
+        StartError naming it."""
+        failed: list[tuple[Unit, StartError]] = []
+        started: list[Unit] = []
+        for unit in units:
+            try:
+                self._launch(unit)
+                started.append(unit)
+            except StartError as exc:
+                failed.append((unit, exc))
+        first = time.monotonic()
+        deadline = max((u.start_timeout_s for u in started), default=0.0) + 1.0
+        ok = self.wait_until(
+            lambda: all(u.state in ("running", "failed", "exited", "stopped") for u in started),
+            deadline,
+        )
+        for unit in started:
+            if unit.state == "running":
+                if unit.spec is not None:
+                    self.arbiter.started(unit)
+                continue
+            if self.stopping.is_set() and not ok:
+                failed.append((unit, StartError(f"{unit.name}: start-up interrupted")))
+                continue
+            if unit.state in ("failed", "exited", "stopped"):
+                why = unit.why()
+            else:
+                waited = time.monotonic() - first
+                why = f"no liveliness token after {waited:.0f} s"
+                why += f" (last: {unit.last_exit})" if unit.last_exit else ""
+            self.stop(unit)
+            unit.state, unit.failure = "failed", why
+            error = StartError(f"{unit.name} did not come up ({unit.restarts} restarts): {why}")
+            failed.append((unit, error))
+        order = {u.name: i for i, u in enumerate(units)}
+        return sorted(failed, key=lambda pair: order[pair[0].name])
+
+    def _launch(self, unit: Unit) -> None:
+        """Spawn a unit that is not running and whose dependencies run; raises StartError."""
         if unit.child is not None:
             raise StartError(f"{unit.name} is already running (pid {unit.child.pid})")
         for dep in unit.spec.depends_on if unit.spec else ():
@@ -382,26 +439,6 @@ class Supervisor:
         unit.restart_times.clear()
         unit.failure = None
         self._spawn(unit)
-        first = time.monotonic()
-        ok = self.wait_until(
-            lambda: unit.state in ("running", "failed", "exited", "stopped"),
-            unit.start_timeout_s + 1.0,
-        )
-        if unit.state == "running":
-            if unit.spec is not None:
-                self.arbiter.started(unit)
-            return
-        if self.stopping.is_set() and not ok:
-            raise StartError(f"{unit.name}: start-up interrupted")
-        if unit.state in ("failed", "exited", "stopped"):
-            why = unit.why()
-        else:
-            waited = time.monotonic() - first
-            why = f"no liveliness token after {waited:.0f} s"
-            why += f" (last: {unit.last_exit})" if unit.last_exit else ""
-        self.stop(unit)
-        unit.state, unit.failure = "failed", why
-        raise StartError(f"{unit.name} did not come up ({unit.restarts} restarts): {why}")
 
     def stop(self, unit: Unit) -> None:
         unit.wanted = False

@@ -84,6 +84,21 @@ def test_up_ps_down_leaves_no_process(deploy):
     assert d.wait_gone(pids, timeout=5) == set()
 
 
+def test_components_start_in_waves_of_what_their_dependencies_allow(deploy):
+    head = ComponentSpec("head", "head")
+    after_sim = ComponentSpec("vision", "vision", settings={"depends_on": ["sim"]})
+    d = deploy(SIM, head, after_sim)
+    d.wait_up()
+    events = [
+        line.split("aicub.supervisor: ", 1)[1].split(" (")[0]
+        for line in d.log().splitlines()
+        if "aicub.supervisor: started " in line or " is live (" in line
+    ]
+    # sim and head are spawned together, before either is waited for; vision once sim is live.
+    assert events.index("started head") < events.index("sim is live")
+    assert events.index("sim is live") < events.index("started vision")
+
+
 def test_control_clients_given_a_file_address_that_deployment_only(deploy, tmp_path):
     d = deploy(VISION)
     d.wait_up()
