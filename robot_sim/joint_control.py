@@ -31,7 +31,7 @@ the rpc and of the processes.
 from __future__ import annotations
 
 from collections import Counter, deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -84,19 +84,86 @@ def advance(joints: JointArrays, t: float, dt: float) -> tuple[np.ndarray | None
     docstring's rules); returns the joints whose watchdog expired (None: none) and whether
     anything still moves or is commanded to."""
     j = joints
-    # np.minimum/np.maximum rather than np.clip: a third of the cost on small vectors.
     commanded = j.velocity_mode & (j.velocity_command != 0.0)
     expired = commanded & (t - j.last_velocity_t > j.watchdog)
     any_expired = bool(expired.any())
     if any_expired:
         j.velocity_command[expired] = 0.0
         commanded &= ~expired
-    to_target = np.minimum(np.maximum((j.target - j.reference) / dt, -j.speed), j.speed)
-    rate = np.where(j.velocity_mode, j.velocity_command, to_target)
-    new = np.minimum(np.maximum(j.reference + rate * dt, j.lower), j.upper)
+    new = _moved(j, j.reference, _rate(j, j.reference, j.velocity_command, dt), dt)
     j.rate[:] = (new - j.reference) / dt
     j.reference[:] = new
     return (expired if any_expired else None), bool(j.rate.any() or commanded.any())
+
+
+def _rate(
+    j: JointArrays, reference: np.ndarray, velocity_command: np.ndarray, dt: float
+) -> np.ndarray:
+    """ṙ as each joint's mode has it (the module docstring's rules), from ``reference`` with
+    the velocity commands ``velocity_command`` (the watchdog applied). Either may hold one
+    row per step (K × n)."""
+    # np.minimum/np.maximum rather than np.clip: a third of the cost on small vectors.
+    to_target = np.minimum(np.maximum((j.target - reference) / dt, -j.speed), j.speed)
+    return np.where(j.velocity_mode, velocity_command, to_target)
+
+
+def _moved(j: JointArrays, reference: np.ndarray, rate: np.ndarray, dt: float) -> np.ndarray:
+    """The reference after a step at ``rate``, within the joint limits."""
+    return np.minimum(np.maximum(reference + rate * dt, j.lower), j.upper)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The next steps of some joints, each exactly what :func:`advance` would make of it."""
+
+    t: np.ndarray  #: (K,) the sim time each step is taken at
+    reference: np.ndarray  #: (K, n) r after each step
+    rate: np.ndarray  #: (K, n) ṙ of each step
+    #: Step → the joints whose watchdog expires at it (their velocity command turns 0).
+    expiries: dict[int, np.ndarray]
+    moving: np.ndarray  #: (K,) whether anything moves or is commanded after each step
+
+
+def plan_steps(joints: JointArrays, t: float, dt: float, steps: int) -> Plan:
+    """:func:`advance` from sim time ``t`` for up to ``steps`` steps (at least one), without
+    changing ``joints``: the steps up to the first one these rows cannot predict.
+
+    Between two commands a joint's rate is constant: the velocity command until its
+    watchdog expires, then 0; in position mode the reference speed towards the target (or 0
+    at it) until it lands. So the references are a running sum, r_{k+1} = r_k + ṙ_k·dt,
+    clipped to the limits (``np.add.accumulate`` adds in that order). Each row is then put
+    through the step's own rule from the row before: the rows up to the first that the rule
+    does not give, bit for bit (a landing), are the steps ``advance`` would take."""
+    j = joints
+    times = np.full(steps, dt)
+    times[0] = t
+    np.add.accumulate(times, out=times)
+    commanded = j.velocity_mode & (j.velocity_command != 0.0)
+    late = commanded & (times[:, None] - j.last_velocity_t > j.watchdog)  # monotone in k
+    expiring = bool(late.any())
+    command = np.where(late, 0.0, j.velocity_command) if expiring else j.velocity_command
+    # Candidate rows: the position-mode rates of the first step held throughout.
+    candidate = np.empty((steps, len(j.reference)))
+    candidate[:] = _rate(j, j.reference, command, dt) * dt
+    candidate[0] += j.reference
+    np.add.accumulate(candidate, out=candidate)
+    candidate = np.minimum(np.maximum(candidate, j.lower), j.upper)
+    before = np.vstack((j.reference, candidate[:-1]))
+    new = _moved(j, before, _rate(j, before, command, dt), dt)
+    agrees = np.all(new.view(np.int64) == candidate.view(np.int64), axis=1)
+    # Row k is right when the row before it is: every row up to the first miss, and that one.
+    count = steps if agrees.all() else int(np.argmin(agrees)) + 1
+    new, before = new[:count], before[:count]
+    rates = (new - before) / dt
+    expiries: dict[int, np.ndarray] = {}
+    if expiring:
+        late = late[:count]
+        starts = late & ~np.vstack((np.zeros_like(late[0]), late[:-1]))
+        expiries = {int(k): starts[k] for k in np.flatnonzero(starts.any(axis=1))}
+        commanded = (commanded & ~late).any(axis=1)
+    else:
+        commanded = commanded.any()
+    return Plan(times[:count], new, rates, expiries, rates.any(axis=1) | commanded)
 
 
 class PartController:
@@ -111,6 +178,7 @@ class PartController:
         positions: np.ndarray,
         watchdog: float = WATCHDOG_S,
         joints: JointArrays | None = None,
+        on_change: Callable[[], None] | None = None,
     ) -> None:
         self.part = part
         self.names = tuple(names)
@@ -131,6 +199,9 @@ class PartController:
         #: False when the last step moved nothing and no velocity is commanded: the next step
         #: would repeat it, so :meth:`step` returns at once (physics runs 1000 steps/s).
         self.active = True
+        #: Called whenever a command or a move changes the joints' state (:class:`Boards`
+        #: plans their steps ahead).
+        self._on_change = on_change
         self.hold(positions)
 
     @property
@@ -161,7 +232,7 @@ class PartController:
             np.asarray(positions, dtype=float), self.limits.lower, self.limits.upper
         )
         j.speed[:] = min(speed, self.limits.ref_speed)
-        self.active = True
+        self._changed()
 
     def set_active_source(self, source: str | None, handover: bool = False) -> None:
         """Obey only ``source`` (None or "": anyone); with ``handover``, from its first
@@ -203,8 +274,13 @@ class PartController:
             j.speed[idx] = speeds
         if np.any(clamped != values):
             self.clamped += 1
-        self.active = True
+        self._changed()
         return True
+
+    def _changed(self) -> None:
+        self.active = True
+        if self._on_change is not None:
+            self._on_change()
 
     # --- control step ----------------------------------------------------------------------
 
@@ -243,35 +319,59 @@ class PartController:
 
 class Boards:
     """Every part's board over one motor vector (``parts``: part → its slice of it and its
-    joint names), advanced in one step (see the module docstring)."""
+    joint names), advanced in one step (see the module docstring) taken from a :class:`Plan`
+    of the next ``horizon`` steps, made anew when a command changes the joints or it runs
+    out."""
 
     def __init__(
         self,
         parts: Mapping[str, tuple[slice, Sequence[str]]],
         limits: Mapping[str, PartLimits],
         positions: np.ndarray,
+        horizon: int = 20,
     ) -> None:
         self.joints = JointArrays(len(positions))
+        self.horizon = horizon
+        self._plan: Plan | None = None
+        self._next = 0  # the plan's step to take next
+        #: Whether a step could change a reference (some board moves or was commanded).
+        self.active = True
         self.parts = {
             part: PartController(
-                part, names, limits[part], positions[s], joints=self.joints.view(s)
+                part,
+                names,
+                limits[part],
+                positions[s],
+                joints=self.joints.view(s),
+                on_change=self._changed,
             )
             for part, (s, names) in parts.items()
         }
         self._slices = {part: s for part, (s, _) in parts.items()}
 
-    @property
-    def active(self) -> bool:
-        """Whether a step could change a reference (some board moves or was commanded)."""
-        return any(board.active for board in self.parts.values())
+    def _changed(self) -> None:
+        self._plan = None
+        self.active = True
 
-    def step(self, t: float, dt: float) -> None:
+    def step(self, t: float, dt: float) -> tuple[Plan, int]:
         """Advance every board's reference to sim time ``t`` by ``dt`` (in
-        :attr:`joints`' reference and rate)."""
-        expired, moving = advance(self.joints, t, dt)
+        :attr:`joints`' reference and rate); returns the plan and the index of the step
+        taken (what the servos need of it can be computed once per plan)."""
+        plan, k = self._plan, self._next
+        if plan is None or k == len(plan.t) or plan.t[k] != t:
+            plan = self._plan = plan_steps(self.joints, t, dt, self.horizon)
+            k = 0
+        j = self.joints
+        j.reference[:] = plan.reference[k]
+        j.rate[:] = plan.rate[k]
+        expired = plan.expiries.get(k)
         if expired is not None:
+            j.velocity_command[expired] = 0.0
             for part, s in self._slices.items():
                 if expired[s].any():
                     self.parts[part].watchdog_stops += 1
+        self._next = k + 1
+        self.active = moving = bool(plan.moving[k])
         for board in self.parts.values():
             board.active = moving
+        return plan, k

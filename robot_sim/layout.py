@@ -85,8 +85,9 @@ class JointLayout:
         return self.decoupling @ data.qvel[self.dof_index]
 
     def hinges(self, motor: np.ndarray) -> np.ndarray:
-        """Hinge values of a motor vector (angles or velocities)."""
-        return self.coupling @ motor
+        """Hinge values of a motor vector (angles or velocities), or of each row of a matrix
+        of them."""
+        return motor @ self.coupling.T
 
     def set_positions(self, data: mujoco.MjData, motor: np.ndarray) -> None:
         """Place the robot at motor angles ``motor`` (rad), at rest. Call mj_forward after."""

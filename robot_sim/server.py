@@ -573,34 +573,37 @@ class SimServer:
             math.degrees(self.sim.config.encoder_noise),
         )
         steps = 0
+        lockstep, sim, budget, charge = self.clock.lockstep, self.sim, self.budget, self.cpu.charge
         try:
+            # Everything between two charges goes to the activity of the second: from the
+            # last step's publishing to the next step, "requests and clock".
             while not stop.is_set():
-                self.cpu.charge("requests and clock")
                 self._drain_inbox()
-                if not self.budget.allows():
+                if not budget.allows():
                     self._answer_step_waiters()
                     self.barrier.hold_timers()  # paused: nobody is holding the world back
                     self._wait_inbox(0.05)
                     continue
-                if self.clock.lockstep:
+                if lockstep:
                     if not self._wait_barrier(stop):
                         continue
-                    self.schedule.run_due(self.sim.t)
-                self.cpu.charge("requests and clock")
-                self.sim.step()
-                self.budget.took_step()
+                    self.schedule.run_due(sim.t)
+                charge("requests and clock")
+                sim.step()
+                budget.took_step()
                 steps += 1
-                self.cpu.charge("physics")
+                charge("physics")
                 published = self._publish_faults()
                 if steps % STATE_EVERY == 0:
                     published += self._publish_sensors()
-                    self.cpu.charge("sensors")
-                if self.sim.t + 1e-9 >= self._frames / IMAGE_RATE:
+                    charge("sensors")
+                t = sim.t
+                if t + 1e-9 >= self._frames / IMAGE_RATE:
                     published += self._publish_images()
-                    self.cpu.charge("rendering")
+                    charge("rendering")
                 if published:
                     self._instant_published(tuple(published))
-                self.pacer.wait(self.sim.t)
+                self.pacer.wait(t)
         finally:
             self._outbox.close()
             self.sim.close()
@@ -691,12 +694,9 @@ class SimServer:
         job()
 
     def _drain_inbox(self) -> None:
-        while True:
-            try:
-                job = self._inbox.get_nowait()
-            except queue.Empty:
-                return
-            job()
+        inbox = self._inbox
+        while not inbox.empty():  # (physics takes from it alone: not empty stays so)
+            inbox.get_nowait()()
 
     def _publish_faults(self) -> list[str]:
         """Queue the faults' onsets and ends at this step (first, so that they come before

@@ -26,7 +26,7 @@ from protocols.messages import Image, JointCommand, JointState, SensorFault, Tou
 from robot_sim import mjcf
 from robot_sim.discrepancy import Discrepancy
 from robot_sim.faults import FaultSchedule
-from robot_sim.joint_control import Boards, PartLimits
+from robot_sim.joint_control import Boards, PartLimits, Plan
 from robot_sim.layout import JointLayout
 from robot_sim.poses import SEED_START_POSE_DEG, radians
 from robot_sim.rendering import EyeRenderer
@@ -90,6 +90,9 @@ class Simulation:
         self._placed_path: ObjectPath | None = None
         self._object_settled = False
         self._ids = _ElementIds(self.model)
+        #: The boards' plan the servos' ctrl rows were computed for, and those rows.
+        self._ctrl_plan: Plan | None = None
+        self._ctrl_rows = np.empty((0, self.model.nu))
         self.world = World(np.array(self.config.object_position), self.body.marker_offset)
         start = self.layout.motor_vector(self.config.start_pose)
         self.start_positions = start
@@ -184,14 +187,23 @@ class Simulation:
         """Servo ctrl from the boards' references; skipped when no board can change them."""
         boards = self.boards
         if boards.active:
-            boards.step(self.t, self.dt)
-        elif not force:
-            return
-        layout, ref, rate = self.layout, boards.joints.reference, boards.joints.rate
+            plan, k = boards.step(self.t, self.dt)
+            if plan is not self._ctrl_plan:
+                self._ctrl_plan, self._ctrl_rows = plan, self._servo_ctrl(plan.reference, plan.rate)
+            self.data.ctrl[:] = self._ctrl_rows[k]
+        elif force:
+            self.data.ctrl[:] = self._servo_ctrl(boards.joints.reference, boards.joints.rate)
+
+    def _servo_ctrl(self, reference: np.ndarray, rate: np.ndarray) -> np.ndarray:
+        """ctrl (actuator order) for motor references and rates (one row per step, or one
+        vector): the hinge references within their limits plus the feed-forward lead."""
+        layout = self.layout
         hinge_ref = np.minimum(
-            np.maximum(layout.hinges(ref), layout.hinge_lower), layout.hinge_upper
+            np.maximum(layout.hinges(reference), layout.hinge_lower), layout.hinge_upper
         )
-        self.data.ctrl[layout.actuator_of_hinge] = hinge_ref + self._lead * layout.hinges(rate)
+        ctrl = np.empty((*np.shape(reference)[:-1], self.model.nu))
+        ctrl[..., layout.actuator_of_hinge] = hinge_ref + self._lead * layout.hinges(rate)
+        return ctrl
 
     def _apply_marker(self, arm: str, offset: tuple[float, float, float]) -> None:
         self.model.geom_pos[self._ids.markers[arm]] = offset

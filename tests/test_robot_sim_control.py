@@ -83,6 +83,48 @@ def test_all_boards_in_one_step_equal_each_board_alone():
     assert not together.active
 
 
+def test_planned_steps_are_bit_for_bit_the_step_by_step_ones():
+    """Boards take their steps from plans made ahead; a board stepped alone applies the
+    rules one step at a time. Over random commands of both modes, speeds, limits hit,
+    watchdog stops and landings, references and rates agree to the bit, and a plan lasts
+    until the next command when nothing lands."""
+    rng = np.random.default_rng(3)
+    limits = board().limits
+    alone = {"p": board(), "q": board()}
+    together = Boards(
+        {"p": (slice(0, 2), ["a", "b"]), "q": (slice(2, 4), ["a", "b"])},
+        {"p": limits, "q": limits},
+        np.zeros(4),
+    )
+    plans, last = 0, None
+    t = 0.0
+    for k in range(20000):
+        if k % 37 == 0 and rng.random() < 0.8:
+            part, names = str(rng.choice(["p", "q"])), rng.permutation(["a", "b"])[:2]
+            if rng.random() < 0.5:
+                command = cmd(values=rng.normal(0.0, 12 * DEG, 2), names=names)
+            else:
+                speed = None if rng.random() < 0.3 else list(rng.uniform(0.0, 200 * DEG, 2))
+                command = cmd("position", names, rng.uniform(-1.2, 1.2, 2), ref_speed=speed)
+            for boards in (alone, together.parts):
+                boards[part].command(t, command)
+        for b in alone.values():
+            b.step(t, DT)
+        if together.active:
+            plan, _ = together.step(t, DT)
+            plans, last = plans + (plan is not last), plan
+        for name in ("reference", "rate"):
+            mine = np.concatenate([getattr(b, name) for b in alone.values()])
+            assert np.array_equal(
+                getattr(together.joints, name).view(np.int64), mine.view(np.int64)
+            )
+        t += DT
+    assert [b.watchdog_stops for b in together.parts.values()] == [
+        b.watchdog_stops for b in alone.values()
+    ]
+    assert plans < 20000 / 10  # not one per step: the plans are used
+
+
 def test_velocity_mode_integrates_and_clamps_the_command():
     b = board()
     run(b, 0.0, 1.0, every=0.02, values=(5 * DEG,))
