@@ -150,7 +150,7 @@ def plan_steps(joints: JointArrays, t: float, dt: float, steps: int) -> Plan:
     candidate = np.minimum(np.maximum(candidate, j.lower), j.upper)
     before = np.vstack((j.reference, candidate[:-1]))
     new = _moved(j, before, _rate(j, before, command, dt), dt)
-    agrees = np.all(new.view(np.int64) == candidate.view(np.int64), axis=1)
+    agrees = (new.view(np.int64) == candidate.view(np.int64)).all(axis=1)
     # Row k is right when the row before it is: every row up to the first miss, and that one.
     count = steps if agrees.all() else int(np.argmin(agrees)) + 1
     new, before = new[:count], before[:count]
@@ -272,7 +272,7 @@ class PartController:
             j.velocity_command[idx] = 0.0
             j.target[idx] = clamped
             j.speed[idx] = speeds
-        if np.any(clamped != values):
+        if (clamped != values).any():  # the method: np.any costs 3 µs more
             self.clamped += 1
         self._changed()
         return True
