@@ -17,9 +17,12 @@ whom the robot obeyed.
 
 **All boards in one step**: :class:`Boards` keeps every part's per-joint state in one motor
 vector (each board's arrays are views of its slice) and advances them all at once, 1000 times
-per simulated second: one set of numpy operations instead of one per part. Stepping a board
-that is at rest changes nothing (its rate is already exactly 0), so stepping all of them
-whenever one moves gives, bit for bit, what stepping only the moving ones gives.
+per simulated second. Stepping a board that is at rest changes nothing (its rate is already
+exactly 0), so stepping all of them whenever one moves gives, bit for bit, what stepping only
+the moving ones gives. **Planned ahead**: between two commands the steps are computed at once,
+for up to ``horizon`` steps (:func:`plan_steps`, bit for bit :func:`advance`'s), so that a
+physics step copies a row instead of running the rules: one set of numpy operations per
+command, not per step.
 
 **Handover** (a controller swap): ``set_active_source(new, handover=True)`` keeps the current
 source in charge until ``new``'s first command arrives; that command is obeyed and makes
