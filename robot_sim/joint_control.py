@@ -119,12 +119,12 @@ def _moved(j: JointArrays, reference: np.ndarray, rate: np.ndarray, dt: float) -
 class Plan:
     """The next steps of some joints, each exactly what :func:`advance` would make of it."""
 
-    t: np.ndarray  #: (K,) the sim time each step is taken at
+    t: list[float]  #: (K) the sim time each step is taken at
     reference: np.ndarray  #: (K, n) r after each step
     rate: np.ndarray  #: (K, n) ṙ of each step
     #: Step → the joints whose watchdog expires at it (their velocity command turns 0).
     expiries: dict[int, np.ndarray]
-    moving: np.ndarray  #: (K,) whether anything moves or is commanded after each step
+    moving: list[bool]  #: (K) whether anything moves or is commanded after each step
 
 
 def plan_steps(joints: JointArrays, t: float, dt: float, steps: int) -> Plan:
@@ -166,7 +166,8 @@ def plan_steps(joints: JointArrays, t: float, dt: float, steps: int) -> Plan:
         commanded = (commanded & ~late).any(axis=1)
     else:
         commanded = commanded.any()
-    return Plan(times[:count], new, rates, expiries, rates.any(axis=1) | commanded)
+    moving = rates.any(axis=1) | commanded
+    return Plan(times[:count].tolist(), new, rates, expiries, moving.tolist())
 
 
 class PartController:
@@ -200,7 +201,8 @@ class PartController:
         self.clamped = 0
         self.watchdog_stops = 0
         #: False when the last step moved nothing and no velocity is commanded: the next step
-        #: would repeat it, so :meth:`step` returns at once (physics runs 1000 steps/s).
+        #: would repeat it, so :meth:`step` returns at once (physics runs 1000 steps/s). For a
+        #: board stepped alone: :class:`Boards` keeps the flag of all its boards.
         self.active = True
         #: Called whenever a command or a move changes the joints' state (:class:`Boards`
         #: plans their steps ahead).
@@ -374,7 +376,5 @@ class Boards:
                 if expired[s].any():
                     self.parts[part].watchdog_stops += 1
         self._next = k + 1
-        self.active = moving = bool(plan.moving[k])
-        for board in self.parts.values():
-            board.active = moving
+        self.active = plan.moving[k]
         return plan, k

@@ -135,7 +135,7 @@ class Simulation:
         self._place_object(self.t)
         for part, board in self.controllers.items():
             board.hold(motor[self.layout.part_slices[part]])
-        self._apply_references(force=True)
+        self._apply_references(self.t, force=True)
         mujoco.mj_forward(self.model, self.data)
 
     def command(self, part: str, cmd: JointCommand) -> bool:
@@ -160,8 +160,9 @@ class Simulation:
 
     def step(self) -> None:
         """Advance one physics step (dt = 1 ms)."""
-        self._apply_references()
-        self._place_object(self.t + self.dt)
+        t = self.t
+        self._apply_references(t)
+        self._place_object(t + self.dt)
         mujoco.mj_step(self.model, self.data)
 
     def update_faults(self) -> list[SensorFault]:
@@ -183,11 +184,12 @@ class Simulation:
         self.data.mocap_pos[self._ids.object_mocap] = path.position(t)
         self._placed_path, self._object_settled = path, path.settled(t)
 
-    def _apply_references(self, force: bool = False) -> None:
-        """Servo ctrl from the boards' references; skipped when no board can change them."""
+    def _apply_references(self, t: float, force: bool = False) -> None:
+        """Servo ctrl from the boards' references at sim time ``t``; skipped when no board can
+        change them."""
         boards = self.boards
         if boards.active:
-            plan, k = boards.step(self.t, self.dt)
+            plan, k = boards.step(t, self.dt)
             if plan is not self._ctrl_plan:
                 self._ctrl_plan, self._ctrl_rows = plan, self._servo_ctrl(plan.reference, plan.rate)
             self.data.ctrl[:] = self._ctrl_rows[k]
