@@ -12,8 +12,11 @@ setup:
 demo: setup
 	$(VENV)/bin/aicub demo
 
+# Two test files at a time: most multi-process tests run in lockstep, one core's worth of
+# processes that wait on each other, so two keep both cores busy (whole files, so that a
+# module's stack is started once per worker).
 test: lint
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n 2 --dist loadfile
 
 test-fast: setup
 	$(VENV)/bin/python -m pytest -q -m "not slow"
