@@ -32,6 +32,8 @@ from protocols.rpc import Request, RpcError, decode_reply, decode_request, encod
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 #: Transmission queue sizes (batches) per zenoh priority, raised from the default of 2.
 TX_QUEUE_BATCHES = {"real_time": 8, "interactive_high": 16, "data": 16}
+#: Samples an :class:`Inbox` holds per subscription by default (about 10 s of a 100 Hz state).
+INBOX_CAPACITY = 1024
 
 log = logging.getLogger("aicub.bus")
 M = TypeVar("M", bound=Message)
@@ -336,18 +338,15 @@ class Bus:
         message_type: type[M],
         callback: Callable[[str, M], None],
         validate: Callable[[str, M], None] | None = None,
+        inbox: Inbox | None = None,
     ) -> zenoh.Subscriber:
         """Decode every sample on ``key`` as ``message_type`` and pass good ones to ``callback``.
 
         A sample that fails to decode, or that ``validate`` rejects with ProtocolError, is
-        counted and logged (rate-limited) and never reaches the callback.
+        counted and logged (rate-limited) and never reaches the callback. The callback runs in
+        zenoh-python's callback thread as each sample arrives, or, with ``inbox``, in the
+        thread that calls :meth:`Inbox.take` (see there).
         """
-
-        def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                handle(sample)
-            finally:  # received only once handled: a lockstep tick then sees it stored
-                self._received(sample)
 
         def handle(sample: zenoh.Sample) -> None:
             k = str(sample.key_expr)
@@ -363,19 +362,28 @@ class Bus:
             except Exception:
                 log.exception("handler for %s failed", k)
 
-        sub = self.session.declare_subscriber(key, on_sample)
-        self._declared.append(sub)
-        self._listen(key)
-        return sub
+        return self._declare(key, handle, inbox)
 
-    def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> zenoh.Subscriber:
+    def subscribe_raw(
+        self, key: str, callback: Callable[[zenoh.Sample], None], inbox: Inbox | None = None
+    ) -> zenoh.Subscriber:
+        """Pass every sample on ``key`` to ``callback`` as it is (with ``inbox``: at its take)."""
+        return self._declare(key, callback, inbox)
+
+    def _declare(
+        self, key: str, handle: Callable[[zenoh.Sample], None], inbox: Inbox | None
+    ) -> zenoh.Subscriber:
         def on_sample(sample: zenoh.Sample) -> None:
             try:
-                callback(sample)
-            finally:
+                handle(sample)
+            finally:  # received only once handled: a lockstep tick then sees it stored
                 self._received(sample)
 
-        sub = self.session.declare_subscriber(key, on_sample)
+        if inbox is None:
+            sub = self.session.declare_subscriber(key, on_sample)
+        else:
+            sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(inbox.capacity))
+            inbox.add(sub, on_sample)
         self._declared.append(sub)
         self._listen(key)
         return sub
@@ -473,6 +481,67 @@ class Bus:
             if reply.ok is not None:
                 names.append(str(reply.ok.key_expr).removeprefix(prefix))
         return sorted(names)
+
+
+class Inbox:
+    """Samples that wait in zenoh's FIFO channels until their consumer's thread takes them.
+
+    Why: a plain subscription (:meth:`Bus.subscribe` without ``inbox``) wakes zenoh-python's
+    callback thread and hands it Python's lock for every sample, the larger part of the
+    ~45 µs of CPU a message costs a Python subscriber (docs/PERFORMANCE.md, "CPU budget").
+    Here zenoh's own receive thread only appends each sample to its subscription's channel
+    (no Python runs), and the consumer handles everything waiting in one go, in its own
+    thread, once per unit of its work: a control tick, an image pair, a recorder's take.
+
+    Subscribe into it with ``Bus.subscribe(..., inbox=inbox)`` or ``Bus.subscribe_raw``;
+    :meth:`take` then decodes, checks and hands on each sample exactly as the subscription
+    would have on arrival, each subscription's in arrival order, and only then counts it as
+    received for the lockstep clock (:class:`~protocols.lockstep.Ledger`): a tick's inputs
+    are in once they are taken, so a participant takes its inbox while it waits for them
+    (``Participant.next_tick(..., take=inbox.take)``).
+
+    Nothing is dropped. When a subscription's channel holds ``capacity`` samples, zenoh's
+    receive thread waits for room, as it does for a slow callback: the session's other
+    traffic waits behind it, and publishers that block on congestion (states, commands,
+    everything in lockstep) wait too. So size it for what arrives between two takes, with
+    margin. What is queued can still be taken after the subscriber was undeclared.
+
+    Take it from one thread at a time (a lock makes sure).
+    """
+
+    def __init__(self, capacity: int = INBOX_CAPACITY) -> None:
+        if capacity <= 0:
+            raise ValueError("capacity must be positive")
+        self.capacity = capacity
+        self._subscriptions: list[tuple[Any, Callable[[zenoh.Sample], None]]] = []
+        self._lock = threading.Lock()
+
+    def add(self, subscriber: zenoh.Subscriber, handle: Callable[[zenoh.Sample], None]) -> None:
+        """A subscriber declared on a ``FifoChannel(self.capacity)`` and what a sample of it
+        is handed to (:meth:`Bus.subscribe` calls this)."""
+        with self._lock:
+            # The channel outlives the subscriber's undeclaration: what it holds stays takable.
+            self._subscriptions.append((subscriber.handler, handle))
+
+    def take(self) -> int:
+        """Handle, in this thread, the samples waiting in every subscription, oldest first,
+        at most ``capacity`` of each (so that a take ends however fast they come); returns
+        how many. An exception from a raw callback ends the take (the sample counted as
+        received, the rest still waiting) and reaches the caller."""
+        taken = 0
+        with self._lock:
+            for channel, handle in self._subscriptions:
+                receive = channel.try_recv
+                for _ in range(self.capacity):
+                    try:
+                        sample = receive()
+                    except zenoh.ZError:  # undeclared and empty
+                        break
+                    if sample is None:
+                        break
+                    taken += 1
+                    handle(sample)
+        return taken
 
 
 def _outcome(key: str, reply: zenoh.Reply) -> dict[str, Any] | RpcError:

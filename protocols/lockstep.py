@@ -84,6 +84,9 @@ DEFAULT_PARTICIPANT_TIMEOUT = 2.0
 #: Wall seconds a participant waits for its inputs of a tick before it goes on without them
 #: (a producer that died after reporting them; logged).
 DELIVERY_TIMEOUT = 2.0
+#: Wall seconds between two takes of a participant's inbox while its inputs of a tick are not
+#: all in (:meth:`Ledger.wait`): a sample's arrival in an inbox wakes no one.
+TAKE_POLL = 0.0005
 
 M = TypeVar("M", bound=Message)
 R = TypeVar("R")
@@ -235,18 +238,27 @@ class Ledger:
         return out
 
     def wait(
-        self, watermark: Mapping[tuple[str, str], int], timeout: float = DELIVERY_TIMEOUT
+        self,
+        watermark: Mapping[tuple[str, str], int],
+        timeout: float = DELIVERY_TIMEOUT,
+        take: Callable[[], object] | None = None,
     ) -> Watermark:
         """Block until every message of the watermark on this session's keys arrived, or
-        ``timeout`` wall seconds passed; returns what is still missing (empty: all in)."""
+        ``timeout`` wall seconds passed; returns what is still missing (empty: all in).
+
+        ``take`` (an :class:`~protocols.bus.Inbox`'s): handles the samples waiting there,
+        which count as received only once taken; called first and, while some are missing,
+        every :data:`TAKE_POLL` seconds."""
         deadline = time.monotonic() + timeout
-        with self._cond:
-            while missing := self._missing_locked(watermark):
+        while True:
+            if take is not None:
+                take()
+            with self._cond:
+                missing = self._missing_locked(watermark)
                 left = deadline - time.monotonic()
-                if left <= 0:
+                if not missing or left <= 0:
                     return missing
-                self._cond.wait(left)
-        return {}
+                self._cond.wait(left if take is None else min(left, TAKE_POLL))
 
 
 class ClockError(RpcError):
@@ -370,11 +382,15 @@ class Participant:
         raise ClockError("stopped before joining the clock")
 
     def next_tick(
-        self, stopping: Callable[[], bool] = lambda: False, poll: float = 0.1
+        self,
+        stopping: Callable[[], bool] = lambda: False,
+        poll: float = 0.1,
+        take: Callable[[], object] | None = None,
     ) -> ClockTick | None:
         """The next tick this member takes part in, once its inputs are in; None if
         ``stopping()`` turned true first. Rejoins when a tick no longer lists it (the robot
-        restarted, or stopped waiting for it)."""
+        restarted, or stopped waiting for it). ``take``: the caller's inbox's (its inputs
+        that wait there are in once taken, in this thread: :meth:`Ledger.wait`)."""
         while not stopping():
             try:
                 tick = self._ticks.get(timeout=poll)
@@ -396,7 +412,7 @@ class Participant:
                 continue
             if self.name not in tick.due:
                 continue  # not one of its instants
-            missing = self.ledger.wait(tick.watermark)
+            missing = self.ledger.wait(tick.watermark, take=take)
             if missing:
                 log.warning(
                     "%s: tick t=%.3f s handled without %s",

@@ -1,0 +1,137 @@
+"""Subscriptions into an inbox (``Bus.subscribe(..., inbox=...)``, :class:`protocols.bus.Inbox`):
+samples wait in zenoh's channel until the consumer's thread takes them, every one decoded,
+checked, handed on in order and accounted; nothing is dropped when a channel is full. Real
+zenoh sessions through a router on a free port."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from deploy.harness import wait_until
+from protocols.bus import Inbox
+from protocols.messages import JointState
+
+KEY = "test/inbox/state"
+OTHER = "test/inbox/other"
+MARKER = "test/inbox/marker"
+
+
+def state(n: int) -> JointState:
+    return JointState(t=0.01 * n, seq=n, names=["a"], position=[float(n)], velocity=[0.0])
+
+
+def heard(publisher, marked: threading.Event) -> None:
+    """Markers until the subscriber hears one (its subscriptions are then matched)."""
+    wait_until(
+        "the subscriber to hear",
+        lambda: publisher.publish(MARKER, state(0)) or marked.wait(0.1),
+        10,
+    )
+    marked.clear()
+
+
+def publish_batch(publisher, marked: threading.Event, count: int) -> None:
+    """``count`` states, one bad payload among them, then a marker: when it is in, so is the
+    batch (one session, one priority, in order)."""
+    heard(publisher, marked)
+    for n in range(count):
+        publisher.publish(KEY, state(n))
+        if n == 1:
+            publisher.publish(KEY, b"\x93not a state")
+    publisher.publish(MARKER, state(0))
+    assert marked.wait(10)
+
+
+def take_until(inbox: Inbox, done) -> None:
+    wait_until("the inbox to be taken", lambda: inbox.take() >= 0 and done(), 10)
+
+
+def test_samples_wait_for_the_take_and_each_is_decoded_checked_and_handed_on_in_order(stack):
+    publisher, subscriber = stack.bus(), stack.bus()
+    inbox = Inbox()
+    got: list[tuple[int, str]] = []
+    marked = threading.Event()
+    subscriber.subscribe(
+        KEY,
+        JointState,
+        lambda _k, m: got.append((m.seq, threading.current_thread().name)),
+        inbox=inbox,
+    )
+    subscriber.subscribe(MARKER, JointState, lambda _k, _m: marked.set())
+    publish_batch(publisher, marked, 5)
+    # Arrived (the marker after them is in), but nothing handled, not even the bad one.
+    assert got == [] and subscriber.rejections.total == 0
+    assert inbox.take() == 6  # 5 states and the bad payload
+    here = threading.current_thread().name
+    assert got == [(n, here) for n in range(5)]
+    assert subscriber.rejections.snapshot() == {KEY: 1}
+    assert inbox.take() == 0
+
+
+def test_a_raw_subscription_waits_too_and_what_it_holds_outlives_its_undeclaration(stack):
+    publisher, subscriber = stack.bus(), stack.bus()
+    inbox = Inbox()
+    raw: list[tuple[str, bytes]] = []
+    typed: list[int] = []
+    marked = threading.Event()
+    sub = subscriber.subscribe_raw(
+        KEY, lambda s: raw.append((str(s.key_expr), s.payload.to_bytes())), inbox=inbox
+    )
+    subscriber.subscribe(OTHER, JointState, lambda _k, m: typed.append(m.seq), inbox=inbox)
+    subscriber.subscribe(MARKER, JointState, lambda _k, _m: marked.set())
+    heard(publisher, marked)
+    publisher.publish(KEY, state(7))
+    publisher.publish(KEY, b"\x93not a state")  # raw: passed on as it is
+    publisher.publish(OTHER, state(8))
+    publisher.publish(MARKER, state(0))
+    assert marked.wait(10)
+    sub.undeclare()
+    assert inbox.take() == 3
+    assert raw == [(KEY, state(7).encode()), (KEY, b"\x93not a state")]
+    assert typed == [8] and subscriber.rejections.total == 0
+
+
+def test_a_full_channel_drops_nothing_the_session_waits_for_the_take(stack):
+    """capacity 4 and 40 states: zenoh's receive thread waits for room (the marker behind
+    them waits too), and every state comes through, in order, take after take."""
+    publisher, subscriber = stack.bus(), stack.bus()
+    inbox = Inbox(capacity=4)
+    got: list[int] = []
+    marked = threading.Event()
+    subscriber.subscribe(KEY, JointState, lambda _k, m: got.append(m.seq), inbox=inbox)
+    subscriber.subscribe(MARKER, JointState, lambda _k, _m: marked.set())
+    heard(publisher, marked)
+    for n in range(40):
+        publisher.publish(KEY, state(n))
+    publisher.publish(MARKER, state(0))
+    assert not marked.wait(0.5)  # behind the full channel
+    assert inbox.take() <= 4  # at most a channel's capacity per take
+    take_until(inbox, lambda: len(got) == 40)
+    assert got == list(range(40))
+    assert marked.wait(10)
+
+
+def test_a_lockstep_wait_takes_the_inbox_and_counts_what_was_delivered(stack):
+    publisher, subscriber = stack.bus(), stack.bus()
+    publisher.lockstep("pub")
+    ledger = subscriber.lockstep("sub")
+    inbox = Inbox()
+    got: list[int] = []
+    subscriber.subscribe(KEY, JointState, lambda _k, m: got.append(m.seq), inbox=inbox)
+    marked = threading.Event()
+    subscriber.subscribe(MARKER, JointState, lambda _k, _m: marked.set())
+    publish_batch(publisher, marked, 4)
+    watermark = {("pub", KEY): 5}  # 4 states and the bad one, numbered alike
+    # Not taken: not received, so a tick would wait for it.
+    assert ledger.missing(watermark) == watermark
+    assert ledger.wait(watermark, timeout=0.05) == watermark and got == []
+    assert ledger.wait(watermark, timeout=10, take=inbox.take) == {}
+    assert got == [0, 1, 2, 3]
+    assert subscriber.rejections.snapshot() == {KEY: 1}
+
+
+def test_an_inbox_needs_room():
+    with pytest.raises(ValueError, match="capacity"):
+        Inbox(capacity=0)
