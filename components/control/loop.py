@@ -4,7 +4,11 @@ Subscribes to the states of the controller's parts (``<robot>/<part>/state``) an
 the hand's observation key (``vision/hand``, ``vision/hand_left``), ``vision/object``, the
 controller's target key and the palm's skin. The clock is the robot's: a tick is due when
 every part has reported a state at least one period T after the last tick (states come at
-100 Hz, so at T = 20 ms every other state). The wall clock is only used to wait. At each tick
+100 Hz, so at T = 20 ms every other state). The wall clock is only used to wait. The inputs
+wait in the loop's :class:`~protocols.bus.Inbox` until its thread takes them: when the state of
+the part the robot publishes last may call for a tick (that one subscription is a callback,
+which wakes the loop), at least every 50 ms, and in lockstep before each tick. So no Python
+runs per message in zenoh's threads (~45 µs of CPU each) but for that one state. At each tick
 it hands the latest inputs to the controller and publishes the command, one JointCommand per
 part with ``source`` = the controller's name, and the Belief on ``controllers/<name>/belief``
 (so a Belief means "running, with a state estimate"): the controller's own, or, when it
@@ -49,7 +53,7 @@ from components.control.controller import Command, Controller, Inputs, Output, j
 from components.control.parameters import ParameterServer
 from components.history import JointHistory
 from protocols import keys
-from protocols.bus import Bus, BusOptions
+from protocols.bus import Bus, BusOptions, Inbox
 from protocols.codec import ProtocolError
 from protocols.component import Lifecycle, run_component
 from protocols.joints import PARTS, joint_id, split_joint_id
@@ -132,6 +136,12 @@ class ControlLoop:
         self._object: LatestVisible[Observation] = LatestVisible(None)
         self._target: LatestVisible[Target] = LatestVisible(None)
         self._touch: Touch | None = None
+        #: Every input but the trigger's state (realtime) waits here until the loop takes it.
+        self.inbox = Inbox()
+        #: Realtime: the state of the part the robot publishes last wakes the loop (its
+        #: callback rings); the other inputs wait in the inbox until a wake takes them.
+        self._trigger = [p for p in PARTS if p in controller.parts][-1]
+        self._rung = False
         #: Lockstep: the robot's messages stamped after the tick being handled, in arrival
         #: order (stamp, the store to run at their tick).
         self._early: list[tuple[float, Callable[[], None]]] = []
@@ -149,19 +159,25 @@ class ControlLoop:
     # --- input -----------------------------------------------------------------------------
 
     def subscribe(self) -> None:
-        robot = self.bus.robot
+        """Every input goes into the loop's inbox, taken by the loop's thread when it wakes:
+        in lockstep at each tick; in realtime when the trigger part's state may call for a
+        tick (that subscription alone is a callback, and wakes it), and at least every 50 ms."""
+        robot, inbox = self.bus.robot, self.inbox
         for part in self.controller.parts:
             self.bus.subscribe(
                 keys.state(robot, part),
                 JointState,
                 lambda _k, msg, part=part: self._on_state(part, msg),
                 validate=lambda _k, msg, part=part: _check_state(part, msg),
+                inbox=None if self.clock is None and part == self._trigger else inbox,
             )
         if self.hand_key is not None:
-            self.bus.subscribe(self.hand_key, Observation, lambda _k, m: self._add(self._hand, m))
+            self.bus.subscribe(
+                self.hand_key, Observation, lambda _k, m: self._add(self._hand, m), inbox=inbox
+            )
         if self.object_key is not None:
             self.bus.subscribe(
-                self.object_key, Observation, lambda _k, m: self._add(self._object, m)
+                self.object_key, Observation, lambda _k, m: self._add(self._object, m), inbox=inbox
             )
         if self.target_space is not None:
             self.bus.subscribe(
@@ -169,10 +185,14 @@ class ControlLoop:
                 Target,
                 lambda _k, m: self._add(self._target, m),
                 validate=self._check_target,
+                inbox=inbox,
             )
         if self.touch_hand is not None:
             self.bus.subscribe(
-                keys.skin(robot, self.touch_hand), Touch, lambda _k, m: self._on_touch(m)
+                keys.skin(robot, self.touch_hand),
+                Touch,
+                lambda _k, m: self._on_touch(m),
+                inbox=inbox,
             )
         self.bus.serve(keys.params(self.name), self.parameters.handle)
 
@@ -199,7 +219,10 @@ class ControlLoop:
                 self._early.append((state.t, lambda: self._store_state(part, state)))
             else:
                 self._store_state(part, state)
-                if self._due_time() is not None:  # wake the loop only when there is work
+                # Wake the loop only when there may be work: the other parts' states of the
+                # same instant were published before this one.
+                if part == self._trigger and self._calls_for_tick(state.t):
+                    self._rung = True
                     self._cond.notify()
 
     def _admit_until(self, t: float) -> None:
@@ -241,7 +264,11 @@ class ControlLoop:
         warned = False
         while not stop.is_set():
             with self._cond:
-                self._cond.wait(0.05)
+                if not self._rung:
+                    self._cond.wait(0.05)
+                self._rung = False
+            self.inbox.take()
+            with self._cond:
                 inputs = self._due_inputs()
             if inputs is None:
                 if not warned and time.monotonic() - last_progress > STALL_WARNING:
@@ -261,7 +288,7 @@ class ControlLoop:
         with self._cond:
             self._hand.latency = self._object.latency = model.observation_latency
             self._target.latency = 0.0
-        while (tick := clock.next_tick(stop.is_set)) is not None:
+        while (tick := clock.next_tick(stop.is_set, take=self.inbox.take)) is not None:
             with self._cond:
                 self._admit_until(tick.t)
                 inputs = self._due_inputs(tick.t)
@@ -322,10 +349,15 @@ class ControlLoop:
         if any(p not in states for p in self.controller.parts):
             return None
         t = min(states[p].t for p in self.controller.parts)
+        return t if self._calls_for_tick(t) else None
+
+    def _calls_for_tick(self, t: float) -> bool:
+        """Whether robot time ``t`` calls for a tick: a period after the last one (or before
+        it: a restart), or the first."""
         last = self._last_tick
-        if last is not None and last - 1e-9 <= t < last + self.controller.period - TICK_TOLERANCE:
-            return None
-        return t
+        return last is None or not (
+            last - 1e-9 <= t < last + self.controller.period - TICK_TOLERANCE
+        )
 
     def _encoders(self) -> tuple[dict[str, float], dict[str, float]]:
         positions: dict[str, float] = {}

@@ -8,9 +8,12 @@ right hand's yellow marker), ``vision/hand_left`` (the left hand's magenta marke
 with the detections drawn on ``vision/debug/cam/left|right``. ``vision/rpc`` answers ``info``
 with counters and latency figures.
 
-Threads: zenoh callbacks only decode, validate and pair; a worker thread processes the newest
-complete pair. A pair that completes while the worker is busy replaces the waiting one (the
-older one is dropped and counted), so the output never lags behind a queue.
+Threads: zenoh callbacks only decode, validate and pair the images; the states wait in the
+service's :class:`~protocols.bus.Inbox` until the worker takes them (before it looks up a
+pair's eye pose, at least every 0.1 s, and in lockstep before each tick: no Python runs per
+state in zenoh's threads); the worker thread processes the newest complete pair. A pair that
+completes while the worker is busy replaces the waiting one (the older one is dropped and
+counted), so the output never lags behind a queue.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from components.vision.sync import EyeName, ImagePair, StereoPairer
 from kinematics import nominal_model
 from protocols import keys
 from protocols.arguments import number_above
-from protocols.bus import Bus, BusOptions
+from protocols.bus import Bus, BusOptions, Inbox
 from protocols.codec import ProtocolError
 from protocols.component import Lifecycle, run_component
 from protocols.joints import PARTS
@@ -125,6 +128,8 @@ class VisionService:
         stats_interval: float = 10.0,
     ) -> None:
         self.bus = bus
+        #: The head's and torso's states wait here until the worker takes them.
+        self.inbox = Inbox()
         self.observer = observer
         self.pairer = pairer
         self.history = history
@@ -162,6 +167,7 @@ class VisionService:
                 JointState,
                 self._state_handler(part),
                 validate=self._state_validator(part),
+                inbox=self.inbox,  # taken by the worker, before it looks up a pair's eye pose
             )
         self.bus.serve(keys.VISION_RPC, self._rpc)
 
@@ -225,6 +231,7 @@ class VisionService:
             with self._lock:
                 if self._waiting is None:
                     self._ready.wait(timeout=0.1)
+            self.inbox.take()
             self._process_waiting()
             if time.monotonic() >= next_stats:
                 next_stats += self.stats_interval
@@ -241,7 +248,7 @@ class VisionService:
             self._early = []
         member.join(stop.requested)
         next_stats = time.monotonic() + self.stats_interval
-        while (tick := member.next_tick(stop.is_set)) is not None:
+        while (tick := member.next_tick(stop.is_set, take=self.inbox.take)) is not None:
             with self._lock:
                 due = [act for stamp, act in self._early if stamp <= tick.t + 1e-9]
                 # Stamps far beyond the tick are from before a robot restart: dropped.
