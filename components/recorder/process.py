@@ -46,7 +46,8 @@ LOOKAHEAD = 0.2
 #: Sim seconds between the instants the recorder reports on (how often it says it kept up).
 INSTANTS_EVERY = 0.1
 #: Samples each subscription's channel holds: 1.5 s of the system's traffic at ten times its
-#: rate (about 0.1 s arrives between two takes); when it is full, zenoh waits for room.
+#: rate (about 0.1 s arrives between two takes), ~200 MB of the reach deployment's mix; when it
+#: is full, zenoh waits for room (the recorder then holds the bus back instead of dropping).
 CHANNEL_CAPACITY = 16384
 #: Wall seconds between the writer's takes in lockstep: an instant is done only once its
 #: messages are taken, and the clock runs many sim seconds per wall second.
@@ -88,7 +89,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--chunk-mb", type=float, default=DEFAULT_CHUNK_SIZE / MIB, help="largest chunk, MiB"
     )
-    parser.add_argument("--queue-mb", type=float, default=256, help="receive queue bound, MiB")
+    parser.add_argument(
+        "--queue-mb",
+        type=float,
+        default=256,
+        help="receive queue bound, MiB (liveliness events; the bus's samples wait in zenoh's"
+        f" channels, {CHANNEL_CAPACITY} per key expression)",
+    )
     parser.add_argument("--split-size", type=float, metavar="MB", help="rotate at this size")
     parser.add_argument("--split-duration", type=float, metavar="S", help="rotate after S s")
     add_clock_argument(parser)
