@@ -487,8 +487,8 @@ class Inbox:
     """Samples that wait in zenoh's FIFO channels until their consumer's thread takes them.
 
     Why: a plain subscription (:meth:`Bus.subscribe` without ``inbox``) wakes zenoh-python's
-    callback thread and hands it Python's lock for every sample, the larger part of the
-    ~45 µs of CPU a message costs a Python subscriber (docs/PERFORMANCE.md, "CPU budget").
+    callback thread and hands it Python's lock for every sample: about half of the ~45 µs of
+    CPU a message costs a Python subscriber (docs/PERFORMANCE.md, "CPU budget").
     Here zenoh's own receive thread only appends each sample to its subscription's channel
     (no Python runs), and the consumer handles everything waiting in one go, in its own
     thread, once per unit of its work: a control tick, an image pair, a recorder's take.
