@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import os
 import signal
 import subprocess
@@ -149,11 +148,6 @@ def test_record_a_run_and_read_it_back(stack, tmp_path, traffic):
     assert log_times == sorted(log_times)
     span = (log_times[-1] - log_times[0]) / 1e9
     assert 1.3 < span < 10.0  # receive clock in s, generous for a loaded machine
-    # A message's log time is its arrival (the router's stamp), not the writer's take of it
-    # (every 0.1 s, in batches): a 100 Hz key's messages are logged about 10 ms apart.
-    states = [m.log_time for m in rec.raw(["icubSim/torso/state"])]
-    gaps = sorted(b - a for a, b in itertools.pairwise(states))
-    assert len(states) == 150 and 5e6 < gaps[len(gaps) // 2] < 20e6
     for m in rec.raw(["icubSim/cam/left"]):
         assert m.publish_time == round(msgpack.unpackb(m.payload)["t"] * 1e9)
 

@@ -1,9 +1,7 @@
 """``aicub record``: record everything on the bus (or the given keys) into an MCAP file.
 
-Subscribes to ``**`` (or ``--keys``) into an :class:`~protocols.bus.Inbox` that the
-:class:`~components.recorder.recorder.Recorder`'s writer thread takes in batches (no Python
-per sample on arrival), a sample's log time being zenoh's timestamp of it (the router's, at
-its arrival there), and to liveliness changes; answers ``recorder/<name>/status``
+Subscribes to ``**`` (or ``--keys``) and to liveliness changes, hands every sample to the
+:class:`~components.recorder.recorder.Recorder`, and answers ``recorder/<name>/status``
 (:data:`protocols.services.RECORDER_STATUS`) with its counters and the bad status requests it
 refused, per key (declared after the subscriptions: a reply means the recorder is listening).
 SIGINT/SIGTERM finish the file with its summary and index; SIGKILL loses at most about
@@ -22,7 +20,6 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -33,7 +30,7 @@ from components.recorder.writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE, Rotatin
 from components.records.layout import META_DEPLOYMENT, META_RUN, META_VERSIONS
 from components.records.reader import KeyFilter, key_options_problem
 from protocols import keys
-from protocols.bus import Bus, BusOptions, Inbox
+from protocols.bus import Bus, BusOptions
 from protocols.component import Lifecycle, run_component
 from protocols.lockstep import Participant, add_clock_argument
 from protocols.rpc import Request
@@ -45,13 +42,6 @@ MIB = 1024 * 1024
 LOOKAHEAD = 0.2
 #: Sim seconds between the instants the recorder reports on (how often it says it kept up).
 INSTANTS_EVERY = 0.1
-#: Samples each subscription's channel holds: 1.5 s of the system's traffic at ten times its
-#: rate (about 0.1 s arrives between two takes), ~200 MB of the reach deployment's mix; when it
-#: is full, zenoh waits for room (the recorder then holds the bus back instead of dropping).
-CHANNEL_CAPACITY = 16384
-#: Wall seconds between the writer's takes in lockstep: an instant is done only once its
-#: messages are taken, and the clock runs many sim seconds per wall second.
-LOCKSTEP_TAKE_INTERVAL = 0.01
 
 
 def status_key(name: str) -> str:
@@ -89,13 +79,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--chunk-mb", type=float, default=DEFAULT_CHUNK_SIZE / MIB, help="largest chunk, MiB"
     )
-    parser.add_argument(
-        "--queue-mb",
-        type=float,
-        default=256,
-        help="receive queue bound, MiB (liveliness events; the bus's samples wait in zenoh's"
-        f" channels, {CHANNEL_CAPACITY} per key expression)",
-    )
+    parser.add_argument("--queue-mb", type=float, default=256, help="receive queue bound, MiB")
     parser.add_argument("--split-size", type=float, metavar="MB", help="rotate at this size")
     parser.add_argument("--split-duration", type=float, metavar="S", help="rotate after S s")
     add_clock_argument(parser)
@@ -183,37 +167,30 @@ def main(argv: list[str] | None = None) -> int:
         )
     except OSError as exc:
         raise SystemExit(f"aicub record: cannot write {output}: {exc.strerror or exc}") from None
-    recorder = Recorder(
-        files,
-        int(args.queue_mb * MIB),
-        args.flush_interval,
-        **({"take_interval": LOCKSTEP_TAKE_INTERVAL} if args.clock == "lockstep" else {}),
-    )
+    recorder = Recorder(files, int(args.queue_mb * MIB), args.flush_interval)
 
     expressions = args.keys or ["**"]
 
     def take_part(bus: Bus, stop: Lifecycle) -> None:
-        """Lockstep: an instant is done once every message reported for it is taken into
-        the file (a writer behind holds the clock), so that the record is whole at any
-        speed."""
+        """Lockstep: an instant is done once every message reported for it is queued for the
+        file (and the queue has room), so that the record is whole at any speed."""
         member = Participant(bus, args.name, LOOKAHEAD, period=INSTANTS_EVERY)
         member.join(stop.requested)
         while (tick := member.next_tick(stop.is_set)) is not None:
+            while recorder.queue.queued_bytes > recorder.queue.capacity // 2 and not stop.is_set():
+                time.sleep(0.01)  # the writer is behind: hold the clock rather than drop
             member.done(tick.t)
 
     def serve(bus: Bus, stop: Lifecycle) -> None:
-        def on_sample_for(index: int) -> Callable[[zenoh.Sample], None]:
+        def on_sample_for(index: int):
             # A key matched by several expressions arrives once per subscriber: only the
             # first matching expression's subscriber records it.
             earlier = KeyFilter(expressions[:index]) if index else None
-            put, clock = zenoh.SampleKind.PUT, recorder.queue.clock
 
-            def on_sample(sample: zenoh.Sample) -> None:  # in the writer thread, at its take
+            def on_sample(sample: zenoh.Sample) -> None:
                 key = str(sample.key_expr)
-                if sample.kind == put and not (earlier and earlier(key)):
-                    stamp = sample.timestamp  # none without a router that stamps
-                    log_time = clock() if stamp is None else stamp.get_time_as_ntp64().as_nanos()
-                    recorder.write(key, log_time, sample.payload.to_bytes())
+                if sample.kind == zenoh.SampleKind.PUT and not (earlier and earlier(key)):
+                    recorder.submit(key, sample.payload.to_bytes())
 
             return on_sample
 
@@ -225,11 +202,7 @@ def main(argv: list[str] | None = None) -> int:
             RECORDER_STATUS.parse(request)  # refuses any other op, naming the one it knows
             return {**recorder.status(), "rejected": bus.rejections.snapshot()}
 
-        inbox = Inbox(CHANNEL_CAPACITY)
-        subscribers = [
-            bus.subscribe_raw(e, on_sample_for(i), inbox=inbox) for i, e in enumerate(expressions)
-        ]
-        recorder.add_source(inbox.take)
+        subscribers = [bus.subscribe_raw(e, on_sample_for(i)) for i, e in enumerate(expressions)]
         subscribers.append(
             bus.session.liveliness().declare_subscriber(keys.ALIVE_ALL, on_token, history=True)
         )

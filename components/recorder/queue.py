@@ -1,8 +1,6 @@
 """The hand-over from zenoh's callback threads to the recorder's writer thread.
 
-What reaches the recorder by callback (liveliness changes, :meth:`Recorder.submit`; the bus's
-samples wait in its inbox instead, :class:`protocols.bus.Inbox`) goes through this queue. A
-zenoh callback must return quickly (it runs on zenoh's own threads), so it only stamps the
+A zenoh callback must return quickly (it runs on zenoh's own threads), so it only stamps the
 arrival time and appends to this queue; compression and file I/O happen on the writer thread.
 The writer takes what is queued on a timer rather than being woken by every sample: at a
 thousand samples a second, a wake-up (and a GIL hand-over) per sample would cost more than

@@ -1,13 +1,11 @@
-"""The recorder's core: its sources drained by one writer thread into rotating MCAP files.
+"""The recorder's core: a receive queue drained by one writer thread into rotating MCAP files.
 
-The bus's samples wait in zenoh's channels (a :class:`protocols.bus.Inbox`, the recorder's
-source) until the writer thread takes them, every ``take_interval`` seconds: no Python runs
-for a sample on arrival. Everything else (liveliness events, :meth:`Recorder.submit`) goes
-through a receive queue, stamped on arrival and merged in time order with the samples. Every
-``flush_interval`` seconds the thread closes the chunk and flushes the file, so that a killed
-recorder loses at most about that long (what is taken but not flushed is in memory either
-way, so the take interval adds nothing). :meth:`Recorder.close` drains the sources and the
-queue and writes the summary. No bus here: the process wraps this around a zenoh session.
+Bus callbacks call :meth:`Recorder.submit` (enqueue only). The writer thread takes everything
+queued every :data:`TAKE_INTERVAL` seconds, writes it, and every ``flush_interval`` seconds
+closes the chunk and flushes the file, so that a killed recorder loses at most about that long
+(what is taken but not flushed is in memory either way, so the take interval adds nothing).
+:meth:`Recorder.close` drains the queue and writes the summary. No bus here: the process
+wraps this around a zenoh session.
 """
 
 from __future__ import annotations
@@ -15,23 +13,18 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
-from components.recorder.queue import Received, ReceiveQueue
+from components.recorder.queue import ReceiveQueue
 from components.recorder.writer import RotatingWriter, liveliness_payload
 from components.records.layout import LIVELINESS_TOPIC, META_RECORDER
 
 log = logging.getLogger("aicub.recorder")
 
-#: Seconds between the writer thread's takes: a batch of about a hundred messages at the
-#: system's rate, and 1.4 MB waiting, instead of a wake-up per message.
+#: Seconds between the writer thread's takes from the queue: a batch of about a hundred
+#: messages at the system's rate, and 1.4 MB of queue, instead of a wake-up per message.
 TAKE_INTERVAL = 0.1
-
-#: A source: hands what it has waiting to :meth:`Recorder.write` (in the writer thread, which
-#: calls it), returns how many it took.
-Source = Callable[[], int]
 
 
 class Recorder:
@@ -43,19 +36,12 @@ class Recorder:
         files: RotatingWriter,
         queue_bytes: int = 256 * 1024 * 1024,
         flush_interval: float = 0.5,
-        take_interval: float = TAKE_INTERVAL,
     ) -> None:
-        if flush_interval <= 0 or take_interval <= 0:
-            raise ValueError("flush_interval and take_interval must be positive")
+        if flush_interval <= 0:
+            raise ValueError("flush_interval must be positive")
         self.files = files
         self.queue = ReceiveQueue(queue_bytes)
         self.flush_interval = flush_interval
-        self.take_interval = take_interval
-        self.taken = 0  #: messages taken from the sources
-        self._sources: list[Source] = []
-        # The queue's items of the current take, oldest first, merged with the sources'.
-        self._pending: deque[Received] = deque()
-        self._last_log_time = 0
         self.error: BaseException | None = None
         self.failed = threading.Event()
         self._closing = threading.Event()
@@ -73,11 +59,6 @@ class Recorder:
         """Leaving the block closes the files, whether it ended normally or raised."""
         self.close()
 
-    def add_source(self, source: Source) -> None:
-        """Take ``source`` at every take from the next one on. Its log times are its own (a
-        message's time of arrival, Unix-epoch ns like the receive queue's clock)."""
-        self._sources.append(source)
-
     def submit(self, key: str, payload: bytes) -> None:
         """Called from bus callbacks: stamp and enqueue, nothing else."""
         self.queue.put(key, payload)
@@ -92,46 +73,22 @@ class Recorder:
                 # Read before the take: once close() has set it, an empty take means that
                 # everything submitted before is written.
                 until_flush = max(0.0, next_flush - time.monotonic())
-                closing = self._closing.wait(min(self.take_interval, until_flush))
-                self._pending.extend(self.queue.take())
-                taken = len(self._pending)
-                for source in self._sources:
-                    from_source = source()
-                    self.taken += from_source
-                    taken += from_source
-                while self._pending:
-                    self._write_item(self._pending.popleft())
+                closing = self._closing.wait(min(TAKE_INTERVAL, until_flush))
+                items = self.queue.take()
+                for item in items:
+                    self.files.write(item.key, item.log_time, item.payload)
                 now = time.monotonic()
                 if now >= next_flush:
                     self.files.flush()
                     self._report_drops()
                     next_flush = now + self.flush_interval
-                if closing and not taken:
+                if closing and not items:
                     break
             self.files.close({META_RECORDER: self._closing_metadata()})
         except BaseException as exc:  # disk full, permissions: stop the run loudly
             self.error = exc
             log.exception("writing %s failed", self.files.current.path)
             self.failed.set()
-
-    def write(self, key: str, log_time: int, payload: bytes) -> None:
-        """Write a source's message, after the queue's items received before it: for a
-        source's take only (it runs in the writer thread)."""
-        pending = self._pending
-        while pending and pending[0].log_time <= log_time:
-            self._write_item(pending.popleft())
-        self._append(key, log_time, payload)
-
-    def _write_item(self, item: Received) -> None:
-        self._append(item.key, item.log_time, item.payload)
-
-    def _append(self, key: str, log_time: int, payload: bytes) -> None:
-        # Log times never step back in the file (a reader of a file cut short relies on it):
-        # a source's clock (the router's) and the queue's differ by their readings' delays.
-        if log_time < self._last_log_time:
-            log_time = self._last_log_time
-        self._last_log_time = log_time
-        self.files.write(key, log_time, payload)
 
     def _report_drops(self) -> None:
         dropped = self.queue.total_dropped
@@ -146,7 +103,7 @@ class Recorder:
 
     def _closing_metadata(self) -> dict[str, str]:
         return {
-            "received": str(self.queue.received + self.taken),
+            "received": str(self.queue.received),
             "dropped": str(self.queue.total_dropped),
             "queue_peak_bytes": str(self.queue.peak_bytes),
             "files": ",".join(p.name for p in self.files.paths),
@@ -162,7 +119,7 @@ class Recorder:
     def status(self) -> Mapping[str, Any]:
         return {
             "files": [str(p) for p in self.files.paths],
-            "received": self.queue.received + self.taken,
+            "received": self.queue.received,
             "written": sum(self.files.counts.values()),
             "dropped": self.queue.total_dropped,
             "queued_bytes": self.queue.queued_bytes,
