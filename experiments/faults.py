@@ -20,7 +20,9 @@ channel's precision 1/Σ in the controller's Belief at onset over the one 1 s af
 the faulted joint for encoder faults, Σ_v for the others; the mean over trials; null without
 learned precisions in the Belief, as for IK); ``detect_s``, the sim seconds from onset to the
 first Belief whose ``faults`` names the failed channel (``encoder:<joint>``, ``eye:<eye>`` or
-``vision``; the mean over the trials it was flagged in; null if never). Per controller:
+``vision``; the mean over the trials it was flagged in; null if never); ``recover_s``, the sim
+seconds from the fault's end to the moment from which the seen error stays within 0.5 cm to
+the trial's end (the mean over the trials that got there; null if none did). Per controller:
 ``clean_trials`` and ``false_alarms``, the clean trials in which it flagged any channel (null
 if its Beliefs carry no flags).
 """
@@ -278,6 +280,22 @@ class FaultTrial:
     onset: SensorFault | None
     error: float | None
     beliefs: list[Belief]
+    #: Sim s from the fault's end until the seen error stays within reach (None: never).
+    recover_s: float | None = None
+
+
+def settled_after(t: np.ndarray, error: np.ndarray, since: float, threshold: float) -> float | None:
+    """Sim seconds from ``since`` to the first sample at or after it from which every sample
+    of ``error`` (at times ``t``, NaN while unseen) is within ``threshold``; None if the last
+    one is not (or there is no sample after ``since``)."""
+    after = t >= since
+    if not after.any():
+        return None
+    outside = np.flatnonzero(after & ~(error <= threshold))
+    if len(outside) and outside[-1] == len(t) - 1:
+        return None
+    first = outside[-1] + 1 if len(outside) else int(np.argmax(after))
+    return max(0.0, float(t[first] - since))
 
 
 def channel_of(fault: SensorFault) -> str:
@@ -377,15 +395,18 @@ def load(files: Sequence[Path]) -> LoadedRun:
         if trial.experiment != NAME:
             continue
         inside = [f for f in onsets if trial.t_start <= f.t <= trial.t_end]
-        m = metrics.reach_metrics(metrics.error_trace(run, trial), trial, REACHED_M)
+        trace = metrics.error_trace(run, trial)
+        m = metrics.reach_metrics(trace, trial, REACHED_M)
+        onset = inside[0] if inside else None
+        recover = None
+        if onset is not None and onset.duration is not None:
+            recover = settled_after(trace.t, trace.seen, onset.t + onset.duration, REACHED_M)
         mine = [
             b
             for b in beliefs.get(component_name(trial.condition), [])
             if trial.t_start <= b.t <= trial.t_end
         ]
-        out[trial.condition].append(
-            FaultTrial(trial, inside[0] if inside else None, m["error"], mine)
-        )
+        out[trial.condition].append(FaultTrial(trial, onset, m["error"], mine, recover))
     return LoadedRun(run, dict(out))
 
 
@@ -419,6 +440,7 @@ def results_of(runs: Sequence[LoadedRun]) -> dict[str, Any]:
                 "mean_error_cm": _cm(_mean([t.error for t in mine])),
                 "precision_drop": _mean([precision_drop(t) for t in mine]),
                 "detect_s": _mean([detect_s(t) for t in mine]),
+                "recover_s": _mean([t.recover_s for t in mine]),
             }
         out[controller] = {
             "clean_trials": len(clean),
@@ -447,11 +469,21 @@ def report(results: dict[str, Any]) -> str:
                     fmt(f["mean_error_cm"]),
                     fmt(f["precision_drop"], 1),
                     fmt(f["detect_s"], 2),
+                    fmt(f["recover_s"], 2),
                 ]
             )
         alarms = "—" if r["false_alarms"] is None else str(r["false_alarms"])
-        rows.append([controller, "clean", f"false alarms {alarms}/{r['clean_trials']}", "", "", ""])
-    head = ["controller", "fault", "reached", "mean error cm", "precision drop ×", "detect s"]
+        clean = f"false alarms {alarms}/{r['clean_trials']}"
+        rows.append([controller, "clean", clean, "", "", "", ""])
+    head = [
+        "controller",
+        "fault",
+        "reached",
+        "mean error cm",
+        "precision drop ×",
+        "detect s",
+        "recover s",
+    ]
     return table(head, rows)
 
 

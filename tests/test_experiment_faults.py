@@ -24,7 +24,7 @@ from protocols.messages import Belief, ExperimentEvent, Observation, SensorFault
 CONTROLLERS = faults.CONTROLLERS
 KINDS = ("encoder_bias", "eye_black")
 ONSET_S, FAULT_S, TRIAL_S = 0.4, 0.8, 2.0
-KIND_KEYS = {"trials", "reached", "mean_error_cm", "precision_drop", "detect_s"}
+KIND_KEYS = {"trials", "reached", "mean_error_cm", "precision_drop", "detect_s", "recover_s"}
 
 
 def test_the_plan_puts_clean_trials_first_and_among_the_faults():
@@ -82,6 +82,21 @@ def independent(record: Path) -> dict[str, dict]:
         ]
         error = 100 * float(np.sqrt(np.mean(np.square(tail)))) if tail else None
         mine["kinds"].setdefault(onset.kind, []).append(error)
+        # Recovery: back from the trial's end over the samples within 0.5 cm (an unseen hand
+        # is not), to the first of that run at or after the fault's end.
+        back = onset.t + onset.duration
+        trial = [h for h in hands if start.t <= h.t <= end.t]
+        settled = None
+        for h in reversed(trial):
+            if (
+                h.t < back
+                or h.xyz is None
+                or np.linalg.norm(np.subtract(h.xyz, start.target)) > 0.005
+            ):
+                break
+            settled = h.t
+        recover = None if settled is None else settled - back
+        mine.setdefault("recover", {}).setdefault(onset.kind, []).append(recover)
     for b in beliefs:
         for controller in out:
             if b.controller == faults.component_name(controller):
@@ -143,6 +158,8 @@ def test_a_tiny_run_writes_the_contract_and_its_numbers_are_the_records(tmp_path
             assert f["trials"] == len(errors) == 1
             assert f["reached"] == sum(e is not None and e <= 0.5 for e in errors)
             assert f["mean_error_cm"] == pytest.approx(np.mean(errors), rel=1e-9)
+            (recover,) = mine["recover"][kind]
+            assert f["recover_s"] == (None if recover is None else pytest.approx(recover))
         learned = any(getattr(b, "sigma_proprio", None) for b in mine["beliefs"])
         flags = any(getattr(b, "faults", None) is not None for b in mine["beliefs"])
         if not learned:  # the fixed precisions and IK: nothing to drop
@@ -157,6 +174,20 @@ def test_a_tiny_run_writes_the_contract_and_its_numbers_are_the_records(tmp_path
     }
     for kind in KINDS:
         assert (out / "figures" / f"faults_{kind}.png").stat().st_size > 10_000
+
+
+def test_recovery_is_from_the_faults_end_to_the_error_staying_within_reach():
+    t = np.arange(0.0, 3.0, 0.5)  # 0, 0.5, …, 2.5
+    error = np.array([0.01, 0.009, np.nan, 0.004, 0.006, 0.004])
+    # Back within 0.005 at 1.5 s, out again at 2.0 s, in from 2.5 s to the end.
+    assert faults.settled_after(t, error, since=1.0, threshold=0.005) == pytest.approx(1.5)
+    assert faults.settled_after(t, error, since=2.7, threshold=0.005) is None  # no sample
+    steady = np.array([0.01, 0.001, 0.001, 0.001, 0.001, 0.001])
+    assert faults.settled_after(t, steady, since=1.2, threshold=0.005) == pytest.approx(0.3)
+    assert faults.settled_after(t, steady, since=0.2, threshold=0.005) == pytest.approx(0.3)
+    assert faults.settled_after(t, error * 10, since=0.0, threshold=0.005) is None  # never
+    # An unseen hand (NaN) at the end is not within reach.
+    assert faults.settled_after(t, np.append(steady[:-1], np.nan), 1.0, 0.005) is None
 
 
 def belief(t: float, sigma_p=None, sigma_v=None, flagged=None) -> SimpleNamespace:
