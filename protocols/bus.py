@@ -382,7 +382,7 @@ class Bus:
         if inbox is None:
             sub = self.session.declare_subscriber(key, on_sample)
         else:
-            sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(inbox.capacity))
+            sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(inbox.capacity))
             inbox.add(sub, on_sample)
         self._declared.append(sub)
         self._listen(key)
@@ -484,7 +484,7 @@ class Bus:
 
 
 class Inbox:
-    """Samples that wait in zenoh's FIFO channels until their consumer's thread takes them.
+    """Samples that wait in zenoh's ring channels until their consumer's thread takes them.
 
     Why: a plain subscription (:meth:`Bus.subscribe` without ``inbox``) wakes zenoh-python's
     callback thread and hands it Python's lock for every sample: about half of the ~45 µs of
@@ -500,11 +500,15 @@ class Inbox:
     are in once they are taken, so a participant takes its inbox while it waits for them
     (``Participant.next_tick(..., take=inbox.take)``).
 
-    Nothing is dropped. When a subscription's channel holds ``capacity`` samples, zenoh's
-    receive thread waits for room, as it does for a slow callback: the session's other
-    traffic waits behind it, and publishers that block on congestion (states, commands,
-    everything in lockstep) wait too. So size it for what arrives between two takes, with
-    margin. What is queued can still be taken after the subscriber was undeclared.
+    A consumer that stops taking holds nobody back: once a subscription's channel holds
+    ``capacity`` samples, each new one pushes out its oldest. A channel that waited for room
+    instead (a FIFO) made zenoh's receive thread wait, and with it the router's traffic to
+    every session, publishers that block on congestion (states, commands) included, until
+    zenoh closed the stuck link ~5 s later: one hung controller froze the robot. Size it for
+    many times what arrives between two takes (a tick, a pair: a handful per key), so that a
+    consumer that takes loses nothing; in lockstep a lost sample would show as a tick's input
+    that never arrives (the ledger's delivery timeout), never as a different result. What a
+    subscription holds when it is undeclared is gone with it.
 
     Take it from one thread at a time (a lock makes sure).
     """
@@ -517,10 +521,9 @@ class Inbox:
         self._lock = threading.Lock()
 
     def add(self, subscriber: zenoh.Subscriber, handle: Callable[[zenoh.Sample], None]) -> None:
-        """A subscriber declared on a ``FifoChannel(self.capacity)`` and what a sample of it
+        """A subscriber declared on a ``RingChannel(self.capacity)`` and what a sample of it
         is handed to (:meth:`Bus.subscribe` calls this)."""
         with self._lock:
-            # The channel outlives the subscriber's undeclaration: what it holds stays takable.
             self._subscriptions.append((subscriber.handler, handle))
 
     def take(self) -> int:

@@ -1,7 +1,7 @@
 """Subscriptions into an inbox (``Bus.subscribe(..., inbox=...)``, :class:`protocols.bus.Inbox`):
 samples wait in zenoh's channel until the consumer's thread takes them, every one decoded,
-checked, handed on in order and accounted; nothing is dropped when a channel is full. Real
-zenoh sessions through a router on a free port."""
+checked, handed on in order and accounted; a consumer that stops taking keeps its newest
+samples and holds nobody back. Real zenoh sessions through a router on a free port."""
 
 from __future__ import annotations
 
@@ -44,10 +44,6 @@ def publish_batch(publisher, marked: threading.Event, count: int) -> None:
     assert marked.wait(10)
 
 
-def take_until(inbox: Inbox, done) -> None:
-    wait_until("the inbox to be taken", lambda: inbox.take() >= 0 and done(), 10)
-
-
 def test_samples_wait_for_the_take_and_each_is_decoded_checked_and_handed_on_in_order(stack):
     publisher, subscriber = stack.bus(), stack.bus()
     inbox = Inbox()
@@ -70,13 +66,13 @@ def test_samples_wait_for_the_take_and_each_is_decoded_checked_and_handed_on_in_
     assert inbox.take() == 0
 
 
-def test_a_raw_subscription_waits_too_and_what_it_holds_outlives_its_undeclaration(stack):
+def test_a_raw_subscription_waits_too_and_shares_the_inbox_with_a_typed_one(stack):
     publisher, subscriber = stack.bus(), stack.bus()
     inbox = Inbox()
     raw: list[tuple[str, bytes]] = []
     typed: list[int] = []
     marked = threading.Event()
-    sub = subscriber.subscribe_raw(
+    subscriber.subscribe_raw(
         KEY, lambda s: raw.append((str(s.key_expr), s.payload.to_bytes())), inbox=inbox
     )
     subscriber.subscribe(OTHER, JointState, lambda _k, m: typed.append(m.seq), inbox=inbox)
@@ -87,30 +83,37 @@ def test_a_raw_subscription_waits_too_and_what_it_holds_outlives_its_undeclarati
     publisher.publish(OTHER, state(8))
     publisher.publish(MARKER, state(0))
     assert marked.wait(10)
-    sub.undeclare()
+    assert raw == [] and typed == []
     assert inbox.take() == 3
     assert raw == [(KEY, state(7).encode()), (KEY, b"\x93not a state")]
     assert typed == [8] and subscriber.rejections.total == 0
 
 
-def test_a_full_channel_drops_nothing_the_session_waits_for_the_take(stack):
-    """capacity 4 and 40 states: zenoh's receive thread waits for room (the marker behind
-    them waits too), and every state comes through, in order, take after take."""
-    publisher, subscriber = stack.bus(), stack.bus()
+def test_a_consumer_that_stops_taking_keeps_its_newest_samples_and_holds_nobody_back(stack):
+    """capacity 4, 40 states, never taken meanwhile: its session goes on receiving (the marker
+    behind them is in at once), a plain subscriber in another session gets every state, and
+    the take finds the 4 newest. (With a channel that waits for room, a hung controller held
+    the router's traffic to everyone back for ~5 s, until zenoh closed its link.)"""
+    publisher, subscriber, other = stack.bus(), stack.bus(), stack.bus()
     inbox = Inbox(capacity=4)
     got: list[int] = []
-    marked = threading.Event()
+    everything: list[int] = []
+    marked, other_marked = threading.Event(), threading.Event()
     subscriber.subscribe(KEY, JointState, lambda _k, m: got.append(m.seq), inbox=inbox)
     subscriber.subscribe(MARKER, JointState, lambda _k, _m: marked.set())
+    other.subscribe(KEY, JointState, lambda _k, m: everything.append(m.seq))
+    other.subscribe(MARKER, JointState, lambda _k, _m: other_marked.set())
     heard(publisher, marked)
+    wait_until("the other to hear", lambda: other_marked.is_set(), 10)
+    everything.clear()
     for n in range(40):
         publisher.publish(KEY, state(n))
     publisher.publish(MARKER, state(0))
-    assert not marked.wait(0.5)  # behind the full channel
-    assert inbox.take() <= 4  # at most a channel's capacity per take
-    take_until(inbox, lambda: len(got) == 40)
-    assert got == list(range(40))
-    assert marked.wait(10)
+    assert marked.wait(10)  # not behind the full channel
+    wait_until("every state at the other", lambda: len(everything) == 40, 10)
+    assert everything == list(range(40))
+    assert inbox.take() == 4
+    assert got == [36, 37, 38, 39]
 
 
 def test_a_lockstep_wait_takes_the_inbox_and_counts_what_was_delivered(stack):
