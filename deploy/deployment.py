@@ -25,7 +25,7 @@ A deployment is a TOML file (``deploy/reach.toml`` is the reference)::
     [defaults]                     # any component field below, for every component
     restart = "on-failure"
 
-    [[component]]                  # started in list order, each waited for before the next
+    [[component]]                  # started once its depends_on are live (none: at once)
     name = "sim"                   # = its liveliness token aicub/alive/<name>
     command = "sim"                # an aicub subcommand that announces it (COMPONENT_TOKENS)
     args = ["--rtf", "1.0"]        # placeholders: {name} {run_dir} {deployment_dir}

@@ -1,8 +1,8 @@
 """``aicub up FILE``: start a deployment, keep it running, stop it all on Ctrl-C.
 
 Start-up: the router first (its own ``aicub router`` process, ready when its port accepts),
-then the components in waves: every component whose ``depends_on`` have started is started
-at once with the others of its wave, and each is waited for until its liveliness token
+then every component as soon as the ones it ``depends_on`` are live (the others at once, so
+that their start-ups overlap), each waited for until its liveliness token
 ``aicub/alive/<name>`` appears (``start_timeout_s``). A required component that cannot come
 up stops the whole deployment with an error naming it; an optional one is marked failed.
 
@@ -40,7 +40,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
@@ -114,20 +114,17 @@ class Supervisor:
                     raise StartError(f"router: {where} is already in use (another deployment?)")
                 self.start(self.units["router"])
             self._open_bus()
-            pending = [u for u in self.units.values() if u.spec is not None and u.spec.autostart]
-            while pending:
+            autostart = [u for u in self.units.values() if u.spec is not None and u.spec.autostart]
+            for unit, exc in self.start_together(autostart):
                 if self.stopping.is_set():
                     return 130
-                wave = self._startable(pending)
-                pending = [u for u in pending if u not in wave]
-                for unit, exc in self.start_together(wave):
-                    if self.stopping.is_set():
-                        return 130
-                    assert unit.spec is not None
-                    if unit.spec.required:
-                        log.error("deployment %s did not start: %s", self.d.name, exc)
-                        return 1
-                    log.error("%s (not required: going on without it)", exc)
+                assert unit.spec is not None
+                if unit.spec.required:
+                    log.error("deployment %s did not start: %s", self.d.name, exc)
+                    return 1
+                log.error("%s (not required: going on without it)", exc)
+            if self.stopping.is_set():
+                return 130
             self.busy = None
             failed = [u.name for u in self.units.values() if u.state == "failed"]
             log.info(
@@ -377,64 +374,71 @@ class Supervisor:
         for _, exc in self.start_together([unit]):
             raise exc
 
-    def _startable(self, pending: list[Unit]) -> list[Unit]:
-        """The next start-up wave: the pending units none of whose dependencies is pending
-        (a dependency is listed before its dependant, so the first pending unit always
-        qualifies); one that failed to start makes its dependants' starts fail, naming it."""
-        waiting = {u.name for u in pending}
-        return [
-            u
-            for u in pending
-            if u.spec is None or not any(dep in waiting for dep in u.spec.depends_on)
-        ]
+    def start_together(self, units: list[Unit]) -> Iterator[tuple[Unit, StartError]]:
+        """Start ``units``, each as soon as its ``depends_on`` are live (so their imports and
+        connections overlap: a deployment comes up in the time of its longest dependency
+        chain, not of its sum), and wait until each is live, telling the arbiter of each as
+        it comes up. Yields each one that does not come up, with a StartError naming it, as
+        soon as that is known (a dependant of it then fails, naming it); stops early when the
+        supervisor is stopping."""
+        waiting = list(units)
+        starting: dict[str, float] = {}  # launched, not yet live: when
+        settled = ("running", "failed", "exited", "stopped")
+        while (waiting or starting) and not self.stopping.is_set():
+            blocked = {u.name for u in waiting} | set(starting)
+            for unit in [u for u in waiting if not blocked & set(self._depends_on(u))]:
+                waiting.remove(unit)
+                try:
+                    self._launch(unit)
+                except StartError as exc:
+                    yield unit, exc
+                    continue
+                starting[unit.name] = time.monotonic()
+            if not starting:
+                continue
+            deadline = min(t + self.units[n].start_timeout_s + 1.0 for n, t in starting.items())
+            self.wait_until(
+                lambda: any(self.units[n].state in settled for n in starting),
+                max(0.0, deadline - time.monotonic()),
+            )
+            now = time.monotonic()
+            for name, first in list(starting.items()):
+                unit = self.units[name]
+                timed_out = now >= first + unit.start_timeout_s + 1.0
+                if unit.state not in settled and not timed_out:
+                    continue
+                del starting[name]
+                if unit.state == "running":
+                    if unit.spec is not None:
+                        self.arbiter.started(unit)
+                    continue
+                if unit.state in ("failed", "exited", "stopped"):
+                    why = unit.why()
+                else:
+                    why = f"no liveliness token after {now - first:.0f} s"
+                    why += f" (last: {unit.last_exit})" if unit.last_exit else ""
+                self.stop(unit)
+                unit.state, unit.failure = "failed", why
+                yield (
+                    unit,
+                    StartError(f"{unit.name} did not come up ({unit.restarts} restarts): {why}"),
+                )
+        if self.stopping.is_set() and len(units) == 1 and units[0].state != "running":
+            yield units[0], StartError(f"{units[0].name}: start-up interrupted")
 
-    def start_together(self, units: list[Unit]) -> list[tuple[Unit, StartError]]:
-        """Start ``units`` at once (their imports and connections overlap: a deployment
-        comes up in the time of its slowest dependency chain, not of its sum) and wait until
-        each is live; returns the ones that did not come up, in their order, each with a
-        StartError naming it."""
-        failed: list[tuple[Unit, StartError]] = []
-        started: list[Unit] = []
-        for unit in units:
-            try:
-                self._launch(unit)
-                started.append(unit)
-            except StartError as exc:
-                failed.append((unit, exc))
-        first = time.monotonic()
-        deadline = max((u.start_timeout_s for u in started), default=0.0) + 1.0
-        ok = self.wait_until(
-            lambda: all(u.state in ("running", "failed", "exited", "stopped") for u in started),
-            deadline,
-        )
-        for unit in started:
-            if unit.state == "running":
-                if unit.spec is not None:
-                    self.arbiter.started(unit)
-                continue
-            if self.stopping.is_set() and not ok:
-                failed.append((unit, StartError(f"{unit.name}: start-up interrupted")))
-                continue
-            if unit.state in ("failed", "exited", "stopped"):
-                why = unit.why()
-            else:
-                waited = time.monotonic() - first
-                why = f"no liveliness token after {waited:.0f} s"
-                why += f" (last: {unit.last_exit})" if unit.last_exit else ""
-            self.stop(unit)
-            unit.state, unit.failure = "failed", why
-            error = StartError(f"{unit.name} did not come up ({unit.restarts} restarts): {why}")
-            failed.append((unit, error))
-        order = {u.name: i for i, u in enumerate(units)}
-        return sorted(failed, key=lambda pair: order[pair[0].name])
+    @staticmethod
+    def _depends_on(unit: Unit) -> tuple[str, ...]:
+        return unit.spec.depends_on if unit.spec is not None else ()
 
     def _launch(self, unit: Unit) -> None:
         """Spawn a unit that is not running and whose dependencies run; raises StartError."""
         if unit.child is not None:
             raise StartError(f"{unit.name} is already running (pid {unit.child.pid})")
-        for dep in unit.spec.depends_on if unit.spec else ():
+        for dep in self._depends_on(unit):
             if self.units[dep].state != "running":
-                raise StartError(f"{unit.name} depends on {dep}, which is {self.units[dep].state}")
+                unit.failure = f"depends on {dep}, which is {self.units[dep].state}"
+                unit.state = "failed"
+                raise StartError(f"{unit.name} {unit.failure}")
         unit.wanted = True
         unit.restart_times.clear()
         unit.failure = None

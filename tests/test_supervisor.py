@@ -99,6 +99,31 @@ def test_components_start_in_waves_of_what_their_dependencies_allow(deploy):
     assert events.index("sim is live") < events.index("started vision")
 
 
+def test_a_component_that_fails_to_start_fails_its_dependants_and_no_other(deploy):
+    broken = ComponentSpec(
+        "broken", "head", ["--no-such-option"], settings={"required": False, "max_restarts": 0}
+    )
+    after_broken = ComponentSpec(
+        "after",
+        "head",
+        ["--name", "{name}"],
+        settings={"depends_on": ["broken"], "required": False},
+    )
+    after_sim = ComponentSpec("vision", "vision", settings={"depends_on": ["sim"]})
+    d = deploy(SIM, broken, after_broken, after_sim)
+    status = d.wait_up()
+    assert d.states(status) == {
+        "router": "running",
+        "sim": "running",
+        "broken": "failed",
+        "after": "failed",
+        "vision": "running",
+    }
+    out = d.log()
+    assert "after depends on broken, which is failed (not required: going on without it)" in out
+    assert "deployment test: up in" in out and "without broken, after" in out
+
+
 def test_control_clients_given_a_file_address_that_deployment_only(deploy, tmp_path):
     d = deploy(VISION)
     d.wait_up()
