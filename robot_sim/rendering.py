@@ -8,7 +8,8 @@ the image cost only what it shows; none changes a pixel of what ``mujoco.Rendere
 
 - **Only the geoms in the eye's view frustum are drawn.** A geom whose bounding sphere lies
   wholly behind the camera or beyond a side plane of its frustum gives no fragment, so
-  leaving it out of the scene changes nothing; at the start pose 30 of the 39 geoms are
+  leaving it out of the scene changes nothing (as long as no light casts shadows and no
+  material reflects: else every geom is drawn); at the start pose 30 of the 39 geoms are
   behind or beside the eyes (the skull, the neck, the torso, the left arm).
 - **The sky is the clear colour, not a drawn skybox**, when the skybox is one flat colour:
   the scene is drawn without it onto MuJoCo's black clear colour, and every byte still 0 is
@@ -58,7 +59,12 @@ class EyeRenderer:
             camera.fixedcamid = model.camera(name).id
             self._cameras[eye] = camera
         self._frustum = _frustum_planes(model, width / height)
-        self._cullable = (model.geom_type != mujoco.mjtGeom.mjGEOM_PLANE) & (model.geom_rbound > 0)
+        #: Whether geoms outside the frustum may be left out: not if one could still show as
+        #: a shadow or a reflection inside it (neither is on in this model).
+        self.culls = _nothing_seen_indirectly(model)
+        self._cullable = (
+            (model.geom_type != mujoco.mjtGeom.mjGEOM_PLANE) & (model.geom_rbound > 0) & self.culls
+        )
         self._planes = np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)
         #: The sky's colour, one row of it (rgb bytes), if the clear colour can stand in for it.
         sky = flat_sky(model)
@@ -145,6 +151,13 @@ def flat_sky(model: mujoco.MjModel) -> tuple[int, int, int] | None:
     if not (texels == texels[0]).all():
         return None
     return tuple(int(c) for c in texels[0])
+
+
+def _nothing_seen_indirectly(model: mujoco.MjModel) -> bool:
+    """Whether no geom can show in an image other than where it is: no light casts shadows
+    and no material reflects."""
+    shadows = bool(model.light_castshadow.any()) and model.vis.quality.shadowsize > 0
+    return not shadows and not (model.mat_reflectance > 0).any()
 
 
 def _no_dark_pixels(model: mujoco.MjModel) -> bool:

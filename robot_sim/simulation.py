@@ -203,7 +203,7 @@ class Simulation:
         hinge_ref = np.minimum(
             np.maximum(layout.hinges(reference), layout.hinge_lower), layout.hinge_upper
         )
-        ctrl = np.empty((*np.shape(reference)[:-1], self.model.nu))
+        ctrl = np.zeros((*np.shape(reference)[:-1], self.model.nu))  # an actuator of no hinge: 0
         ctrl[..., layout.actuator_of_hinge] = hinge_ref + self._lead * layout.hinges(rate)
         return ctrl
 

@@ -86,7 +86,8 @@ def test_all_boards_in_one_step_equal_each_board_alone():
 def test_planned_steps_are_bit_for_bit_the_step_by_step_ones():
     """Boards take their steps from plans made ahead; a board stepped alone applies the
     rules one step at a time. Over random commands of both modes, speeds, limits hit,
-    watchdog stops and landings, references and rates agree to the bit, and a plan lasts
+    watchdog stops, landings, holds mid-plan and steps taken twice at one sim time,
+    references and rates agree to the bit, and a plan lasts
     until the next command when nothing lands."""
     rng = np.random.default_rng(3)
     limits = board().limits
@@ -108,11 +109,18 @@ def test_planned_steps_are_bit_for_bit_the_step_by_step_ones():
                 command = cmd("position", names, rng.uniform(-1.2, 1.2, 2), ref_speed=speed)
             for boards in (alone, together.parts):
                 boards[part].command(t, command)
-        for b in alone.values():
-            b.step(t, DT)
-        if together.active:
-            plan, _ = together.step(t, DT)
-            plans, last = plans + (plan is not last), plan
+        if k % 53 == 0 and rng.random() < 0.3:  # held where it is, mid-plan (a reset)
+            part = str(rng.choice(["p", "q"]))
+            held = rng.uniform(-1.0, 1.0, 2)
+            for boards in (alone, together.parts):
+                boards[part].hold(held)
+        # Now and then a second step at the same sim time, as a reset's forced one is.
+        for _ in range(2 if k % 101 == 0 else 1):
+            for b in alone.values():
+                b.step(t, DT)
+            if together.active:
+                plan, _ = together.step(t, DT)
+                plans, last = plans + (plan is not last), plan
         for name in ("reference", "rate"):
             mine = np.concatenate([getattr(b, name) for b in alone.values()])
             assert np.array_equal(

@@ -167,6 +167,25 @@ def test_with_a_geom_that_can_be_black_or_let_the_sky_through_the_skybox_is_draw
         r.close()
 
 
+def test_with_a_shadow_casting_light_every_geom_is_drawn():
+    body, camera = nominal_model(), mjcf.CameraSpec()
+    model = mjcf.build_model(body, camera)
+    as_built = EyeRenderer(model, camera.width, camera.height)
+    assert as_built.culls  # the model as it is
+    as_built.close()
+    model.light_castshadow[:] = 1  # a geom behind the eye could now shadow what it sees
+    model.vis.quality.shadowsize = max(model.vis.quality.shadowsize, 1024)
+    r = BothRenderers(model, body, camera)
+    try:
+        assert not r.eyes.culls
+        r.pose(r.layout.motor_vector({}), np.array([-0.30, 0.05, 0.10]))
+        r.eyes.render(r.data, "left")
+        r.reference.update_scene(r.data, camera=mjcf.CAMERAS["left"])
+        assert r.eyes.drawn == r.reference.scene.ngeom
+    finally:
+        r.close()
+
+
 def test_seen_from_below_the_floor_is_drawn_with_the_skybox_behind_it(nominal):
     floor = nominal.model.geom("floor").id
     saved = nominal.model.geom_pos[floor].copy()
