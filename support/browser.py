@@ -9,6 +9,7 @@ console lines are kept (``console``).
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import shutil
 import subprocess
@@ -56,10 +57,11 @@ class Browser:
         self._replies: dict[int, dict[str, Any]] = {}
         self._ready = threading.Condition()
         self._next_id = 0
+        self._connection = contextlib.ExitStack()  # the DevTools socket, closed by close()
         try:
             page = wait_until("chromium's DevTools", self._page, 30.0, every=0.1)
-            self._ws: ClientConnection = connect(
-                page["webSocketDebuggerUrl"], max_size=None, open_timeout=30
+            self._ws: ClientConnection = self._connection.enter_context(
+                connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=30)
             )
         except BaseException:
             self.close()
@@ -135,9 +137,7 @@ class Browser:
         return base64.b64decode(self.call("Page.captureScreenshot", timeout, format="png")["data"])
 
     def close(self) -> None:
-        ws = getattr(self, "_ws", None)
-        if ws is not None:
-            ws.close()
+        self._connection.close()
         if self.proc.poll() is None:
             self.proc.terminate()
             try:

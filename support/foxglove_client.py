@@ -10,6 +10,7 @@ log time (u64 ns) and the message's bytes.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import struct
 import time
@@ -34,13 +35,16 @@ class Advertised:
 
 class FoxgloveClient:
     def __init__(self, url: str, timeout: float = 30.0) -> None:
-        self.ws = connect(url, subprotocols=SUBPROTOCOLS, max_size=None, open_timeout=timeout)
+        self._connection = contextlib.ExitStack()  # closed by close()
+        self.ws = self._connection.enter_context(
+            connect(url, subprotocols=SUBPROTOCOLS, max_size=None, open_timeout=timeout)
+        )
         self.channels: dict[int, Advertised] = {}
         self.server_info: dict[str, Any] | None = None
         self._subscribed: dict[int, int] = {}  # subscription id → channel id
 
     def close(self) -> None:
-        self.ws.close()
+        self._connection.close()
 
     def _text(self, message: dict[str, Any]) -> None:
         if message.get("op") == "serverInfo":
