@@ -37,6 +37,18 @@ SEED_START_POSE_DEG: dict[str, float] = {
     "head/eyes_tilt": -20.0,
 }
 
+#: Soft ranges (deg) of the joints the seed's reaching moves, with head poses around the hand:
+#: where tests draw reaching poses from.
+REACHING_RANGES_DEG: dict[str, tuple[float, float]] = {
+    "torso/torso_yaw": (-50, 45),
+    "right_arm/shoulder_roll": (10, 150),
+    "right_arm/shoulder_yaw": (-30, 70),
+    "right_arm/elbow": (15, 100),
+    "head/neck_pitch": (-35, 25),
+    "head/neck_yaw": (-50, 50),
+    "head/eyes_tilt": (-20, 5),
+}
+
 
 def radians(pose_deg: Mapping[str, float]) -> dict[str, float]:
     return {jid: math.radians(v) for jid, v in pose_deg.items()}

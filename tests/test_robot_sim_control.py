@@ -53,16 +53,21 @@ def run(b: PartController, t0: float, seconds: float, every: float | None = None
     return t
 
 
-def test_all_boards_in_one_step_equal_each_board_alone():
-    """The motor-wide step gives, bit for bit, what stepping each part's board alone does (the
-    moving ones only), watchdog stops included."""
+def two_parts() -> tuple[dict[str, PartController], Boards]:
+    """Two parts of two joints each: their boards stepped alone, and the same in one Boards."""
     limits = board().limits
-    alone = {"p": board(), "q": board()}
     together = Boards(
         {"p": (slice(0, 2), ["a", "b"]), "q": (slice(2, 4), ["a", "b"])},
         {"p": limits, "q": limits},
         np.zeros(4),
     )
+    return {"p": board(), "q": board()}, together
+
+
+def test_all_boards_in_one_step_equal_each_board_alone():
+    """The motor-wide step gives, bit for bit, what stepping each part's board alone does (the
+    moving ones only), watchdog stops included."""
+    alone, together = two_parts()
     t = 0.0
     for k in range(3000):
         for boards in (alone, together.parts):
@@ -90,13 +95,7 @@ def test_planned_steps_are_bit_for_bit_the_step_by_step_ones():
     references and rates agree to the bit, and a plan lasts
     until the next command when nothing lands."""
     rng = np.random.default_rng(3)
-    limits = board().limits
-    alone = {"p": board(), "q": board()}
-    together = Boards(
-        {"p": (slice(0, 2), ["a", "b"]), "q": (slice(2, 4), ["a", "b"])},
-        {"p": limits, "q": limits},
-        np.zeros(4),
-    )
+    alone, together = two_parts()
     plans, last = 0, None
     t = 0.0
     for k in range(20000):

@@ -15,7 +15,7 @@ from kinematics.camera import ICUB_SIM_CAMERA, PinholeCamera
 from robot_sim import discrepancy, mjcf
 from robot_sim.discrepancy import PRESETS, Discrepancy
 from robot_sim.layout import JointLayout
-from robot_sim.poses import SEED_START_POSE_DEG, radians
+from robot_sim.poses import REACHING_RANGES_DEG, SEED_START_POSE_DEG, radians
 
 #: The seed authors' HSV thresholds of the hand marker (OpenCV units).
 MARKER_HSV = ((15, 101, 144), (34, 231, 255))
@@ -318,20 +318,13 @@ def test_arm_links_never_hide_the_marker_over_reaching_poses(eyes):
     marker's image belongs to the robot's body (a partly hidden marker biases stereo)."""
     nominal = nominal_model()
     rng = np.random.default_rng(5)
-    soft_deg = {
-        "torso/torso_yaw": (-50, 45),
-        "right_arm/shoulder_roll": (10, 150),
-        "right_arm/shoulder_yaw": (-30, 70),
-        "right_arm/elbow": (15, 100),
-        "head/neck_pitch": (-35, 25),
-        "head/neck_yaw": (-50, 50),
-        "head/eyes_tilt": (-20, 5),
-    }
     marker_id = eyes.mj.geom(mjcf.MARKERS["right"]).id
     views = 0
     while views < 60:
         q = radians(SEED_START_POSE_DEG)
-        q.update({j: math.radians(rng.uniform(lo, hi)) for j, (lo, hi) in soft_deg.items()})
+        q.update(
+            {j: math.radians(rng.uniform(lo, hi)) for j, (lo, hi) in REACHING_RANGES_DEG.items()}
+        )
         p = nominal.marker_position("right", q)
         pixels = [nominal.pixel(e, eyes.camera, q, p) for e in ("left", "right")]
         depths = [nominal.to_camera(e, q, p)[2] for e in ("left", "right")]

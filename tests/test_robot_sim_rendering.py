@@ -13,19 +13,8 @@ from kinematics import ICubModel, nominal_model
 from robot_sim import mjcf
 from robot_sim.discrepancy import PRESETS
 from robot_sim.layout import JointLayout
-from robot_sim.poses import SEED_START_POSE_DEG, radians
+from robot_sim.poses import REACHING_RANGES_DEG, SEED_START_POSE_DEG, radians
 from robot_sim.rendering import EyeRenderer, flat_sky
-
-#: Soft ranges (deg) of the joints the reaching moves, with head poses around the hand.
-REACHING_DEG = {
-    "torso/torso_yaw": (-50, 45),
-    "right_arm/shoulder_roll": (10, 150),
-    "right_arm/shoulder_yaw": (-30, 70),
-    "right_arm/elbow": (15, 100),
-    "head/neck_pitch": (-35, 25),
-    "head/neck_yaw": (-50, 50),
-    "head/eyes_tilt": (-20, 5),
-}
 
 
 class BothRenderers:
@@ -68,7 +57,9 @@ def random_poses(r: BothRenderers, n: int, seed: int):
             motor = r.layout.decoupling @ rng.uniform(r.layout.hinge_lower, r.layout.hinge_upper)
         else:
             q = radians(SEED_START_POSE_DEG)
-            q.update({j: math.radians(rng.uniform(*span)) for j, span in REACHING_DEG.items()})
+            q.update(
+                {j: math.radians(rng.uniform(*span)) for j, span in REACHING_RANGES_DEG.items()}
+            )
             motor = r.layout.motor_vector(q)
         yield motor, np.array([-0.30, 0.05, 0.10]) + rng.uniform(-0.15, 0.15, 3)
 
