@@ -442,9 +442,14 @@ class RouterStack:
         return code
 
     def close(self) -> None:
-        for bus in self._buses:
-            bus.close()
-        self._buses.clear()
-        for name in [n for n in self.procs if n != "router"] + ["router"]:
-            if name in self.procs:
-                self.stop(name)
+        """Close our sessions, then stop the components and the router last; every step is
+        taken even if one before it raised (a session that cannot close must not leave the
+        processes running); an error is raised once all are taken."""
+        with contextlib.ExitStack() as steps:  # run last-in first-out
+            if "router" in self.procs:
+                steps.callback(self.stop, "router")
+            for name in reversed([n for n in self.procs if n != "router"]):
+                steps.callback(self.stop, name)
+            for bus in reversed(self._buses):
+                steps.callback(bus.close)
+            self._buses.clear()
