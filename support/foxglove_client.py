@@ -76,7 +76,10 @@ class FoxgloveClient:
     ) -> dict[str, tuple[Advertised, int, bytes]]:
         """The first message (channel, log time ns, bytes) of every channel, subscribing to
         channels as they are advertised, until one of each topic in ``wanted`` (and of every
-        channel advertised meanwhile) came, or ``timeout`` s passed."""
+        channel advertised meanwhile) came, or ``timeout`` s passed. A channel is unsubscribed
+        once its first message is in: the server drops the oldest of a slow client's queued
+        messages, so a flood of images still coming would push out a one-off message (an
+        event) on a loaded machine."""
         first: dict[str, tuple[Advertised, int, bytes]] = {}
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -93,5 +96,8 @@ class FoxgloveClient:
             elif raw[0] == MESSAGE_DATA:
                 subscription, log_time = struct.unpack_from("<IQ", raw, 1)
                 channel = self.channels[self._subscribed[subscription]]
-                first.setdefault(channel.topic, (channel, log_time, bytes(raw[13:])))
+                if channel.topic not in first:
+                    first[channel.topic] = (channel, log_time, bytes(raw[13:]))
+                    unsubscribe = {"op": "unsubscribe", "subscriptionIds": [subscription]}
+                    self.ws.send(json.dumps(unsubscribe))
         return first

@@ -16,6 +16,21 @@ def pytest_collection_modifyitems(items):
             item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=5))
 
 
+_reruns: list[tuple[str, str]] = []
+
+
+def pytest_runtest_logreport(report):
+    """Keep why a test was rerun (the summary names it only): a rerun has a cause to find."""
+    if report.outcome == "rerun":
+        _reruns.append((report.nodeid, report.longreprtext))
+
+
+def pytest_terminal_summary(terminalreporter):
+    for nodeid, why in _reruns:
+        terminalreporter.write_sep("-", f"rerun: {nodeid}")
+        terminalreporter.write_line(why[-4000:])
+
+
 @pytest.fixture
 def stack(tmp_path):
     from deploy.harness import RouterStack
