@@ -49,10 +49,13 @@ def format_status(status: dict[str, Any]) -> str:
         )
         for member in status["members"]:
             waiting = "  (waited on)" if member["name"] in status["waiting_on"] else ""
+            reads = f", reads {', '.join(member['reads'])}" if member.get("reads") else ""
             lines.append(
                 f"  {member['name']:<16} done {member['done_t']:.3f} s, lookahead "
-                f"{member['lookahead'] * 1e3:.0f} ms{waiting}"
+                f"{member['lookahead'] * 1e3:.0f} ms{reads}{waiting}"
             )
+        if status.get("held_ticks"):
+            lines.append(f"held:     {status['held_ticks']} ticks wait for what they read")
         for what in ("timeouts", "lost"):
             if status[what]:
                 shown = ", ".join(f"{n} ×{k}" for n, k in status[what].items())

@@ -27,7 +27,7 @@ from deploy.harness import ComponentSpec, Deployed, StackError, free_port, write
 from experiments.clocking import Pace
 from experiments.watch import Watcher
 from protocols import keys
-from protocols.lockstep import EXPERIMENT_MEMBER, Hold, Participant, clock_call
+from protocols.lockstep import EXPERIMENT_MEMBER, VISION_MEMBER, Hold, Participant, clock_call
 from protocols.messages import ExperimentEvent, Message, Target
 from protocols.rpc import RpcError, encode_request
 
@@ -105,6 +105,7 @@ class RunningStack(Deployed):
                 period=DRIVER_PERIOD,
                 keys=(STATE_KEYS,),
                 hang_timeout=DRIVER_HANG_TIMEOUT_S,
+                reads=(VISION_MEMBER,),
             )
             member.join()
             self.hold = Hold(member, lambda: False)

@@ -31,16 +31,22 @@ the world only where it waits, lets it run there in one go.
 **Lookahead.** A participant declares λ (s) when it joins: the coordinator steps physics into
 ``(t, t + dt]`` only once that participant has finished every instant of its before
 ``t + dt − λ``. A controller declares the command latency (its command of tick t is needed
-only at t + that), vision the observation latency (its observations are used only that long
-after their images), the recorder 0.2 s, the experiment 0. One that lags picks what a tick
-sees by time, not by arrival: the robot's messages stamped up to the tick (later ones wait for
-their own tick).
+only at t + that), vision the observation latency plus one image period (nothing of the
+robot's needs its observations: the ticks that read them wait for them, below), the recorder
+0.2 s, the experiment 0. One that lags picks what a tick sees by time, not by arrival: the
+robot's messages stamped up to the tick (later ones wait for their own tick).
 
 **Visibility.** A message stamped τ by another participant is used at tick t only if
 ``τ + latency < t`` (:func:`visible`; latency 0 but for vision's observations): what was
 published for the current instant, or is not older than its latency, may or may not have
 arrived yet, so it is ignored whether or not it did. The robot's own data of instant t is
-delivered before tick t.
+delivered before tick t. **What a participant reads** it declares when it joins (``reads``:
+the members whose outputs it uses; the controllers and the experiment read vision), and a
+producer how old its outputs are when used (``output_latency``: vision's observation
+latency). A tick due to a reader goes out only once every producer it reads has finished the
+instants whose outputs the reader may use at that tick, so the tick's watermark has them: the
+robot steps on meanwhile, and an image pair is worked on while physics runs to the next tick
+that may use it (``robot_sim.clock.Barrier``).
 
 **Time model** (:class:`ClockModel`, options of the robot server): a command computed at tick
 τ is applied before the first physics step that starts at or after τ + ``command_latency``;
@@ -79,6 +85,8 @@ log = logging.getLogger("aicub.lockstep")
 CLOCK_MODES = ("realtime", "lockstep")
 #: The experiment driver's name on the clock (an operator's: the access control grants it).
 EXPERIMENT_MEMBER = "experiment"
+#: Vision's name on the clock: the controllers and the experiment read its observations.
+VISION_MEMBER = "vision"
 #: Wall seconds the coordinator waits for a participant before it stops waiting for it.
 DEFAULT_PARTICIPANT_TIMEOUT = 2.0
 #: Wall seconds a participant waits for its inputs of a tick before it goes on without them
@@ -295,7 +303,9 @@ class Participant:
     :class:`ClockModel`. ``period`` and ``keys`` declare which instants are the member's:
     multiples of ``period`` s (0: any) at which the robot published on one of ``keys`` (key
     expressions; empty: on anything). The others it does not handle, and the robot does not
-    wait for it there. Use::
+    wait for it there. ``reads`` names the members whose outputs it uses (its ticks wait for
+    them), ``output_latency`` (s, or a function of the model) how old its own outputs are
+    when others use them. Use::
 
         member = Participant(bus, name, lookahead)
         member.join(stopping)                     # after subscribing to the inputs
@@ -312,13 +322,17 @@ class Participant:
         period: float = 0.0,
         keys: tuple[str, ...] = (),
         hang_timeout: float | None = None,
+        reads: tuple[str, ...] = (),
+        output_latency: float | Callable[[ClockModel], float] = 0.0,
     ) -> None:
         self.bus = bus
         self.name = name
         self._lookahead = lookahead
+        self._output_latency = output_latency
         self.period = period
         self.keys = tuple(keys)
         self.hang_timeout = hang_timeout
+        self.reads = tuple(reads)
         self.model: ClockModel | None = None
         self.ledger = bus.lockstep(name)
         self._ticks: queue.SimpleQueue[ClockTick] = queue.SimpleQueue()
@@ -330,9 +344,15 @@ class Participant:
 
     @property
     def lookahead(self) -> float:
+        return self._of_model(self._lookahead)
+
+    @property
+    def output_latency(self) -> float:
+        return self._of_model(self._output_latency)
+
+    def _of_model(self, value: float | Callable[[ClockModel], float]) -> float:
         if self.model is None:
             raise ClockError("not joined")
-        value = self._lookahead
         return value(self.model) if callable(value) else value
 
     def join(self, stopping: Callable[[], bool] = lambda: False) -> ClockModel:
@@ -361,6 +381,8 @@ class Participant:
                     period=self.period,
                     keys=list(self.keys) or None,
                     hang_timeout=self.hang_timeout,
+                    reads=list(self.reads) or None,
+                    output_latency=self.output_latency,
                 )
             except RealtimeClockError:
                 raise
@@ -514,7 +536,29 @@ class Hold:
 
     def stop_here(self) -> None:
         """Pause the clock at the instant held and leave it: the world stays there (the end
-        of a run, so that nothing more happens before the deployment stops)."""
+        of a run, so that nothing more happens before the deployment stops), once every
+        member has finished the instants up to it (so that the record ends alike in every
+        run)."""
         clock_call(self.member.bus, "pause")
         self.release()
         self.member.leave()
+        wait_finished(self.member.bus)
+
+
+def wait_finished(bus: Bus, timeout: float = 10.0) -> bool:
+    """Wait until every member of the (paused) clock has finished every instant issued and
+    no tick is held; whether they did within ``timeout`` wall seconds (a member that hangs
+    is not let go while the clock is paused)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        status = clock_call(bus, "status")
+        if not status["unfinished"] and not status["held_ticks"]:
+            return True
+        if time.monotonic() > deadline:
+            log.warning(
+                "members %s have not finished the instants issued (%d ticks held)",
+                ", ".join(status["unfinished"]),
+                status["held_ticks"],
+            )
+            return False
+        time.sleep(0.02)

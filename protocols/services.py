@@ -253,11 +253,19 @@ class ClockJoin(Record):
     #: the robot's ``--participant-timeout``). A member that holds the world while it works
     #: (the experiment driver starting components) declares more.
     hang_timeout: float | None = field(default=None, metadata={"unit": "s"})
+    #: The members whose outputs it uses at its ticks: a tick of its waits until they
+    #: finished every instant whose outputs it may use then (None: nobody's).
+    reads: list[str] | None = None
+    #: Its own outputs stamped τ are used by the members that read it at ticks after τ +
+    #: this (vision: the observation latency).
+    output_latency: float = field(default=0.0, metadata={"unit": "s"})
 
     def _check(self) -> None:
         _not_empty(self.session, "session")
         if self.lookahead < 0:
             raise ProtocolError(f"lookahead: {self.lookahead} must be ≥ 0 (s)")
+        if self.output_latency < 0:
+            raise ProtocolError(f"output_latency: {self.output_latency} must be ≥ 0 (s)")
         if self.period < 0:
             raise ProtocolError(f"period: {self.period} must be ≥ 0 (s)")
         if self.hang_timeout is not None and not self.hang_timeout > 0:

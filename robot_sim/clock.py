@@ -4,12 +4,20 @@ No bus and no wall clock of its own (``clock`` is injectable): the server's phys
 feeds it and asks it. The protocol and the time model are :mod:`protocols.lockstep`'s.
 
 - :class:`Barrier` keeps the members (name, session, lookahead λ, which instants are theirs:
-  a period and the keys whose publication makes an instant theirs), the instants due to
-  each and not finished yet, and the watermark of what they reported publishing. Physics may
-  step into ``(t, t + dt]`` when no member is :meth:`~Barrier.blocking` it: every member
-  finished every instant of its before ``t + dt − λ`` (so a command of tick τ is in before
-  the step that starts at τ + λ). A member
+  a period and the keys whose publication makes an instant theirs, whose outputs they read),
+  the instants due to each and not finished yet, and the watermark of what they reported
+  publishing. Physics may step into ``(t, t + dt]`` when no member is
+  :meth:`~Barrier.blocking` it: every member finished every instant of its before
+  ``t + dt − λ`` (so a command of tick τ is in before the step that starts at τ + λ). A member
   that blocks for longer than ``timeout`` wall seconds is dropped (:meth:`~Barrier.expire`).
+- **Ticks wait for what their members read.** A member ``m`` that reads member ``p``'s
+  outputs uses those stamped τ at its ticks after τ + ``p.output_latency``. So the tick of an
+  instant t due to ``m`` goes out only once ``p`` finished every instant τ with
+  τ + latency < t (:meth:`~Barrier.release`); until then it is held, and so is every tick
+  after it (ticks go out in order), while physics steps on within the members' lookaheads.
+  That is what lets vision work on an image pair while the robot steps on: its observations
+  are needed by the controllers' next tick that may use them, not by the next physics step.
+  Whom a held tick waits for is whom the world waits for (:meth:`~Barrier.blocking`).
 - :class:`CommandSchedule` holds commands until their application time (tick + latency).
 - :class:`StepBudget` is pause, resume and step N, in both clock modes.
 """
@@ -49,6 +57,10 @@ class Member:
     blocked_since: float | None = None  #: wall time it started holding the world back
     #: Wall seconds it may hold the world back before it is let go (None: the barrier's).
     hang_timeout: float | None = None
+    #: The members whose outputs it uses at its ticks (a controller: vision's observations).
+    reads: tuple[str, ...] = ()
+    #: Its outputs stamped τ are used by other members' ticks after τ + this (s).
+    output_latency: float = 0.0
 
     def __post_init__(self) -> None:
         self.done_t = self.joined_t
@@ -83,6 +95,8 @@ class Barrier:
         #: Members gone without leaving (their process died), by name.
         self.lost: dict[str, int] = {}
         self.joins = 0
+        #: Instants issued whose ticks are not out yet, oldest first: (t, due).
+        self.held: deque[tuple[float, list[str]]] = deque()
 
     # --- membership ------------------------------------------------------------------------
 
@@ -95,6 +109,8 @@ class Barrier:
         period: float = 0.0,
         keys: tuple[str, ...] = (),
         hang_timeout: float | None = None,
+        reads: tuple[str, ...] = (),
+        output_latency: float = 0.0,
     ) -> None:
         """Admit ``name`` at sim time ``t``; raises ClockError naming what was wrong."""
         if not name or "/" in name or "*" in name:
@@ -103,13 +119,27 @@ class Barrier:
             raise ClockError(f"join.lookahead: {lookahead!r} must be a finite number ≥ 0 (s)")
         if not (math.isfinite(period) and period >= 0):
             raise ClockError(f"join.period: {period!r} must be a finite number ≥ 0 (s)")
-        held = self.members.get(name)
-        if held is not None:
-            if held.session == session:
-                raise ClockError(f"join: {name} has already joined (at t={held.joined_t:.3f} s)")
+        if not (math.isfinite(output_latency) and output_latency >= 0):
+            raise ClockError(
+                f"join.output_latency: {output_latency!r} must be a finite number ≥ 0 (s)"
+            )
+        if name in reads:
+            raise ClockError(f"join.reads: {name} cannot read its own outputs")
+        taken = self.members.get(name)
+        if taken is not None:
+            if taken.session == session:
+                raise ClockError(f"join: {name} has already joined (at t={taken.joined_t:.3f} s)")
             raise ClockError(f"join: the name {name} is taken by another session")
         self.members[name] = Member(
-            name, session, lookahead, t, period, tuple(keys), hang_timeout=hang_timeout
+            name,
+            session,
+            lookahead,
+            t,
+            period,
+            tuple(keys),
+            hang_timeout=hang_timeout,
+            reads=tuple(reads),
+            output_latency=output_latency,
         )
         self.joins += 1
 
@@ -132,7 +162,7 @@ class Barrier:
 
     def issued(self, t: float, published: tuple[str, ...] = ()) -> list[str]:
         """The robot published instant ``t`` (on the keys ``published``); returns the
-        members it is due to (its tick lists them)."""
+        members it is due to. Its tick is held until :meth:`release` hands it out."""
         self.last_instant = t
         due = []
         for member in self.members.values():
@@ -141,7 +171,39 @@ class Barrier:
             if member.wants(t, published, self._matches):
                 member.due.append(t)
                 due.append(member.name)
+        self.held.append((t, due))
         return due
+
+    def waits_for(self, t: float, due: list[str]) -> list[str]:
+        """The members whose unfinished instants the tick of ``t`` must wait for: those read
+        by a member it is due to, with an instant τ not finished whose outputs that member
+        may use at t (τ + their output latency < t)."""
+        waited = []
+        for name in due:
+            reader = self.members.get(name)
+            if reader is None:
+                continue
+            for read in reader.reads:
+                producer = self.members.get(read)
+                if (
+                    producer is not None
+                    and producer.due
+                    and producer.due[0] + producer.output_latency < t - EPS
+                    and read not in waited
+                ):
+                    waited.append(read)
+        return waited
+
+    def release(self) -> list[tuple[float, list[str]]]:
+        """The held ticks that may go out now, in order: (t, the members still due)."""
+        out = []
+        while self.held:
+            t, due = self.held[0]
+            if self.waits_for(t, due):
+                break
+            self.held.popleft()
+            out.append((t, [name for name in due if name in self.members]))
+        return out
 
     def done(self, message: ClockDone) -> None:
         """Record a member's done; raises ProtocolError (counted by the caller) if it is not a
@@ -170,10 +232,19 @@ class Barrier:
 
     def blocking(self, until: float) -> list[str]:
         """The members that must finish an instant before physics may reach ``until``: one
-        of theirs before ``until − λ``."""
-        return [
-            m.name for m in self.members.values() if m.due and m.due[0] < until - m.lookahead - EPS
-        ]
+        of theirs before ``until − λ``; for one whose tick of that instant is held, the
+        members the held tick waits for."""
+        held_t, held_waits = None, []
+        if self.held:
+            held_t = self.held[0][0]
+            held_waits = self.waits_for(*self.held[0])
+        out: list[str] = []
+        for m in self.members.values():
+            if not (m.due and m.due[0] < until - m.lookahead - EPS):
+                continue
+            late = held_waits if held_t is not None and m.due[0] >= held_t - EPS else []
+            out.extend(name for name in late or [m.name] if name not in out)
+        return out
 
     def horizon(self) -> float:
         """The furthest physics may reach before a member blocks it (inf: nobody would)."""
@@ -214,11 +285,15 @@ class Barrier:
                     "lookahead": m.lookahead,
                     "period": m.period,
                     "keys": list(m.keys),
+                    "reads": list(m.reads),
+                    "output_latency": m.output_latency,
                     "done_t": m.done_t,
                 }
                 for m in self.members.values()
             ],
             "waiting_on": self.blocking(until),
+            "held_ticks": len(self.held),
+            "unfinished": [m.name for m in self.members.values() if m.due],
             "timeouts": dict(self.timeouts),
             "lost": dict(self.lost),
             "joins": self.joins,

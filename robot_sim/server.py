@@ -287,6 +287,8 @@ class SimServer:
         self._ticks = 0
         self._frames = 0
         self._instants = 0
+        self._ticks_sent = 0
+        self._ticked_members: list[str] | None = None  #: the members the last tick listed
         self.stale_commands = 0
         self._missing_since: float | None = None
         self._step_waiters: list[Future[dict[str, Any]]] = []
@@ -349,6 +351,7 @@ class SimServer:
                 raise ProtocolError(f"name: {done.name!r} on another participant's key")
             self.barrier.done(done)
             self._clear_until = -math.inf  # its commands must be here before they are due
+            self._send_ticks()  # a tick may have waited for it
         except ProtocolError as exc:
             self.bus.rejections.reject(key, str(exc))
 
@@ -362,6 +365,7 @@ class SimServer:
         def lose() -> None:
             if self.barrier.lose(name):
                 log.warning("%s is gone (t=%.3f s): not waiting for it any more", name, self.sim.t)
+                self._send_ticks()
 
         self._inbox.put(lose)
 
@@ -464,8 +468,13 @@ class SimServer:
                 return self._in_physics(lambda: self._join(join))
             case ClockLeave(name=name, session=session):
                 self._require_lockstep("leave")
-                return self._in_physics(lambda: {"left": self.barrier.leave(name, session)})
+                return self._in_physics(lambda: self._leave(name, session))
         raise AssertionError("every declared operation is handled")  # pragma: no cover
+
+    def _leave(self, name: str, session: str) -> dict[str, Any]:
+        left = self.barrier.leave(name, session)
+        self._send_ticks()  # a held tick may have waited for it
+        return {"left": left}
 
     def _pause(self) -> dict[str, Any]:
         """Pause; the reply says whether the clock was paused already (so that whoever
@@ -487,14 +496,17 @@ class SimServer:
             join.period,
             tuple(join.keys or ()),
             join.hang_timeout,
+            tuple(join.reads or ()),
+            join.output_latency,
         )
         log.info(
-            "%s joined the clock at t=%.3f s (lookahead %.3f s, instants: every %s on %s)",
+            "%s joined the clock at t=%.3f s (lookahead %.3f s, instants: every %s on %s%s)",
             join.name,
             self.sim.t,
             join.lookahead,
             f"{join.period:g} s" if join.period else "instant",
             ", ".join(join.keys or ()) or "anything",
+            f"; reads {', '.join(join.reads)}" if join.reads else "",
         )
         return self._watermark_fields()
 
@@ -626,20 +638,33 @@ class SimServer:
         self._instants += 1
         if not self.clock.lockstep:
             return
-        due = self.barrier.issued(self.sim.t, published)
+        self.barrier.issued(self.sim.t, published)
         self._clear_until = -math.inf
-        self._outbox.put_unnumbered(
-            clock_tick(self.robot),
-            ClockTick(
-                t=self.sim.t,
-                seq=self._instants,
-                members=sorted(self.barrier.members),
-                due=sorted(due),
-                **self._watermark_fields(),
-                command_latency=self.clock.command_latency,
-                observation_latency=self.clock.observation_latency,
-            ),
-        )
+        self._send_ticks()
+
+    def _send_ticks(self) -> None:
+        """Lockstep: queue the ticks the barrier releases (those whose members' reads are
+        finished), each with the watermark of everything reported by then. An instant due to
+        nobody needs no tick, unless the members changed: every member would skip it (one
+        let go learns it from the members a tick lists)."""
+        for t, due in self.barrier.release():
+            members = sorted(self.barrier.members)
+            if not due and members == self._ticked_members:
+                continue
+            self._ticked_members = members
+            self._ticks_sent += 1
+            self._outbox.put_unnumbered(
+                clock_tick(self.robot),
+                ClockTick(
+                    t=t,
+                    seq=self._ticks_sent,
+                    members=members,
+                    due=sorted(due),
+                    **self._watermark_fields(),
+                    command_latency=self.clock.command_latency,
+                    observation_latency=self.clock.observation_latency,
+                ),
+            )
 
     def _wait_barrier(self, stop: threading.Event) -> bool:
         """Lockstep: whether physics may take its next step (False: look at the inbox and
@@ -660,6 +685,7 @@ class SimServer:
                     self.sim.t,
                     self.clock.participant_timeout,
                 )
+            self._send_ticks()  # a held tick may have waited for one let go
             started = time.monotonic()
             self._wait_inbox(0.05)
             waited = time.monotonic() - started

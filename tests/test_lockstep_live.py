@@ -19,9 +19,9 @@ import pytest
 from components.records.digest import channel_digests, record_digest
 from components.records.reader import Recording
 from deploy.harness import RouterStack as Stack
-from protocols.keys import clock_done
-from protocols.lockstep import ClockError, Hold, Participant, clock_call
-from protocols.messages import ClockDone, JointCommand
+from protocols.keys import DEFAULT_ROBOT, VISION_HAND, VISION_OBJECT, clock_done, clock_tick
+from protocols.lockstep import VISION_MEMBER, ClockError, Hold, Participant, clock_call, visible
+from protocols.messages import ClockDone, ClockTick, JointCommand, Observation
 from protocols.rpc import RpcError, encode_request
 
 pytestmark = pytest.mark.slow
@@ -75,8 +75,7 @@ def run_and_record(tmp: Path, sim_s: float) -> Path:
         bus = stack.bus()
         wait_members(stack, bus, {"vision", "right_arm_ai", "head", "recorder"})
         hold, _ = drive(bus, sim_s)
-        clock_call(bus, "pause")
-        hold.release()
+        hold.stop_here()
     finally:
         stack.close()
     return record
@@ -103,6 +102,29 @@ def test_two_runs_give_identical_payloads_on_every_deterministic_channel(recorde
     assert counts["controllers/right_arm_ai/belief"] == pytest.approx(75, abs=1)
     assert counts["controllers/head/belief"] == pytest.approx(75, abs=1)
     assert counts["vision/hand"] == counts["icubSim/cam/left"]
+
+
+def test_every_tick_of_a_controller_carries_the_observations_it_may_use(recorded):
+    """Vision may lag the robot past the observation latency, but a controller's tick goes out
+    only once vision reported every observation old enough for that tick: its watermark has
+    them all (else what the tick sees would depend on what arrived in time)."""
+    observed: dict[str, list[float]] = {VISION_HAND: [], VISION_OBJECT: []}
+    ticks: list[ClockTick] = []
+    for m in Recording(recorded).raw():
+        if m.key in observed:
+            observed[m.key].append(Observation.decode(m.payload).t)
+        elif m.key == clock_tick(DEFAULT_ROBOT):
+            ticks.append(ClockTick.decode(m.payload))
+    checked = 0
+    for tick in ticks:
+        if not {"right_arm_ai", "head"} & set(tick.due):
+            continue
+        for key, stamps in observed.items():
+            usable = sum(visible(t, tick.t, tick.observation_latency) for t in stamps)
+            assert tick.watermark.get((VISION_MEMBER, key), 0) >= usable, (tick.t, key)
+        checked += 1
+    assert checked >= 70  # 1.5 s of 50 Hz ticks
+    assert all(len(stamps) >= 40 for stamps in observed.values())
 
 
 def rerun(record: Path, *args: str) -> subprocess.CompletedProcess:

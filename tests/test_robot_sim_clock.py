@@ -5,8 +5,11 @@ Pure: a fake wall clock, hand-made dones, exact oracles.
 
 from __future__ import annotations
 
+from collections import deque
+
 import pytest
 
+from deploy.clock import format_status
 from protocols.codec import ProtocolError
 from protocols.lockstep import ClockError, Ledger, visible
 from protocols.messages import ClockDone
@@ -293,3 +296,97 @@ def test_a_done_until_a_time_not_after_its_own_is_refused():
         ClockDone.from_dict(
             {"t": 0.01, "seq": 0, "name": "d", "keys": [], "counts": [], "until": 0.01}
         )
+
+
+def reading_barrier(timeout: float = 2.0) -> tuple[Barrier, FakeClock]:
+    """Vision (its observations used 10 ms after their images, lagging up to 50 ms) and an
+    arm controller that reads it (ticks every 20 ms, commands applied 13 ms later)."""
+    barrier, clock = barrier_with(timeout=timeout)
+    barrier.join("vision", "s1", 0.050, 0.0, keys=("icubSim/cam/*",), output_latency=0.010)
+    barrier.join("arm", "s2", 0.013, 0.0, period=0.02, keys=("icubSim/*/state",), reads=("vision",))
+    return barrier, clock
+
+
+def test_a_tick_waits_until_the_members_it_reads_finished_what_it_may_use():
+    barrier, _ = reading_barrier()
+    barrier.issued(0.034, IMAGES)
+    assert barrier.release() == [(0.034, ["vision"])]
+    # The pair of 0.034 is used from the first tick after 0.044: not at 0.040.
+    barrier.issued(0.040, STATES)
+    assert barrier.release() == [(0.040, ["arm"])]
+    barrier.done(done("arm", 0.040))
+    barrier.issued(0.060, STATES)
+    assert barrier.waits_for(0.060, ["arm"]) == ["vision"]
+    assert barrier.release() == []  # held: vision has not finished 0.034
+    barrier.issued(0.067, IMAGES)
+    assert barrier.release() == []  # behind the held tick: ticks go out in order
+    # Physics steps on meanwhile, up to where the arm's held tick needs its command
+    # (0.060 + 13 ms); then the world waits for whom that tick waits for.
+    assert barrier.blocking(0.073) == []
+    assert barrier.blocking(0.074) == ["vision"]
+    barrier.done(done("vision", 0.034, **{"vision/hand": 1}))
+    assert barrier.release() == [(0.060, ["arm"]), (0.067, ["vision"])]
+    assert barrier.blocking(0.074) == ["arm"]  # its tick is out: now it is the arm's turn
+    assert barrier.held == deque()
+
+
+def test_a_held_tick_goes_out_without_a_member_let_go_and_blames_the_one_it_waits_for():
+    barrier, clock = reading_barrier(timeout=2.0)
+    barrier.issued(0.034, IMAGES)
+    barrier.release()
+    barrier.issued(0.060, STATES)
+    assert barrier.release() == []
+    barrier.expire(0.074)
+    clock.now += 2.001
+    # The arm holds the world, but only because its tick waits for vision: vision is let go.
+    assert barrier.expire(0.074) == ["vision"]
+    assert barrier.timeouts == {"vision": 1}
+    assert barrier.release() == [(0.060, ["arm"])]
+
+
+def test_a_held_tick_lists_only_the_members_still_there():
+    barrier, _ = reading_barrier()
+    barrier.join("recorder", "s3", 0.2, 0.0, period=0.02)
+    barrier.issued(0.034, IMAGES)
+    barrier.release()
+    assert barrier.issued(0.060, STATES) == ["arm", "recorder"]
+    assert barrier.lose("arm")
+    # The recorder reads nobody: nothing holds the tick once the arm is gone.
+    assert barrier.release() == [(0.060, ["recorder"])]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "problem"),
+    [
+        ({"reads": ("new",)}, "cannot read its own outputs"),
+        ({"output_latency": -0.01}, "output_latency"),
+        ({"output_latency": float("inf")}, "output_latency"),
+    ],
+)
+def test_bad_reads_and_output_latencies_are_refused(kwargs, problem):
+    barrier, _ = barrier_with(("arm", 0.0))
+    with pytest.raises(ClockError, match=problem):
+        barrier.join("new", "s", 0.0, 0.0, **kwargs)
+    assert list(barrier.members) == ["arm"]
+
+
+def test_the_clock_status_shows_what_members_read_and_the_ticks_held():
+    barrier, _ = reading_barrier()
+    barrier.issued(0.034, IMAGES)
+    barrier.release()
+    barrier.issued(0.060, STATES)
+    status = {
+        "mode": "lockstep",
+        "paused": False,
+        "t": 0.074,
+        "rtf": None,
+        "rtf_achieved": 1.9,
+        "command_latency": 0.013,
+        "observation_latency": 0.010,
+        **barrier.status(0.074),
+    }
+    assert status["unfinished"] == ["vision", "arm"]
+    text = format_status(status)
+    assert "vision           done 0.000 s, lookahead 50 ms  (waited on)" in text
+    assert "arm              done 0.000 s, lookahead 13 ms, reads vision" in text
+    assert "held:     1 ticks wait for what they read" in text

@@ -57,7 +57,7 @@ from protocols.bus import Bus, BusOptions, Inbox
 from protocols.codec import ProtocolError
 from protocols.component import Lifecycle, run_component
 from protocols.joints import PARTS, joint_id, split_joint_id
-from protocols.lockstep import LatestVisible, Participant
+from protocols.lockstep import VISION_MEMBER, LatestVisible, Participant
 from protocols.messages import JointCommand, JointState, Observation, Target, Touch
 
 log = logging.getLogger("aicub.control")
@@ -455,6 +455,7 @@ def run_controller(
                 lambda model: model.command_latency,
                 period=controller.period,
                 keys=tuple(keys.state(bus.robot, part) for part in controller.parts),
+                reads=(VISION_MEMBER,),
             )
             if lockstep
             else None

@@ -49,7 +49,7 @@ from protocols.bus import Bus, BusOptions, Inbox
 from protocols.codec import ProtocolError
 from protocols.component import Lifecycle, run_component
 from protocols.joints import PARTS
-from protocols.lockstep import Participant, add_clock_argument
+from protocols.lockstep import VISION_MEMBER, Participant, add_clock_argument
 from protocols.messages import Image, JointState
 from protocols.rpc import Request
 from protocols.services import VISION
@@ -66,6 +66,10 @@ SIM_TARGETS = {"hand": SIM_HAND, "hand_left": SIM_HAND_LEFT, "object": SIM_OBJEC
 AUTHORS_TARGETS = {"hand": AUTHORS_HAND, "object": AUTHORS_OBJECT}
 #: parts whose encoders place the eyes
 EYE_PARTS = ("torso", "head")
+#: Lockstep: sim seconds vision may lag the robot beyond the observation latency. Nothing of
+#: the robot's waits for its observations (the ticks that read them do), so this only bounds
+#: the image pairs in hand: with the robot's 30 Hz, one more.
+LAG_PAST_LATENCY = 0.04
 
 log = logging.getLogger("aicub.vision")
 
@@ -412,13 +416,15 @@ def main(argv: list[str] | None = None) -> int:
         )
         service.subscribe()
         if args.clock == "lockstep":
-            # Its instants: the images'. λ = the observation latency: a controller uses an
-            # observation only once its images are that old, so vision may lag that much.
+            # Its instants: the images'. Its observations are used by the ticks that read it
+            # once their images are the observation latency old, and those ticks wait for
+            # them; λ only bounds the pairs in hand to two.
             member = Participant(
                 bus,
-                "vision",
-                lambda model: model.observation_latency,
+                VISION_MEMBER,
+                lambda model: model.observation_latency + LAG_PAST_LATENCY,
                 keys=(keys.camera(bus.robot, "*"),),
+                output_latency=lambda model: model.observation_latency,
             )
             service.run_lockstep(member, stop)
         else:
