@@ -246,11 +246,14 @@ def qos_for(key: str) -> dict[str, Any]:
     if "/cam/" in key:
         return {"priority": zenoh.Priority.DATA, "congestion_control": zenoh.CongestionControl.DROP}
     # States, observations and beliefs are small: losing one costs a controller a cycle,
-    # while waiting for room costs microseconds. Only bulk images may be dropped.
+    # while waiting for room costs microseconds. Only bulk images may be dropped. Not express:
+    # zenoh then batches what is published together (the robot's seven readings of an
+    # instant, a controller's belief and done) into one frame, which costs every receiver
+    # one wake-up instead of several; a message published alone goes out at once either way
+    # (docs/PERFORMANCE.md, "Batching").
     return {
         "priority": zenoh.Priority.INTERACTIVE_HIGH,
         "congestion_control": zenoh.CongestionControl.BLOCK,
-        "express": True,
     }
 
 

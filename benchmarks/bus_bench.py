@@ -1,0 +1,145 @@
+"""What one message costs on the bus, by how it is published: express or batched, alone or in
+a burst.
+
+    .venv/bin/python -m benchmarks.bus_bench [--seconds 8] [--rate 700]
+
+A router (``aicub router``), a subscriber process (one session on it, a zenoh ring channel
+per key taken every 20 ms, as an :class:`~protocols.bus.Inbox` does) and this process
+publishing 300-byte payloads at ``--rate`` messages a second: alone, or in bursts of seven
+on seven keys at once (the robot's readings of one instant: four joint states, the truth,
+two skins), with zenoh's ``express`` on (each message its own frame) and off (what is
+queued together goes in one frame). For each it prints the CPU per message of the
+publisher's process, the router's and the subscriber's (utime + stime from ``/proc``, every
+thread: zenoh's runtime threads are most of it), and the median delay of single messages
+from the publisher's ``put`` to the subscriber's callback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import statistics
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from deploy.harness import RouterStack
+from protocols.bus import BusOptions
+
+PAYLOAD = bytes(300)
+BURST = 7
+TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int | str = "self") -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICKS
+
+
+def subscriber(endpoint: str, ready, stop, out) -> None:
+    session = zenoh.open(BusOptions(connect=[endpoint]).zenoh_config())
+    ring = session.declare_subscriber("bench/data/**", zenoh.handlers.RingChannel(1024))
+    delays: list[float] = []
+
+    def on_probe(sample: zenoh.Sample) -> None:
+        delays.append(time.monotonic() - float(sample.payload.to_bytes().decode()))
+
+    session.declare_subscriber("bench/probe", on_probe)
+    ready.set()
+    received, cpu0 = 0, cpu_seconds()
+    while not stop.is_set():
+        while ring.try_recv() is not None:
+            received += 1
+        time.sleep(0.02)
+    out.put((received, cpu_seconds() - cpu0, delays))
+    session.close()
+
+
+@dataclass
+class Result:
+    publisher_us: float
+    router_us: float
+    subscriber_us: float
+    delay_ms: float
+    received: int
+    sent: int
+
+
+def run(endpoint: str, router_pid: int, seconds: float, rate: float, burst: int, express: bool):
+    ctx = multiprocessing.get_context("spawn")
+    ready, stop, out = ctx.Event(), ctx.Event(), ctx.Queue()
+    child = ctx.Process(target=subscriber, args=(endpoint, ready, stop, out))
+    child.start()
+    ready.wait(30)
+    session = zenoh.open(BusOptions(connect=[endpoint]).zenoh_config())
+    qos = {
+        "priority": zenoh.Priority.INTERACTIVE_HIGH,
+        "congestion_control": zenoh.CongestionControl.BLOCK,
+        "express": express,
+    }
+    publishers = [session.declare_publisher(f"bench/data/{i}", **qos) for i in range(burst)]
+    probe = session.declare_publisher("bench/probe", **qos)
+    time.sleep(0.5)  # the subscriptions reach the router
+    sent, period = 0, burst / rate
+    cpu0, router0 = cpu_seconds(), cpu_seconds(router_pid)
+    start = time.monotonic()
+    while time.monotonic() - start < seconds:
+        for publisher in publishers:
+            publisher.put(PAYLOAD)
+        sent += burst
+        time.sleep(max(0.0, start + sent / burst * period - time.monotonic()))
+    cpu, router = cpu_seconds() - cpu0, cpu_seconds(router_pid) - router0
+    for _ in range(200):  # single messages, 5 ms apart: the delay of one alone
+        probe.put(f"{time.monotonic():.9f}".encode())
+        time.sleep(0.005)
+    time.sleep(0.3)
+    stop.set()
+    received, sub_cpu, delays = out.get(timeout=30)
+    child.join(10)
+    session.close()
+    return Result(
+        publisher_us=cpu / sent * 1e6,
+        router_us=router / sent * 1e6,
+        subscriber_us=sub_cpu / max(received, 1) * 1e6,
+        delay_ms=statistics.median(delays) * 1e3 if delays else float("nan"),
+        received=received,
+        sent=sent,
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=8.0, help="wall seconds per case")
+    parser.add_argument("--rate", type=float, default=700.0, help="messages per second")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        stack = RouterStack(Path(tmp))
+        try:
+            router_pid = stack.procs["router"].pid
+            print(
+                f"{args.rate:.0f} messages of {len(PAYLOAD)} B a second, {args.seconds:g} s per "
+                f"case; CPU per message (µs) of each process, all its threads; load average "
+                f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+            )
+            print(f"{'case':<28}{'publisher':>10}{'router':>8}{'subscriber':>12}{'delay':>10}")
+            for burst in (1, BURST):
+                for express in (True, False):
+                    r = run(stack.endpoint, router_pid, args.seconds, args.rate, burst, express)
+                    case = f"{'alone' if burst == 1 else f'bursts of {burst}'}, " + (
+                        "express" if express else "batched"
+                    )
+                    print(
+                        f"{case:<28}{r.publisher_us:>10.0f}{r.router_us:>8.0f}"
+                        f"{r.subscriber_us:>12.0f}{r.delay_ms:>8.2f} ms"
+                        + ("" if r.received == r.sent else f"  ({r.received} of {r.sent})")
+                    )
+        finally:
+            stack.close()
+
+
+if __name__ == "__main__":
+    main()
