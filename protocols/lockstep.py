@@ -31,8 +31,8 @@ the world only where it waits, lets it run there in one go.
 **Lookahead.** A participant declares λ (s) when it joins: the coordinator steps physics into
 ``(t, t + dt]`` only once that participant has finished every instant of its before
 ``t + dt − λ``. A controller declares the command latency (its command of tick t is needed
-only at t + that), vision the observation latency plus one image period (nothing of the
-robot's needs its observations: the ticks that read them wait for them, below), the recorder
+only at t + that), vision the observation latency plus 40 ms (nothing of the robot's
+needs its observations: the ticks that read them wait for them, below), the recorder
 0.2 s, the experiment 0. One that lags picks what a tick sees by time, not by arrival: the
 robot's messages stamped up to the tick (later ones wait for their own tick).
 

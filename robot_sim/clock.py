@@ -95,8 +95,8 @@ class Barrier:
         #: Members gone without leaving (their process died), by name.
         self.lost: dict[str, int] = {}
         self.joins = 0
-        #: Instants issued whose ticks are not out yet, oldest first: (t, due).
-        self.held: deque[tuple[float, list[str]]] = deque()
+        #: Instants issued whose ticks are not out yet, oldest first: (t, the members due).
+        self.held: deque[tuple[float, list[Member]]] = deque()
 
     # --- membership ------------------------------------------------------------------------
 
@@ -170,19 +170,16 @@ class Barrier:
                 continue
             if member.wants(t, published, self._matches):
                 member.due.append(t)
-                due.append(member.name)
+                due.append(member)
         self.held.append((t, due))
-        return due
+        return [member.name for member in due]
 
-    def waits_for(self, t: float, due: list[str]) -> list[str]:
+    def waits_for(self, t: float, due: list[Member]) -> list[str]:
         """The members whose unfinished instants the tick of ``t`` must wait for: those read
         by a member it is due to, with an instant τ not finished whose outputs that member
         may use at t (τ + their output latency < t)."""
         waited = []
-        for name in due:
-            reader = self.members.get(name)
-            if reader is None:
-                continue
+        for reader in self._still_here(due):
             for read in reader.reads:
                 producer = self.members.get(read)
                 if (
@@ -202,8 +199,17 @@ class Barrier:
             if self.waits_for(t, due):
                 break
             self.held.popleft()
-            out.append((t, [name for name in due if name in self.members]))
+            out.append((t, [member.name for member in self._still_here(due)]))
         return out
+
+    def _still_here(self, due: list[Member]) -> list[Member]:
+        """Those of ``due`` still members (not one let go, nor another session that has
+        joined under its name since)."""
+        return [m for m in due if self.members.get(m.name) is m]
+
+    def finished(self) -> bool:
+        """Whether every member has finished every instant issued (no tick held)."""
+        return not self.held and not any(m.due for m in self.members.values())
 
     def done(self, message: ClockDone) -> None:
         """Record a member's done; raises ProtocolError (counted by the caller) if it is not a

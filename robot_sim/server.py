@@ -288,7 +288,6 @@ class SimServer:
         self._frames = 0
         self._instants = 0
         self._ticks_sent = 0
-        self._ticked_members: list[str] | None = None  #: the members the last tick listed
         self.stale_commands = 0
         self._missing_since: float | None = None
         self._step_waiters: list[Future[dict[str, Any]]] = []
@@ -625,7 +624,7 @@ class SimServer:
         instant reached (in lockstep), so that what it published is out."""
         if not self._step_waiters:
             return
-        if self.clock.lockstep and self.barrier.blocking(self.sim.t + self.sim.dt):
+        if self.clock.lockstep and not self.barrier.finished():
             return
         status = {"t": self.sim.t, **self._clock_status()}
         for waiter in self._step_waiters:
@@ -644,21 +643,15 @@ class SimServer:
 
     def _send_ticks(self) -> None:
         """Lockstep: queue the ticks the barrier releases (those whose members' reads are
-        finished), each with the watermark of everything reported by then. An instant due to
-        nobody needs no tick, unless the members changed: every member would skip it (one
-        let go learns it from the members a tick lists)."""
+        finished), each with the watermark of everything reported by then."""
         for t, due in self.barrier.release():
-            members = sorted(self.barrier.members)
-            if not due and members == self._ticked_members:
-                continue
-            self._ticked_members = members
             self._ticks_sent += 1
             self._outbox.put_unnumbered(
                 clock_tick(self.robot),
                 ClockTick(
                     t=t,
                     seq=self._ticks_sent,
-                    members=members,
+                    members=sorted(self.barrier.members),
                     due=sorted(due),
                     **self._watermark_fields(),
                     command_latency=self.clock.command_latency,

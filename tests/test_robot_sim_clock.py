@@ -316,7 +316,7 @@ def test_a_tick_waits_until_the_members_it_reads_finished_what_it_may_use():
     assert barrier.release() == [(0.040, ["arm"])]
     barrier.done(done("arm", 0.040))
     barrier.issued(0.060, STATES)
-    assert barrier.waits_for(0.060, ["arm"]) == ["vision"]
+    assert barrier.waits_for(0.060, [barrier.members["arm"]]) == ["vision"]
     assert barrier.release() == []  # held: vision has not finished 0.034
     barrier.issued(0.067, IMAGES)
     assert barrier.release() == []  # behind the held tick: ticks go out in order
@@ -328,6 +328,10 @@ def test_a_tick_waits_until_the_members_it_reads_finished_what_it_may_use():
     assert barrier.release() == [(0.060, ["arm"]), (0.067, ["vision"])]
     assert barrier.blocking(0.074) == ["arm"]  # its tick is out: now it is the arm's turn
     assert barrier.held == deque()
+    assert not barrier.finished()  # both ticks are out, neither is done
+    barrier.done(done("arm", 0.060))
+    barrier.done(done("vision", 0.067))
+    assert barrier.finished()
 
 
 def test_a_held_tick_goes_out_without_a_member_let_go_and_blames_the_one_it_waits_for():
@@ -351,8 +355,11 @@ def test_a_held_tick_lists_only_the_members_still_there():
     barrier.release()
     assert barrier.issued(0.060, STATES) == ["arm", "recorder"]
     assert barrier.lose("arm")
+    # Back under its name before the tick went out: the instant was not the new one's.
+    barrier.join("arm", "s4", 0.013, 0.065, period=0.02, reads=("vision",))
     # The recorder reads nobody: nothing holds the tick once the arm is gone.
     assert barrier.release() == [(0.060, ["recorder"])]
+    assert not barrier.finished()  # the recorder has not finished 0.060
 
 
 @pytest.mark.parametrize(
