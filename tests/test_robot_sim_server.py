@@ -121,6 +121,22 @@ def obeyed_span(info: dict, after: float) -> tuple[float, float]:
     return times[0], times[-1]
 
 
+def steady_rows(rows: np.ndarray, info: dict, after: float) -> np.ndarray:
+    """The (t, position) rows of the longest stretch in which the board obeyed a command at
+    least every 50 ms, its first 0.2 s (the servo's start-up) left out. The commands come
+    from this process in wall time: on a loaded machine a stall of more than the watchdog's
+    100 ms stops the joint, and the speed measured across it would be the stall's, not the
+    board's."""
+    times = np.array([t for t, _source in info["obeyed_log"] if t > after])
+    breaks = np.flatnonzero(np.diff(times) > 0.05)
+    starts = np.concatenate(([0], breaks + 1))
+    ends = np.concatenate((breaks, [len(times) - 1]))
+    longest = int(np.argmax(times[ends] - times[starts]))
+    first, last = times[starts[longest]], times[ends[longest]]
+    assert last - first > 0.5, f"no steady stretch of commands: {times}"
+    return rows[(rows[:, 0] > first + 0.2) & (rows[:, 0] < last)]
+
+
 def send_for(bus: Bus, part: str, cmd: JointCommand, seconds: float, period: float = 0.02):
     key = keys.command(ROBOT, part, cmd.source)
     end = time.monotonic() + seconds
@@ -277,12 +293,12 @@ def test_velocity_command_moves_the_joint_at_the_commanded_speed_then_watchdog_s
     speed = 6 * DEG
     send_for(robot.bus, "right_arm", command("test", ["elbow"], [speed]), seconds=1.5)
     info = robot.part("right_arm", "info")
-    first, last = obeyed_span(info, t0)
+    last = obeyed_span(info, t0)[1]
     rows = joint(robot.states_until("right_arm", last + 0.5), "elbow")
     rows = rows[rows[:, 0] > t0]
     # Speed over the commanded stretch (servo start-up left out), by least squares in sim time.
-    during = rows[(rows[:, 0] > first + 0.2) & (rows[:, 0] < last)]
-    assert len(during) > 50
+    during = steady_rows(rows, info, t0)
+    assert len(during) > 30
     slope = np.polyfit(during[:, 0], during[:, 1], 1)[0]
     assert slope == pytest.approx(speed, rel=0.10)
     # The watchdog: 100 ms after the last obeyed command the joint has stopped.
@@ -298,10 +314,10 @@ def test_commands_beyond_the_limits_are_clamped(robot):
     t0 = robot.reset()
     send_for(robot.bus, "right_arm", command("test", ["shoulder_yaw"], [90 * DEG]), seconds=1.2)
     info = robot.part("right_arm", "info")
-    first, last = obeyed_span(info, t0)
+    last = obeyed_span(info, t0)[1]
     robot.seen.wait(keys.state(ROBOT, "right_arm"), after=last)
     rows = joint(robot.seen.get(keys.state(ROBOT, "right_arm")), "shoulder_yaw")
-    during = rows[(rows[:, 0] > first + 0.2) & (rows[:, 0] < last)]
+    during = steady_rows(rows, info, t0)
     slope = np.polyfit(during[:, 0], during[:, 1], 1)[0]
     assert slope == pytest.approx(10 * DEG, rel=0.10)  # the velocity limit, not 90 deg/s
     assert info["clamped"] >= 1
