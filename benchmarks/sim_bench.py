@@ -143,8 +143,7 @@ def loop_cpu(seconds: float) -> dict[str, float]:
         while not bus.callbacks:
             time.sleep(0.01)
         time.sleep(1.0)  # the renderer's start
-        t0, cpu0 = server.sim.t, {**server.cpu.seconds}
-        out0 = {**server._outbox.cpu.seconds}
+        t0, cpu0 = server.sim.t, server.cpu_seconds()
         start, k = time.monotonic(), 0
         while time.monotonic() - start < seconds:
             t = server.sim.t
@@ -155,17 +154,7 @@ def loop_cpu(seconds: float) -> dict[str, float]:
             time.sleep(0.01)
             k += 1
         sim_s = server.sim.t - t0
-        figures = {
-            f"physics thread: {a}": (s - cpu0.get(a, 0.0)) / sim_s
-            for a, s in server.cpu.seconds.items()
-        }
-        figures.update(
-            {
-                f"publishing thread: {a}": (s - out0.get(a, 0.0)) / sim_s
-                for a, s in server._outbox.cpu.seconds.items()
-            }
-        )
-        return figures
+        return {a: (s - cpu0.get(a, 0.0)) / sim_s for a, s in server.cpu_seconds().items()}
     finally:
         stop.set()
         thread.join()

@@ -240,16 +240,15 @@ class Barrier:
         """The members that must finish an instant before physics may reach ``until``: one
         of theirs before ``until − λ``; for one whose tick of that instant is held, the
         members the held tick waits for."""
-        held_t, held_waits = None, []
+        held_t, held_waits = math.inf, []
         if self.held:
-            held_t = self.held[0][0]
-            held_waits = self.waits_for(*self.held[0])
+            held_t, held_waits = self.held[0][0], self.waits_for(*self.held[0])
         out: list[str] = []
         for m in self.members.values():
             if not (m.due and m.due[0] < until - m.lookahead - EPS):
                 continue
-            late = held_waits if held_t is not None and m.due[0] >= held_t - EPS else []
-            out.extend(name for name in late or [m.name] if name not in out)
+            names = held_waits if held_waits and m.due[0] >= held_t - EPS else [m.name]
+            out.extend(name for name in names if name not in out)
         return out
 
     def horizon(self) -> float:
@@ -265,11 +264,12 @@ class Barrier:
         for member in self.members.values():
             member.blocked_since = None
 
-    def expire(self, until: float) -> list[str]:
+    def expire(self, until: float, blocking: list[str] | None = None) -> list[str]:
         """Drop (and count) the members that have held physics back from ``until`` for more
-        than their hang timeout (default ``timeout``) wall seconds; returns their names."""
+        than their hang timeout (default ``timeout``) wall seconds; returns their names.
+        ``blocking``: :meth:`blocking` of ``until``, if the caller has it."""
         now = self._clock()
-        blocking = set(self.blocking(until))
+        blocking = set(self.blocking(until) if blocking is None else blocking)
         dropped = []
         for member in list(self.members.values()):
             if member.name not in blocking:

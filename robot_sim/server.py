@@ -558,14 +558,18 @@ class SimServer:
             "pacer_resets": self.pacer.resets,
             "dropped_messages": self._outbox.dropped,
             "stale_dropped": self._outbox.stale_dropped,
-            "cpu_s": {
-                **{f"physics thread: {k}": v for k, v in self.cpu.seconds.items()},
-                **{f"publishing thread: {k}": v for k, v in dict(self._outbox.cpu.seconds).items()},
-            },
+            "cpu_s": self.cpu_seconds(),
             "clock": self._clock_status(),
             "rejections": {
                 k: n for k, n in self.bus.rejections.snapshot().items() if "/world/" in k
             },
+        }
+
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU seconds so far of the physics and publishing threads, by activity."""
+        return {
+            **{f"physics thread: {k}": v for k, v in self.cpu.seconds.items()},
+            **{f"publishing thread: {k}": v for k, v in dict(self._outbox.cpu.seconds).items()},
         }
 
     # --- physics thread --------------------------------------------------------------------
@@ -670,7 +674,8 @@ class SimServer:
             return True
         blocking = self.barrier.blocking(until)
         if blocking:
-            for name in self.barrier.expire(until):
+            dropped = self.barrier.expire(until, blocking)
+            for name in dropped:
                 log.warning(
                     "stopped waiting for %s at t=%.3f s: no done within %.1f s (it joins again "
                     "when it is back)",
@@ -678,7 +683,8 @@ class SimServer:
                     self.sim.t,
                     self.clock.participant_timeout,
                 )
-            self._send_ticks()  # a held tick may have waited for one let go
+            if dropped:
+                self._send_ticks()  # a held tick may have waited for one let go
             started = time.monotonic()
             self._wait_inbox(0.05)
             waited = time.monotonic() - started
