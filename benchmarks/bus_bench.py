@@ -27,17 +27,11 @@ from pathlib import Path
 
 import zenoh
 
-from deploy.harness import RouterStack
-from protocols.bus import BusOptions
+from deploy.harness import RouterStack, cpu_seconds
+from protocols.bus import BusOptions, qos_for
 
 PAYLOAD = bytes(300)
 BURST = 7
-TICKS = os.sysconf("SC_CLK_TCK")
-
-
-def cpu_seconds(pid: int | str = "self") -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS
 
 
 def subscriber(endpoint: str, ready, stop, out) -> None:
@@ -50,12 +44,12 @@ def subscriber(endpoint: str, ready, stop, out) -> None:
 
     session.declare_subscriber("bench/probe", on_probe)
     ready.set()
-    received, cpu0 = 0, cpu_seconds()
+    received, cpu0 = 0, cpu_seconds(os.getpid())
     while not stop.is_set():
         while ring.try_recv() is not None:
             received += 1
         time.sleep(0.02)
-    out.put((received, cpu_seconds() - cpu0, delays))
+    out.put((received, cpu_seconds(os.getpid()) - cpu0, delays))
     session.close()
 
 
@@ -76,23 +70,19 @@ def run(endpoint: str, router_pid: int, seconds: float, rate: float, burst: int,
     child.start()
     ready.wait(30)
     session = zenoh.open(BusOptions(connect=[endpoint]).zenoh_config())
-    qos = {
-        "priority": zenoh.Priority.INTERACTIVE_HIGH,
-        "congestion_control": zenoh.CongestionControl.BLOCK,
-        "express": express,
-    }
+    qos = {**qos_for("bench/data"), "express": express}  # a state's, express or not
     publishers = [session.declare_publisher(f"bench/data/{i}", **qos) for i in range(burst)]
     probe = session.declare_publisher("bench/probe", **qos)
     time.sleep(0.5)  # the subscriptions reach the router
-    sent, period = 0, burst / rate
-    cpu0, router0 = cpu_seconds(), cpu_seconds(router_pid)
+    sent = 0
+    cpu0, router0 = cpu_seconds(os.getpid()), cpu_seconds(router_pid)
     start = time.monotonic()
     while time.monotonic() - start < seconds:
         for publisher in publishers:
             publisher.put(PAYLOAD)
         sent += burst
-        time.sleep(max(0.0, start + sent / burst * period - time.monotonic()))
-    cpu, router = cpu_seconds() - cpu0, cpu_seconds(router_pid) - router0
+        time.sleep(max(0.0, start + sent / rate - time.monotonic()))
+    cpu, router = cpu_seconds(os.getpid()) - cpu0, cpu_seconds(router_pid) - router0
     for _ in range(200):  # single messages, 5 ms apart: the delay of one alone
         probe.put(f"{time.monotonic():.9f}".encode())
         time.sleep(0.005)

@@ -373,6 +373,8 @@ class Supervisor:
         """Start a unit and wait until it is live; raises StartError naming it."""
         for _, exc in self.start_together([unit]):
             raise exc
+        if self.stopping.is_set() and unit.state != "running":
+            raise StartError(f"{unit.name}: start-up interrupted")
 
     def start_together(self, units: list[Unit]) -> Iterator[tuple[Unit, StartError]]:
         """Start ``units``, each as soon as its ``depends_on`` are live (so their imports and
@@ -382,7 +384,7 @@ class Supervisor:
         soon as that is known (a dependant of it then fails, naming it); stops early when the
         supervisor is stopping."""
         waiting = list(units)
-        starting: dict[str, float] = {}  # launched, not yet live: when
+        starting: dict[str, tuple[float, float]] = {}  # launched, not yet live: when, deadline
         settled = ("running", "failed", "exited", "stopped")
         while (waiting or starting) and not self.stopping.is_set():
             blocked = {u.name for u in waiting} | set(starting)
@@ -393,26 +395,25 @@ class Supervisor:
                 except StartError as exc:
                     yield unit, exc
                     continue
-                starting[unit.name] = time.monotonic()
+                now = time.monotonic()
+                starting[unit.name] = (now, now + unit.start_timeout_s + 1.0)
             if not starting:
                 continue
-            deadline = min(t + self.units[n].start_timeout_s + 1.0 for n, t in starting.items())
             self.wait_until(
                 lambda: any(self.units[n].state in settled for n in starting),
-                max(0.0, deadline - time.monotonic()),
+                max(0.0, min(d for _, d in starting.values()) - time.monotonic()),
             )
             now = time.monotonic()
-            for name, first in list(starting.items()):
+            for name, (first, deadline) in list(starting.items()):
                 unit = self.units[name]
-                timed_out = now >= first + unit.start_timeout_s + 1.0
-                if unit.state not in settled and not timed_out:
+                if unit.state not in settled and now < deadline:
                     continue
                 del starting[name]
                 if unit.state == "running":
                     if unit.spec is not None:
                         self.arbiter.started(unit)
                     continue
-                if unit.state in ("failed", "exited", "stopped"):
+                if unit.state in settled:
                     why = unit.why()
                 else:
                     why = f"no liveliness token after {now - first:.0f} s"
@@ -423,8 +424,6 @@ class Supervisor:
                     unit,
                     StartError(f"{unit.name} did not come up ({unit.restarts} restarts): {why}"),
                 )
-        if self.stopping.is_set() and len(units) == 1 and units[0].state != "running":
-            yield units[0], StartError(f"{units[0].name}: start-up interrupted")
 
     @staticmethod
     def _depends_on(unit: Unit) -> tuple[str, ...]:

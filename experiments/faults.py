@@ -457,6 +457,15 @@ def _cm(metres: float | None) -> float | None:
 
 
 def report(results: dict[str, Any]) -> str:
+    head = [
+        "controller",
+        "fault",
+        "reached",
+        "mean error cm",
+        "precision drop ×",
+        "detect s",
+        "recover s",
+    ]
     rows = []
     for controller in (c for c in CONTROLLERS if c in results):
         r = results[controller]
@@ -474,16 +483,7 @@ def report(results: dict[str, Any]) -> str:
             )
         alarms = "—" if r["false_alarms"] is None else str(r["false_alarms"])
         clean = f"false alarms {alarms}/{r['clean_trials']}"
-        rows.append([controller, "clean", clean, "", "", "", ""])
-    head = [
-        "controller",
-        "fault",
-        "reached",
-        "mean error cm",
-        "precision drop ×",
-        "detect s",
-        "recover s",
-    ]
+        rows.append([controller, "clean", clean] + [""] * (len(head) - 3))
     return table(head, rows)
 
 

@@ -541,7 +541,7 @@ class Inbox:
                 for _ in range(self.capacity):
                     try:
                         sample = receive()
-                    except zenoh.ZError:  # undeclared and empty
+                    except zenoh.ZError:  # undeclared
                         break
                     if sample is None:
                         break

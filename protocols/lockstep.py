@@ -545,20 +545,20 @@ class Hold:
         wait_finished(self.member.bus)
 
 
-def wait_finished(bus: Bus, timeout: float = 10.0) -> bool:
+def wait_finished(bus: Bus, timeout: float = 10.0) -> None:
     """Wait until every member of the (paused) clock has finished every instant issued and
-    no tick is held; whether they did within ``timeout`` wall seconds (a member that hangs
-    is not let go while the clock is paused)."""
+    no tick is held, at most ``timeout`` wall seconds (a member that hangs is not let go
+    while the clock is paused: logged)."""
     deadline = time.monotonic() + timeout
     while True:
         status = clock_call(bus, "status")
         if not status["unfinished"] and not status["held_ticks"]:
-            return True
+            return
         if time.monotonic() > deadline:
             log.warning(
                 "members %s have not finished the instants issued (%d ticks held)",
                 ", ".join(status["unfinished"]),
                 status["held_ticks"],
             )
-            return False
+            return
         time.sleep(0.02)

@@ -115,10 +115,9 @@ def pose_of(states_by_part: dict[str, JointState]) -> dict[str, float]:
     }
 
 
-def obeyed_span(info: dict, after: float) -> tuple[float, float]:
-    """Sim times of the first and last commands a board obeyed after ``after``."""
-    times = [t for t, _source in info["obeyed_log"] if t > after]
-    return times[0], times[-1]
+def obeyed_times(info: dict, after: float) -> list[float]:
+    """Sim times of the commands a board obeyed after ``after``."""
+    return [t for t, _source in info["obeyed_log"] if t > after]
 
 
 def steady_rows(rows: np.ndarray, info: dict, after: float) -> np.ndarray:
@@ -127,7 +126,7 @@ def steady_rows(rows: np.ndarray, info: dict, after: float) -> np.ndarray:
     from this process in wall time: on a loaded machine a stall of more than the watchdog's
     100 ms stops the joint, and the speed measured across it would be the stall's, not the
     board's."""
-    times = np.array([t for t, _source in info["obeyed_log"] if t > after])
+    times = np.array(obeyed_times(info, after))
     breaks = np.flatnonzero(np.diff(times) > 0.05)
     starts = np.concatenate(([0], breaks + 1))
     ends = np.concatenate((breaks, [len(times) - 1]))
@@ -293,7 +292,7 @@ def test_velocity_command_moves_the_joint_at_the_commanded_speed_then_watchdog_s
     speed = 6 * DEG
     send_for(robot.bus, "right_arm", command("test", ["elbow"], [speed]), seconds=1.5)
     info = robot.part("right_arm", "info")
-    last = obeyed_span(info, t0)[1]
+    last = obeyed_times(info, t0)[-1]
     rows = joint(robot.states_until("right_arm", last + 0.5), "elbow")
     rows = rows[rows[:, 0] > t0]
     # Speed over the commanded stretch (servo start-up left out), by least squares in sim time.
@@ -314,7 +313,7 @@ def test_commands_beyond_the_limits_are_clamped(robot):
     t0 = robot.reset()
     send_for(robot.bus, "right_arm", command("test", ["shoulder_yaw"], [90 * DEG]), seconds=1.2)
     info = robot.part("right_arm", "info")
-    last = obeyed_span(info, t0)[1]
+    last = obeyed_times(info, t0)[-1]
     robot.seen.wait(keys.state(ROBOT, "right_arm"), after=last)
     rows = joint(robot.seen.get(keys.state(ROBOT, "right_arm")), "shoulder_yaw")
     during = steady_rows(rows, info, t0)

@@ -86,7 +86,7 @@ def test_up_ps_down_leaves_no_process(deploy):
 
 def test_components_start_in_waves_of_what_their_dependencies_allow(deploy):
     head = ComponentSpec("head", "head")
-    after_sim = ComponentSpec("vision", "vision", settings={"depends_on": ["sim"]})
+    after_sim = ComponentSpec("vision", "vision", depends_on=["sim"])
     d = deploy(SIM, head, after_sim)
     d.wait_up()
     events = [
@@ -107,9 +107,10 @@ def test_a_component_that_fails_to_start_fails_its_dependants_and_no_other(deplo
         "after",
         "head",
         ["--name", "{name}"],
-        settings={"depends_on": ["broken"], "required": False},
+        depends_on=["broken"],
+        settings={"required": False},
     )
-    after_sim = ComponentSpec("vision", "vision", settings={"depends_on": ["sim"]})
+    after_sim = ComponentSpec("vision", "vision", depends_on=["sim"])
     d = deploy(SIM, broken, after_broken, after_sim)
     status = d.wait_up()
     assert d.states(status) == {
