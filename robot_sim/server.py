@@ -18,8 +18,10 @@ Served: ``<robot>/<part>/rpc`` (``info``, ``set_active_source``, ``home``) and
 ``<robot>/world/rpc`` (``set_object``, ``set_marker_offset``, ``reset``, ``get_truth``,
 ``info``, ``inject_fault``, ``clear_fault``: :mod:`robot_sim.faults`). Bad input on any key
 is counted (visible in ``info``), logged at most once a second per key with the reason, and
-otherwise ignored. Publishing runs in its own thread so that a
-slow subscriber never stalls physics (messages beyond a bounded queue are dropped, counted).
+otherwise ignored. In realtime, publishing runs in its own thread so that a slow subscriber
+never stalls physics (messages beyond a bounded queue are dropped, counted); in lockstep the
+physics thread publishes itself, since the clock waits for the subscribers anyway and a tick
+then goes out without waiting for another thread to wake (docs/PERFORMANCE.md).
 """
 
 from __future__ import annotations
@@ -156,9 +158,10 @@ Batch = list[tuple[str, Message, bytes | None]]
 
 class Outbox:
     """Publishes from a thread of its own, one instant's messages at a time; a full queue
-    drops (and counts) them, except in lockstep, where it waits for room (the clock waits for
-    the subscribers anyway) and numbers each message as it is queued, so that a tick can
-    count what went before it.
+    drops (and counts) them. In lockstep (the bus keeps a ledger) it publishes in the
+    caller's thread instead, each message numbered, so that a tick counts what went before it:
+    the clock waits for the subscribers anyway, and a thread handing on the tick cost every
+    member's tick 0.6 ms of wall time (median; 1.7 ms at p90) before it went out.
 
     **After a cut, the present, not the backlog.** A put that blocks for ``cut_after`` wall
     seconds or more means the link is gone (a pulled cable, a router away): zenoh's queue is
@@ -177,18 +180,22 @@ class Outbox:
         self.cut_after = cut_after
         self.dropped = 0
         self.stale_dropped = 0
+        #: The publishing thread's CPU (none in lockstep: the caller's thread publishes).
         self.cpu = CpuAccount()
         #: Instants to publish, None to stop.
         self._queue: queue.Queue[Batch | None] = queue.Queue(maxsize=size)
-        self._thread = threading.Thread(target=self._run, name="sim-outbox", daemon=True)
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if bus.ledger is None:
+            self._thread = threading.Thread(target=self._run, name="sim-outbox", daemon=True)
+            self._thread.start()
 
     def put(self, messages: list[tuple[str, Message]]) -> None:
-        """Queue (key, message) pairs, published in this order."""
+        """Queue (key, message) pairs, published in this order (in lockstep: now)."""
         ledger = self.bus.ledger
         if ledger is not None:
             with ledger.send_lock:
-                self._queue.put([(key, m, ledger.stamp(key)) for key, m in messages])
+                for key, message in messages:
+                    self.bus.publish(key, message, ledger.stamp(key))
             return
         try:
             self._queue.put_nowait([(key, m, None) for key, m in messages])
@@ -196,12 +203,17 @@ class Outbox:
             self.dropped += len(messages)
 
     def put_unnumbered(self, key: str, message: Message) -> None:
-        """Queue the clock's own traffic (a tick), after everything queued so far."""
-        self._queue.put([(key, message, None)])
+        """Queue the clock's own traffic (a tick), after everything queued so far (in
+        lockstep: publish it now)."""
+        if self._thread is None:
+            self.bus.publish(key, message)
+        else:
+            self._queue.put([(key, message, None)])
 
     def close(self) -> None:
-        self._queue.put(None)
-        self._thread.join(timeout=5.0)
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join(timeout=5.0)
 
     def _run(self) -> None:
         pending: collections.deque[Batch | None] = collections.deque()
@@ -294,8 +306,9 @@ class SimServer:
         self._clear_until = -math.inf
         #: Wall seconds physics waited for each member (for ``status``: who slows the robot).
         self.waited: dict[str, float] = {}
-        #: The physics thread's CPU: stepping, rendering, sensors, and the rest (requests,
-        #: commands, the clock, pacing).
+        #: The physics thread's CPU: stepping, rendering, sensors, publishing (in realtime:
+        #: queueing for the outbox's thread), and the rest (requests, commands, the clock,
+        #: pacing).
         self.cpu = CpuAccount()
 
     # --- bus side (zenoh threads) ----------------------------------------------------------
@@ -611,13 +624,12 @@ class SimServer:
                 published = self._publish_faults()
                 if steps % STATE_EVERY == 0:
                     published += self._publish_sensors()
-                    charge("sensors")
                 t = sim.t
                 if t + 1e-9 >= self._frames / IMAGE_RATE:
                     published += self._publish_images()
-                    charge("rendering")
                 if published:
                     self._instant_published(tuple(published))
+                    charge("publishing")
                 self.pacer.wait(t)
         finally:
             self._outbox.close()
@@ -736,7 +748,8 @@ class SimServer:
         return [key]
 
     def _publish_sensors(self) -> list[str]:
-        """Queue the joint states, the truth and the contacts; returns their keys."""
+        """Queue (in lockstep: publish) the joint states, the truth and the contacts; returns
+        their keys."""
         seq = self._ticks
         self._ticks += 1
         out = [
@@ -746,21 +759,26 @@ class SimServer:
         out.append((keys.world_truth(self.robot), self.sim.truth(seq)))
         for arm in ("right", "left"):
             out.append((keys.skin(self.robot, f"{arm}_hand"), self.sim.touch(arm, seq)))
-        self._outbox.put(out)
-        return [key for key, _ in out]
+        return self._put(out, made="sensors")
 
     def _publish_images(self) -> list[str]:
-        """Queue both eyes' images; returns their keys."""
+        """Queue (in lockstep: publish) both eyes' images; returns their keys."""
         seq = self._frames
         self._frames += 1
         eyes = [keys.camera(self.robot, eye) for eye in ("left", "right")]
-        self._outbox.put(
-            [
-                (key, self.sim.image(eye, seq))
-                for eye, key in zip(("left", "right"), eyes, strict=True)
-            ]
-        )
-        return eyes
+        images = [
+            (key, self.sim.image(eye, seq))
+            for eye, key in zip(("left", "right"), eyes, strict=True)
+        ]
+        return self._put(images, made="rendering")
+
+    def _put(self, messages: list[tuple[str, Message]], made: str) -> list[str]:
+        """Hand ``messages`` to the outbox (in lockstep: publish them); returns their keys.
+        The physics thread's CPU so far goes to ``made``, the handing on to publishing."""
+        self.cpu.charge(made)
+        self._outbox.put(messages)
+        self.cpu.charge("publishing")
+        return [key for key, _ in messages]
 
 
 # --- command line ----------------------------------------------------------------------------

@@ -253,7 +253,7 @@ def test_the_server_accounts_for_its_cpu_by_activity(robot):
     robot.seen.wait(keys.camera(ROBOT, "left"), n=10, timeout=60.0)
     account = robot.world("info")["cpu_s"]
     whole = cpu_seconds(robot.stack.procs["sim"].pid)
-    for activity in ("physics", "rendering", "sensors", "requests and clock"):
+    for activity in ("physics", "rendering", "sensors", "publishing", "requests and clock"):
         assert account[f"physics thread: {activity}"] > 0.0, activity
     assert account["publishing thread: publishing"] > 0.0
     assert sum(account.values()) <= whole + 0.05  # /proc counts in clock ticks of 10 ms
