@@ -16,7 +16,12 @@ that passed, and prints:
 - per unit of work: each controller's CPU per tick (target ≤ 0.5 ms) and its ticks per sim
   second (50), vision's CPU per image pair (≤ 1 ms) and its pairs, the recorder's share of a
   core (≤ 5 %) and its drops, the simulator's CPU per rendered image;
-- the real-time factor achieved.
+- the real-time factor achieved, and how many of the cores the deployment kept busy (CPU
+  over wall time: the real-time factor is that over the core-seconds per sim second);
+- every process's CPU by kind of thread: zenoh's runtime (``rx-*``, ``tx-*``, ``acc-*``,
+  ``app-*``, ``net-*``: receiving, sending, routing, and the Python callbacks subscriptions
+  without an inbox run there), llvmpipe's rasterizers (``llvmpipe-*``) and the interpreter's
+  own threads (the rest), from ``/proc/<pid>/task/*``.
 
 ``--clock lockstep --rtf max`` runs the same deployment on the lockstep clock as fast as it
 goes (the experiment driver holds the world as ``aicub experiment`` does). ``--busy N`` keeps
@@ -44,7 +49,7 @@ from typing import Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from benchmarks.deployment_bench import reach_components
-from deploy.harness import ComponentSpec, cpu_seconds, free_port
+from deploy.harness import ComponentSpec, cpu_seconds, free_port, thread_cpu_seconds
 from experiments.stack import RunningStack
 from protocols import keys
 from protocols.messages import Belief
@@ -55,6 +60,11 @@ OBJECT_POINTS = ([-0.30, 0.10, 0.10], [-0.36, 0.02, 0.16], [-0.32, 0.06, 0.22])
 MOVE_EVERY = 4.0  # s of sim time
 DRIVER_STEP = 0.1  # s of sim time between the driver's looks at the world
 IMAGES_PER_SIM_S = 60.0  # two eyes at 30 Hz
+#: Thread name prefixes by kind (zenoh 1.x names its runtime's threads; Mesa its rasterizers).
+THREAD_KINDS = (
+    ("zenoh", ("rx-", "tx-", "acc-", "app-", "net-")),
+    ("renderer", ("llvmpipe-",)),
+)
 PY_SPY = Path(sys.executable).with_name("py-spy")
 
 
@@ -65,6 +75,7 @@ class Counters:
     wall: float
     sim_t: float
     cpu: dict[str, float]
+    threads: dict[str, dict[str, float]]  # process → kind of thread → CPU seconds
     ticks: dict[str, int]
     pairs: int
     recorder: dict[str, Any]
@@ -73,22 +84,39 @@ class Counters:
 
 
 def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) -> Counters:
-    cpu = {}
+    cpu, threads = {}, {}
     for name, pid in pids.items():
         with contextlib.suppress(OSError):
             cpu[name] = cpu_seconds(pid)
+            threads[name] = by_kind(thread_cpu_seconds(pid))
     world = stack.world("info")
     vision = stack.bus().call(keys.VISION_RPC, encode_request("info"), timeout=5.0)
     return Counters(
         time.monotonic(),
         t,
         cpu,
+        threads,
         dict(ticks),
         vision["pairs"],
         stack.recorder_status(),
         world.get("cpu_s", {}),  # (not in the robot before #14)
         world["clock"].get("waited_s", {}),
     )
+
+
+def kind_of_thread(name: str) -> str:
+    for kind, prefixes in THREAD_KINDS:
+        if name.startswith(prefixes):
+            return kind
+    return "interpreter"
+
+
+def by_kind(threads: dict[str, float]) -> dict[str, float]:
+    """Threads' CPU seconds (by thread name) summed by kind of thread."""
+    out: dict[str, float] = collections.defaultdict(float)
+    for name, seconds in threads.items():
+        out[kind_of_thread(name)] += seconds
+    return dict(out)
 
 
 def start_profiles(pids: dict[str, int], seconds: float, out: Path) -> list[subprocess.Popen]:
@@ -196,6 +224,19 @@ def report(args: argparse.Namespace, b: Counters, a: Counters, load: tuple[float
     for name, c in sorted(cpu.items(), key=lambda x: -x[1]):
         print(f"  {name:<12} {c / sim_s:6.3f}")
     print(f"  {'total':<12} {sum(cpu.values()) / sim_s:6.3f}   (target ≤ 0.45)")
+    print(f"  cores kept busy: {sum(cpu.values()) / wall_s:.2f} of {os.cpu_count()}")
+    kinds = [kind for kind, _ in THREAD_KINDS] + ["interpreter"]
+    print("  by kind of thread:  " + "".join(f"{kind:>12}" for kind in kinds))
+    totals = dict.fromkeys(kinds, 0.0)
+    for name in sorted(cpu, key=lambda n: -cpu[n]):
+        spent = {
+            k: a.threads.get(name, {}).get(k, 0.0) - b.threads.get(name, {}).get(k, 0.0)
+            for k in kinds
+        }
+        for k in kinds:
+            totals[k] += spent[k]
+        print(f"    {name:<17}" + "".join(f"{spent[k] / sim_s:12.3f}" for k in kinds))
+    print(f"    {'total':<17}" + "".join(f"{totals[k] / sim_s:12.3f}" for k in kinds))
     print("per unit of work:")
     for name in sorted(set(a.ticks) | set(b.ticks)):
         n = a.ticks.get(name, 0) - b.ticks.get(name, 0)

@@ -13,7 +13,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from deploy.harness import RouterStack, cpu_seconds
+from deploy.harness import RouterStack, cpu_seconds, thread_cpu_seconds
 from kinematics import PinholeCamera, nominal_model
 from protocols import keys
 from protocols.bus import Bus
@@ -248,15 +248,22 @@ def test_rates_are_100_hz_for_states_and_30_hz_for_images_in_sim_and_wall_time(r
 
 def test_the_server_accounts_for_its_cpu_by_activity(robot):
     """``info`` splits the physics and publishing threads' CPU by activity: each is charged,
-    and together they are at most the whole process's (the renderer's and zenoh's threads
-    are the rest)."""
+    and together they are at most the whole process's (the renderer's and zenoh's threads,
+    as /proc names them, are the rest)."""
     robot.seen.wait(keys.camera(ROBOT, "left"), n=10, timeout=60.0)
     account = robot.world("info")["cpu_s"]
-    whole = cpu_seconds(robot.stack.procs["sim"].pid)
+    pid = robot.stack.procs["sim"].pid
+    threads = thread_cpu_seconds(pid)
+    whole = cpu_seconds(pid)
     for activity in ("physics", "rendering", "sensors", "publishing", "requests and clock"):
         assert account[f"physics thread: {activity}"] > 0.0, activity
     assert account["publishing thread: publishing"] > 0.0
     assert sum(account.values()) <= whole + 0.05  # /proc counts in clock ticks of 10 ms
+    # By thread (what cost_bench splits by kind): llvmpipe's rasterizers and zenoh's runtime
+    # have threads of their own, and the live threads' CPU is at most the process's.
+    assert any(name.startswith("llvmpipe-") for name in threads), sorted(threads)
+    assert any(name.startswith(("rx-", "tx-")) for name in threads), sorted(threads)
+    assert sum(account.values()) <= sum(threads.values()) + 0.05 <= whole + 0.1
 
 
 def test_right_marker_is_seen_by_both_eyes_at_the_start_pose(robot):
