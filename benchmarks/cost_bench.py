@@ -16,6 +16,8 @@ that passed, and prints:
 - per unit of work: each controller's CPU per tick (target ≤ 0.5 ms) and its ticks per sim
   second (50), vision's CPU per image pair (≤ 1 ms) and its pairs, the recorder's share of a
   core (≤ 5 %) and its drops, the simulator's CPU per rendered image;
+- in lockstep, the wall time the robot stood still for each member, and how long each took
+  to answer a tick (from its going out to the member's done, median and p90);
 - the real-time factor achieved, and how many of the cores the deployment kept busy (CPU
   over wall time: the real-time factor is that over the core-seconds per sim second);
 - every process's CPU by kind of thread: zenoh's runtime (``rx-*``, ``tx-*``, ``acc-*``,
@@ -81,6 +83,7 @@ class Counters:
     recorder: dict[str, Any]
     sim_threads: dict[str, float]  # the robot server's own CPU account (s per activity)
     waited: dict[str, float]  # lockstep: wall seconds the robot stood still for each member
+    answers: dict[str, list[float]]  # lockstep: each member's answer time, [p50, p90] ms
 
 
 def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) -> Counters:
@@ -101,6 +104,7 @@ def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) ->
         stack.recorder_status(),
         world.get("cpu_s", {}),  # (not in the robot before #14)
         world["clock"].get("waited_s", {}),
+        {m["name"]: m["answer_ms"] for m in world["clock"].get("members", []) if m["answer_ms"]},
     )
 
 
@@ -276,6 +280,10 @@ def report(args: argparse.Namespace, b: Counters, a: Counters, load: tuple[float
         print("the robot stood still for, wall seconds per simulated second:")
         for name, seconds in sorted(a.waited.items(), key=lambda x: -x[1]):
             print(f"  {name:<12} {(seconds - b.waited.get(name, 0.0)) / sim_s:6.3f}")
+    if a.answers:
+        print("each member's answer to a tick (out → its done, wall ms; its last 500 ticks):")
+        for name, (median, p90) in sorted(a.answers.items()):
+            print(f"  {name:<12} median {median:5.2f}, p90 {p90:5.2f}")
     if args.profile:
         for path in sorted(Path(args.profile).glob("*.txt")):
             top = profile_top(path)

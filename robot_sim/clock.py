@@ -18,6 +18,10 @@ feeds it and asks it. The protocol and the time model are :mod:`protocols.lockst
   That is what lets vision work on an image pair while the robot steps on: its observations
   are needed by the controllers' next tick that may use them, not by the next physics step.
   Whom a held tick waits for is whom the world waits for (:meth:`~Barrier.blocking`).
+- **How long each member takes to answer** (:attr:`Member.answers`): the wall time from its
+  tick's going out to its done being handled, the last :data:`ANSWERS_KEPT` of them, in
+  ``status`` as their median and 90th percentile. What the world stood still for a member
+  (the server's ``waited_s``) is that time less how far physics could run meanwhile.
 - :class:`CommandSchedule` holds commands until their application time (tick + latency).
 - :class:`StepBudget` is pause, resume and step N, in both clock modes.
 """
@@ -38,6 +42,8 @@ from protocols.messages import ClockDone, Watermark
 
 #: Sim seconds of slack when comparing instants (physics steps are 1 ms).
 EPS = 1e-9
+#: Answer times kept per member for ``status`` (10 s of a controller's ticks).
+ANSWERS_KEPT = 500
 
 
 @dataclass
@@ -61,6 +67,10 @@ class Member:
     reads: tuple[str, ...] = ()
     #: Its outputs stamped τ are used by other members' ticks after τ + this (s).
     output_latency: float = 0.0
+    #: Its ticks out and not answered yet: (instant, wall time the tick went out).
+    sent: deque[tuple[float, float]] = field(default_factory=deque)
+    #: Wall seconds from a tick's going out to its done, the newest last.
+    answers: deque[float] = field(default_factory=lambda: deque(maxlen=ANSWERS_KEPT))
 
     def __post_init__(self) -> None:
         self.done_t = self.joined_t
@@ -199,7 +209,11 @@ class Barrier:
             if self.waits_for(t, due):
                 break
             self.held.popleft()
-            out.append((t, [member.name for member in self._still_here(due)]))
+            members = self._still_here(due)
+            now = self._clock()
+            for member in members:
+                member.sent.append((t, now))
+            out.append((t, [member.name for member in members]))
         return out
 
     def _still_here(self, due: list[Member]) -> list[Member]:
@@ -229,6 +243,10 @@ class Barrier:
             )
         while member.due and member.due[0] <= message.t + EPS:
             member.due.popleft()
+        while member.sent and member.sent[0][0] <= message.t + EPS:
+            t, sent_at = member.sent.popleft()
+            if abs(t - message.t) <= EPS:
+                member.answers.append(self._clock() - sent_at)
         member.done_t = message.t
         member.blocked_since = None
         if message.until is not None:
@@ -294,6 +312,7 @@ class Barrier:
                     "reads": list(m.reads),
                     "output_latency": m.output_latency,
                     "done_t": m.done_t,
+                    "answer_ms": _percentiles_ms(m.answers),
                 }
                 for m in self.members.values()
             ],
@@ -304,6 +323,17 @@ class Barrier:
             "lost": dict(self.lost),
             "joins": self.joins,
         }
+
+
+def _percentiles_ms(seconds: deque[float]) -> list[float] | None:
+    """[median, 90th percentile] of ``seconds`` in ms (nearest rank), None if empty."""
+    if not seconds:
+        return None
+    ordered = sorted(seconds)
+    return [
+        1e3 * ordered[(len(ordered) - 1) // 2],
+        1e3 * ordered[math.ceil(0.9 * len(ordered)) - 1],
+    ]
 
 
 def _intersects(expression: str, key: str) -> bool:

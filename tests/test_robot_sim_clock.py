@@ -397,3 +397,44 @@ def test_the_clock_status_shows_what_members_read_and_the_ticks_held():
     assert "vision           done 0.000 s, lookahead 50 ms  (waited on)" in text
     assert "arm              done 0.000 s, lookahead 13 ms, reads vision" in text
     assert "held:     1 ticks wait for what they read" in text
+
+
+def test_a_members_answer_time_runs_from_its_tick_going_out_to_its_done():
+    barrier, clock = reading_barrier()
+    for k, wait in enumerate((0.004, 0.001, 0.010, 0.002, 0.003)):
+        t = 0.020 * (k + 1)
+        barrier.issued(t, STATES)
+        assert barrier.release() == [(t, ["arm"])]
+        clock.now += wait
+        barrier.done(done("arm", t))
+    # Median and 90th percentile by nearest rank of 1, 2, 3, 4 and 10 ms.
+    assert barrier.status(0.2)["members"][1]["answer_ms"] == pytest.approx([3.0, 10.0])
+    assert barrier.status(0.2)["members"][0]["answer_ms"] is None  # vision had no tick
+    # A tick held counts from when it went out, not from its instant's issue.
+    barrier.issued(0.110, IMAGES)
+    barrier.issued(0.120, STATES)  # the pair of 0.110 is used only after 0.120
+    assert [t for t, _ in barrier.release()] == [0.110, 0.120]
+    barrier.issued(0.140, STATES)
+    assert barrier.release() == []  # the arm's tick of 0.140 waits for vision's 0.110
+    clock.now += 0.050
+    barrier.done(done("vision", 0.110))
+    assert barrier.release() == [(0.140, ["arm"])]
+    clock.now += 0.006
+    # One done for a later instant finishes the earlier ones (0.120's), and only its own
+    # tick is timed: 6 ms from going out, not 56 from its issue.
+    barrier.done(done("arm", 0.140))
+    arm = barrier.members["arm"]
+    assert list(arm.answers) == pytest.approx([0.004, 0.001, 0.010, 0.002, 0.003, 0.006])
+    assert not arm.sent
+    status = {
+        "mode": "lockstep",
+        "paused": False,
+        "t": 0.15,
+        "rtf": None,
+        "rtf_achieved": 1.9,
+        "command_latency": 0.013,
+        "observation_latency": 0.010,
+        **barrier.status(0.15),
+    }
+    # 1, 2, 3, 4, 6 and 10 ms: the median and p90 by nearest rank.
+    assert "lookahead 13 ms, reads vision, answers in 3.0 ms (10.0 at p90)" in format_status(status)
