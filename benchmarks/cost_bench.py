@@ -17,13 +17,15 @@ that passed, and prints:
   second (50), vision's CPU per image pair (≤ 1 ms) and its pairs, the recorder's share of a
   core (≤ 5 %) and its drops, the simulator's CPU per rendered image;
 - in lockstep, the wall time the robot stood still for each member, and how long each took
-  to answer a tick (from its going out to the member's done, median and p90);
+  to answer a tick (from its going out to its done reaching the robot, median and p90, over
+  the member's last 500 ticks);
 - the real-time factor achieved, and how many of the cores the deployment kept busy (CPU
   over wall time: the real-time factor is that over the core-seconds per sim second);
 - every process's CPU by kind of thread: zenoh's runtime (``rx-*``, ``tx-*``, ``acc-*``,
   ``app-*``, ``net-*``: receiving, sending, routing, and the Python callbacks subscriptions
-  without an inbox run there), llvmpipe's rasterizers (``llvmpipe-*``) and the interpreter's
-  own threads (the rest), from ``/proc/<pid>/task/*``.
+  without an inbox run there) and llvmpipe's rasterizers (``llvmpipe-*``), from
+  ``/proc/<pid>/task/*``; the rest of the process's CPU is the interpreter's own threads (and
+  any thread that ended during the window).
 
 ``--clock lockstep --rtf max`` runs the same deployment on the lockstep clock as fast as it
 goes (the experiment driver holds the world as ``aicub experiment`` does). ``--busy N`` keeps
@@ -83,7 +85,7 @@ class Counters:
     recorder: dict[str, Any]
     sim_threads: dict[str, float]  # the robot server's own CPU account (s per activity)
     waited: dict[str, float]  # lockstep: wall seconds the robot stood still for each member
-    answers: dict[str, list[float]]  # lockstep: each member's answer time, [p50, p90] ms
+    answers: dict[str, dict[str, float]]  # lockstep: each member's answer, median and p90 (ms)
 
 
 def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) -> Counters:
@@ -104,23 +106,22 @@ def read_counters(stack: RunningStack, t: float, pids: dict[str, int], ticks) ->
         stack.recorder_status(),
         world.get("cpu_s", {}),  # (not in the robot before #14)
         world["clock"].get("waited_s", {}),
-        {m["name"]: m["answer_ms"] for m in world["clock"].get("members", []) if m["answer_ms"]},
+        {
+            m["name"]: m["answer_ms"]
+            for m in world["clock"].get("members", [])
+            if m.get("answer_ms")
+        },
     )
 
 
-def kind_of_thread(name: str) -> str:
-    for kind, prefixes in THREAD_KINDS:
-        if name.startswith(prefixes):
-            return kind
-    return "interpreter"
-
-
 def by_kind(threads: dict[str, float]) -> dict[str, float]:
-    """Threads' CPU seconds (by thread name) summed by kind of thread."""
-    out: dict[str, float] = collections.defaultdict(float)
+    """Threads' CPU seconds (by thread name) summed by the kinds of :data:`THREAD_KINDS`."""
+    out = {kind: 0.0 for kind, _ in THREAD_KINDS}
     for name, seconds in threads.items():
-        out[kind_of_thread(name)] += seconds
-    return dict(out)
+        for kind, prefixes in THREAD_KINDS:
+            if name.startswith(prefixes):
+                out[kind] += seconds
+    return out
 
 
 def start_profiles(pids: dict[str, int], seconds: float, out: Path) -> list[subprocess.Popen]:
@@ -228,15 +229,17 @@ def report(args: argparse.Namespace, b: Counters, a: Counters, load: tuple[float
     for name, c in sorted(cpu.items(), key=lambda x: -x[1]):
         print(f"  {name:<12} {c / sim_s:6.3f}")
     print(f"  {'total':<12} {sum(cpu.values()) / sim_s:6.3f}   (target ≤ 0.45)")
-    print(f"  cores kept busy: {sum(cpu.values()) / wall_s:.2f} of {os.cpu_count()}")
-    kinds = [kind for kind, _ in THREAD_KINDS] + ["interpreter"]
+    cores = len(os.sched_getaffinity(0))
+    print(f"  cores kept busy: {sum(cpu.values()) / wall_s:.2f} of {cores}")
+    kinds = [kind for kind, _ in THREAD_KINDS] + ["the rest"]
     print("  by kind of thread:  " + "".join(f"{kind:>12}" for kind in kinds))
     totals = dict.fromkeys(kinds, 0.0)
     for name in sorted(cpu, key=lambda n: -cpu[n]):
         spent = {
             k: a.threads.get(name, {}).get(k, 0.0) - b.threads.get(name, {}).get(k, 0.0)
-            for k in kinds
+            for k, _ in THREAD_KINDS
         }
+        spent["the rest"] = cpu[name] - sum(spent.values())
         for k in kinds:
             totals[k] += spent[k]
         print(f"    {name:<17}" + "".join(f"{spent[k] / sim_s:12.3f}" for k in kinds))
@@ -282,8 +285,8 @@ def report(args: argparse.Namespace, b: Counters, a: Counters, load: tuple[float
             print(f"  {name:<12} {(seconds - b.waited.get(name, 0.0)) / sim_s:6.3f}")
     if a.answers:
         print("each member's answer to a tick (out → its done, wall ms; its last 500 ticks):")
-        for name, (median, p90) in sorted(a.answers.items()):
-            print(f"  {name:<12} median {median:5.2f}, p90 {p90:5.2f}")
+        for name, answer in sorted(a.answers.items()):
+            print(f"  {name:<12} median {answer['median']:5.2f}, p90 {answer['p90']:5.2f}")
     if args.profile:
         for path in sorted(Path(args.profile).glob("*.txt")):
             top = profile_top(path)

@@ -51,7 +51,11 @@ def format_status(status: dict[str, Any]) -> str:
             waiting = "  (waited on)" if member["name"] in status["waiting_on"] else ""
             reads = f", reads {', '.join(member['reads'])}" if member.get("reads") else ""
             answer = member.get("answer_ms")
-            answers = f", answers in {answer[0]:.1f} ms ({answer[1]:.1f} at p90)" if answer else ""
+            answers = (
+                f", answers in {answer['median']:.1f} ms ({answer['p90']:.1f} at p90)"
+                if answer
+                else ""
+            )
             lines.append(
                 f"  {member['name']:<16} done {member['done_t']:.3f} s, lookahead "
                 f"{member['lookahead'] * 1e3:.0f} ms{reads}{answers}{waiting}"

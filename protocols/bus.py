@@ -323,14 +323,13 @@ class Bus:
                 self._declared.append(pub)
             return pub
 
-    def publish(self, key: str, message: Message | bytes, attachment: bytes | None = None) -> None:
-        """Publish on ``key``; in lockstep numbered (``attachment``: a number taken earlier
-        with :meth:`Ledger.stamp`, by a sender that queues messages)."""
+    def publish(self, key: str, message: Message | bytes) -> None:
+        """Publish on ``key``; in lockstep numbered (the clock's own traffic is not)."""
         payload = message if isinstance(message, bytes) else message.encode()
         publisher = self.publisher(key)
         ledger = self.ledger
-        if ledger is None or attachment is not None or is_clock_key(key):
-            publisher.put(payload, attachment=attachment)
+        if ledger is None or is_clock_key(key):
+            publisher.put(payload)
             return
         with ledger.send_lock:
             publisher.put(payload, attachment=ledger.stamp(key))

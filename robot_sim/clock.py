@@ -19,9 +19,9 @@ feeds it and asks it. The protocol and the time model are :mod:`protocols.lockst
   are needed by the controllers' next tick that may use them, not by the next physics step.
   Whom a held tick waits for is whom the world waits for (:meth:`~Barrier.blocking`).
 - **How long each member takes to answer** (:attr:`Member.answers`): the wall time from its
-  tick's going out to its done being handled, the last :data:`ANSWERS_KEPT` of them, in
-  ``status`` as their median and 90th percentile. What the world stood still for a member
-  (the server's ``waited_s``) is that time less how far physics could run meanwhile.
+  tick's going out to its done's arrival, the last :data:`ANSWERS_KEPT` of them, in
+  ``status`` as their median and 90th percentile. Roughly, per tick, the world stands still
+  for a member as long as its answer takes beyond what physics can do meanwhile.
 - :class:`CommandSchedule` holds commands until their application time (tick + latency).
 - :class:`StepBudget` is pause, resume and step N, in both clock modes.
 """
@@ -33,7 +33,7 @@ import itertools
 import math
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 
 from protocols.codec import ProtocolError
@@ -42,7 +42,7 @@ from protocols.messages import ClockDone, Watermark
 
 #: Sim seconds of slack when comparing instants (physics steps are 1 ms).
 EPS = 1e-9
-#: Answer times kept per member for ``status`` (10 s of a controller's ticks).
+#: Answer times kept per member for ``status`` (10 sim s of a controller's ticks).
 ANSWERS_KEPT = 500
 
 
@@ -68,8 +68,9 @@ class Member:
     #: Its outputs stamped τ are used by other members' ticks after τ + this (s).
     output_latency: float = 0.0
     #: Its ticks out and not answered yet: (instant, wall time the tick went out).
-    sent: deque[tuple[float, float]] = field(default_factory=deque)
-    #: Wall seconds from a tick's going out to its done, the newest last.
+    awaiting: deque[tuple[float, float]] = field(default_factory=deque)
+    #: Wall seconds from a tick's going out to the arrival of its done, the newest last (a
+    #: tick finished by the done of a later one is not timed).
     answers: deque[float] = field(default_factory=lambda: deque(maxlen=ANSWERS_KEPT))
 
     def __post_init__(self) -> None:
@@ -212,7 +213,7 @@ class Barrier:
             members = self._still_here(due)
             now = self._clock()
             for member in members:
-                member.sent.append((t, now))
+                member.awaiting.append((t, now))
             out.append((t, [member.name for member in members]))
         return out
 
@@ -225,9 +226,10 @@ class Barrier:
         """Whether every member has finished every instant issued (no tick held)."""
         return not self.held and not any(m.due for m in self.members.values())
 
-    def done(self, message: ClockDone) -> None:
-        """Record a member's done; raises ProtocolError (counted by the caller) if it is not a
-        member's, or is for an instant already finished or not due to it."""
+    def done(self, message: ClockDone, arrived: float | None = None) -> None:
+        """Record a member's done (``arrived``: the wall time it came in, default now);
+        raises ProtocolError (counted by the caller) if it is not a member's, or is for an
+        instant already finished or not due to it."""
         member = self.members.get(message.name)
         if member is None:
             raise ProtocolError(f"name: {message.name} is not a member of the clock (join first)")
@@ -243,10 +245,10 @@ class Barrier:
             )
         while member.due and member.due[0] <= message.t + EPS:
             member.due.popleft()
-        while member.sent and member.sent[0][0] <= message.t + EPS:
-            t, sent_at = member.sent.popleft()
+        while member.awaiting and member.awaiting[0][0] <= message.t + EPS:
+            t, sent_at = member.awaiting.popleft()
             if abs(t - message.t) <= EPS:
-                member.answers.append(self._clock() - sent_at)
+                member.answers.append((self._clock() if arrived is None else arrived) - sent_at)
         member.done_t = message.t
         member.blocked_since = None
         if message.until is not None:
@@ -325,15 +327,15 @@ class Barrier:
         }
 
 
-def _percentiles_ms(seconds: deque[float]) -> list[float] | None:
-    """[median, 90th percentile] of ``seconds`` in ms (nearest rank), None if empty."""
+def _percentiles_ms(seconds: Collection[float]) -> dict[str, float] | None:
+    """The median and 90th percentile of ``seconds`` in ms (nearest rank), None if empty."""
     if not seconds:
         return None
     ordered = sorted(seconds)
-    return [
-        1e3 * ordered[(len(ordered) - 1) // 2],
-        1e3 * ordered[math.ceil(0.9 * len(ordered)) - 1],
-    ]
+    return {
+        "median": 1e3 * ordered[(len(ordered) - 1) // 2],
+        "p90": 1e3 * ordered[math.ceil(0.9 * len(ordered)) - 1],
+    }
 
 
 def _intersects(expression: str, key: str) -> bool:

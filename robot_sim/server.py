@@ -152,16 +152,19 @@ class CpuAccount:
         self._mark = now
 
 
-#: One instant's messages: (key, message, its lockstep number or None).
-Batch = list[tuple[str, Message, bytes | None]]
+#: One instant's messages: (key, message) pairs, published in this order.
+Batch = list[tuple[str, Message]]
 
 
 class Outbox:
-    """Publishes from a thread of its own, one instant's messages at a time; a full queue
-    drops (and counts) them. In lockstep (the bus keeps a ledger) it publishes in the
-    caller's thread instead, each message numbered, so that a tick counts what went before it:
-    the clock waits for the subscribers anyway, and a thread handing on the tick cost every
-    member's tick 0.6 ms of wall time (median; 1.7 ms at p90) before it went out.
+    """Publishes the robot's messages, one instant's at a time.
+
+    In realtime from a thread of its own, so that a slow subscriber never stalls physics: a
+    full queue drops (and counts) them. In lockstep (the bus keeps a ledger: every message
+    numbered, so that a tick counts what went before it) in the caller's thread, at once: the
+    clock waits for the subscribers anyway, so a link that blocks stalls the world either way,
+    and a thread handing on the tick cost every member's tick 0.6 ms of wall time (median;
+    1.7 ms at p90) before it went out.
 
     **After a cut, the present, not the backlog.** A put that blocks for ``cut_after`` wall
     seconds or more means the link is gone (a pulled cable, a router away): zenoh's queue is
@@ -180,53 +183,53 @@ class Outbox:
         self.cut_after = cut_after
         self.dropped = 0
         self.stale_dropped = 0
-        #: The publishing thread's CPU (none in lockstep: the caller's thread publishes).
+        #: In the caller's thread (lockstep), or from the outbox's own.
+        self.inline = bus.ledger is not None
+        #: The publishing thread's CPU (none when inline).
         self.cpu = CpuAccount()
         #: Instants to publish, None to stop.
         self._queue: queue.Queue[Batch | None] = queue.Queue(maxsize=size)
         self._thread: threading.Thread | None = None
-        if bus.ledger is None:
+        if not self.inline:
             self._thread = threading.Thread(target=self._run, name="sim-outbox", daemon=True)
             self._thread.start()
 
-    def put(self, messages: list[tuple[str, Message]]) -> None:
-        """Queue (key, message) pairs, published in this order (in lockstep: now)."""
-        ledger = self.bus.ledger
-        if ledger is not None:
-            with ledger.send_lock:
-                for key, message in messages:
-                    self.bus.publish(key, message, ledger.stamp(key))
+    def put(self, messages: Batch) -> None:
+        """Publish (key, message) pairs in this order: queued, or when inline at once."""
+        if self.inline:
+            for key, message in messages:
+                self._publish(key, message)
             return
         try:
-            self._queue.put_nowait([(key, m, None) for key, m in messages])
+            self._queue.put_nowait(list(messages))
         except queue.Full:
             self.dropped += len(messages)
 
-    def put_unnumbered(self, key: str, message: Message) -> None:
-        """Queue the clock's own traffic (a tick), after everything queued so far (in
-        lockstep: publish it now)."""
-        if self._thread is None:
-            self.bus.publish(key, message)
-        else:
-            self._queue.put([(key, message, None)])
+    def put_tick(self, key: str, message: Message) -> None:
+        """Publish the clock's own traffic (a tick: lockstep, so inline), after everything
+        put before it."""
+        self._publish(key, message)
 
     def close(self) -> None:
         if self._thread is not None:
             self._queue.put(None)
             self._thread.join(timeout=5.0)
 
+    def _publish(self, key: str, message: Message) -> None:
+        try:
+            self.bus.publish(key, message)
+        except Exception:  # a closing session must not kill the robot silently
+            log.exception("publishing on %s failed", key)
+
     def _run(self) -> None:
         pending: collections.deque[Batch | None] = collections.deque()
         while (batch := pending.popleft() if pending else self._queue.get()) is not None:
             self.cpu.charge("waiting")
-            for i, (key, message, attachment) in enumerate(batch):
+            for i, (key, message) in enumerate(batch):
                 blocked = time.monotonic()
-                try:
-                    self.bus.publish(key, message, attachment)
-                except Exception:  # a closing session must not kill the thread silently
-                    log.exception("publishing on %s failed", key)
+                self._publish(key, message)
                 blocked = time.monotonic() - blocked
-                if blocked >= self.cut_after and self.bus.ledger is None:
+                if blocked >= self.cut_after:
                     pending.extend(self._after_cut(blocked, batch[i + 1 :]))
                     break
             self.cpu.charge("publishing")
@@ -328,7 +331,7 @@ class SimServer:
             self.bus.subscribe(
                 clock_done(self.robot, "*"),
                 ClockDone,
-                lambda key, done: self._inbox.put(lambda: self._on_done(key, done)),
+                self._received_done,
             )
             self._members_watch = self.bus.session.liveliness().declare_subscriber(
                 clock_member(self.robot, "*"), self._on_member_token
@@ -357,11 +360,15 @@ class SimServer:
         handing_over = self.sim.controllers[part].pending_source == cmd.source
         self.schedule.add(at, lambda: self.sim.command(part, cmd), cmd.source, handing_over)
 
-    def _on_done(self, key: str, done: ClockDone) -> None:
+    def _received_done(self, key: str, done: ClockDone) -> None:
+        arrived = time.monotonic()  # the member's answer ends here, not when physics looks
+        self._inbox.put(lambda: self._on_done(key, done, arrived))
+
+    def _on_done(self, key: str, done: ClockDone, arrived: float) -> None:
         try:
             if key != clock_done(self.robot, done.name):
                 raise ProtocolError(f"name: {done.name!r} on another participant's key")
-            self.barrier.done(done)
+            self.barrier.done(done, arrived)
             self._clear_until = -math.inf  # its commands must be here before they are due
             self._send_ticks()  # a tick may have waited for it
         except ProtocolError as exc:
@@ -579,7 +586,8 @@ class SimServer:
         }
 
     def cpu_seconds(self) -> dict[str, float]:
-        """CPU seconds so far of the physics and publishing threads, by activity."""
+        """CPU seconds so far of the physics and publishing threads (realtime only), by
+        activity."""
         return {
             **{f"physics thread: {k}": v for k, v in self.cpu.seconds.items()},
             **{f"publishing thread: {k}": v for k, v in dict(self._outbox.cpu.seconds).items()},
@@ -629,7 +637,6 @@ class SimServer:
                     published += self._publish_images()
                 if published:
                     self._instant_published(tuple(published))
-                    charge("publishing")
                 self.pacer.wait(t)
         finally:
             self._outbox.close()
@@ -648,7 +655,7 @@ class SimServer:
         self._step_waiters.clear()
 
     def _instant_published(self, published: tuple[str, ...]) -> None:
-        """Everything stamped now is queued (on the keys ``published``): in lockstep, the tick
+        """Everything stamped now is out (on the keys ``published``): in lockstep, the tick
         that says so, naming the members whose instant it is."""
         self._instants += 1
         if not self.clock.lockstep:
@@ -658,11 +665,11 @@ class SimServer:
         self._send_ticks()
 
     def _send_ticks(self) -> None:
-        """Lockstep: queue the ticks the barrier releases (those whose members' reads are
+        """Lockstep: publish the ticks the barrier releases (those whose members' reads are
         finished), each with the watermark of everything reported by then."""
         for t, due in self.barrier.release():
             self._ticks_sent += 1
-            self._outbox.put_unnumbered(
+            self._outbox.put_tick(
                 clock_tick(self.robot),
                 ClockTick(
                     t=t,
@@ -736,15 +743,15 @@ class SimServer:
             inbox.get_nowait()()
 
     def _publish_faults(self) -> list[str]:
-        """Queue the faults' onsets and ends at this step (first, so that they come before
-        the readings they change); returns their key once if there were any."""
+        """Queue (in lockstep: publish) the faults' onsets and ends at this step (first, so
+        that they come before the readings they change); returns their key once if any."""
         events = self.sim.update_faults()
         if not events:
             return []
         key = keys.world_faults(self.robot)
         for event in events:
             log.info("t=%.3f s: fault %d (%s) %s", event.t, event.id, event.kind, event.phase)
-        self._outbox.put([(key, event) for event in events])
+        self._put([(key, event) for event in events], activity="physics")
         return [key]
 
     def _publish_sensors(self) -> list[str]:
@@ -759,7 +766,7 @@ class SimServer:
         out.append((keys.world_truth(self.robot), self.sim.truth(seq)))
         for arm in ("right", "left"):
             out.append((keys.skin(self.robot, f"{arm}_hand"), self.sim.touch(arm, seq)))
-        return self._put(out, made="sensors")
+        return self._put(out, activity="sensors")
 
     def _publish_images(self) -> list[str]:
         """Queue (in lockstep: publish) both eyes' images; returns their keys."""
@@ -770,12 +777,12 @@ class SimServer:
             (key, self.sim.image(eye, seq))
             for eye, key in zip(("left", "right"), eyes, strict=True)
         ]
-        return self._put(images, made="rendering")
+        return self._put(images, activity="rendering")
 
-    def _put(self, messages: list[tuple[str, Message]], made: str) -> list[str]:
+    def _put(self, messages: Batch, activity: str) -> list[str]:
         """Hand ``messages`` to the outbox (in lockstep: publish them); returns their keys.
-        The physics thread's CPU so far goes to ``made``, the handing on to publishing."""
-        self.cpu.charge(made)
+        The physics thread's CPU so far goes to ``activity``, the handing on to publishing."""
+        self.cpu.charge(activity)
         self._outbox.put(messages)
         self.cpu.charge("publishing")
         return [key for key, _ in messages]

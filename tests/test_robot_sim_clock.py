@@ -408,8 +408,8 @@ def test_a_members_answer_time_runs_from_its_tick_going_out_to_its_done():
         clock.now += wait
         barrier.done(done("arm", t))
     # Median and 90th percentile by nearest rank of 1, 2, 3, 4 and 10 ms.
-    assert barrier.status(0.2)["members"][1]["answer_ms"] == pytest.approx([3.0, 10.0])
-    assert barrier.status(0.2)["members"][0]["answer_ms"] is None  # vision had no tick
+    answers = {m["name"]: m["answer_ms"] for m in barrier.status(0.2)["members"]}
+    assert answers == {"vision": None, "arm": pytest.approx({"median": 3.0, "p90": 10.0})}
     # A tick held counts from when it went out, not from its instant's issue.
     barrier.issued(0.110, IMAGES)
     barrier.issued(0.120, STATES)  # the pair of 0.110 is used only after 0.120
@@ -419,13 +419,14 @@ def test_a_members_answer_time_runs_from_its_tick_going_out_to_its_done():
     clock.now += 0.050
     barrier.done(done("vision", 0.110))
     assert barrier.release() == [(0.140, ["arm"])]
-    clock.now += 0.006
+    clock.now += 0.008
     # One done for a later instant finishes the earlier ones (0.120's), and only its own
-    # tick is timed: 6 ms from going out, not 56 from its issue.
-    barrier.done(done("arm", 0.140))
+    # tick is timed: to its arrival (2 ms before the robot handled it), 6 ms after the tick
+    # went out, not 56 after its instant was issued.
+    barrier.done(done("arm", 0.140), arrived=clock.now - 0.002)
     arm = barrier.members["arm"]
     assert list(arm.answers) == pytest.approx([0.004, 0.001, 0.010, 0.002, 0.003, 0.006])
-    assert not arm.sent
+    assert not arm.awaiting
     status = {
         "mode": "lockstep",
         "paused": False,

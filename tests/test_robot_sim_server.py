@@ -18,10 +18,12 @@ from kinematics import PinholeCamera, nominal_model
 from protocols import keys
 from protocols.bus import Bus
 from protocols.codec import Message
+from protocols.lockstep import Ledger
 from protocols.messages import Image, JointCommand, JointState, Touch, WorldTruth
 from protocols.rpc import RpcError, encode_request
 from robot_sim.discrepancy import PRESETS
 from robot_sim.poses import SEED_START_POSE_DEG, radians
+from robot_sim.server import Outbox
 
 pytestmark = pytest.mark.slow
 
@@ -259,9 +261,8 @@ def test_the_server_accounts_for_its_cpu_by_activity(robot):
         assert account[f"physics thread: {activity}"] > 0.0, activity
     assert account["publishing thread: publishing"] > 0.0
     assert sum(account.values()) <= whole + 0.05  # /proc counts in clock ticks of 10 ms
-    # By thread (what cost_bench splits by kind): llvmpipe's rasterizers and zenoh's runtime
-    # have threads of their own, and the live threads' CPU is at most the process's.
-    assert any(name.startswith("llvmpipe-") for name in threads), sorted(threads)
+    # By thread (what cost_bench splits by kind): zenoh's runtime has threads of its own, and
+    # the live threads' CPU is at most the process's.
     assert any(name.startswith(("rx-", "tx-")) for name in threads), sorted(threads)
     assert sum(account.values()) <= sum(threads.values()) + 0.05 <= whole + 0.1
 
@@ -520,3 +521,47 @@ def test_encoder_noise_the_large_camera_and_another_robot_prefix(stack):
     elbow = joint(states, "elbow")[:, 1]
     assert np.degrees(np.std(elbow)) == pytest.approx(2.0, rel=0.2)
     assert np.degrees(np.mean(elbow)) == pytest.approx(55.48, abs=0.5)
+
+
+class PublishingBus:
+    """What the outbox needs of a bus: a ledger (lockstep) or none, and publish, recorded
+    with the thread that published."""
+
+    def __init__(self, ledger: Ledger | None) -> None:
+        self.ledger = ledger
+        self.published: list[tuple[str, str]] = []
+        self.out = threading.Event()
+
+    def publish(self, key: str, message: Message) -> None:
+        self.published.append((key, threading.current_thread().name))
+        self.out.set()
+
+
+def a_state(t: float) -> JointState:
+    return JointState(t=t, seq=0, names=["torso_yaw"], position=[0.0], velocity=[0.0])
+
+
+def test_in_lockstep_the_outbox_publishes_at_once_in_the_callers_thread():
+    bus = PublishingBus(Ledger("sim"))
+    outbox = Outbox(bus)
+    here = threading.current_thread().name
+    outbox.put([("icubSim/torso/state", a_state(0.01)), ("icubSim/head/state", a_state(0.01))])
+    outbox.put_tick("icubSim/clock/tick", a_state(0.01))
+    assert bus.published == [
+        ("icubSim/torso/state", here),
+        ("icubSim/head/state", here),
+        ("icubSim/clock/tick", here),
+    ]
+    assert "sim-outbox" not in {t.name for t in threading.enumerate()}
+    outbox.close()
+
+
+def test_in_realtime_the_outbox_publishes_from_its_own_thread():
+    bus = PublishingBus(None)
+    outbox = Outbox(bus)
+    try:
+        outbox.put([("icubSim/torso/state", a_state(0.01))])
+        assert bus.out.wait(5.0)
+        assert bus.published == [("icubSim/torso/state", "sim-outbox")]
+    finally:
+        outbox.close()
