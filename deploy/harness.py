@@ -63,10 +63,16 @@ def listening(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def _stat_fields(pid: int) -> list[str]:
-    """The fields of /proc/<pid>/stat after the command name (which may hold spaces): the
-    state is ``[0]``, the parent ``[1]``, user and system clock ticks ``[11]`` and ``[12]``."""
+def _stat_fields(pid: int | str) -> list[str]:
+    """The fields of /proc/<pid>/stat (``pid``: also ``"<pid>/task/<tid>"``, a thread's)
+    after the command name (which may hold spaces): the state is ``[0]``, the parent ``[1]``,
+    user and system clock ticks ``[11]`` and ``[12]``."""
     return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+
+
+def _cpu_of(fields: list[str]) -> float:
+    """User + system CPU seconds from :func:`_stat_fields`."""
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def running(pid: int) -> bool:
@@ -79,8 +85,7 @@ def running(pid: int) -> bool:
 
 def cpu_seconds(pid: int) -> float:
     """User + system CPU time of a process (s), from /proc."""
-    fields = _stat_fields(pid)
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return _cpu_of(_stat_fields(pid))
 
 
 def thread_cpu_seconds(pid: int) -> dict[str, float]:
@@ -90,9 +95,7 @@ def thread_cpu_seconds(pid: int) -> dict[str, float]:
     for task in Path(f"/proc/{pid}/task").iterdir():
         with contextlib.suppress(OSError):  # the thread ended meanwhile
             name = (task / "comm").read_text().strip()
-            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
-            ticks = int(fields[11]) + int(fields[12])
-            out[name] = out.get(name, 0.0) + ticks / os.sysconf("SC_CLK_TCK")
+            out[name] = out.get(name, 0.0) + _cpu_of(_stat_fields(f"{pid}/task/{task.name}"))
     return out
 
 

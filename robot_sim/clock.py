@@ -205,13 +205,13 @@ class Barrier:
     def release(self) -> list[tuple[float, list[str]]]:
         """The held ticks that may go out now, in order: (t, the members still due)."""
         out = []
+        now = self._clock()
         while self.held:
             t, due = self.held[0]
             if self.waits_for(t, due):
                 break
             self.held.popleft()
             members = self._still_here(due)
-            now = self._clock()
             for member in members:
                 member.awaiting.append((t, now))
             out.append((t, [member.name for member in members]))
