@@ -10,6 +10,10 @@ A deployment is a TOML file (``deploy/reach.toml`` is the reference)::
     connect = []                   # other routers to link with (a deployment across machines)
     start = true                   # false: the router runs elsewhere, at `listen`
     lease_ms = 1000                # liveliness lease of every component (zenoh transport lease)
+    links = "direct"               # direct: the components link to each other (zenoh peers on
+                                   # loopback, the router introduces them); routed: every
+                                   # message through the router. Default: direct, but routed
+                                   # with [security] or a router listening beyond this host
 
     [supervisor]
     stop_timeout_s = 5             # SIGINT → wait → SIGTERM
@@ -81,7 +85,7 @@ else:  # pragma: no cover - Python 3.10
 from components.control.node import spec_problem
 from deploy import security
 from protocols import keys, secrets
-from protocols.bus import endpoint_problem
+from protocols.bus import direct_links_problem, endpoint_problem
 from protocols.codec import ProtocolError, convert
 from protocols.joints import PARTS
 from protocols.lockstep import CLOCK_MODES
@@ -97,6 +101,8 @@ AICUB = (sys.executable, "-m", "deploy.cli")
 CONTROL = "control"
 #: Names a component may not take: the supervisor's own log and status rows.
 RESERVED_NAMES = ("router", "supervisor")
+#: ``[router] links``: the components linked to each other, or every message via the router.
+LINKS = ("direct", "routed")
 _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 #: Subcommands that are the supervisor's own clients, not components.
 NOT_COMPONENTS = ("up", "down", "ps", "start", "stop", "restart", "swap")
@@ -229,6 +235,8 @@ class Router:
     start: bool = True
     lease_ms: int = 1000
     restart: RestartPolicy = RestartPolicy(mode="always", max_restarts=10)
+    #: "direct", "routed", or None: direct where it may be (:attr:`Deployment.direct_links`).
+    links: str | None = None
 
     def client_endpoints(self) -> list[str]:
         """Where a client on this machine reaches the router (wildcard hosts → loopback)."""
@@ -304,6 +312,20 @@ class Deployment:
         """The robot's clock mode: lockstep if its server says so."""
         modes = {c.clock for c in self.components if c.clock is not None}
         return "lockstep" if "lockstep" in modes else "realtime"
+
+    @property
+    def direct_links(self) -> bool:
+        """Whether the components link to each other directly (``[router] links``; by default
+        wherever :func:`protocols.bus.direct_links_problem` finds nothing against it)."""
+        if self.router.links is not None:
+            return self.router.links == "direct"
+        return self.direct_links_problem() is None
+
+    def direct_links_problem(self) -> str | None:
+        """Why this deployment's components may not link directly (None: they may)."""
+        sec = self.security
+        secured = any(x is not None for x in (sec.users_file, sec.tls, sec.access_control))
+        return direct_links_problem(self.router.client_endpoints(), secured)
 
     def component(self, name: str) -> Component:
         for c in self.components:
@@ -410,6 +432,7 @@ def _router(t: _Table) -> Router:
         start=t.boolean("start", default=True),
         lease_ms=t.integer("lease_ms", default=Router.lease_ms, minimum=100),
         restart=_restart_policy(t, Router.restart),
+        links=t.choice("links", LINKS, default=None),
     )
     t.finish()
     return router
@@ -637,6 +660,9 @@ def _check_controls(components: list[Component], path: Path) -> None:
 
 def _check_security(d: Deployment) -> None:
     problem = security.deployment_problem(d)
+    if problem is None and d.router.links == "direct":
+        against = d.direct_links_problem()
+        problem = against and f"{d.path} [router]: field 'links': {against}"
     if problem is not None:
         raise DeploymentError(problem)
 
@@ -733,7 +759,7 @@ class _Table:
 
     def choice(self, key: str, choices: tuple[str, ...], default: Any = _REQUIRED) -> str:
         value = self.string(key, default)
-        if value not in choices:
+        if value not in choices and not (value is None and default is None):
             self.fail(key, f"{value!r} is not one of {', '.join(choices)}")
         return value
 

@@ -99,6 +99,36 @@ def thread_cpu_seconds(pid: int) -> dict[str, float]:
     return out
 
 
+@dataclass(frozen=True)
+class TcpPorts:
+    """A process's IPv4 TCP sockets by port: those it listens on, and the remote ports of
+    those connected."""
+
+    listening: frozenset[int]
+    connected_to: frozenset[int]
+
+
+def tcp_ports(pid: int) -> TcpPorts:
+    """``pid``'s TCP sockets (its ``socket:[inode]`` descriptors found in /proc/net/tcp)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(OSError):  # closed meanwhile
+            target = os.readlink(fd)
+            if target.startswith("socket:["):
+                inodes.add(target[len("socket:[") : -1])
+    listening, connected_to = set(), set()
+    for line in Path(f"/proc/{pid}/net/tcp").read_text().splitlines()[1:]:
+        fields = line.split()
+        local, remote, state, inode = fields[1], fields[2], fields[3], fields[9]
+        if inode not in inodes:
+            continue
+        if state == "0A":  # LISTEN
+            listening.add(int(local.split(":")[1], 16))
+        elif state == "01":  # ESTABLISHED
+            connected_to.add(int(remote.split(":")[1], 16))
+    return TcpPorts(frozenset(listening), frozenset(connected_to))
+
+
 def rss_mib(pid: int) -> float:
     """Resident set size of ``pid`` (MiB) from /proc/<pid>/status."""
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -252,7 +282,8 @@ class Deployed:
         login: Mapping[str, Any] | None = None,
         quiet: bool = False,
     ) -> None:
-        """``login``: BusOptions fields of our own session (user, password, TLS CA)."""
+        """``login``: BusOptions fields of our own session (user, password, TLS CA, or
+        ``direct`` to link to the components as they do)."""
         self.path = deployment
         self.name: str = tomllib.loads(deployment.read_text())["name"]
         self.port = port or free_port()

@@ -150,6 +150,7 @@ def router_options(zenoh_config: list[str]) -> BusOptions:
             user=None,
             password_file=None,
             tls_root_ca=None,
+            direct=False,
             zenoh_config=zenoh_config,
         )
     )

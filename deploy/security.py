@@ -60,7 +60,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from protocols import keys
-from protocols.bus import BusOptions, key_expression_problem
+from protocols.bus import BusOptions, direct_links_problem, key_expression_problem
 from protocols.lockstep import EXPERIMENT_MEMBER
 
 if TYPE_CHECKING:  # deploy.deployment checks a deployment's security with this module
@@ -362,8 +362,13 @@ def router_config(d: Deployment) -> dict[str, Any]:
     return conf
 
 
-def client_options(d: Deployment, user: str | None, connect: list[str]) -> BusOptions:
-    """How a client of the deployment (component, supervisor, CLI) reaches the bus."""
+def client_options(
+    d: Deployment, user: str | None, connect: list[str], direct: bool = False
+) -> BusOptions:
+    """How a client of the deployment (component, supervisor, CLI) reaches the bus; with
+    ``direct`` (a component) linked to the other peers, where the deployment's links are
+    direct (:attr:`~deploy.deployment.Deployment.direct_links`) and ``connect`` is on this
+    host."""
     extra: dict[str, Any] = {"transport/link/tx/lease": d.router.lease_ms}
     tls = d.security.tls
     if tls is not None and tls.mtls:
@@ -376,6 +381,7 @@ def client_options(d: Deployment, user: str | None, connect: list[str]) -> BusOp
         user=user,
         password=d.security.passwords.get(user) if user else None,
         tls_root_ca=str(tls.root_ca) if tls else None,
+        direct=direct and d.direct_links and direct_links_problem(connect, secured=False) is None,
         extra=extra,
     )
 
@@ -394,6 +400,8 @@ def command_line(options: BusOptions, password_file: Path | None = None) -> list
         args += ["--user", options.user, "--password-file", str(password_file)]
     if options.tls_root_ca is not None:
         args += ["--tls-root-ca", options.tls_root_ca]
+    if options.direct:
+        args.append("--direct")
     for path, value in options.extra.items():
         args += ["--zenoh-config", f"{path}={json.dumps(value)}"]
     return args

@@ -66,7 +66,10 @@ class RunningStack(Deployed):
         run_id: str,
         quiet: bool = True,
         clock: str = "realtime",
+        links: str = "direct",
     ) -> None:
+        """``links``: the deployment's ``[router] links`` (routed: every message through the
+        router, for comparison)."""
         self.clock = clock
         if clock == "lockstep":
             components = [in_lockstep(spec) for spec in components]
@@ -75,11 +78,21 @@ class RunningStack(Deployed):
             out_dir / f"{run_id}.toml",
             name,
             components,
-            router={"listen": [f"tcp/127.0.0.1:{port}"], "lease_ms": 2000},
+            router={"listen": [f"tcp/127.0.0.1:{port}"], "lease_ms": 2000, "links": links},
             defaults={"start_timeout_s": 90.0, "max_restarts": 3, "restart_window_s": 60.0},
         )
         console = out_dir / f"{run_id}.console.log"
-        super().__init__(deployment, out_dir, run_id, console, port=port, quiet=quiet)
+        # With direct links the experiment drives the robot as a peer of the components (one
+        # host, no security), so that its targets and its lockstep answers cross no router.
+        super().__init__(
+            deployment,
+            out_dir,
+            run_id,
+            console,
+            port=port,
+            quiet=quiet,
+            login={"direct": links == "direct"},
+        )
         self._seq = 0
         #: Messages this stack published, per key (to check that the recorder has them all).
         self.published: dict[str, int] = {}

@@ -1,10 +1,15 @@
 """The bus: a zenoh session with typed publish/subscribe/rpc and counted bad input.
 
-Every component is a zenoh *client* of one router (``aicub router``), multicast scouting off,
-explicit endpoints. Quality of service per key kind: commands travel at real-time priority
-and are never dropped; states, observations and beliefs are interactive and never dropped
-either; images are bulk data that may be dropped under congestion so that nothing waits
-behind them.
+Every component reaches one router (``aicub router``), multicast scouting off, explicit
+endpoints: as a zenoh *client*, every message through the router, or with ``direct`` (a
+deployment on one host without authentication does it) as a *peer* that also links straight
+to the other peers, as YARP ports connect to each other once the name server introduced them:
+the router then introduces the peers (gossip) and serves the clients, and a message between
+two peers crosses no third process.
+
+Quality of service per key kind: commands travel at real-time priority and are never dropped;
+states, observations and beliefs are interactive and never dropped either; images are bulk
+data that may be dropped under congestion so that nothing waits behind them.
 """
 
 from __future__ import annotations
@@ -38,6 +43,10 @@ INBOX_CAPACITY = 1024
 log = logging.getLogger("aicub.bus")
 M = TypeVar("M", bound=Message)
 
+#: Where a peer listens for the other peers' direct links: loopback only, on a port the kernel
+#: picks (the router tells the others where).
+PEER_LISTEN = "tcp/127.0.0.1:0"
+
 #: ``<protocol>/<address>:<port>``, e.g. tcp/127.0.0.1:7447, tls/robot.lan:7447, tcp/[::1]:7447.
 _ENDPOINT = re.compile(r"^[a-z0-9]+/.+:(?P<port>\d+)$")
 
@@ -51,6 +60,30 @@ def endpoint_problem(text: str) -> str | None:
     found = _ENDPOINT.match(text)
     if found is None or int(found["port"]) > 65535:
         return f"{text!r} is not a zenoh endpoint like {DEFAULT_ENDPOINT}"
+    return None
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether ``endpoint`` is on this host's loopback (tcp/127.0.0.1:7447, tcp/[::1]:7447)."""
+    address = endpoint.partition("/")[2]
+    return address.startswith(("127.", "[::1]:", "localhost:"))
+
+
+def direct_links_problem(connect: list[str], secured: bool) -> str | None:
+    """Why a session may not link directly to the other peers (None: it may).
+
+    Direct links are for one host and an open bus: the router's authentication, TLS and
+    access control (``secured``) see only what passes through the router, and the peers listen
+    on loopback.
+    """
+    if secured:
+        return (
+            "direct links would bypass the router's authentication, TLS and access control"
+            " (with those every message goes through the router)"
+        )
+    far = [e for e in connect if not is_loopback(e)]
+    if far:
+        return f"direct links are for one host: {far[0]!r} is not a loopback endpoint"
     return None
 
 
@@ -93,6 +126,8 @@ class BusOptions:
     user: str | None = None
     password: str | None = None
     tls_root_ca: str | None = None
+    #: A peer linked straight to the other peers of this host (see the module's docstring).
+    direct: bool = False
     #: Extra zenoh config entries, path → JSON value (e.g. ``{"transport/link/tx/lease": 1000}``).
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -118,6 +153,13 @@ class BusOptions:
         # of --password-file), without echoing the password.
         parser.add_argument("--password", action=_RefusedPassword, help=argparse.SUPPRESS)
         parser.add_argument("--tls-root-ca", help="root CA certificate for tls/ endpoints")
+        parser.add_argument(
+            "--direct",
+            action="store_true",
+            help="link straight to the other peers on this host (the router introduces them)"
+            " instead of sending every message through the router; loopback endpoints and no"
+            " --user or TLS only",
+        )
         parser.add_argument(
             "--zenoh-config",
             action="append",
@@ -146,25 +188,39 @@ class BusOptions:
                 "--zenoh-config transport/auth/usrpwd/password: a password on the command line"
                 " is readable by every local user; give --password-file FILE"
             )
+        connect = args.connect or [DEFAULT_ENDPOINT]
+        if args.direct and (
+            problem := direct_links_problem(connect, secured=bool(args.user or args.tls_root_ca))
+        ):
+            raise SystemExit(f"--direct: {problem}")
         return cls(
-            connect=args.connect or [DEFAULT_ENDPOINT],
+            connect=connect,
             robot=args.robot,
             user=args.user,
             password=password_of(args.user, args.password_file),
             tls_root_ca=args.tls_root_ca,
+            direct=args.direct,
             extra=extra,
         )
 
-    def zenoh_config(self, mode: str = "client", listen: list[str] | None = None) -> zenoh.Config:
+    def zenoh_config(
+        self, mode: str | None = None, listen: list[str] | None = None
+    ) -> zenoh.Config:
+        """The session's config: a client, or a peer with ``direct`` (listening on
+        :data:`PEER_LISTEN`); ``mode`` and ``listen`` given, a router's or a peer's own."""
+        if mode is None:
+            mode = "peer" if self.direct else "client"
+            listen = [PEER_LISTEN] if self.direct else None
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
+        # Gossip is how the router tells the peers of each other.
         conf.insert_json5("scouting/gossip/enabled", "false" if mode == "client" else "true")
         if listen is not None:
             conf.insert_json5("listen/endpoints", json.dumps(listen))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(self.connect))
-        if mode == "client":
+        if mode != "router":
             # Keep retrying the router forever: a component outlives a router restart.
             conf.insert_json5("connect/timeout_ms", "-1")
             conf.insert_json5("connect/exit_on_failure", "false")

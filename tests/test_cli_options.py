@@ -126,6 +126,31 @@ def test_the_default_client_config_is_one_router_with_no_scouting():
     assert conf["connect"]["timeout_ms"] == -1  # a component waits for its router forever
 
 
+def test_a_direct_session_is_a_peer_that_listens_on_loopback_only():
+    """``--direct``: a peer the router introduces to the others (gossip), reachable only from
+    this host, still waiting for its router forever."""
+    conf = json.loads(str(BusOptions(direct=True).zenoh_config()))
+    assert conf["mode"] == "peer"
+    assert conf["listen"]["endpoints"] == ["tcp/127.0.0.1:0"]
+    assert conf["connect"]["endpoints"] == [DEFAULT_ENDPOINT]
+    assert conf["scouting"]["gossip"]["enabled"] is True
+    assert conf["scouting"]["multicast"]["enabled"] is False
+    assert conf["connect"]["timeout_ms"] == -1
+
+
+@pytest.mark.parametrize(
+    "args, reason",
+    [
+        (["--connect", "tcp/10.1.2.3:7447"], "direct links are for one host: 'tcp/10.1.2.3:7447'"),
+        (["--user", "arm"], "direct links would bypass the router's authentication"),
+        (["--tls-root-ca", "ca.pem"], "direct links would bypass the router's authentication"),
+    ],
+)
+def test_direct_links_off_this_host_or_beside_security_are_refused(capsys, args, reason):
+    code, line = error_line(capsys, ["echo", "x", "--direct", *args])
+    assert code == 1 and line.startswith(f"--direct: {reason}")
+
+
 def test_a_router_connects_to_no_other_router():
     """Two deployments on one host stay apart: a router joined the default router's port
     (tcp/127.0.0.1:7447) when it was not started on it, and bridged the two."""

@@ -445,6 +445,34 @@ def test_tls_needs_tls_endpoints_and_existing_files(tmp_path):
     )
 
 
+def test_components_link_directly_on_one_host_without_security(tmp_path):
+    """``[router] links``: direct by default where nothing is against it, and then every
+    component (not the supervisor, nor a component of another router) gets ``--direct``."""
+    d = parsed(MINIMAL)
+    assert d.router.links is None and d.direct_links
+    options = security.client_options(d, None, d.router.client_endpoints(), direct=True)
+    assert options.direct and "--direct" in security.command_line(options)
+    assert not security.client_options(d, None, d.router.client_endpoints()).direct
+    far_router = ["tcp/127.0.0.1:7447", "tcp/10.0.0.9:7447"]
+    assert not security.client_options(d, None, far_router, direct=True).direct
+    assert not parsed('[router]\nlinks = "routed"\n' + MINIMAL).direct_links
+    # Where the router listens beyond this host, or with security: routed, unless asked.
+    assert not parsed('[router]\nlisten = ["tcp/10.0.0.2:7447"]\n' + MINIMAL).direct_links
+    secure = parsed(secured(tmp_path), tmp_path / "s.toml")
+    assert not secure.direct_links
+    assert not security.client_options(secure, "arm", ["tcp/127.0.0.1:7447"], direct=True).direct
+    asked = error_of('[router]\nlinks = "direct"\n' + secured(tmp_path), tmp_path / "s.toml")
+    assert asked == (
+        f"{tmp_path / 's.toml'} [router]: field 'links': direct links would bypass the router's"
+        " authentication, TLS and access control (with those every message goes through the"
+        " router)"
+    )
+    far = error_of('[router]\nlisten = ["tcp/10.0.0.2:7447"]\nlinks = "direct"\n' + MINIMAL)
+    assert "field 'links': direct links are for one host: 'tcp/10.0.0.2:7447'" in far
+    bogus = error_of('[router]\nlinks = "mesh"\n' + MINIMAL)
+    assert "field 'links': 'mesh' is not one of direct, routed" in bogus
+
+
 def test_client_command_line_round_trips_through_bus_options(tmp_path):
     d = parsed(secured(tmp_path), tmp_path / "s.toml")
     options = security.client_options(d, "arm", ["tcp/127.0.0.1:9000", "tcp/127.0.0.1:9001"])

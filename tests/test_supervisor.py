@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -21,6 +22,8 @@ from deploy.harness import (
     free_port,
     running,
     start_deployment,
+    tcp_ports,
+    wait_until,
     write_deployment,
 )
 
@@ -52,6 +55,39 @@ def deploy(tmp_path):
 
 def pids_of(status) -> set[int]:
     return {u["pid"] for u in status["units"] if u["pid"]}
+
+
+def argv_of(pid: int) -> list[str]:
+    return Path(f"/proc/{pid}/cmdline").read_text().split("\0")
+
+
+def linked(a: int, b: int) -> bool:
+    """Whether processes ``a`` and ``b`` hold a TCP connection to each other's listening port."""
+    pa, pb = tcp_ports(a), tcp_ports(b)
+    return bool(pa.connected_to & pb.listening or pb.connected_to & pa.listening)
+
+
+def test_components_link_to_each_other_directly_unless_routed(tmp_path, deploy):
+    """By default (one host, no security) the sim and vision exchange states and images over a
+    link of their own, not through the router; ``[router] links = "routed"`` keeps them to the
+    router. Either way vision sees the robot."""
+    d = deploy(SIM, VISION)
+    pids = {u["name"]: u["pid"] for u in d.wait_up()["units"]}
+    wait_until("sim and vision to link", lambda: linked(pids["sim"], pids["vision"]), 20.0)
+    assert d.port in tcp_ports(pids["vision"]).connected_to  # and still on the router
+    assert "--direct" in argv_of(pids["vision"])
+    wait_until("vision to see", lambda: d.unit("vision")["alive"], 20.0)
+
+    tables = FAST_RESTARTS | {"router": {"lease_ms": 1000, "links": "routed"}}
+    routed = start_deployment(tmp_path / "routed", "routed", [SIM, VISION], **tables)
+    try:
+        pids = {u["name"]: u["pid"] for u in routed.wait_up()["units"]}
+        time.sleep(2.0)  # time enough for peers to have linked (above: well under a second)
+        assert not linked(pids["sim"], pids["vision"])
+        assert tcp_ports(pids["vision"]).connected_to == {routed.port}
+        assert "--direct" not in argv_of(pids["vision"])
+    finally:
+        routed.close()
 
 
 def test_up_ps_down_leaves_no_process(deploy):
