@@ -39,6 +39,9 @@ ARM_PARTS = ("torso", "right_arm")
 HEAD_PARTS = ("head",)
 #: After the last obeyed command: the board's watchdog (0.1 s) plus the servo settling.
 WATCHDOG_SETTLE = 0.1 + 0.15
+#: The longest gap (s of sim time) between two obeyed commands of a controller whose links to
+#: the robot held: a few of its 20 ms periods, well short of the watchdog's 0.1 s.
+COMMAND_GAP_KEPT_S = 0.08
 #: A joint "stands still" below this speed (rad/s, 2.9 deg/s): a stopped arm leaning on the
 #: moving object shows up to 2 deg/s; the controllers drive it at 5 to 10 deg/s.
 STILL = 0.05
@@ -147,8 +150,12 @@ class Watch:
 class Reach:
     """The reach deployment, its supervisor, and the test's view of the bus."""
 
-    def __init__(self, tmp_path: Path) -> None:
-        self.d = start_deployment(tmp_path, "faults", COMPONENTS, **DEPLOYMENT_TABLES)
+    def __init__(self, tmp_path: Path, links: str = "direct") -> None:
+        """``links``: the deployment's ``[router] links`` (direct: the components linked to
+        each other; routed: every message through the router)."""
+        self.links = links
+        tables = DEPLOYMENT_TABLES | {"router": DEPLOYMENT_TABLES["router"] | {"links": links}}
+        self.d = start_deployment(tmp_path, "faults", COMPONENTS, **tables)
         self.d.wait_up(240)
         self.bus = self.d.bus()
         self.watch = Watch(self.bus)
@@ -490,8 +497,10 @@ def _recorder_status(reach: Reach) -> dict[str, Any] | None:
 
 def kill_router_episode(reach: Reach) -> Outcome:
     """SIGKILL the router: the supervisor restarts it and every component reconnects without
-    a restart; while it is down the robot's commands stop, so its watchdog stops it."""
-    outcome = Outcome("SIGKILL router")
+    a restart. With direct links the components keep their links to each other, so the arm's
+    commands reach the robot throughout; routed, they stop while it is down, and the robot's
+    watchdog stops the arm."""
+    outcome = Outcome(f"SIGKILL router ({reach.links} links)")
     restarts = {u["name"]: u["restarts"] for u in reach.d.status()["units"]}
     old = reach.unit("router")
     stops = sum(reach.part_info(p)["watchdog_stops"] for p in ARM_PARTS)
@@ -520,6 +529,18 @@ def kill_router_episode(reach: Reach) -> Outcome:
         f"components restarted instead of reconnecting: {now} vs {restarts}",
     )
     outcome.figures["states_gap_s"] = first[1].t - before[1].t
+    if reach.links == "direct":
+        # The test's own session is the router's client and saw nothing meanwhile, but the
+        # robot's log of obeyed commands shows the arm's reaching it all along.
+        t_fault = before[1].t
+        last, resumed = command_gap(reach.obeyed(ARM_PARTS[-1]), "arm_ai", t_fault - 1.0)
+        outcome.figures["commands_gap_s"] = resumed - last
+        outcome.check(
+            resumed - last < COMMAND_GAP_KEPT_S,
+            f"the arm's commands stopped for {resumed - last:.2f} s of sim time",
+        )
+        reach.within_limits(outcome)
+        return outcome
     # The robot ran on while the router was down; once its watchdog had stopped the arm (0.1 s
     # after the last command) it stood: it moved at most the watchdog's worth.
     moved = np.max(np.abs(np.subtract(first[1].position, before[1].position)))

@@ -50,7 +50,7 @@ def test_a_killed_recorder_loses_under_a_second_and_its_file_is_kept(reach):
     judged(campaign.kill_recorder_episode(reach))
 
 
-def test_a_killed_router_is_restarted_and_everything_reconnects(reach):
+def test_a_killed_router_is_restarted_everything_reconnects_and_the_loop_went_on(reach):
     judged(campaign.kill_router_episode(reach))
 
 
@@ -64,3 +64,15 @@ def test_a_hung_robot_server_is_replaced_after_its_lease(reach):
 
 def test_a_killed_supervisor_leaves_no_process_and_a_readable_record(reach):
     judged(campaign.kill_supervisor_episode(reach))
+
+
+def test_a_killed_router_of_routed_links_is_restarted_and_the_watchdog_stopped_the_arm(
+    tmp_path_factory,
+):
+    """Routed (as with [security]), every message crossed the router: its death cut the
+    commands off the robot until it was back. (Last: the deployment above has ended.)"""
+    routed = Reach(tmp_path_factory.mktemp("routed"), links="routed")
+    try:
+        judged(campaign.kill_router_episode(routed))
+    finally:
+        routed.close()
