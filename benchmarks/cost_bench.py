@@ -32,7 +32,9 @@ goes (the experiment driver holds the world as ``aicub experiment`` does). ``--b
 N other processes spinning meanwhile (a loaded machine). ``--profile DIR`` samples every
 process with py-spy over the window (``--gil``: only the thread holding Python's lock, i.e.
 Python's own CPU), writes DIR/<process>.txt (collapsed stacks) and prints each profile's top.
-``--view`` adds the live view (``aicub view``, as ``aicub up … --view`` does) to the
+``--links routed`` sends every message through the router instead of between the components
+directly (the deployment's ``[router] links``), for comparison. ``--view`` adds the live view
+(``aicub view``, as ``aicub up … --view`` does) to the
 deployment, so that two runs, with and without, give what watching costs the robot.
 """
 
@@ -181,7 +183,9 @@ def run(args: argparse.Namespace) -> tuple[Counters, Counters, tuple[float, floa
     try:
         with (
             tempfile.TemporaryDirectory() as tmp,
-            RunningStack("cost", components(args), Path(tmp), "cost", clock=args.clock) as stack,
+            RunningStack(
+                "cost", components(args), Path(tmp), "cost", clock=args.clock, links=args.links
+            ) as stack,
         ):
             ticks: collections.Counter[str] = collections.Counter()
             stack.subscribe(keys.belief("*"), Belief, lambda _k, b: ticks.update((b.controller,)))
@@ -220,7 +224,8 @@ def report(args: argparse.Namespace, b: Counters, a: Counters, load: tuple[float
     sim_s, wall_s = a.sim_t - b.sim_t, a.wall - b.wall
     cpu = {n: a.cpu[n] - b.cpu[n] for n in a.cpu if n in b.cpu}
     print(
-        f"\n== reach deployment, clock {args.clock}, rtf {args.rtf}: {wall_s:.1f} s of wall "
+        f"\n== reach deployment, clock {args.clock}, rtf {args.rtf}, {args.links} links: "
+        f"{wall_s:.1f} s of wall "
         f"time, {sim_s:.1f} s of sim time (real-time factor {sim_s / wall_s:.2f}); "
         f"{args.busy} busy processes; load average {load[0]:.1f} → {load[1]:.1f} on "
         f"{os.cpu_count()} cores"
@@ -301,6 +306,13 @@ def main() -> int:
     parser.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     parser.add_argument("--rtf", default="1", help="the robot's real-time factor, or max")
     parser.add_argument("--busy", type=int, default=0, help="spinning processes meanwhile")
+    parser.add_argument(
+        "--links",
+        choices=("direct", "routed"),
+        default="direct",
+        help="the deployment's [router] links: components linked to each other, or every"
+        " message through the router",
+    )
     parser.add_argument("--profile", metavar="DIR", help="py-spy every process into DIR")
     parser.add_argument("--view", action="store_true", help="with the live view (aicub view)")
     args = parser.parse_args()
