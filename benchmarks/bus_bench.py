@@ -51,6 +51,7 @@ def subscriber(endpoint: str, direct: bool, ready, stop, out) -> None:
 
     session.declare_subscriber("bench/probe", on_probe)
     answer = session.declare_publisher("bench/answer", **qos_for("bench/answer"))
+    # Each question's number, echoed at once.
     session.declare_subscriber("bench/question", lambda sample: answer.put(sample.payload))
     ready.set()
     received, cpu0 = 0, cpu_seconds(os.getpid())
@@ -74,18 +75,26 @@ class Result:
 
 
 def round_trips(session: zenoh.Session, count: int = 200) -> list[float]:
-    """``count`` questions 5 ms apart, each waited for its answer: their round trips (s)."""
-    answered = threading.Event()
-    session.declare_subscriber("bench/answer", lambda _sample: answered.set())
+    """``count`` numbered questions 5 ms apart, each waited for its own answer (one that comes
+    after its wait gave up is not taken for the next's): their round trips (s)."""
+    answered = threading.Condition()
+    last = [-1]
+
+    def on_answer(sample: zenoh.Sample) -> None:
+        with answered:
+            last[0] = int(sample.payload.to_bytes())
+            answered.notify()
+
+    session.declare_subscriber("bench/answer", on_answer)
     question = session.declare_publisher("bench/question", **qos_for("bench/question"))
     time.sleep(0.3)  # the subscription reaches the other side
     trips = []
-    for _ in range(count):
-        answered.clear()
+    for number in range(count):
         start = time.monotonic()
-        question.put(b"?")
-        if answered.wait(1.0):
-            trips.append(time.monotonic() - start)
+        question.put(str(number).encode())
+        with answered:
+            if answered.wait_for(lambda n=number: last[0] == n, timeout=1.0):
+                trips.append(time.monotonic() - start)
         time.sleep(0.005)
     return trips
 
@@ -156,7 +165,9 @@ def main() -> None:
                 f"{'case':<36}{'publisher':>10}{'router':>8}{'subscriber':>12}{'delay':>10}"
                 f"{'round trip':>13}"
             )
-            for burst, express, direct in itertools.product((1, BURST), (True, False), (0, 1)):
+            for burst, express, direct in itertools.product(
+                (1, BURST), (True, False), (False, True)
+            ):
                 r = run(stack.endpoint, router_pid, args.seconds, args.rate, burst, express, direct)
                 case = ", ".join(
                     (

@@ -52,7 +52,11 @@ LOSS = {
         ("lost_s", "{:.2f} s unflushed"),
         ("not_recorded_s", "{:.2f} s unrecorded while restarting"),
     ],
-    "SIGKILL router": [("states_gap_s", "no traffic for {:.2f} s")],
+    "SIGKILL router (direct links)": [
+        ("states_gap_s", "no traffic to the router's clients for {:.2f} s"),
+        ("commands_gap_s", "the arm's commands at most {:.2f} s apart"),
+    ],
+    "SIGKILL router (routed links)": [("states_gap_s", "no traffic for {:.2f} s")],
     "SIGKILL supervisor": [("orphans", "{:.0f} orphans")],
     "cable pulled 2 s": [
         ("session_expired_after_s", "session expired after {:.2f} s"),

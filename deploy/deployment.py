@@ -13,7 +13,8 @@ A deployment is a TOML file (``deploy/reach.toml`` is the reference)::
     links = "direct"               # direct: the components link to each other (zenoh peers on
                                    # loopback, the router introduces them); routed: every
                                    # message through the router. Default: direct, but routed
-                                   # with [security] or a router listening beyond this host
+                                   # with [security], a router reached off loopback or one
+                                   # linked to other routers (connect)
 
     [supervisor]
     stop_timeout_s = 5             # SIGINT → wait → SIGTERM
@@ -325,6 +326,10 @@ class Deployment:
         """Why this deployment's components may not link directly (None: they may)."""
         sec = self.security
         secured = any(x is not None for x in (sec.users_file, sec.tls, sec.access_control))
+        if not secured and self.router.connect:
+            # The router would tell its peers of the other routers, and they would link to
+            # those across the network themselves.
+            return "direct links are for one host: the router links to other routers (connect)"
         return direct_links_problem(self.router.client_endpoints(), secured)
 
     def component(self, name: str) -> Component:
@@ -662,7 +667,8 @@ def _check_security(d: Deployment) -> None:
     problem = security.deployment_problem(d)
     if problem is None and d.router.links == "direct":
         against = d.direct_links_problem()
-        problem = against and f"{d.path} [router]: field 'links': {against}"
+        if against is not None:
+            problem = f"{d.path} [router]: field 'links': {against}"
     if problem is not None:
         raise DeploymentError(problem)
 

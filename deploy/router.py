@@ -160,7 +160,8 @@ def router_options(zenoh_config: list[str]) -> BusOptions:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="aicub router",
-        description="Run the zenoh router every aicub component connects to as a client.",
+        description="Run the zenoh router every aicub component connects to (its client, or a"
+        " peer it introduces to the others).",
     )
     parser.add_argument(
         "--listen",

@@ -363,12 +363,12 @@ def router_config(d: Deployment) -> dict[str, Any]:
 
 
 def client_options(
-    d: Deployment, user: str | None, connect: list[str], direct: bool = False
+    d: Deployment, user: str | None, connect: list[str], direct_if_allowed: bool = False
 ) -> BusOptions:
     """How a client of the deployment (component, supervisor, CLI) reaches the bus; with
-    ``direct`` (a component) linked to the other peers, where the deployment's links are
-    direct (:attr:`~deploy.deployment.Deployment.direct_links`) and ``connect`` is on this
-    host."""
+    ``direct_if_allowed`` (a component's) linked to the other peers, where the deployment's
+    links are direct (:attr:`~deploy.deployment.Deployment.direct_links`) and ``connect`` is
+    on this host."""
     extra: dict[str, Any] = {"transport/link/tx/lease": d.router.lease_ms}
     tls = d.security.tls
     if tls is not None and tls.mtls:
@@ -381,7 +381,9 @@ def client_options(
         user=user,
         password=d.security.passwords.get(user) if user else None,
         tls_root_ca=str(tls.root_ca) if tls else None,
-        direct=direct and d.direct_links and direct_links_problem(connect, secured=False) is None,
+        direct=direct_if_allowed
+        and d.direct_links
+        and direct_links_problem(connect, secured=False) is None,
         extra=extra,
     )
 

@@ -290,7 +290,9 @@ class Supervisor:
             return args
         c = unit.spec
         connect = list(c.connect) or self.d.router.client_endpoints()
-        options = security.client_options(self.d, self.d.user_of(c), connect, direct=True)
+        options = security.client_options(
+            self.d, self.d.user_of(c), connect, direct_if_allowed=True
+        )
         program = c.program(self.run_dir, self.d.directory, self.d.clock)
         password_file = None
         if options.user is not None:  # the password in a file of the run, never in argv

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ipaddress
 import json
 import logging
 import re
@@ -64,9 +65,19 @@ def endpoint_problem(text: str) -> str | None:
 
 
 def is_loopback(endpoint: str) -> bool:
-    """Whether ``endpoint`` is on this host's loopback (tcp/127.0.0.1:7447, tcp/[::1]:7447)."""
-    address = endpoint.partition("/")[2]
-    return address.startswith(("127.", "[::1]:", "localhost:"))
+    """Whether ``endpoint`` is on this host's loopback (tcp/127.0.0.1:7447, tcp/[::1]:7447,
+    tcp/localhost:7447)."""
+    host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name
+        return False
+
+
+#: zenoh config paths whose entries secure a session: beside them a session stays a client.
+SECURING_CONFIG = ("transport/auth", "transport/link/tls")
 
 
 def direct_links_problem(connect: list[str], secured: bool) -> str | None:
@@ -74,16 +85,16 @@ def direct_links_problem(connect: list[str], secured: bool) -> str | None:
 
     Direct links are for one host and an open bus: the router's authentication, TLS and
     access control (``secured``) see only what passes through the router, and the peers listen
-    on loopback.
+    on plain TCP on loopback.
     """
     if secured:
         return (
             "direct links would bypass the router's authentication, TLS and access control"
             " (with those every message goes through the router)"
         )
-    far = [e for e in connect if not is_loopback(e)]
+    far = [e for e in connect if not (e.startswith("tcp/") and is_loopback(e))]
     if far:
-        return f"direct links are for one host: {far[0]!r} is not a loopback endpoint"
+        return f"direct links are for one host: {far[0]!r} is not a tcp/ loopback endpoint"
     return None
 
 
@@ -190,7 +201,11 @@ class BusOptions:
             )
         connect = args.connect or [DEFAULT_ENDPOINT]
         if args.direct and (
-            problem := direct_links_problem(connect, secured=bool(args.user or args.tls_root_ca))
+            problem := direct_links_problem(
+                connect,
+                secured=bool(args.user or args.tls_root_ca)
+                or any(path.startswith(SECURING_CONFIG) for path in extra),
+            )
         ):
             raise SystemExit(f"--direct: {problem}")
         return cls(
@@ -207,7 +222,8 @@ class BusOptions:
         self, mode: str | None = None, listen: list[str] | None = None
     ) -> zenoh.Config:
         """The session's config: a client, or a peer with ``direct`` (listening on
-        :data:`PEER_LISTEN`); ``mode`` and ``listen`` given, a router's or a peer's own."""
+        :data:`PEER_LISTEN`). A ``mode`` given (the router's, a test's own peer) is used as it
+        is, with ``listen``, and ``direct`` is not looked at."""
         if mode is None:
             mode = "peer" if self.direct else "client"
             listen = [PEER_LISTEN] if self.direct else None

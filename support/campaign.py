@@ -531,14 +531,25 @@ def kill_router_episode(reach: Reach) -> Outcome:
     outcome.figures["states_gap_s"] = first[1].t - before[1].t
     if reach.links == "direct":
         # The test's own session is the router's client and saw nothing meanwhile, but the
-        # robot's log of obeyed commands shows the arm's reaching it all along.
-        t_fault = before[1].t
-        last, resumed = command_gap(reach.obeyed(ARM_PARTS[-1]), "arm_ai", t_fault - 1.0)
-        outcome.figures["commands_gap_s"] = resumed - last
+        # robot's log of obeyed commands shows the arm's reaching it all along, from before
+        # the fault to past the router's return, and its watchdog never had to stop the arm.
+        t_fault, t_back = before[1].t, first[1].t
+        obeyed = [(t, s) for t, s in reach.obeyed(ARM_PARTS[-1]) if t <= t_back]
+        times = [t for t, s in obeyed if s == "arm_ai"]
         outcome.check(
-            resumed - last < COMMAND_GAP_KEPT_S,
-            f"the arm's commands stopped for {resumed - last:.2f} s of sim time",
+            bool(times) and times[0] < t_fault and times[-1] > t_back - COMMAND_GAP_KEPT_S,
+            "the robot's log of obeyed commands does not span the router's absence",
         )
+        if times:
+            last, resumed = command_gap(obeyed, "arm_ai", t_fault - 0.5)
+            outcome.figures["commands_gap_s"] = resumed - last
+            outcome.check(
+                resumed - last < COMMAND_GAP_KEPT_S,
+                f"the arm's commands stopped for {resumed - last:.2f} s of sim time",
+            )
+        stopped = sum(reach.part_info(p)["watchdog_stops"] for p in ARM_PARTS) - stops
+        outcome.figures["watchdog_stops"] = stopped
+        outcome.check(stopped == 0, f"the watchdog stopped the arm {stopped} times")
         reach.within_limits(outcome)
         return outcome
     # The robot ran on while the router was down; once its watchdog had stopped the arm (0.1 s

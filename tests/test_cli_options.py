@@ -17,7 +17,7 @@ import pytest
 from deploy import cli
 from deploy.harness import ROOT, free_port
 from deploy.router import router_options
-from protocols.bus import DEFAULT_ENDPOINT, BusOptions, endpoint_problem
+from protocols.bus import DEFAULT_ENDPOINT, BusOptions, endpoint_problem, is_loopback
 
 
 def aicub(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
@@ -142,13 +142,36 @@ def test_a_direct_session_is_a_peer_that_listens_on_loopback_only():
     "args, reason",
     [
         (["--connect", "tcp/10.1.2.3:7447"], "direct links are for one host: 'tcp/10.1.2.3:7447'"),
+        (["--connect", "tcp/127.x.example:7447"], "direct links are for one host: 'tcp/127.x"),
+        (["--connect", "tls/127.0.0.1:7447"], "direct links are for one host: 'tls/127.0.0.1"),
         (["--user", "arm"], "direct links would bypass the router's authentication"),
         (["--tls-root-ca", "ca.pem"], "direct links would bypass the router's authentication"),
+        (
+            ["--zenoh-config", 'transport/auth/usrpwd/user="arm"'],
+            "direct links would bypass the router's authentication",
+        ),
     ],
 )
 def test_direct_links_off_this_host_or_beside_security_are_refused(capsys, args, reason):
     code, line = error_line(capsys, ["echo", "x", "--direct", *args])
     assert code == 1 and line.startswith(f"--direct: {reason}")
+
+
+@pytest.mark.parametrize(
+    "endpoint, loopback",
+    [
+        ("tcp/127.0.0.1:7447", True),
+        ("tcp/127.3.4.5:1", True),
+        ("tcp/[::1]:7447", True),
+        ("tcp/localhost:7447", True),
+        ("tcp/127.evil.example:7447", False),
+        ("tcp/10.0.0.2:7447", False),
+        ("tcp/[::]:7447", False),
+        ("tcp/robot.lan:7447", False),
+    ],
+)
+def test_loopback_endpoints_are_told_by_their_address_not_its_prefix(endpoint, loopback):
+    assert is_loopback(endpoint) is loopback
 
 
 def test_a_router_connects_to_no_other_router():

@@ -450,17 +450,27 @@ def test_components_link_directly_on_one_host_without_security(tmp_path):
     component (not the supervisor, nor a component of another router) gets ``--direct``."""
     d = parsed(MINIMAL)
     assert d.router.links is None and d.direct_links
-    options = security.client_options(d, None, d.router.client_endpoints(), direct=True)
+    options = security.client_options(d, None, d.router.client_endpoints(), direct_if_allowed=True)
     assert options.direct and "--direct" in security.command_line(options)
     assert not security.client_options(d, None, d.router.client_endpoints()).direct
     far_router = ["tcp/127.0.0.1:7447", "tcp/10.0.0.9:7447"]
-    assert not security.client_options(d, None, far_router, direct=True).direct
+    assert not security.client_options(d, None, far_router, direct_if_allowed=True).direct
     assert not parsed('[router]\nlinks = "routed"\n' + MINIMAL).direct_links
-    # Where the router listens beyond this host, or with security: routed, unless asked.
+    # Where the router is reached off loopback, links to other routers, or with security:
+    # routed, and an error if direct is asked for. Listening on every interface, the local
+    # components still reach it on loopback.
     assert not parsed('[router]\nlisten = ["tcp/10.0.0.2:7447"]\n' + MINIMAL).direct_links
+    assert parsed('[router]\nlisten = ["tcp/0.0.0.0:7447"]\n' + MINIMAL).direct_links
+    bridged = '[router]\nconnect = ["tcp/10.0.0.3:7447"]\n'
+    assert not parsed(bridged + MINIMAL).direct_links
+    assert "field 'links': direct links are for one host: the router links to other routers" in (
+        error_of(bridged + 'links = "direct"\n' + MINIMAL)
+    )
     secure = parsed(secured(tmp_path), tmp_path / "s.toml")
     assert not secure.direct_links
-    assert not security.client_options(secure, "arm", ["tcp/127.0.0.1:7447"], direct=True).direct
+    assert not security.client_options(
+        secure, "arm", ["tcp/127.0.0.1:7447"], direct_if_allowed=True
+    ).direct
     asked = error_of('[router]\nlinks = "direct"\n' + secured(tmp_path), tmp_path / "s.toml")
     assert asked == (
         f"{tmp_path / 's.toml'} [router]: field 'links': direct links would bypass the router's"

@@ -26,6 +26,8 @@ from deploy.harness import (
     wait_until,
     write_deployment,
 )
+from protocols import keys
+from protocols.messages import Observation
 
 pytestmark = pytest.mark.slow
 
@@ -70,19 +72,29 @@ def linked(a: int, b: int) -> bool:
 def test_components_link_to_each_other_directly_unless_routed(tmp_path, deploy):
     """By default (one host, no security) the sim and vision exchange states and images over a
     link of their own, not through the router; ``[router] links = "routed"`` keeps them to the
-    router. Either way vision sees the robot."""
+    router. Either way vision sees the robot's hand (its observations reach our session, the
+    router's client)."""
+
+    def seen(d: Deployed) -> list[Observation]:
+        hands: list[Observation] = []
+        d.bus().subscribe(keys.VISION_HAND, Observation, lambda _k, m: hands.append(m))
+        return hands
+
     d = deploy(SIM, VISION)
     pids = {u["name"]: u["pid"] for u in d.wait_up()["units"]}
+    hands = seen(d)
     wait_until("sim and vision to link", lambda: linked(pids["sim"], pids["vision"]), 20.0)
     assert d.port in tcp_ports(pids["vision"]).connected_to  # and still on the router
     assert "--direct" in argv_of(pids["vision"])
-    wait_until("vision to see", lambda: d.unit("vision")["alive"], 20.0)
+    wait_until("vision to see the hand", lambda: any(m.xyz is not None for m in hands), 20.0)
 
     tables = FAST_RESTARTS | {"router": {"lease_ms": 1000, "links": "routed"}}
     routed = start_deployment(tmp_path / "routed", "routed", [SIM, VISION], **tables)
     try:
         pids = {u["name"]: u["pid"] for u in routed.wait_up()["units"]}
-        time.sleep(2.0)  # time enough for peers to have linked (above: well under a second)
+        hands = seen(routed)
+        wait_until("vision to see the hand", lambda: any(m.xyz is not None for m in hands), 20.0)
+        # Peers link well under a second after they start (above); these had seconds.
         assert not linked(pids["sim"], pids["vision"])
         assert tcp_ports(pids["vision"]).connected_to == {routed.port}
         assert "--direct" not in argv_of(pids["vision"])
