@@ -83,7 +83,15 @@ def test_foxglove_serves_every_channel_each_decoding_as_its_schema(stack):
     assert client.server_info is not None
     advertised = {c.topic: c.schema_name for c in client.channels.values()}
     assert {t: advertised.get(t) for t in FOXGLOVE_TOPICS} == FOXGLOVE_TOPICS
-    assert set(first) == set(advertised)  # one message of every channel, each decoded
+    # One message of every channel, each decoded. (A CI run once waited 90 s in vain for the
+    # head's commands, which came up last; the cause was not found: say what was missing, and
+    # what the head and the view said meanwhile.)
+    missing = set(advertised) - set(first)
+    assert not missing, (
+        f"no message on {sorted(missing)}; head running: {stack.procs['head'].poll() is None}"
+        f"\nhead:\n{stack.log('head')[-3000:]}\nview:\n{stack.log('view')[-3000:]}"
+    )
+    assert set(first) == set(advertised)
     messages = {topic: decoded(channel, payload) for topic, (channel, _, payload) in first.items()}
     image = messages["icubSim/cam/left"]
     assert (image.width, image.height, image.encoding) == (320, 240, "rgb8")
