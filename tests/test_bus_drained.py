@@ -22,14 +22,17 @@ def state(n: int) -> JointState:
     return JointState(t=0.01 * n, seq=n, names=["a"], position=[float(n)], velocity=[0.0])
 
 
-def heard(publisher, marked: threading.Event) -> None:
-    """Markers until the subscriber hears one (its subscriptions are then matched)."""
+def heard(publisher, *marked: threading.Event) -> None:
+    """Markers until every subscriber hears one (their subscriptions are then matched: a
+    marker that only the first heard could have gone out before the router knew of the
+    second's subscription, and then no later one would come)."""
     wait_until(
-        "the subscriber to hear",
-        lambda: publisher.publish(MARKER, state(0)) or marked.wait(0.1),
+        "the subscribers to hear",
+        lambda: publisher.publish(MARKER, state(0)) or all(m.wait(0.1) for m in marked),
         10,
     )
-    marked.clear()
+    for event in marked:
+        event.clear()
 
 
 def publish_batch(publisher, marked: threading.Event, count: int) -> None:
@@ -103,8 +106,7 @@ def test_a_consumer_that_stops_taking_keeps_its_newest_samples_and_holds_nobody_
     subscriber.subscribe(MARKER, JointState, lambda _k, _m: marked.set())
     other.subscribe(KEY, JointState, lambda _k, m: everything.append(m.seq))
     other.subscribe(MARKER, JointState, lambda _k, _m: other_marked.set())
-    heard(publisher, marked)
-    wait_until("the other to hear", lambda: other_marked.is_set(), 10)
+    heard(publisher, marked, other_marked)
     everything.clear()
     for n in range(40):
         publisher.publish(KEY, state(n))
