@@ -243,7 +243,17 @@ def pulled_cable_episode(split: SplitStack, cut: float) -> Outcome:
     # the first command obeyed after the cut (the first states through are ones it queued
     # while the cable was out, up to a lease old).
     resumed = min(t for t, s in after["obeyed_log"] if t > before_cut.t + 0.1)
-    stood = max((s for _, s in watch.since(arm_key, pulled) if s.t < resumed), key=lambda s: s.t)
+    seen_before = [s for _, s in watch.since(arm_key, pulled) if s.t < resumed]
+    # (Once in CI none had reached the test's session, and this line raised instead of
+    # saying so; the cause is not found yet.)
+    outcome.check(
+        bool(seen_before),
+        f"no state before the first command obeyed after the cut (t = {resumed:.3f} s) reached"
+        f" the test; the first through was at t = {state[1].t:.3f} s",
+    )
+    if not seen_before:
+        return outcome
+    stood = max(seen_before, key=lambda s: s.t)
     outcome.figures["stale_first_state_s"] = stood.t - state[1].t
     # What the robot had queued while the link was out went, not to the controllers: they
     # resume on states at most two periods older than the robot's present.
