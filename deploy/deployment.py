@@ -437,7 +437,7 @@ def _router(t: _Table) -> Router:
         start=t.boolean("start", default=True),
         lease_ms=t.integer("lease_ms", default=Router.lease_ms, minimum=100),
         restart=_restart_policy(t, Router.restart),
-        links=t.choice("links", LINKS, default=None),
+        links=t.optional_choice("links", LINKS),
     )
     t.finish()
     return router
@@ -765,9 +765,12 @@ class _Table:
 
     def choice(self, key: str, choices: tuple[str, ...], default: Any = _REQUIRED) -> str:
         value = self.string(key, default)
-        if value not in choices and not (value is None and default is None):
+        if value not in choices:
             self.fail(key, f"{value!r} is not one of {', '.join(choices)}")
         return value
+
+    def optional_choice(self, key: str, choices: tuple[str, ...]) -> str | None:
+        return None if key not in self.data else self.choice(key, choices)
 
     def strings(self, key: str, default: Any = _REQUIRED) -> list[str]:
         value = self._typed(key, default, list[str])

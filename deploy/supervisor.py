@@ -55,7 +55,13 @@ from deploy.deployment import AICUB, CONTROL, Deployment, DeploymentError, load,
 from deploy.processes import Child, Console, describe_exit, stop_all
 from deploy.units import StartError, Unit
 from protocols import keys, secrets
-from protocols.bus import Bus, RouterUnreachableError, connect_within, endpoint_argument
+from protocols.bus import (
+    Bus,
+    RouterUnreachableError,
+    connect_within,
+    endpoint_address,
+    endpoint_argument,
+)
 from protocols.codec import ProtocolError, Record
 from protocols.component import setup_logging
 from protocols.rpc import Request, RpcError
@@ -266,13 +272,12 @@ class Supervisor:
         transports, e.g. udp or quic, cannot be probed this way and are left out)."""
         accepting = []
         for endpoint in self.d.router.client_endpoints():
-            proto, _, address = endpoint.partition("/")
-            host, _, port = address.rpartition(":")
+            proto, host, port = endpoint_address(endpoint)
             if proto not in ("tcp", "tls"):
                 continue
-            with socket.socket(socket.AF_INET6 if host.startswith("[") else socket.AF_INET) as s:
+            with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
                 s.settimeout(0.2)
-                accepting.append(s.connect_ex((host.strip("[]"), int(port))) == 0)
+                accepting.append(s.connect_ex((host, int(port))) == 0)
         return accepting
 
     def _router_listening(self) -> bool:

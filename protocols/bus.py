@@ -64,10 +64,17 @@ def endpoint_problem(text: str) -> str | None:
     return None
 
 
+def endpoint_address(endpoint: str) -> tuple[str, str, str]:
+    """An endpoint's protocol, host (an IPv6 address without its brackets) and port."""
+    protocol, _, address = endpoint.partition("/")
+    host, _, port = address.rpartition(":")
+    return protocol, host.strip("[]"), port
+
+
 def is_loopback(endpoint: str) -> bool:
     """Whether ``endpoint`` is on this host's loopback (tcp/127.0.0.1:7447, tcp/[::1]:7447,
     tcp/localhost:7447)."""
-    host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+    host = endpoint_address(endpoint)[1]
     if host == "localhost":
         return True
     try:

@@ -313,6 +313,11 @@ def displacement(
     return moved
 
 
+def watchdog_stops(reach: Reach, parts: tuple[str, ...]) -> int:
+    """How many times the robot's watchdog has stopped ``parts`` so far (summed)."""
+    return sum(reach.part_info(p)["watchdog_stops"] for p in parts)
+
+
 def watchdog_stopped(
     reach: Reach, outcome: Outcome, parts: tuple[str, ...], source: str, wall: float, stops: int
 ) -> None:
@@ -337,7 +342,7 @@ def watchdog_stopped(
     if n:
         outcome.figures["still_max_deg_s"] = np.degrees(fastest)
         outcome.check(fastest < STILL, f"moved at {fastest:.4f} rad/s with no command")
-    stopped = sum(reach.part_info(p)["watchdog_stops"] for p in parts) - stops
+    stopped = watchdog_stops(reach, parts) - stops
     last_commands = [reach.watch.last_before(keys.command(ROBOT, p, source), wall) for p in parts]
     moving = any(c and any(c[1].values) for c in last_commands)
     outcome.figures["last_command_moving"] = float(moving)
@@ -365,7 +370,7 @@ def kill_controller_episode(reach: Reach, name: str, sig: signal.Signals) -> Out
     parts = ARM_PARTS if name.startswith("arm") else HEAD_PARTS
     outcome = Outcome(f"{sig.name} {name}")
     old = reach.unit(name)
-    stops = sum(reach.part_info(p)["watchdog_stops"] for p in parts)
+    stops = watchdog_stops(reach, parts)
     wall = time.monotonic()
     os.kill(old["pid"], sig)
     new = reach.replaced(name, old["pid"])
@@ -503,7 +508,7 @@ def kill_router_episode(reach: Reach) -> Outcome:
     outcome = Outcome(f"SIGKILL router ({reach.links} links)")
     restarts = {u["name"]: u["restarts"] for u in reach.d.status()["units"]}
     old = reach.unit("router")
-    stops = sum(reach.part_info(p)["watchdog_stops"] for p in ARM_PARTS)
+    stops = watchdog_stops(reach, ARM_PARTS)
     wall = time.monotonic()
     os.kill(old["pid"], signal.SIGKILL)
     state_key = keys.state(ROBOT, "right_arm")
@@ -547,7 +552,7 @@ def kill_router_episode(reach: Reach) -> Outcome:
                 resumed - last < COMMAND_GAP_KEPT_S,
                 f"the arm's commands stopped for {resumed - last:.2f} s of sim time",
             )
-        stopped = sum(reach.part_info(p)["watchdog_stops"] for p in ARM_PARTS) - stops
+        stopped = watchdog_stops(reach, ARM_PARTS) - stops
         outcome.figures["watchdog_stops"] = stopped
         outcome.check(stopped == 0, f"the watchdog stopped the arm {stopped} times")
         reach.within_limits(outcome)
